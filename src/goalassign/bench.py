@@ -1,0 +1,304 @@
+"""Benchmark: every strategy on the same worlds, summarised beside the paper.
+
+Each strategy is run with the ``reference`` step simulation (unless it names
+another execution), and every episode also records the *static* makespan of
+the assignment resolved at t=0. The paper scored Optimal and Random statically
+and Greedy / LLM agents by simulation; :data:`PAPER` says which column each of
+its rows used.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .distance import Distances
+from .generate import GeneratorSpec, generate_one
+from .spec import StrategySpec
+from .stats import t_ci
+from .world import Scenario
+
+#: The paper's Table I: strategy key -> (column it was scored on, mean makespan over 100 worlds).
+PAPER: dict[str, tuple[str, float]] = {
+    "optimal": ("static", 13.93),
+    "llm-every-step-distances": ("reference", 15.12),
+    "llm-once-distances": ("reference", 15.50),
+    "llm-every-step-no-distances": ("reference", 17.67),
+    "greedy": ("reference", 17.93),
+    "random": ("static", 20.54),
+    "llava-every-step": ("reference", 27.98),
+}
+
+
+def paper_key(spec: StrategySpec) -> str | None:
+    """Which paper row a strategy corresponds to, if any."""
+    if spec.policy in ("optimal", "greedy", "random") and spec.protocol == "one-round":
+        default = {"optimal": "once", "greedy": "every-step", "random": "once"}[spec.policy]
+        return spec.policy if spec.resolved_ranking() == default else None
+    if spec.policy == "llm":
+        model = (spec.model or "").lower()
+        if "llava" in model:
+            return "llava-every-step" if spec.resolved_ranking() == "every-step" else None
+        dist = "distances" if spec.distances is not False else "no-distances"
+        key = f"llm-{spec.resolved_ranking()}-{dist}"
+        return key if key in PAPER else None
+    return None
+
+
+def paper_column(spec: StrategySpec) -> str:
+    """The column the paper would have scored this strategy on."""
+    key = paper_key(spec)
+    if key is not None:
+        return PAPER[key][0]
+    return "static" if spec.policy in ("optimal", "min-sum", "random") else "executed"
+
+
+def episode_row(result: Any, trial: int = 0) -> dict[str, Any]:
+    """Flat record of an :class:`~goalassign.simulate.EpisodeResult` (CSV/SQLite friendly)."""
+    row = {
+        "world": result.world,
+        "strategy": result.strategy,
+        "trial": trial,
+        "agents": result.k,
+        "execution": result.execution,
+        "ranking": result.ranking,
+        "makespan": result.makespan,
+        "static_makespan": result.static_makespan,
+        "optimal_makespan": result.optimal_makespan,
+        "failed": result.failed,
+        "collisions": result.collisions,
+        "sum_of_costs": result.sum_of_costs,
+    }
+    for key, value in result.stats.items():
+        if isinstance(value, int | float | str | bool) or value is None:
+            row[key] = value
+    return row
+
+
+def _bench_execution(spec: StrategySpec) -> StrategySpec:
+    if spec.execution is None:
+        return spec.model_copy(update={"execution": "reference"})
+    return spec
+
+
+def run_world(scenario: Scenario, specs: Sequence[StrategySpec], seed: int, trial: int = 0) -> list[dict[str, Any]]:
+    """All strategies on one world (distances computed once)."""
+    from . import run_strategy
+
+    dist = Distances(scenario)
+    rows = []
+    for spec in specs:
+        res = run_strategy(scenario, _bench_execution(spec), seed=seed, trial=trial, distances=dist)
+        rows.append(episode_row(res, trial))
+    return rows
+
+
+def _generated_chunk(args: tuple[str, list[str], int, list[int]]) -> list[dict[str, Any]]:
+    gen_json, spec_json, seed, indices = args
+    gen = GeneratorSpec.model_validate_json(gen_json)
+    specs = [StrategySpec.model_validate_json(s) for s in spec_json]
+    rows: list[dict[str, Any]] = []
+    for i in indices:
+        sc, _ = generate_one(gen, seed, i)
+        rows.extend(run_world(sc, specs, seed=_episode_seed(seed, i)))
+    return rows
+
+
+def _scenario_chunk(args: tuple[list[dict[str, Any]], list[str], int, list[int]]) -> list[dict[str, Any]]:
+    scen_dicts, spec_json, seed, indices = args
+    specs = [StrategySpec.model_validate_json(s) for s in spec_json]
+    rows: list[dict[str, Any]] = []
+    for d, i in zip(scen_dicts, indices, strict=True):
+        sc = Scenario.from_dict(d, name=d.get("name", f"w{i:05d}"))
+        rows.extend(run_world(sc, specs, seed=_episode_seed(seed, i)))
+    return rows
+
+
+def _episode_seed(seed: int, index: int) -> int:
+    """Seed of the stochastic policies on world ``index`` (independent of worker layout)."""
+    ss = np.random.SeedSequence([int(seed), int(index), 1])
+    return int(ss.generate_state(1)[0])
+
+
+def default_workers() -> int:
+    return max(1, min(os.cpu_count() or 1, 8))
+
+
+def run_bench(
+    specs: Sequence[StrategySpec],
+    *,
+    generator: GeneratorSpec | None = None,
+    worlds: int = 100,
+    seed: int = 0,
+    scenarios: Sequence[Scenario] | None = None,
+    workers: int | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Episode rows of every strategy on every world, in world order.
+
+    Worlds come from ``generator`` (``worlds`` of them, seed ``seed``) or from
+    ``scenarios``. CPU-bound work is spread over ``workers`` processes
+    (default: the machine's cores); LLM strategies run in-process.
+    """
+    workers = workers or default_workers()
+    spec_json = [s.model_dump_json() for s in specs]
+    if scenarios is not None:
+        n = len(scenarios)
+    else:
+        n = worlds
+        generator = generator or GeneratorSpec()
+    chunk = max(1, min(200, n // (workers * 4) or 1))
+    batches = [list(range(s, min(n, s + chunk))) for s in range(0, n, chunk)]
+    jobs: list[Any]
+    fn: Callable[[Any], list[dict[str, Any]]]
+    if scenarios is not None:
+        dicts = [dict(sc.to_dict(), name=sc.name or f"w{i:05d}") for i, sc in enumerate(scenarios)]
+        jobs = [([dicts[i] for i in b], spec_json, seed, b) for b in batches]
+        fn = _scenario_chunk
+    else:
+        assert generator is not None
+        jobs = [(generator.model_dump_json(), spec_json, seed, b) for b in batches]
+        fn = _generated_chunk
+    in_process = workers == 1 or any(s.policy == "llm" for s in specs) or len(jobs) == 1
+    out: list[dict[str, Any]] = []
+    if in_process:
+        for job, b in zip(jobs, batches, strict=True):
+            out.extend(fn(job))
+            if progress:
+                progress(len(b))
+        return out
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        for rows, b in zip(pool.map(fn, jobs), batches, strict=True):
+            out.extend(rows)
+            if progress:
+                progress(len(b))
+    return out
+
+
+@dataclass
+class StrategySummary:
+    name: str
+    column: str
+    paper: float | None
+    static: dict[str, Any]
+    executed: dict[str, Any]
+    gap: dict[str, Any]
+    failures: int
+    collisions: int
+    episodes: int
+    per_agents: dict[int, float]
+    mean_makespan: float
+    extra: dict[str, float]
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "column": self.column,
+            "paper": self.paper,
+            "mean_makespan": self.mean_makespan,
+            "static": self.static,
+            "executed": self.executed,
+            "gap_to_optimal": self.gap,
+            "failures": self.failures,
+            "collisions": self.collisions,
+            "episodes": self.episodes,
+            "mean_by_agents": {str(k): v for k, v in self.per_agents.items()},
+            **self.extra,
+        }
+
+
+def summarise(rows: Iterable[dict[str, Any]], specs: Sequence[StrategySpec]) -> list[StrategySummary]:
+    """Per-strategy summary: static and executed means with 95% CIs, paired gap to optimal."""
+    rows = list(rows)
+    out = []
+    for spec in specs:
+        name = spec.display_name
+        mine = [r for r in rows if r["strategy"] == name]
+        column = paper_column(spec)
+        key = paper_key(spec)
+        static_vals = [r["static_makespan"] if r["static_makespan"] is not None else r["makespan"] for r in mine]
+        exec_vals = [r["makespan"] for r in mine]
+        scored = static_vals if column == "static" else exec_vals
+        gaps = [s - r["optimal_makespan"] for s, r in zip(scored, mine, strict=True) if r["optimal_makespan"] is not None]
+        per_k: dict[int, list[float]] = {}
+        for s, r in zip(scored, mine, strict=True):
+            per_k.setdefault(int(r["agents"]), []).append(s)
+        extra: dict[str, float] = {}
+        for field in ("calls", "prompt_tokens", "completion_tokens", "messages", "rounds",
+                      "status_ok", "status_repaired", "status_fallback"):
+            vals = [float(r[field]) for r in mine if r.get(field) is not None]
+            if vals:
+                extra[field] = sum(vals)
+        sci, eci, gci = t_ci(static_vals), t_ci(exec_vals), t_ci(gaps)
+        out.append(
+            StrategySummary(
+                name=name,
+                column=column,
+                paper=PAPER[key][1] if key else None,
+                static=sci.as_dict(),
+                executed=eci.as_dict(),
+                gap=gci.as_dict(),
+                failures=sum(1 for r in mine if r["failed"]),
+                collisions=sum(int(r["collisions"]) for r in mine),
+                episodes=len(mine),
+                per_agents={k: float(np.mean(v)) for k, v in sorted(per_k.items())},
+                mean_makespan=float(np.mean(scored)) if scored else float("nan"),
+                extra=extra,
+            )
+        )
+    return out
+
+
+def format_table(summaries: Sequence[StrategySummary]) -> str:
+    """Plain-text table: the column the paper used is marked with *."""
+    ks = sorted({k for s in summaries for k in s.per_agents})
+    head = ["strategy", "static", "executed", "gap to opt", "paper", "fail"] + [f"k={k}" for k in ks]
+    lines = []
+    for s in summaries:
+        st = _fmt(s.static) + ("*" if s.column == "static" else "")
+        ex = _fmt(s.executed) + ("*" if s.column != "static" else "")
+        lines.append(
+            [s.name, st, ex, _fmt(s.gap), f"{s.paper:.2f}" if s.paper is not None else "-", str(s.failures)]
+            + [f"{s.per_agents[k]:.2f}" if k in s.per_agents else "-" for k in ks]
+        )
+    widths = [max(len(r[i]) for r in [head, *lines]) for i in range(len(head))]
+    fmt_row = lambda r: "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True)))  # noqa: E731
+    sep = "  ".join("-" * w for w in widths)
+    body = [fmt_row(head), sep, *(fmt_row(r) for r in lines)]
+    body.append("* the column the paper scored this strategy on; ± is the 95% CI half-width; "
+                "k=N: mean of that column by number of agents.")
+    return "\n".join(body)
+
+
+def _fmt(ci: dict[str, Any]) -> str:
+    if not ci["n"]:
+        return "-"
+    return f"{ci['mean']:.2f} ± {(ci['ci_high'] - ci['ci_low']) / 2:.2f}"
+
+
+def write_outputs(out: Path, rows: Sequence[dict[str, Any]], summaries: Sequence[StrategySummary]) -> None:
+    """``episodes.csv`` and ``summary.json`` in ``out`` (written atomically)."""
+    import csv
+
+    out.mkdir(parents=True, exist_ok=True)
+    fields: list[str] = []
+    for r in rows:
+        for key in r:
+            if key not in fields:
+                fields.append(key)
+    tmp = out / "episodes.csv.tmp"
+    with tmp.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=fields)
+        w.writeheader()
+        w.writerows(rows)
+    tmp.replace(out / "episodes.csv")
+    tmp = out / "summary.json.tmp"
+    tmp.write_text(json.dumps({"strategies": [s.as_dict() for s in summaries]}, indent=2) + "\n")
+    tmp.replace(out / "summary.json")

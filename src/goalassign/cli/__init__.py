@@ -1,0 +1,64 @@
+"""Command-line interface: a thin layer over the library.
+
+Every command lives in a module of this package and is registered on the
+``goalassign`` group below. Bad input ends with a one-line ``error: ...`` on
+stderr and exit code 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import click
+
+from .. import __version__
+from ..errors import InputError
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.version_option(__version__, prog_name="goalassign")
+def cli() -> None:
+    """Decentralized multi-agent goal assignment on grids.
+
+    Agents on an N x N grid each rank the goals (greedy, exact solvers, random,
+    decentralized auctions, or a language model); rankings are resolved by
+    agent index (agent 1 first) and agents walk BFS shortest paths. The score is
+    the makespan. Start with `goalassign bench` to reproduce the paper's
+    classical rows, or `goalassign run experiments/paper.yaml` for all of them.
+    """
+
+
+def _register() -> None:
+    from . import core
+
+    for module in (core,):
+        for command in module.COMMANDS:
+            cli.add_command(command)
+
+
+_register()
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console-script entry point."""
+    try:
+        code = cli.main(args=argv, prog_name="goalassign", standalone_mode=False)
+    except click.exceptions.Abort:
+        click.echo("aborted", err=True)
+        sys.exit(130)
+    except click.ClickException as exc:
+        exc.show()
+        sys.exit(exc.exit_code)
+    except InputError as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(2)
+    except KeyboardInterrupt:
+        click.echo("interrupted", err=True)
+        sys.exit(130)
+    except BrokenPipeError:
+        sys.exit(0)
+    sys.exit(code if isinstance(code, int) else 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,228 @@
+"""Core commands: generate, solve, simulate, bench."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import click
+
+from .. import run_strategy
+from ..bench import format_table, run_bench, summarise, write_outputs
+from ..distance import Distances
+from ..errors import InputError
+from ..generate import PRESETS, GenerationError, GeneratorSpec, generate_one, get_preset
+from ..solvers import solve as solve_matrix
+from ..spec import POLICY_NAMES
+from ..world import save_scenario
+from .options import build_spec, llm_options, load_inputs, map_options, parse_policies, run_options
+
+
+def _generator(preset: str, size: int | None, agents: str | None, obstacles: str | None,
+               density: float | None, keep_unreachable: bool) -> GeneratorSpec:
+    base = get_preset(preset)
+    upd: dict[str, Any] = {}
+    if size is not None:
+        upd["size"] = size
+    if agents is not None:
+        upd["agents"] = _range(agents, "--agents")
+    if obstacles is not None:
+        upd["obstacles"] = _range(obstacles, "--obstacles")
+        upd["density"] = None
+    if density is not None:
+        upd["density"] = density
+        upd["obstacles"] = None
+    if keep_unreachable:
+        upd["require_reachable"] = False
+    try:
+        return GeneratorSpec.model_validate({**base.model_dump(), **upd})
+    except ValueError as exc:
+        raise InputError(str(exc).splitlines()[-1] if "\n" in str(exc) else str(exc)) from None
+
+
+def _range(text: str, opt: str) -> tuple[int, int]:
+    try:
+        parts = [int(p) for p in text.replace("..", ",").split(",")]
+    except ValueError:
+        raise click.BadParameter(f"expected N or LO..HI, got {text!r}", param_hint=opt) from None
+    if len(parts) == 1:
+        return parts[0], parts[0]
+    if len(parts) == 2:
+        return parts[0], parts[1]
+    raise click.BadParameter(f"expected N or LO..HI, got {text!r}", param_hint=opt)
+
+
+generator_options = [
+    click.option("--preset", type=click.Choice(sorted(PRESETS)), default="paper", show_default=True,
+                 help="World distribution (paper: N=20, k in 2..6, 15..30 obstacles)."),
+    click.option("--size", type=click.IntRange(2), default=None, help="Override the grid side N."),
+    click.option("--agents", "agents_range", default=None, help="Override k: N or LO..HI (inclusive)."),
+    click.option("--obstacles", default=None, help="Override the obstacle count: N or LO..HI."),
+    click.option("--density", type=click.FloatRange(0, 1, max_open=True), default=None,
+                 help="Obstacle fraction instead of a count."),
+    click.option("--keep-unreachable", is_flag=True,
+                 help="Keep worlds in which some agent cannot reach some goal (rejected by default)."),
+]
+
+
+def _with(options: list[Any]) -> Any:
+    def apply(fn: Any) -> Any:
+        for opt in reversed(options):
+            fn = opt(fn)
+        return fn
+
+    return apply
+
+
+@click.command()
+@_with(generator_options)
+@click.option("--count", type=click.IntRange(1), default=100, show_default=True, help="Number of worlds.")
+@click.option("--seed", type=int, default=0, show_default=True, help="World i comes from (seed, i) on every machine.")
+@click.option("--out", type=click.Path(file_okay=False), required=True, help="Folder for one scenario file per world.")
+@click.option("--format", "fmt", type=click.Choice(["yaml", "json"]), default="yaml", show_default=True)
+def generate(preset: str, size: int | None, agents_range: str | None, obstacles: str | None,
+             density: float | None, keep_unreachable: bool, count: int, seed: int, out: str, fmt: str) -> None:
+    """Write COUNT seeded random scenarios to OUT (one file per world).
+
+    Worlds in which some agent cannot reach some goal are redrawn unless
+    --keep-unreachable is given; the number redrawn is reported.
+    """
+    spec = _generator(preset, size, agents_range, obstacles, density, keep_unreachable)
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    rejected = 0
+    from tqdm import tqdm
+
+    with tqdm(total=count, desc="generate", unit="world", disable=count < 200 or not sys.stderr.isatty()) as bar:
+        for i in range(count):
+            try:
+                sc, rej = generate_one(spec, seed, i)
+            except GenerationError as exc:
+                raise InputError(str(exc)) from None
+            rejected += rej
+            save_scenario(sc, folder / f"{sc.name}.{fmt}")
+            bar.update()
+    click.echo(f"wrote {count} worlds to {folder} (seed {seed}, preset {preset}); "
+               f"{rejected} draws rejected as unreachable", err=True)
+
+
+@click.command()
+@click.argument("files", nargs=-1, type=click.Path(dir_okay=False))
+@map_options
+@click.option("--solver", type=click.Choice(["optimal", "min-sum", "brute-force"]), default="optimal", show_default=True,
+              help="optimal: min-max (bottleneck) then min-sum; min-sum: Hungarian; brute-force: all permutations (k <= 8).")
+@click.option("--json", "as_json", is_flag=True, help="One JSON object per file per line.")
+def solve(files: tuple[str, ...], map_file: str | None, scen_file: str | None, n_agents: int | None,
+          solver: str, as_json: bool) -> None:
+    """Centralized assignment of each scenario FILE.
+
+    Prints the assignment (agent number -> goal letter), its makespan (the
+    largest BFS distance, i.e. the bottleneck value) and its sum of costs.
+    """
+    for name, sc in load_inputs(files, map_file, scen_file, n_agents):
+        dist = Distances(sc)
+        if solver == "brute-force" and sc.k > 8:
+            raise InputError(f"brute-force is limited to 8 agents, the scenario has {sc.k}", name)
+        a = solve_matrix(dist.matrix, solver)
+        rec: dict[str, Any] = {"file": name, "solver": solver, "agents": sc.k, "assignment": a.as_dict(),
+               "makespan": a.makespan, "sum_of_costs": a.sum_of_costs, "feasible": a.feasible}
+        if as_json:
+            click.echo(json.dumps(rec))
+        elif a.feasible:
+            pairs = " ".join(f"{k}->{v}" for k, v in rec["assignment"].items())
+            click.echo(f"{name}: makespan {a.makespan}, sum {a.sum_of_costs}: {pairs}")
+        else:
+            click.echo(f"{name}: infeasible (no complete assignment over reachable pairs)")
+
+
+@click.command()
+@click.argument("files", nargs=-1, type=click.Path(dir_okay=False))
+@map_options
+@click.option("--strategy", type=click.Choice(list(POLICY_NAMES)),
+              required=True, help="Ranking policy of every agent.")
+@run_options
+@llm_options
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of stochastic policies (random).")
+@click.option("--paths", is_flag=True, help="With --json: add each agent's path, one cell per timestep.")
+@click.option("--steps", "record_steps", is_flag=True, help="With --json: add each step's rankings and targets.")
+@click.option("--json", "as_json", is_flag=True, help="One JSON object per file per line.")
+def simulate(files: tuple[str, ...], map_file: str | None, scen_file: str | None, n_agents: int | None,
+             strategy: str, seed: int, paths: bool, record_steps: bool, as_json: bool, **opts: Any) -> None:
+    """Run one strategy on each scenario FILE and report its makespan.
+
+    The JSON line has file, strategy, makespan, failed, collisions,
+    finished_on (agent -> goal letter), arrivals (agent -> step), the t=0
+    assignment, its static makespan and the optimal makespan.
+    """
+    spec = build_spec(strategy, **opts)
+    paths = paths or spec.resolved_execution() == "mapf"
+    for name, sc in load_inputs(files, map_file, scen_file, n_agents):
+        res = run_strategy(sc, spec, seed=seed, record_steps=record_steps)
+        rec = {"file": name, **res.to_json(paths=paths, steps=record_steps)}
+        rec["strategy"] = spec.display_name
+        if as_json:
+            click.echo(json.dumps(rec))
+        else:
+            status = "FAILED" if res.failed else "ok"
+            click.echo(f"{name}: {spec.display_name} ({res.execution}, rank {res.ranking}) makespan {res.makespan} "
+                       f"[{status}], optimal {res.optimal_makespan}, collisions {res.collisions}")
+
+
+@click.command()
+@_with(generator_options)
+@click.option("--worlds", type=click.IntRange(1), default=100, show_default=True, help="Number of generated worlds.")
+@click.option("--seed", type=int, default=0, show_default=True, help="World and policy seed.")
+@click.option("--dir", "scen_dir", type=click.Path(file_okay=False, exists=True), default=None,
+              help="Use the scenario files of this folder instead of generating worlds.")
+@click.option("--strategies", default="optimal,min-sum,greedy,random", show_default=True,
+              help="Comma-separated policies, all run on the same worlds.")
+@run_options
+@llm_options
+@click.option("--workers", type=click.IntRange(1), default=None, help="Worker processes. [default: all cores]")
+@click.option("--out", type=click.Path(file_okay=False), default=None, help="Write episodes.csv and summary.json here.")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as one JSON object.")
+def bench(preset: str, size: int | None, agents_range: str | None, obstacles: str | None, density: float | None,
+          keep_unreachable: bool, worlds: int, seed: int, scen_dir: str | None, strategies: str,
+          workers: int | None, out: str | None, as_json: bool, **opts: Any) -> None:
+    """Run every strategy on the same worlds and compare with the paper.
+
+    Prints, per strategy, the mean static makespan (max BFS distance of the
+    t=0 assignment) and the mean executed makespan (reference simulation
+    unless --execution says otherwise), each with a 95% CI; the paired mean gap
+    to Optimal on the same worlds; failures; the mean by number of agents; and
+    the paper's number beside the column the paper used (marked *).
+    """
+    from tqdm import tqdm
+
+    specs = [build_spec(p, **opts) for p in parse_policies(strategies)]
+    scenarios = None
+    if scen_dir:
+        files = sorted(p for p in Path(scen_dir).iterdir() if p.suffix.lower() in (".yaml", ".yml", ".json"))
+        if not files:
+            raise InputError("no .yaml/.yml/.json scenario files", scen_dir)
+        scenarios = [sc for _, sc in load_inputs(tuple(map(str, files)))]
+        n = len(scenarios)
+    else:
+        n = worlds
+    gen = _generator(preset, size, agents_range, obstacles, density, keep_unreachable)
+    with tqdm(total=n, desc="bench", unit="world", disable=not sys.stderr.isatty()) as bar:
+        rows = run_bench(specs, generator=gen, worlds=worlds, seed=seed, scenarios=scenarios,
+                         workers=workers, progress=bar.update)
+    summaries = summarise(rows, specs)
+    if out:
+        write_outputs(Path(out), rows, summaries)
+    if as_json:
+        click.echo(json.dumps({
+            "worlds": n, "seed": seed, "preset": None if scen_dir else preset,
+            "strategies": {s.name: s.as_dict() for s in summaries},
+        }))
+    else:
+        src = f"{n} worlds from {scen_dir}" if scen_dir else f"{n} '{preset}' worlds, seed {seed}"
+        click.echo(f"{src}\n{format_table(summaries)}")
+        if out:
+            click.echo(f"wrote {out}/episodes.csv and {out}/summary.json")
+
+
+COMMANDS = [generate, solve, simulate, bench]

@@ -1,0 +1,157 @@
+"""Seeded scenario generator.
+
+World ``i`` of seed ``s`` comes from ``numpy.random.Generator(PCG64(SeedSequence([s, i])))``,
+a bit generator whose streams numpy keeps identical across platforms and
+versions, so the same seed gives the same worlds everywhere and world ``i`` does
+not depend on how many worlds are asked for.
+
+The ``paper`` preset follows the paper: N=20, k uniform in 2..6, obstacle count
+uniform in 15..30, cells drawn uniformly without overlap (agents, then goals,
+then obstacles). By default a world in which some agent cannot reach some goal
+is rejected and redrawn; :class:`GenerateReport` says how many were.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from .distance import Distances
+from .world import MAX_AGENTS, MAX_SIZE, Scenario
+
+Layout = Literal["random", "maze", "rooms", "warehouse"]
+
+
+class GeneratorSpec(BaseModel):
+    """Parameters of the random world distribution (a preset is a named spec)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    size: int = Field(20, ge=2, le=MAX_SIZE, description="Grid side N.")
+    agents: tuple[int, int] = Field(
+        (2, 6), description="Number of agents k, drawn uniformly from this inclusive range."
+    )
+    obstacles: tuple[int, int] | None = Field(
+        (15, 30), description="Obstacle count, drawn uniformly from this inclusive range."
+    )
+    density: float | None = Field(
+        None, ge=0.0, lt=1.0, description="Obstacle fraction of the cells (instead of a count)."
+    )
+    layout: Layout = Field(
+        "random",
+        description="'random': independent obstacle cells (the paper); 'maze', 'rooms', "
+        "'warehouse': structured maps with agents and goals on free cells.",
+    )
+    require_reachable: bool = Field(
+        True, description="Reject (and redraw) worlds in which some agent cannot reach some goal."
+    )
+    max_attempts: int = Field(1000, ge=1, description="Redraws allowed per world before giving up.")
+
+    @model_validator(mode="after")
+    def _check(self) -> GeneratorSpec:
+        lo, hi = self.agents
+        if not (1 <= lo <= hi <= MAX_AGENTS):
+            raise ValueError(f"agents range must satisfy 1 <= lo <= hi <= {MAX_AGENTS}")
+        if self.obstacles is not None:
+            olo, ohi = self.obstacles
+            if not (0 <= olo <= ohi):
+                raise ValueError("obstacles range must satisfy 0 <= lo <= hi")
+        if self.layout == "random":
+            n_obs = self.obstacles[1] if self.density is None and self.obstacles else 0
+            if self.density is not None:
+                n_obs = int(round(self.density * self.size * self.size))
+            if 2 * hi + n_obs > self.size * self.size:
+                raise ValueError(
+                    f"{2 * hi} agents+goals and {n_obs} obstacles do not fit in {self.size}x{self.size}"
+                )
+        return self
+
+
+PRESETS: dict[str, GeneratorSpec] = {
+    "paper": GeneratorSpec(),
+    "paper-large": GeneratorSpec(size=20, agents=(8, 12), obstacles=(15, 30)),
+    "dense": GeneratorSpec(size=20, agents=(2, 6), obstacles=None, density=0.3),
+    "scale-256": GeneratorSpec(size=256, agents=(1000, 1000), obstacles=None, density=0.2),
+}
+
+
+@dataclass
+class GenerateReport:
+    """What a generation run produced: the worlds and how many draws were rejected."""
+
+    scenarios: list[Scenario]
+    rejected: int
+
+
+class GenerationError(RuntimeError):
+    """No acceptable world after ``max_attempts`` draws."""
+
+
+def get_preset(name: str) -> GeneratorSpec:
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise ValueError(f"unknown preset {name!r}; choose from {', '.join(PRESETS)}") from None
+
+
+def world_rng(seed: int, index: int) -> np.random.Generator:
+    """The generator of world ``index`` under ``seed`` (platform-independent stream)."""
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence([int(seed), int(index)])))
+
+
+def _draw_random(spec: GeneratorSpec, rng: np.random.Generator, k: int) -> Scenario:
+    n = spec.size
+    if spec.density is not None:
+        n_obs = int(round(spec.density * n * n))
+    else:
+        assert spec.obstacles is not None
+        n_obs = int(rng.integers(spec.obstacles[0], spec.obstacles[1] + 1))
+    cells = rng.choice(n * n, size=2 * k + n_obs, replace=False)
+    rc = np.stack(np.divmod(cells, n), axis=1)
+    return Scenario.from_cells(
+        n, rc[:k].tolist(), rc[k : 2 * k].tolist(), rc[2 * k :].tolist()
+    )
+
+
+def draw(spec: GeneratorSpec, rng: np.random.Generator) -> Scenario:
+    """One world from ``spec`` with no reachability check."""
+    k = int(rng.integers(spec.agents[0], spec.agents[1] + 1))
+    if spec.layout == "random":
+        return _draw_random(spec, rng, k)
+    from .layouts import draw_layout
+
+    return draw_layout(spec, rng, k)
+
+
+def generate_one(spec: GeneratorSpec, seed: int, index: int) -> tuple[Scenario, int]:
+    """World ``index`` of ``seed`` and the number of rejected draws before it."""
+    rng = world_rng(seed, index)
+    for attempt in range(spec.max_attempts):
+        sc = draw(spec, rng)
+        if not spec.require_reachable or Distances(sc).feasible:
+            meta = {"seed": int(seed), "index": int(index), "rejected": attempt}
+            return Scenario(sc.size, sc.agents, sc.goals, sc.obstacles, f"w{index:05d}", meta), attempt
+    raise GenerationError(
+        f"no world with every goal reachable after {spec.max_attempts} draws (seed {seed}, world {index})"
+    )
+
+
+def iter_worlds(spec: GeneratorSpec, count: int, seed: int = 0, start: int = 0) -> Iterator[tuple[Scenario, int]]:
+    """Yield ``(scenario, rejected_draws)`` for worlds ``start .. start+count-1``."""
+    for i in range(start, start + count):
+        yield generate_one(spec, seed, i)
+
+
+def generate(spec: GeneratorSpec | str = "paper", count: int = 100, seed: int = 0) -> GenerateReport:
+    """Generate ``count`` worlds; ``spec`` is a :class:`GeneratorSpec` or a preset name."""
+    if isinstance(spec, str):
+        spec = get_preset(spec)
+    worlds, rejected = [], 0
+    for sc, rej in iter_worlds(spec, count, seed):
+        worlds.append(sc)
+        rejected += rej
+    return GenerateReport(worlds, rejected)

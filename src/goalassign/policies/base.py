@@ -1,0 +1,160 @@
+"""The ranking-policy interface.
+
+A policy sees one agent's :class:`AgentView` of the episode and returns a
+:class:`Ranking`: every remaining goal, most preferred first. The simulator
+asks all active agents of a step through :meth:`Policy.rank_many`, which a
+policy may override to ask in parallel (LLM agents do).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+
+from ..distance import UNREACHABLE, Distances
+from ..world import Scenario
+
+RankStatus = Literal["ok", "repaired", "fallback"]
+Information = Literal["full", "restricted"]
+
+
+@dataclass
+class EpisodeState:
+    """What every agent can observe at the start of a step (full observability).
+
+    ``positions[i]`` is agent i's cell (meaningless once ``active[i]`` is False);
+    ``remaining`` lists the unclaimed goals in letter order; ``targets`` holds
+    each active agent's target from the previous step (or -1), and
+    ``provisional`` the round-1 choices of the two-round protocol (or None).
+    """
+
+    scenario: Scenario
+    distances: Distances
+    t: int
+    positions: np.ndarray
+    active: np.ndarray
+    remaining: list[int]
+    targets: np.ndarray
+    provisional: np.ndarray | None = None
+    moves: list[list[str]] = field(default_factory=list)
+    choices: list[list[int]] = field(default_factory=list)
+
+    @property
+    def active_agents(self) -> list[int]:
+        return [int(i) for i in np.nonzero(self.active)[0]]
+
+    def matrix(self) -> np.ndarray:
+        """Current distances, active agents (rows, index order) x remaining goals (columns)."""
+        fields = self.distances.fields[self.remaining]
+        pos = self.positions[self.active]
+        return np.ascontiguousarray(fields[:, pos[:, 0], pos[:, 1]].T)
+
+
+@dataclass
+class AgentView:
+    """One agent's view: its index (0-based; agent number ``index + 1``) and the shared state.
+
+    With ``information="restricted"`` the view exposes only the agent's own
+    position and distance row; :meth:`team_matrix` then raises.
+    """
+
+    index: int
+    state: EpisodeState
+    information: Information = "full"
+
+    @property
+    def position(self) -> tuple[int, int]:
+        r, c = self.state.positions[self.index]
+        return int(r), int(c)
+
+    @property
+    def remaining(self) -> list[int]:
+        return self.state.remaining
+
+    def own_distances(self) -> np.ndarray:
+        """Distances from this agent's cell to each remaining goal (UNREACHABLE = -1)."""
+        r, c = self.position
+        return self.state.distances.fields[self.state.remaining, r, c]
+
+    def team_matrix(self) -> np.ndarray:
+        """Current active-agents x remaining-goals distances (full information only)."""
+        if self.information != "full":
+            raise PermissionError("team_matrix() is not observable under restricted information")
+        return self.state.matrix()
+
+    def row_in_team(self) -> int:
+        """This agent's row in :meth:`team_matrix` (its rank among active agents)."""
+        return int(np.count_nonzero(self.state.active[: self.index]))
+
+    def by_distance(self, goals: Sequence[int] | None = None) -> list[int]:
+        """Goals (default: remaining) sorted by (current distance, letter); unreachable last."""
+        goals = list(self.state.remaining if goals is None else goals)
+        r, c = self.position
+        d = self.state.distances.fields[goals, r, c].astype(np.int64) if goals else np.zeros(0)
+        key = np.where(d == UNREACHABLE, np.iinfo(np.int64).max, d)
+        order = np.lexsort((np.asarray(goals), key))
+        return [goals[i] for i in order]
+
+
+@dataclass
+class Ranking:
+    """A policy's answer: goals in preference order, and how it was obtained."""
+
+    goals: list[int]
+    status: RankStatus = "ok"
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class EpisodeContext:
+    """Handed to :meth:`Policy.start` once per episode."""
+
+    scenario: Scenario
+    distances: Distances
+    seed: int
+    world_id: str = ""
+    trial: int = 0
+
+
+class Policy:
+    """Base class of ranking policies. Subclasses implement :meth:`rank`."""
+
+    name: ClassVar[str] = "policy"
+    #: Ranking used when the strategy does not say (``once`` or ``every-step``).
+    default_ranking: ClassVar[str] = "once"
+    #: Execution used when the strategy does not say.
+    default_execution: ClassVar[str] = "reference"
+
+    def __init__(self, information: Information = "full") -> None:
+        self.information: Information = information
+        self.ctx: EpisodeContext | None = None
+        self.counters: dict[str, int] = {}
+
+    def start(self, ctx: EpisodeContext) -> None:
+        """Called once at the start of an episode."""
+        self.ctx = ctx
+        self.counters = {}
+
+    def rank(self, view: AgentView) -> Ranking:
+        raise NotImplementedError
+
+    def rank_many(self, views: Sequence[AgentView]) -> list[Ranking]:
+        """Rank for several agents of the same step (override to run them concurrently)."""
+        return [self.rank(v) for v in views]
+
+    def count(self, key: str, n: int = 1) -> None:
+        self.counters[key] = self.counters.get(key, 0) + n
+
+    def stats(self) -> dict[str, Any]:
+        """Per-episode counters (LLM calls, tokens, messages, ...), merged into the result."""
+        return dict(self.counters)
+
+    def records(self) -> list[dict[str, Any]]:
+        """Per-call records of this episode (LLM policies); empty for classical ones."""
+        return []
+
+    def close(self) -> None:
+        """Release resources (clients, models)."""

@@ -1,0 +1,94 @@
+"""Classical ranking policies: greedy, random, and decentralized exact solvers."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from .. import solvers
+from .base import AgentView, EpisodeContext, Policy, Ranking
+
+
+class Greedy(Policy):
+    """Rank goals by current BFS distance, ties by goal letter (the paper's baseline)."""
+
+    name = "greedy"
+    default_ranking = "every-step"
+
+    def rank(self, view: AgentView) -> Ranking:
+        return Ranking(view.by_distance())
+
+
+class RandomPolicy(Policy):
+    """A seeded uniformly random permutation of the remaining goals.
+
+    Serial dictatorship over independent uniform rankings gives a uniformly
+    random assignment, which is the paper's Random row. The stream is derived
+    from the episode seed and the agent index only, so results do not depend
+    on the order agents are asked in.
+    """
+
+    name = "random"
+    default_execution = "static"
+
+    def start(self, ctx: EpisodeContext) -> None:
+        super().start(ctx)
+        self._calls: dict[int, int] = {}
+
+    def rank(self, view: AgentView) -> Ranking:
+        assert self.ctx is not None
+        n = self._calls.get(view.index, 0)
+        self._calls[view.index] = n + 1
+        rng = np.random.Generator(
+            np.random.PCG64(np.random.SeedSequence([self.ctx.seed, view.index, n]))
+        )
+        goals = list(view.remaining)
+        return Ranking([goals[i] for i in rng.permutation(len(goals))])
+
+
+class SolverPolicy(Policy):
+    """Decentralized use of a centralized solver.
+
+    Each agent solves the same deterministic problem from the shared state
+    (active agents x remaining goals, current positions), ranks its own goal
+    first and the rest by distance. With full observability every agent gets
+    the same solution, so index-priority resolution reproduces it exactly: the
+    optimum with no negotiation. The solution is computed once per state and
+    shared between the agents of a step (a pure cache: each agent would compute
+    the same thing).
+    """
+
+    solver: Callable[[np.ndarray], solvers.Assignment] = staticmethod(solvers.optimal)
+
+    def start(self, ctx: EpisodeContext) -> None:
+        super().start(ctx)
+        self._cache: tuple[tuple[int, bytes], np.ndarray] | None = None
+
+    def _solution(self, view: AgentView) -> np.ndarray:
+        st = view.state
+        key = (st.t, st.positions[st.active].tobytes() + np.asarray(st.remaining).tobytes())
+        if self._cache is None or self._cache[0] != key:
+            self._cache = (key, type(self).solver(view.team_matrix()).goal_of)
+        return self._cache[1]
+
+    def rank(self, view: AgentView) -> Ranking:
+        goal_of = self._solution(view)
+        col = int(goal_of[view.row_in_team()])
+        if col < 0:  # infeasible state: fall back to distance order
+            return Ranking(view.by_distance())
+        mine = view.remaining[col]
+        rest = [g for g in view.by_distance() if g != mine]
+        return Ranking([mine, *rest])
+
+
+class OptimalPolicy(SolverPolicy):
+    name = "optimal"
+    default_execution = "static"
+    solver = staticmethod(solvers.optimal)
+
+
+class MinSumPolicy(SolverPolicy):
+    name = "min-sum"
+    default_execution = "static"
+    solver = staticmethod(solvers.min_sum)

@@ -1,0 +1,429 @@
+"""Execution models: from rankings to a makespan.
+
+``reference``
+    The paper's step simulation, exactly as ``docs/reference-semantics.md``
+    states it: rank, resolve by index priority, every agent with a target moves
+    to the free neighbour (not occupied at the start of the step) nearest its
+    target (ties up, down, left, right), even if that is farther; on a
+    same-cell proposal the higher-numbered agent stays (one collision per
+    losing agent); an agent standing on *any* unclaimed goal finishes and
+    claims it. ``max_steps`` (100) without everyone finished is a failure,
+    counted as ``max_steps``.
+``static``
+    The largest BFS distance of the assignment resolved at t=0 (how the paper
+    scored Optimal and Random). Not simulated; paths are BFS shortest paths.
+``strict``
+    Ours: agents finish only on their own target, step only to a neighbour
+    strictly nearer it or wait, vertex and swap conflicts are forbidden (the
+    higher-numbered agent waits), following into a cell vacated in the same
+    step is allowed. Deadlock runs into ``max_steps`` and fails.
+``mapf``
+    Conflict-free paths for the t=0 assignment from a MAPF solver
+    (:mod:`goalassign.mapf`), checked by our own plan checker.
+
+Ranking is ``once`` (rank and resolve at t=0 only; targets then stay fixed,
+even if another agent claims them) or ``every-step``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from .distance import UNREACHABLE, Distances
+from .policies.base import AgentView, EpisodeContext, EpisodeState, Policy, Ranking
+from .protocol import serial_dictatorship
+from .world import MOVE_NAMES, MOVES, Scenario, goal_label
+
+Execution = Literal["reference", "static", "strict", "mapf"]
+RankingMode = Literal["once", "every-step"]
+ProtocolMode = Literal["one-round", "two-round"]
+
+EXECUTIONS: tuple[str, ...] = ("reference", "static", "strict", "mapf")
+RANKINGS: tuple[str, ...] = ("once", "every-step")
+PROTOCOLS: tuple[str, ...] = ("one-round", "two-round")
+
+
+@dataclass
+class EpisodeResult:
+    """Everything one run of one strategy on one world produced.
+
+    Agents and goals are 0-based indices here; :meth:`to_json` gives the
+    public form (agent numbers from "1", goal letters).
+    """
+
+    world: str
+    strategy: str
+    execution: str
+    ranking: str
+    k: int
+    makespan: int
+    failed: bool
+    collisions: int
+    arrivals: list[int | None]
+    finished_on: list[int | None]
+    initial_targets: list[int]
+    static_makespan: int | None
+    optimal_makespan: int | None
+    paths: list[list[tuple[int, int]]]
+    sum_of_costs: int | None = None
+    steps: list[dict[str, Any]] = field(default_factory=list)
+    stats: dict[str, Any] = field(default_factory=dict)
+    error: str | None = None
+
+    def to_json(self, *, paths: bool = False, steps: bool = False) -> dict[str, Any]:
+        def lab(g: int | None) -> str | None:
+            return None if g is None or g < 0 else goal_label(g)
+
+        out: dict[str, Any] = {
+            "world": self.world,
+            "strategy": self.strategy,
+            "execution": self.execution,
+            "ranking": self.ranking,
+            "agents": self.k,
+            "makespan": self.makespan,
+            "failed": self.failed,
+            "collisions": self.collisions,
+            "static_makespan": self.static_makespan,
+            "optimal_makespan": self.optimal_makespan,
+            "sum_of_costs": self.sum_of_costs,
+            "assignment": {str(i + 1): lab(g) for i, g in enumerate(self.initial_targets)},
+            "finished_on": {str(i + 1): lab(g) for i, g in enumerate(self.finished_on)},
+            "arrivals": {str(i + 1): a for i, a in enumerate(self.arrivals)},
+        }
+        out.update(self.stats)
+        if self.error:
+            out["error"] = self.error
+        if paths:
+            out["paths"] = {str(i + 1): [list(c) for c in p] for i, p in enumerate(self.paths)}
+        if steps:
+            out["steps"] = self.steps
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+class _Episode:
+    """Mutable state of one simulated episode."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        policy: Policy,
+        distances: Distances,
+        protocol: ProtocolMode,
+        record_steps: bool,
+    ) -> None:
+        self.sc = scenario
+        self.policy = policy
+        self.dist = distances
+        self.protocol = protocol
+        self.record_steps = record_steps
+        k = scenario.k
+        self.state = EpisodeState(
+            scenario=scenario,
+            distances=distances,
+            t=0,
+            positions=scenario.agents.copy(),
+            active=np.ones(k, dtype=bool),
+            remaining=list(range(k)),
+            targets=np.full(k, -1, dtype=np.int64),
+            moves=[[] for _ in range(k)],
+            choices=[[] for _ in range(k)],
+        )
+        self.paths: list[list[tuple[int, int]]] = [[(int(r), int(c))] for r, c in scenario.agents]
+        self.steps: list[dict[str, Any]] = []
+        self.statuses: dict[str, int] = {"ok": 0, "repaired": 0, "fallback": 0}
+
+    def _ask(self, agents: list[int]) -> dict[int, Ranking]:
+        views = [AgentView(i, self.state, self.policy.information) for i in agents]
+        answers = self.policy.rank_many(views)
+        out: dict[int, Ranking] = {}
+        remaining = set(self.state.remaining)
+        for i, ans in zip(agents, answers, strict=True):
+            goals = [int(g) for g in ans.goals]
+            if len(set(goals)) != len(goals) or not set(goals) <= remaining:
+                raise ValueError(f"policy {self.policy.name} returned an invalid ranking {goals}")
+            out[i] = ans
+            self.statuses[ans.status] = self.statuses.get(ans.status, 0) + 1
+        return out
+
+    def rank_and_resolve(self) -> np.ndarray:
+        """One protocol round (or two) for all active agents; returns targets (k,), -1 = none."""
+        st = self.state
+        agents = st.active_agents
+        answers = self._ask(agents)
+        provisional: np.ndarray | None = None
+        if self.protocol == "two-round":
+            provisional = np.full(self.sc.k, -1, dtype=np.int64)
+            first = serial_dictatorship([answers[i].goals for i in agents])
+            provisional[agents] = first
+            st.provisional = provisional
+            answers_r2 = self._ask(agents)
+            st.provisional = None
+            round1 = answers
+            answers = answers_r2
+        resolved = serial_dictatorship([answers[i].goals for i in agents])
+        targets = np.full(self.sc.k, -1, dtype=np.int64)
+        targets[agents] = resolved
+        for i, g in zip(agents, resolved, strict=True):
+            st.choices[i].append(g)
+        if self.record_steps:
+            entry: dict[str, Any] = {
+                "t": st.t,
+                "positions": {str(i + 1): list(map(int, st.positions[i])) for i in agents},
+                "rankings": {str(i + 1): [goal_label(g) for g in answers[i].goals] for i in agents},
+                "targets": {str(i + 1): (goal_label(g) if g >= 0 else None) for i, g in zip(agents, resolved, strict=True)},
+                "status": {str(i + 1): answers[i].status for i in agents},
+            }
+            notes = {str(i + 1): answers[i].info.get("reasoning") for i in agents if answers[i].info.get("reasoning")}
+            if notes:
+                entry["reasoning"] = notes
+            if provisional is not None:
+                entry["provisional"] = {
+                    str(i + 1): goal_label(int(provisional[i])) if provisional[i] >= 0 else None for i in agents
+                }
+                entry["round1"] = {str(i + 1): [goal_label(g) for g in round1[i].goals] for i in agents}
+            self.steps.append(entry)
+        return targets
+
+
+def _best_free_neighbour(
+    field_: np.ndarray, pos: np.ndarray, size: int, obstacles: np.ndarray, occupied: set[tuple[int, int]]
+) -> tuple[tuple[int, int] | None, int]:
+    """Reference move rule: the free neighbour with the smallest distance (ties in MOVES order)."""
+    best: tuple[int, int] | None = None
+    best_d = 0
+    best_m = -1
+    r, c = int(pos[0]), int(pos[1])
+    for m, (dr, dc) in enumerate(MOVES):
+        rr, cc = r + dr, c + dc
+        if not (0 <= rr < size and 0 <= cc < size) or obstacles[rr, cc] or (rr, cc) in occupied:
+            continue
+        d = int(field_[rr, cc])
+        d = np.iinfo(np.int64).max if d == UNREACHABLE else d
+        if best is None or d < best_d:
+            best, best_d, best_m = (rr, cc), d, m
+    return best, best_m
+
+
+def _bfs_path(field_: np.ndarray, start: tuple[int, int], size: int) -> list[tuple[int, int]]:
+    """Shortest path down a goal's distance field (ties up, down, left, right)."""
+    path = [start]
+    r, c = start
+    d = int(field_[r, c])
+    if d == UNREACHABLE:
+        return path
+    while d > 0:
+        for dr, dc in MOVES:
+            rr, cc = r + dr, c + dc
+            if 0 <= rr < size and 0 <= cc < size and int(field_[rr, cc]) == d - 1:
+                r, c, d = rr, cc, d - 1
+                path.append((r, c))
+                break
+    return path
+
+
+def _finish(
+    ep: _Episode, t: int, arrivals: list[int | None], finished_on: list[int | None], own_only: bool
+) -> None:
+    st = ep.state
+    goal_at = {(int(ep.sc.goals[g][0]), int(ep.sc.goals[g][1])): g for g in st.remaining}
+    for i in st.active_agents:
+        g = goal_at.get((int(st.positions[i][0]), int(st.positions[i][1])))
+        if g is None or (own_only and g != st.targets[i]):
+            continue
+        st.active[i] = False
+        st.remaining.remove(g)
+        del goal_at[(int(st.positions[i][0]), int(st.positions[i][1]))]
+        arrivals[i] = t
+        finished_on[i] = g
+
+
+def _step_reference(ep: _Episode) -> int:
+    st, sc = ep.state, ep.sc
+    occupied = {(int(st.positions[i][0]), int(st.positions[i][1])) for i in st.active_agents}
+    claimed: set[tuple[int, int]] = set()
+    collisions = 0
+    for i in st.active_agents:
+        g = int(st.targets[i])
+        if g < 0:
+            ep.paths[i].append(ep.paths[i][-1])
+            st.moves[i].append("stay")
+            continue
+        cell, m = _best_free_neighbour(ep.dist.fields[g], st.positions[i], sc.size, sc.obstacles, occupied)
+        if cell is None:
+            st.moves[i].append("stay")
+        elif cell in claimed:
+            collisions += 1
+            st.moves[i].append("stay")
+        else:
+            claimed.add(cell)
+            st.positions[i] = cell
+            st.moves[i].append(MOVE_NAMES[m])
+        ep.paths[i].append((int(st.positions[i][0]), int(st.positions[i][1])))
+    return collisions
+
+
+def _step_strict(ep: _Episode) -> int:
+    st, sc = ep.state, ep.sc
+    agents = st.active_agents
+    cur = {i: (int(st.positions[i][0]), int(st.positions[i][1])) for i in agents}
+    want: dict[int, tuple[int, int]] = {}
+    for i in agents:
+        g = int(st.targets[i])
+        want[i] = cur[i]
+        if g < 0:
+            continue
+        f = ep.dist.fields[g]
+        d0 = int(f[cur[i]])
+        if d0 <= 0:
+            continue
+        for dr, dc in MOVES:
+            rr, cc = cur[i][0] + dr, cur[i][1] + dc
+            if 0 <= rr < sc.size and 0 <= cc < sc.size and int(f[rr, cc]) == d0 - 1:
+                want[i] = (rr, cc)
+                break
+    blocked = 0
+    changed = True
+    while changed:
+        changed = False
+        staying = {cur[i] for i in agents if want[i] == cur[i]}
+        owner: dict[tuple[int, int], int] = {}
+        for i in agents:  # index order: the lower-numbered agent keeps a contested cell
+            if want[i] == cur[i]:
+                continue
+            cell = want[i]
+            if cell in staying or cell in owner:
+                want[i] = cur[i]
+                blocked += 1
+                changed = True
+                continue
+            owner[cell] = i
+        by_cell = {cur[i]: i for i in agents}
+        for i in agents:
+            j = by_cell.get(want[i])
+            if j is not None and j != i and want[j] == cur[i] and i > j:
+                want[i] = cur[i]  # swap: the higher-numbered agent waits
+                blocked += 1
+                changed = True
+    for i in agents:
+        if want[i] != cur[i]:
+            dr, dc = want[i][0] - cur[i][0], want[i][1] - cur[i][1]
+            st.moves[i].append(MOVE_NAMES[MOVES.index((dr, dc))])
+        else:
+            st.moves[i].append("stay")
+        st.positions[i] = want[i]
+        ep.paths[i].append(want[i])
+    return blocked
+
+
+def run_episode(
+    scenario: Scenario,
+    policy: Policy,
+    *,
+    execution: Execution = "reference",
+    ranking: RankingMode = "every-step",
+    protocol: ProtocolMode = "one-round",
+    max_steps: int = 100,
+    seed: int = 0,
+    strategy: str | None = None,
+    trial: int = 0,
+    distances: Distances | None = None,
+    record_steps: bool = False,
+    mapf_solver: str = "lacam",
+) -> EpisodeResult:
+    """Run one strategy (a policy plus execution options) on one scenario."""
+    if execution not in EXECUTIONS:
+        raise ValueError(f"unknown execution {execution!r}; choose from {', '.join(EXECUTIONS)}")
+    if ranking not in RANKINGS:
+        raise ValueError(f"unknown ranking {ranking!r}; choose from {', '.join(RANKINGS)}")
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"unknown protocol {protocol!r}; choose from {', '.join(PROTOCOLS)}")
+    if max_steps < 1:
+        raise ValueError("max_steps must be >= 1")
+    dist = distances if distances is not None else Distances(scenario)
+    k = scenario.k
+    from . import solvers
+
+    opt = solvers.optimal(dist.matrix)
+    policy.start(EpisodeContext(scenario, dist, seed, scenario.name, trial))
+    ep = _Episode(scenario, policy, dist, protocol, record_steps)
+    st = ep.state
+
+    targets0 = ep.rank_and_resolve()
+    st.targets = targets0.copy()
+    initial = [int(g) for g in targets0]
+    static_mk: int | None = None
+    if (targets0 >= 0).all():
+        vals = dist.matrix[np.arange(k), targets0]
+        static_mk = None if (vals == UNREACHABLE).any() else int(vals.max())
+
+    arrivals: list[int | None] = [None] * k
+    finished_on: list[int | None] = [None] * k
+    collisions = 0
+    sum_of_costs: int | None = None
+
+    if execution == "static":
+        failed = static_mk is None
+        makespan = max_steps if failed else int(static_mk or 0)
+        for i, g in enumerate(initial):
+            if g >= 0 and dist.matrix[i, g] != UNREACHABLE:
+                arrivals[i] = int(dist.matrix[i, g])
+                finished_on[i] = g
+                ep.paths[i] = _bfs_path(dist.fields[g], ep.paths[i][0], scenario.size)
+        if not failed:
+            sum_of_costs = int(sum(a for a in arrivals if a is not None))
+    elif execution == "mapf":
+        from .mapf import plan_paths
+
+        plan = plan_paths(scenario, initial, dist, solver=mapf_solver, max_steps=max_steps)
+        failed = plan.failed
+        makespan = plan.makespan if not failed else max_steps
+        ep.paths = plan.paths
+        arrivals = list(plan.arrivals)
+        finished_on = [g if a is not None else None for g, a in zip(initial, arrivals, strict=True)]
+        sum_of_costs = plan.sum_of_costs
+        policy.count("mapf_expanded", plan.expanded)
+        if plan.error:
+            ep.steps.append({"mapf_error": plan.error})
+    else:
+        step = _step_reference if execution == "reference" else _step_strict
+        own_only = execution == "strict"
+        t = 0
+        while st.active.any() and t < max_steps:
+            if t > 0 and ranking == "every-step":
+                st.targets = ep.rank_and_resolve()
+            collisions += step(ep)
+            t += 1
+            st.t = t
+            _finish(ep, t, arrivals, finished_on, own_only)
+        failed = bool(st.active.any())
+        makespan = max_steps if failed else t
+        if not failed:
+            sum_of_costs = int(sum(a for a in arrivals if a is not None))
+
+    stats = {f"status_{k_}": v for k_, v in ep.statuses.items()}
+    stats.update(policy.stats())
+    return EpisodeResult(
+        world=scenario.name,
+        strategy=strategy or policy.name,
+        execution=execution,
+        ranking=ranking,
+        k=k,
+        makespan=int(makespan),
+        failed=bool(failed),
+        collisions=int(collisions),
+        arrivals=arrivals,
+        finished_on=finished_on,
+        initial_targets=initial,
+        static_makespan=static_mk,
+        optimal_makespan=opt.makespan,
+        paths=ep.paths,
+        sum_of_costs=sum_of_costs,
+        steps=ep.steps,
+        stats=stats,
+    )

@@ -1,0 +1,219 @@
+"""Centralized assignment solvers: plain functions over an agent-goal distance matrix.
+
+Every solver takes an int matrix ``D`` (rows = agents, columns = goals,
+``rows <= columns``) in which :data:`~goalassign.distance.UNREACHABLE` marks a
+pair with no path, and returns an :class:`Assignment`.
+
+* :func:`optimal` — linear bottleneck assignment (minimise the largest
+  distance), ties broken by the smallest total distance. Polynomial: a search
+  over the distinct distance values with Hopcroft-Karp matching
+  (``scipy.sparse.csgraph.maximum_bipartite_matching``), then
+  ``scipy.optimize.linear_sum_assignment`` on the matrix restricted to the
+  bottleneck.
+* :func:`min_sum` — the Hungarian / LSA assignment (smallest total distance).
+* :func:`brute_force` — all permutations, for ``k <= 8``; the tests' oracle.
+
+A matrix with no complete assignment over finite entries gives
+``Assignment(feasible=False, ...)`` holding a maximum partial matching, never an
+exception.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import maximum_bipartite_matching
+
+from .distance import UNREACHABLE
+
+BRUTE_FORCE_MAX_K = 8
+
+
+@dataclass(frozen=True, eq=False)
+class Assignment:
+    """Result of a solver.
+
+    ``goal_of[i]`` is the goal (column) of agent ``i``, or -1 when unassigned
+    (only when ``feasible`` is False). ``makespan`` is the largest assigned
+    distance (the bottleneck value) and ``sum_of_costs`` the total; both are
+    ``None`` for an infeasible matrix.
+    """
+
+    goal_of: np.ndarray
+    makespan: int | None
+    sum_of_costs: int | None
+    feasible: bool
+    solver: str
+
+    def as_dict(self, labels: bool = True) -> dict[str, str | int | None]:
+        """``{"1": "A", ...}`` (agent numbers from 1, goal letters), or goal indices."""
+        from .world import goal_label
+
+        out: dict[str, str | int | None] = {}
+        for i, g in enumerate(self.goal_of.tolist()):
+            if g < 0:
+                out[str(i + 1)] = None
+            else:
+                out[str(i + 1)] = goal_label(g) if labels else int(g)
+        return out
+
+
+def _check(D: np.ndarray) -> np.ndarray:
+    m = np.asarray(D)
+    if m.ndim != 2:
+        raise ValueError(f"distance matrix must be 2-D, got shape {m.shape}")
+    if m.shape[0] > m.shape[1]:
+        raise ValueError(f"more agents than goals: shape {m.shape}")
+    if m.size and not np.issubdtype(m.dtype, np.integer) and (
+        not np.all(np.isfinite(m)) or not np.all(m == np.round(m))
+    ):
+        raise ValueError("distance matrix must hold integers (UNREACHABLE = -1 for no path)")
+    m = m.astype(np.int64, copy=False)
+    if m.size and (m < UNREACHABLE).any():
+        raise ValueError("distances must be >= 0, or UNREACHABLE (-1)")
+    return m
+
+
+def assignment_cost(D: np.ndarray, goal_of: np.ndarray) -> tuple[int | None, int | None]:
+    """(max, sum) of the distances of a complete assignment; (None, None) if any pair is unreachable."""
+    m = np.asarray(D, dtype=np.int64)
+    g = np.asarray(goal_of, dtype=np.int64)
+    if g.size == 0:
+        return 0, 0
+    if (g < 0).any():
+        return None, None
+    vals = m[np.arange(len(g)), g]
+    if (vals == UNREACHABLE).any():
+        return None, None
+    return int(vals.max()), int(vals.sum())
+
+
+def _matching(mask: np.ndarray) -> np.ndarray:
+    """Maximum bipartite matching: column of each row, -1 if unmatched."""
+    if mask.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64)
+    graph = csr_matrix(mask.astype(np.int8))
+    return np.asarray(maximum_bipartite_matching(graph, perm_type="column"), dtype=np.int64)
+
+
+def _infeasible(finite: np.ndarray, solver: str) -> Assignment:
+    return Assignment(_matching(finite), None, None, False, solver)
+
+
+def _lsa(cost: np.ndarray) -> np.ndarray:
+    rows, cols = linear_sum_assignment(cost)
+    goal_of = np.full(cost.shape[0], -1, dtype=np.int64)
+    goal_of[rows] = cols
+    return goal_of
+
+
+def bottleneck_value(D: np.ndarray) -> int | None:
+    """The linear bottleneck assignment value of ``D`` (None if infeasible)."""
+    m = _check(D)
+    finite = m != UNREACHABLE
+    if m.shape[0] == 0:
+        return 0
+    if (_matching(finite) < 0).any():
+        return None
+    return _bottleneck(m, finite)
+
+
+def _bottleneck(m: np.ndarray, finite: np.ndarray) -> int:
+    values = np.unique(m[finite])
+    # Lower bound: every agent needs some goal (and, when square, every goal some agent).
+    big = np.iinfo(np.int64).max
+    masked = np.where(finite, m, big)
+    lb = int(masked.min(axis=1).max())
+    if m.shape[0] == m.shape[1]:
+        lb = max(lb, int(masked.min(axis=0).max()))
+    lo = int(np.searchsorted(values, lb))
+    hi = len(values) - 1  # feasible (checked by the caller)
+    # Gallop up from the lower bound (the answer is usually close to it), then bisect.
+    step = 1
+    probe = lo
+    while probe < hi:
+        if (_matching(finite & (m <= values[probe])) >= 0).all():
+            hi = probe
+            break
+        lo = probe + 1
+        probe = min(hi, probe + step)
+        step *= 2
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if (_matching(finite & (m <= values[mid])) >= 0).all():
+            hi = mid
+        else:
+            lo = mid + 1
+    return int(values[lo])
+
+
+def optimal(D: np.ndarray) -> Assignment:
+    """Min-max (bottleneck) assignment, ties broken by the smallest sum, then as LSA returns it."""
+    m = _check(D)
+    finite = m != UNREACHABLE
+    if m.shape[0] == 0:
+        return Assignment(np.zeros(0, dtype=np.int64), 0, 0, True, "optimal")
+    if (_matching(finite) < 0).any():
+        return _infeasible(finite, "optimal")
+    t = _bottleneck(m, finite)
+    allowed = finite & (m <= t)
+    big = int(m.max() + 1) * m.shape[0] + 1
+    goal_of = _lsa(np.where(allowed, m, big))
+    mk, total = assignment_cost(m, goal_of)
+    assert mk == t, "bottleneck-restricted LSA left the bottleneck"
+    return Assignment(goal_of, mk, total, True, "optimal")
+
+
+def min_sum(D: np.ndarray) -> Assignment:
+    """Minimum total distance (Hungarian / LSA); its makespan is reported too."""
+    m = _check(D)
+    finite = m != UNREACHABLE
+    if m.shape[0] == 0:
+        return Assignment(np.zeros(0, dtype=np.int64), 0, 0, True, "min-sum")
+    big = int(max(int(m.max()), 0) + 1) * m.shape[0] + 1
+    goal_of = _lsa(np.where(finite, m, big))
+    mk, total = assignment_cost(m, goal_of)
+    if mk is None:
+        return _infeasible(finite, "min-sum")
+    return Assignment(goal_of, mk, total, True, "min-sum")
+
+
+def brute_force(D: np.ndarray) -> Assignment:
+    """Exhaustive search over all assignments (k <= 8): min max, then min sum, then lexicographic."""
+    m = _check(D)
+    k, n = m.shape
+    if k > BRUTE_FORCE_MAX_K or n > BRUTE_FORCE_MAX_K + 2:
+        raise ValueError(f"brute_force is limited to k <= {BRUTE_FORCE_MAX_K} (got {k}x{n})")
+    if k == 0:
+        return Assignment(np.zeros(0, dtype=np.int64), 0, 0, True, "brute-force")
+    perms = np.asarray(list(itertools.permutations(range(n), k)), dtype=np.int64)
+    vals = m[np.arange(k), perms]  # (P, k)
+    ok = (vals != UNREACHABLE).all(axis=1)
+    if not ok.any():
+        return _infeasible(m != UNREACHABLE, "brute-force")
+    perms, vals = perms[ok], vals[ok]
+    mx, sm = vals.max(axis=1), vals.sum(axis=1)
+    # permutations() is lexicographic, so the first of the best is the lexicographically smallest.
+    best = np.lexsort((sm, mx))[0]
+    return Assignment(perms[best].copy(), int(mx[best]), int(sm[best]), True, "brute-force")
+
+
+SOLVERS: dict[str, Callable[[np.ndarray], Assignment]] = {
+    "optimal": optimal,
+    "min-sum": min_sum,
+    "brute-force": brute_force,
+}
+
+
+def solve(D: np.ndarray, solver: str = "optimal") -> Assignment:
+    """Dispatch by name: ``optimal``, ``min-sum`` or ``brute-force``."""
+    try:
+        fn = SOLVERS[solver]
+    except KeyError:
+        raise ValueError(f"unknown solver {solver!r}; choose from {', '.join(SOLVERS)}") from None
+    return fn(D)
