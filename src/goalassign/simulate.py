@@ -71,6 +71,8 @@ class EpisodeResult:
     sum_of_costs: int | None = None
     steps: list[dict[str, Any]] = field(default_factory=list)
     stats: dict[str, Any] = field(default_factory=dict)
+    #: Per-call records of LLM policies (``Policy.records()``), empty for classical policies.
+    calls: list[dict[str, Any]] = field(default_factory=list)
     error: str | None = None
 
     def to_json(self, *, paths: bool = False, steps: bool = False) -> dict[str, Any]:
@@ -426,4 +428,5 @@ def run_episode(
         sum_of_costs=sum_of_costs,
         steps=ep.steps,
         stats=stats,
+        calls=policy.records(),
     )
