@@ -29,9 +29,9 @@ def cli() -> None:
 
 
 def _register() -> None:
-    from . import core
+    from . import core, experiment
 
-    for module in (core,):
+    for module in (core, experiment):
         for command in module.COMMANDS:
             cli.add_command(command)
 

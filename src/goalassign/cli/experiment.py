@@ -1,0 +1,110 @@
+"""Experiment commands: run, report, replay, export."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from ..errors import InputError
+
+
+@click.command()
+@click.argument("experiment_file", type=click.Path(dir_okay=False))
+@click.option("--out", type=click.Path(file_okay=False), default=None,
+              help="Results folder. [default: the file's 'out']")
+@click.option("--workers", type=click.IntRange(1), default=None,
+              help="Processes (or Ray CPUs) for the classical strategies. [default: all cores, at most 8]")
+@click.option("--executor", type=click.Choice(["process", "ray"]), default="process", show_default=True,
+              help="process: a local process pool; ray: Ray tasks (a local Ray, or a cluster with --ray-address).")
+@click.option("--ray-address", default=None,
+              help="Ray cluster to join, e.g. ray://head:10001 or auto. [default: $RAY_ADDRESS, else a local Ray]")
+@click.option("--full", is_flag=True,
+              help="Run every strategy on every world (lifts llm_worlds and per-strategy 'worlds' limits).")
+@click.option("--report/--no-report", "with_report", default=True, show_default=True,
+              help="Write the report (report.md, report.html, table.csv, figures) when the run finishes.")
+@click.option("--progress/--no-progress", default=None, help="Progress bar. [default: when stderr is a terminal]")
+def run(experiment_file: str, out: str | None, workers: int | None, executor: str, ray_address: str | None,
+        full: bool, with_report: bool, progress: bool | None) -> None:
+    """Run (or resume) the experiment of EXPERIMENT_FILE into its results folder.
+
+    Episodes already in the folder's store (results.sqlite) are skipped, so the
+    same command resumes an interrupted run (Ctrl-C or a crash). A strategy
+    whose options changed under the same name is refused: rename it or use a
+    new --out. LLM strategies whose model is unreachable here (no API key, no
+    endpoint) follow their 'fallback' (by default the embedded SmolLM2-135M on a
+    subset of the worlds); the output and the report say so.
+    """
+    from ..experiment import run_experiment
+
+    summary = run_experiment(
+        experiment_file, out=out, workers=workers, executor=executor,  # type: ignore[arg-type]
+        ray_address=ray_address, full=full, progress=progress, report=with_report, argv=sys.argv,
+    )
+    if summary.interrupted:
+        sys.exit(130)
+    if summary.errors:
+        sys.exit(1)
+
+
+def _outdir(path: str) -> Path:
+    p = Path(path)
+    if not (p / "results.sqlite").exists():
+        raise InputError("no results store (results.sqlite) here; run `goalassign run` first", p)
+    return p
+
+
+@click.command()
+@click.argument("outdir", type=click.Path(file_okay=False))
+@click.option("--boot", type=click.IntRange(100), default=10_000, show_default=True,
+              help="Bootstrap resamples of the confidence intervals.")
+def report(outdir: str, boot: int) -> None:
+    """Write report.md, report.html (self-contained), table.csv and PNG figures into OUTDIR.
+
+    The table has, per strategy, the mean makespan on the column the paper
+    used with a 95% bootstrap CI, the paired gap to Optimal, the share of worlds
+    solved optimally, failures, collisions, LLM calls, tokens and cost, the
+    paper's value, the model actually used and the number of worlds.
+    """
+    from ..report import write_report
+
+    paths = write_report(_outdir(outdir), n_boot=boot)
+    for key in ("md", "html", "csv"):
+        click.echo(str(paths[key]))
+    for fig in paths.get("figures", []):
+        click.echo(str(fig))
+
+
+@click.command()
+@click.argument("outdir", type=click.Path(file_okay=False))
+@click.option("--world", "world", required=True, help="World id (e.g. w00003).")
+@click.option("--strategy", required=True, help="Strategy name, as in the experiment file.")
+@click.option("--trial", type=click.IntRange(0), default=0, show_default=True)
+@click.option("--out", "out_file", type=click.Path(dir_okay=False), required=True,
+              help="Animation file: .gif (Pillow) or .html (self-contained SVG animation).")
+@click.option("--fps", type=click.FloatRange(0.1, 30), default=2.0, show_default=True, help="Frames per second.")
+def replay(outdir: str, world: str, strategy: str, trial: int, out_file: str, fps: float) -> None:
+    """Animate one stored episode: the grid, each agent's path, target and arrival.
+
+    For LLM strategies each agent's ranking and reasoning at each step are
+    shown beside the grid.
+    """
+    from ..replay import write_replay
+
+    path = write_replay(_outdir(outdir), world=world, strategy=strategy, trial=trial, out=out_file, fps=fps)
+    click.echo(str(path))
+
+
+@click.command()
+@click.argument("outdir", type=click.Path(file_okay=False))
+@click.option("--to", "dest", type=click.Path(file_okay=False), default=None, help="Folder for the files. [default: OUTDIR]")
+def export(outdir: str, dest: str | None) -> None:
+    """Write episodes.csv, calls.csv, episodes.parquet and calls.parquet from OUTDIR's store."""
+    from ..experiment.export import export_store
+
+    for p in export_store(_outdir(outdir), dest):
+        click.echo(str(p))
+
+
+COMMANDS = [run, report, replay, export]

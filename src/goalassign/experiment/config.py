@@ -1,0 +1,383 @@
+"""Experiment files: which worlds, which strategies, how many trials, where results go.
+
+An experiment file is YAML (or JSON) validated by :class:`Experiment`::
+
+    worlds: {preset: paper, count: 100, seed: 0}        # or {dir: path/to/scenarios}
+    strategies:
+      - {name: optimal, policy: optimal, execution: static}
+      - {name: greedy, policy: greedy, ranking: every-step}
+      - {name: gpt41, policy: llm, backend: openai, model: gpt-4.1, distances: true}
+    trials: 1
+    out: runs/example
+
+Every strategy entry is a :class:`~goalassign.spec.StrategySpec` (its options
+decide its results and fingerprint) plus a few experiment-only keys that
+decide *where and whether* it runs: ``worlds`` (a per-strategy limit),
+``fallback`` (what to do when its model is not reachable: no API key, no
+endpoint) and ``base_url_env`` (read the endpoint from an environment variable).
+:func:`resolve_plan` turns an experiment into concrete strategies for this
+machine and says, in notes, which fallbacks and limits were applied.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from ..errors import InputError
+from ..generate import PRESETS, GeneratorSpec
+from ..spec import LLM_FIELDS, StrategySpec
+
+PresetName = Literal["paper", "paper-large", "dense", "scale-256"]
+assert set(PresetName.__args__) == set(PRESETS), "PresetName must list generate.PRESETS"  # type: ignore[attr-defined]
+
+#: Model the embedded llama-cpp backend runs when a strategy names none.
+EMBEDDED_MODEL = "SmolLM2-135M-Instruct (embedded llama-cpp)"
+
+
+class Worlds(BaseModel):
+    """The worlds every strategy runs on: generated from a preset, or read from a folder."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    preset: PresetName | None = Field(
+        None, description="Generator preset (paper: N=20, k in 2..6, 15..30 obstacles). Give this or 'dir'."
+    )
+    count: int = Field(100, ge=1, le=1_000_000, description="Number of generated worlds (preset only).")
+    seed: int = Field(0, ge=0, description="World i is generated from (seed, i), the same on every machine.")
+    overrides: dict[str, Any] = Field(
+        default_factory=dict,
+        description="GeneratorSpec fields replacing the preset's, e.g. {agents: [2, 4], size: 16}.",
+    )
+    dir: Path | None = Field(
+        None, description="Folder of scenario files (.yaml/.yml/.json), used instead of a preset; "
+        "relative paths are relative to the experiment file."
+    )
+    subset: list[str] | None = Field(
+        None, description="Only these world ids (generated worlds are named w00000, w00001, ...; "
+        "files by their stem)."
+    )
+    first: int | None = Field(None, ge=1, description="Only the first N worlds (after 'subset').")
+
+    @model_validator(mode="after")
+    def _one_source(self) -> Worlds:
+        if (self.preset is None) == (self.dir is None):
+            raise ValueError("give exactly one of 'preset' or 'dir'")
+        if self.dir is not None and self.overrides:
+            raise ValueError("'overrides' applies only to 'preset'")
+        if self.preset is not None:
+            self.generator()  # validate overrides now
+        return self
+
+    def generator(self) -> GeneratorSpec:
+        assert self.preset is not None
+        base = PRESETS[self.preset].model_dump()
+        try:
+            return GeneratorSpec.model_validate({**base, **self.overrides})
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            where = ".".join(str(x) for x in err.get("loc", ()))
+            raise ValueError(f"overrides{'.' + where if where else ''}: {err.get('msg')}") from None
+
+
+class Fallback(BaseModel):
+    """What an LLM strategy does when the model it names cannot be reached here.
+
+    A model is unreachable when the ``openai`` backend has no ``base_url`` and the API key
+    variable (``api_key_env``, default OPENAI_API_KEY) is unset, when ``base_url_env`` is
+    unset, or when a variable of ``requires_env`` is unset.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    action: Literal["swap", "skip", "error"] = Field(
+        "swap", description="'swap': run with the options in 'set' instead (the report shows the model "
+        "actually used); 'skip': leave the row out with a note; 'error': stop with an error."
+    )
+    set: dict[str, Any] = Field(
+        default_factory=lambda: {"backend": "llama-cpp", "base_url": None, "model": None,
+                                 "api_key_env": None, "image": False, "template": "compact"},
+        description="StrategySpec options replacing the strategy's on 'swap' (null removes an option). "
+        "Default: the embedded llama-cpp model (SmolLM2-135M), compact template, no image.",
+    )
+    worlds: int | None = Field(
+        None, ge=1, description="Run the swapped strategy on only the first N worlds "
+        "(the embedded model takes seconds per call). Lifted by --full."
+    )
+
+
+#: Keys of a strategy entry that belong to the experiment, not to the StrategySpec.
+ENTRY_KEYS = ("worlds", "fallback", "base_url_env", "requires_env", "notes")
+
+
+class StrategyEntry(BaseModel):
+    """One row of the experiment: a StrategySpec plus where and whether it runs."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    spec: StrategySpec = Field(description="The strategy (every StrategySpec option, name required).")
+    worlds: int | None = Field(
+        None, ge=1, description="Run this strategy on only the first N worlds. Lifted by --full."
+    )
+    fallback: Fallback | None = Field(
+        None, description="LLM strategies: what to do when the model is unreachable "
+        "(default: the experiment's 'fallback')."
+    )
+    base_url_env: str | None = Field(
+        None, description="LLM strategies: read base_url from this environment variable "
+        "(e.g. LLAVA_BASE_URL); unset means the model is unreachable."
+    )
+    requires_env: list[str] = Field(
+        default_factory=list, description="Environment variables that must be set for the model to be reachable."
+    )
+    notes: str | None = Field(None, description="Free text shown in the report beside this row.")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _split(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "spec" not in data:
+            data = dict(data)
+            extra = {k: data.pop(k) for k in ENTRY_KEYS if k in data}
+            return {"spec": data, **extra}
+        return data
+
+    @model_validator(mode="after")
+    def _check(self) -> StrategyEntry:
+        if not self.spec.name:
+            raise ValueError("every strategy needs a 'name' (its row in the report and its key in the store)")
+        if self.spec.policy != "llm" and (self.fallback or self.base_url_env or self.requires_env):
+            raise ValueError("'fallback', 'base_url_env' and 'requires_env' apply only to policy 'llm'")
+        return self
+
+    @property
+    def name(self) -> str:
+        return self.spec.display_name
+
+
+class Experiment(BaseModel):
+    """An experiment: strategies x worlds x trials, stored in one results folder."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    title: str | None = Field(None, description="Title of the report.")
+    description: str | None = Field(None, description="Free text shown at the top of the report.")
+    worlds: Worlds = Field(description="The worlds: {preset, count, seed} or {dir}.")
+    strategies: list[StrategyEntry] = Field(min_length=1, description="The rows of the table, in order.")
+    trials: int = Field(1, ge=1, le=10_000, description="Runs of every strategy on every world "
+                        "(trial t of a stochastic policy uses its own seed).")
+    seed: int | None = Field(
+        None, ge=0, description="Seed of stochastic policies (random, LLM sampling seeds are per strategy); "
+        "default: the worlds' seed."
+    )
+    execution: Literal["reference", "static", "strict", "mapf"] | None = Field(
+        None, description="Execution model of strategies that do not name one "
+        "(default: each policy's own: static for optimal/min-sum/random, reference otherwise)."
+    )
+    out: Path = Field(Path("runs/experiment"), description="Results folder (store, report, exports); "
+                      "relative paths are relative to the working directory.")
+    llm_worlds: int | None = Field(
+        None, ge=1, description="Run every LLM strategy on only the first N worlds (a strategy's own "
+        "'worlds' wins). Lifted by --full."
+    )
+    llm_concurrency: int = Field(2, ge=1, le=64, description="LLM episodes run at once (threads); "
+                                 "each LLM policy parallelises the agents of a step itself.")
+    fallback: Fallback = Field(
+        default_factory=Fallback, description="Default 'fallback' of LLM strategies whose model is unreachable."
+    )
+    llm_cache: Path | None = Field(
+        None, description="SQLite cache of model calls (default: <out>/llm-cache.sqlite); a re-run "
+        "answers from it without calling the model."
+    )
+    record_steps: Literal["llm", "all", "none"] = Field(
+        "llm", description="Store per-step rankings/targets (and LLM reasoning) for replay: "
+        "LLM strategies only, all strategies, or none."
+    )
+
+    @model_validator(mode="after")
+    def _unique(self) -> Experiment:
+        seen: set[str] = set()
+        for e in self.strategies:
+            if e.name in seen:
+                raise ValueError(f"strategy name {e.name!r} is used twice")
+            seen.add(e.name)
+        return self
+
+
+def _fmt_error(exc: ValidationError) -> str:
+    err = exc.errors()[0]
+    loc = list(err.get("loc", ()))
+    # Say "strategies[2].model" rather than "strategies.2.spec.model".
+    parts: list[str] = []
+    for x in loc:
+        if x == "spec" or (isinstance(x, str) and x.startswith("function-")):
+            continue
+        if isinstance(x, int):
+            parts[-1:] = [f"{parts[-1]}[{x}]" if parts else f"[{x}]"]
+        else:
+            parts.append(str(x))
+    where = ".".join(parts)
+    msg = str(err.get("msg", "invalid value")).removeprefix("Value error, ")
+    if err.get("type") == "extra_forbidden":
+        msg = "unknown field"
+    elif err.get("type") == "literal_error":
+        msg = msg.replace("Input should be", "should be")
+    return f"{where}: {msg}" if where else msg
+
+
+def parse_experiment(data: Any, source: str | Path | None = None) -> Experiment:
+    """Validate a mapping (raises :class:`InputError` naming the source and the field)."""
+    if not isinstance(data, dict):
+        raise InputError("an experiment file must be a mapping with 'worlds' and 'strategies'", source)
+    try:
+        exp = Experiment.model_validate(data)
+    except ValidationError as exc:
+        raise InputError(_fmt_error(exc), source) from None
+    if source is not None:
+        base = Path(source).parent
+        upd: dict[str, Any] = {}
+        if exp.worlds.dir is not None and not exp.worlds.dir.is_absolute():
+            upd["worlds"] = exp.worlds.model_copy(update={"dir": base / exp.worlds.dir})
+        if upd:
+            exp = exp.model_copy(update=upd)
+    return exp
+
+
+def load_experiment(path: str | Path) -> Experiment:
+    """Read and validate an experiment file (raises :class:`InputError`: one line, file and field)."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError("no such file", p) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"cannot read: {exc}", p) from None
+    try:
+        data = json.loads(text) if p.suffix.lower() == ".json" else yaml.safe_load(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"invalid JSON at line {exc.lineno}: {exc.msg}", p) from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        raise InputError(f"invalid YAML{where}", p) from None
+    return parse_experiment(data, p)
+
+
+def experiment_hash(exp: Experiment) -> str:
+    blob = exp.model_dump_json()
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+# --------------------------------------------------------------------------- plan
+
+
+@dataclass
+class PlannedStrategy:
+    """A strategy as it will run on this machine."""
+
+    name: str
+    spec: StrategySpec  # after fallback / env substitution / default execution
+    configured: StrategySpec  # as written in the file
+    worlds: int | None  # limit (first N worlds), None = all
+    position: int
+    model_used: str
+    fallback: bool = False
+    skipped: bool = False
+    note: str = ""
+
+    @property
+    def is_llm(self) -> bool:
+        return self.spec.policy == "llm"
+
+
+@dataclass
+class Plan:
+    strategies: list[PlannedStrategy]
+    notes: list[str] = field(default_factory=list)
+
+
+def model_used(spec: StrategySpec) -> str:
+    """The model a strategy actually calls ('-' for classical policies)."""
+    if spec.policy != "llm":
+        return "-"
+    backend = spec.backend or ("openai" if spec.base_url else "llama-cpp")
+    if backend == "llama-cpp":
+        if spec.model_path:
+            return f"{Path(spec.model_path).name} (embedded llama-cpp)"
+        return spec.model or EMBEDDED_MODEL
+    where = spec.base_url or "api.openai.com"
+    return f"{spec.model or '?'} (openai backend, {where})"
+
+
+def _unreachable(entry: StrategyEntry, env: dict[str, str]) -> str | None:
+    """Why the entry's model cannot be reached here, or None."""
+    spec = entry.spec
+    if spec.policy != "llm":
+        return None
+    missing = [v for v in entry.requires_env if not env.get(v)]
+    if entry.base_url_env and not env.get(entry.base_url_env):
+        missing.insert(0, entry.base_url_env)
+    backend = spec.backend or ("openai" if spec.base_url else "llama-cpp")
+    if backend == "openai" and not spec.base_url and not entry.base_url_env:
+        key = spec.api_key_env or "OPENAI_API_KEY"
+        if not env.get(key):
+            missing.insert(0, key)
+    return f"{', '.join(dict.fromkeys(missing))} not set" if missing else None
+
+
+def resolve_plan(exp: Experiment, *, full: bool = False, env: dict[str, str] | None = None) -> Plan:
+    """Concrete strategies for this machine: env substitution, fallbacks, world limits."""
+    env = dict(os.environ) if env is None else env
+    plan = Plan([])
+    for pos, entry in enumerate(exp.strategies):
+        configured = entry.spec
+        data = configured.model_dump(exclude_none=True)
+        if exp.execution is not None and "execution" not in data:
+            data["execution"] = exp.execution
+        limit = entry.worlds if entry.worlds is not None else (exp.llm_worlds if configured.policy == "llm" else None)
+        note = ""
+        swapped = skipped = False
+        why = _unreachable(entry, env)
+        if why is None and entry.base_url_env:
+            data["base_url"] = env[entry.base_url_env]
+        if why is not None:
+            fb = entry.fallback or exp.fallback
+            if fb.action == "error":
+                raise InputError(f"strategy {entry.name!r}: model unreachable ({why})")
+            if fb.action == "skip":
+                skipped = True
+                note = f"skipped: {why}"
+            else:
+                for key, value in fb.set.items():
+                    if key in ("name", "policy"):
+                        raise InputError(f"strategy {entry.name!r}: fallback.set may not change {key!r}")
+                    if value is None:
+                        data.pop(key, None)
+                    else:
+                        data[key] = value
+                swapped = True
+                if fb.worlds is not None:
+                    limit = fb.worlds if limit is None else min(limit, fb.worlds)
+        try:
+            spec = StrategySpec.model_validate(data)
+        except ValidationError as exc:
+            raise InputError(f"strategies[{pos}] ({entry.name}): {_fmt_error(exc)}") from None
+        if full:
+            limit = None
+        if swapped:
+            fb_set = (entry.fallback or exp.fallback).set
+            opts = ", ".join(f"{k}={v}" for k, v in fb_set.items() if k in LLM_FIELDS and v is not None)
+            note = f"{why}: configured {model_used(configured)}, ran {model_used(spec)} instead ({opts})"
+        if entry.notes:
+            note = f"{note}; {entry.notes}" if note else entry.notes
+        plan.strategies.append(PlannedStrategy(
+            name=entry.name, spec=spec, configured=configured, worlds=limit, position=pos,
+            model_used=model_used(spec), fallback=swapped, skipped=skipped, note=note,
+        ))
+    return plan
