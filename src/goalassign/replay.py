@@ -1,0 +1,292 @@
+"""Replays of stored episodes: an animated GIF or a self-contained HTML/SVG page.
+
+The grid is drawn in the paper's style (via :func:`goalassign.render.draw_state`
+when that module is available); each agent's path so far is traced in its own
+colour, its current target ringed, and finished agents and claimed goals
+disappear. For LLM strategies (whose steps were recorded) each agent's ranking,
+resolved target and reasoning at each step are shown beside the grid.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import InputError
+from .world import Scenario, goal_index, goal_label
+
+TRAIL_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22",
+                 "#7f7f7f", "#d62728")
+
+
+def load_episode(outdir: str | Path, *, world: str, strategy: str, trial: int = 0) -> tuple[Scenario, dict[str, Any]]:
+    """The scenario and the stored episode (with paths and steps)."""
+    from .experiment.store import Store
+
+    with Store(outdir, create=False) as store:
+        data = store.world(world)
+        if data is None:
+            known = [w["world"] for w in store.worlds()[:5]]
+            raise InputError(f"no world {world!r} in the store (e.g. {', '.join(known)})", outdir)
+        eps = [e for e in store.episodes(world=world, strategy=strategy, heavy=True) if e["trial"] == trial]
+        if not eps:
+            names = sorted({s["name"] for s in store.strategies()})
+            raise InputError(f"no episode of strategy {strategy!r} on {world} trial {trial} "
+                             f"(strategies: {', '.join(names)})", outdir)
+    return Scenario.from_dict(data, name=world), eps[0]
+
+
+def frames(sc: Scenario, ep: dict[str, Any]) -> list[dict[str, Any]]:
+    """Per timestep: positions, active agents, remaining goals, targets, rankings, reasoning."""
+    k = sc.k
+    paths = [[tuple(c) for c in p] for p in (ep.get("paths") or [])] or [[tuple(a)] for a in sc.agents.tolist()]
+    arrivals = ep.get("arrivals") or [None] * k
+    finished_on = ep.get("finished_on") or [None] * k
+    steps = [s for s in (ep.get("steps") or []) if "t" in s]
+    initial = ep.get("initial_targets") or [-1] * k
+    horizon = max(len(p) for p in paths) - 1
+    out = []
+    for t in range(horizon + 1):
+        pos = [list(p[min(t, len(p) - 1)]) for p in paths]
+        active = [a is None or t < a for a in arrivals]
+        claimed = {finished_on[i] for i in range(k) if arrivals[i] is not None and arrivals[i] <= t
+                   and finished_on[i] is not None}
+        remaining = [g for g in range(k) if g not in claimed]
+        entry = max((s for s in steps if s["t"] <= t), key=lambda s: s["t"], default=None)
+        if entry is not None:
+            targets = {int(a) - 1: (goal_index(g) if g else -1) for a, g in entry.get("targets", {}).items()}
+            rankings = {int(a) - 1: r for a, r in entry.get("rankings", {}).items()}
+            reasoning = {int(a) - 1: r for a, r in (entry.get("reasoning") or {}).items()}
+            status = {int(a) - 1: s for a, s in (entry.get("status") or {}).items()}
+            ranked_at = entry["t"]
+        else:
+            targets = {i: int(g) for i, g in enumerate(initial)}
+            rankings, reasoning, status, ranked_at = {}, {}, {}, None
+        out.append({"t": t, "positions": pos, "active": active, "remaining": remaining, "targets": targets,
+                    "rankings": rankings, "reasoning": reasoning, "status": status, "ranked_at": ranked_at})
+    return out
+
+
+def _header(sc: Scenario, ep: dict[str, Any]) -> str:
+    fail = " FAILED" if ep.get("failed") else ""
+    return (f"{ep['world']} / {ep['strategy']} (trial {ep['trial']}): {sc.k} agents, makespan {ep['makespan']}"
+            f"{fail}, optimal {ep.get('optimal_makespan')}, {ep.get('execution')}, rank {ep.get('ranking')}")
+
+
+def _agent_lines(sc: Scenario, ep: dict[str, Any], fr: dict[str, Any], width: int = 60) -> list[str]:
+    lines = []
+    arrivals = ep.get("arrivals") or [None] * sc.k
+    for i in range(sc.k):
+        a = arrivals[i]
+        if not fr["active"][i]:
+            g = (ep.get("finished_on") or [None] * sc.k)[i]
+            lines.append(f"agent {i + 1}: arrived at t={a} on {goal_label(g) if g is not None else '?'}")
+            continue
+        tgt = fr["targets"].get(i, -1)
+        rank = fr["rankings"].get(i)
+        line = f"agent {i + 1}: -> {goal_label(tgt) if tgt is not None and tgt >= 0 else 'none'}"
+        if rank:
+            line += f"  ranking {' > '.join(rank)}"
+        if fr["status"].get(i) and fr["status"][i] != "ok":
+            line += f" [{fr['status'][i]}]"
+        lines.append(line)
+        why = fr["reasoning"].get(i)
+        if why:
+            text = " ".join(str(why).split())
+            lines.append("   " + (text[: width - 4] + "..." if len(text) > width - 1 else text))
+    return lines
+
+
+# ------------------------------------------------------------------------------- GIF
+
+
+def _draw_grid(ax: Any, sc: Scenario, fr: dict[str, Any]) -> None:
+    try:
+        from .render import draw_state
+
+        draw_state(ax, sc, np.asarray(fr["positions"]), np.asarray(fr["active"]), fr["remaining"])
+        return
+    except ImportError:  # render.py not there: a minimal drawing
+        pass
+    from matplotlib.patches import Circle, Rectangle
+
+    n = sc.size
+    ax.set_xlim(0, n)
+    ax.set_ylim(0, n)
+    ax.set_aspect("equal")
+    ax.set_axis_off()
+    ax.vlines(range(n + 1), 0, n, colors="#b0b0b0", linewidth=0.5)
+    ax.hlines(range(n + 1), 0, n, colors="#b0b0b0", linewidth=0.5)
+    for r, c in sc.obstacle_cells:
+        ax.add_patch(Rectangle((c, r), 1, 1, color="black"))
+    for g in fr["remaining"]:
+        r, c = sc.goals[g]
+        ax.add_patch(Rectangle((c + 0.08, r + 0.08), 0.84, 0.84, color="#d62728"))
+        ax.text(c + 0.5, r + 0.5, goal_label(g), color="white", ha="center", va="center", fontsize=7)
+    for i, (r, c) in enumerate(fr["positions"]):
+        if fr["active"][i]:
+            ax.add_patch(Circle((c + 0.5, r + 0.5), 0.42, color="#1f5fd6", zorder=5))
+            ax.text(c + 0.5, r + 0.5, str(i + 1), color="white", ha="center", va="center", fontsize=7, zorder=6)
+
+
+def write_gif(sc: Scenario, ep: dict[str, Any], out: Path, fps: float = 2.0) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.animation import FuncAnimation, PillowWriter
+    from matplotlib.figure import Figure
+
+    frs = frames(sc, ep)
+    fig = Figure(figsize=(11, 5.6), dpi=80)
+    ax = fig.add_axes((0.01, 0.02, 0.5, 0.86))
+    side = fig.add_axes((0.53, 0.02, 0.46, 0.86))
+    paths = ep.get("paths") or []
+
+    def draw(j: int) -> list[Any]:
+        fr = frs[j]
+        ax.clear()
+        side.clear()
+        side.set_axis_off()
+        _draw_grid(ax, sc, fr)
+        for i, p in enumerate(paths):
+            pts = np.asarray(p[: min(len(p), fr["t"] + 1)], dtype=float)
+            colour = TRAIL_COLOURS[i % len(TRAIL_COLOURS)]
+            if len(pts) > 1:
+                ax.plot(pts[:, 1] + 0.5, pts[:, 0] + 0.5, color=colour, linewidth=2, alpha=0.8, zorder=4)
+            tgt = fr["targets"].get(i, -1)
+            if fr["active"][i] and tgt is not None and tgt >= 0:
+                r, c = sc.goals[tgt]
+                ax.add_patch(_ring(c + 0.5, r + 0.5, colour))
+        fig.suptitle(_header(sc, ep) + f"    t = {fr['t']}", fontsize=10)
+        lines = _agent_lines(sc, ep, fr, width=70)
+        side.text(0, 1, "\n".join(lines[:40]), va="top", ha="left", family="monospace", fontsize=8,
+                  transform=side.transAxes)
+        return []
+
+    anim = FuncAnimation(fig, draw, frames=len(frs), blit=False)
+    tmp = out.with_name(f".{out.stem}.tmp{out.suffix}")
+    anim.save(str(tmp), writer=PillowWriter(fps=fps))  # type: ignore[arg-type,unused-ignore]
+    tmp.replace(out)
+
+
+def _ring(x: float, y: float, colour: str) -> Any:
+    from matplotlib.patches import Circle
+
+    return Circle((x, y), 0.62, fill=False, edgecolor=colour, linewidth=2.2, zorder=6)
+
+
+# ------------------------------------------------------------------------------- HTML
+
+
+def write_html(sc: Scenario, ep: dict[str, Any], out: Path, fps: float = 2.0) -> None:
+    n = sc.size
+    cell = max(8, min(32, 640 // n))
+    side = n * cell
+
+    def y(r: int) -> int:
+        return (n - 1 - r) * cell
+
+    parts = [f'<rect x="0" y="0" width="{side}" height="{side}" fill="white"/>']
+    for i in range(n + 1):
+        parts.append(f'<line x1="{i * cell}" y1="0" x2="{i * cell}" y2="{side}" stroke="#b0b0b0" stroke-width="0.6"/>')
+        parts.append(f'<line x1="0" y1="{i * cell}" x2="{side}" y2="{i * cell}" stroke="#b0b0b0" stroke-width="0.6"/>')
+    fs = cell * 0.5
+    for r, c in sc.obstacle_cells:
+        parts.append(f'<rect x="{c * cell}" y="{y(r)}" width="{cell}" height="{cell}" fill="black"/>'
+                     f'<text x="{c * cell + cell / 2}" y="{y(r) + cell / 2}" font-size="{fs:.1f}" fill="white" '
+                     f'text-anchor="middle" dominant-baseline="central">O</text>')
+    for g in range(sc.k):
+        r, c = (int(v) for v in sc.goals[g])
+        parts.append(f'<g id="goal{g}"><rect x="{c * cell + 2}" y="{y(r) + 2}" width="{cell - 4}" height="{cell - 4}" '
+                     f'fill="#d62728"/><text x="{c * cell + cell / 2}" y="{y(r) + cell / 2}" font-size="{fs:.1f}" '
+                     f'fill="white" font-weight="bold" text-anchor="middle" dominant-baseline="central">'
+                     f'{goal_label(g)}</text></g>')
+    for i in range(sc.k):
+        colour = TRAIL_COLOURS[i % len(TRAIL_COLOURS)]
+        parts.append(f'<polyline id="trail{i}" fill="none" stroke="{colour}" stroke-width="{max(2, cell // 8)}" '
+                     f'stroke-opacity="0.8" points=""/>')
+        parts.append(f'<circle id="ring{i}" r="{cell * 0.62:.1f}" fill="none" stroke="{colour}" stroke-width="2.5"/>')
+    for i in range(sc.k):
+        parts.append(f'<g id="agent{i}"><circle r="{cell * 0.42:.1f}" fill="#1f5fd6"/><text font-size="{fs:.1f}" '
+                     f'fill="white" font-weight="bold" text-anchor="middle" dominant-baseline="central">{i + 1}</text></g>')
+    b = max(3, cell // 5)
+    borders = (f'<rect x="{-b}" y="{-b}" width="{side + 2 * b}" height="{b}" fill="#2e9d3a"/>'
+               f'<rect x="{-b}" y="{side}" width="{side + 2 * b}" height="{b}" fill="#f08c00"/>'
+               f'<rect x="{-b}" y="0" width="{b}" height="{side}" fill="#f2d600"/>'
+               f'<rect x="{side}" y="0" width="{b}" height="{side}" fill="#1f5fd6"/>')
+    svg = (f'<svg id="grid" xmlns="http://www.w3.org/2000/svg" viewBox="{-b} {-b} {side + 2 * b} {side + 2 * b}" '
+           f'width="{side + 2 * b}" height="{side + 2 * b}">{"".join(parts)}{borders}</svg>')
+    frs = frames(sc, ep)
+    payload = {
+        "n": n, "cell": cell, "k": sc.k, "paths": ep.get("paths") or [], "goals": sc.goals.tolist(),
+        "frames": [{"t": f["t"], "lines": _agent_lines(sc, ep, f, width=400), "active": f["active"],
+                    "remaining": f["remaining"], "positions": f["positions"],
+                    "targets": {str(i): g for i, g in f["targets"].items()}} for f in frs],
+    }
+    title = html.escape(_header(sc, ep))
+    data = json.dumps(payload).replace("</", "<\\/")
+    page = f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{title}</title>
+<style>body{{font-family:system-ui,sans-serif;margin:1em}} #wrap{{display:flex;gap:1.5em;align-items:flex-start}}
+#side{{font-family:ui-monospace,monospace;font-size:12px;white-space:pre-wrap;max-width:560px}}
+#controls{{margin:.6em 0}}</style></head><body>
+<h3>{title}</h3>
+<div id="controls"><button id="play">play</button> <input id="slider" type="range" min="0" max="{len(frs) - 1}" value="0">
+ <span id="tlabel">t = 0</span></div>
+<div id="wrap">{svg}<div id="side"></div></div>
+<script>
+const D = {data};
+const fps = {fps};
+function xy(rc) {{ return [rc[1] * D.cell + D.cell / 2, (D.n - 1 - rc[0]) * D.cell + D.cell / 2]; }}
+function show(j) {{
+  const f = D.frames[j];
+  for (let i = 0; i < D.k; i++) {{
+    const a = document.getElementById('agent' + i), [x, y] = xy(f.positions[i]);
+    a.setAttribute('transform', `translate(${{x}},${{y}})`);
+    a.style.display = f.active[i] ? '' : 'none';
+    const p = D.paths[i] || [];
+    document.getElementById('trail' + i).setAttribute('points',
+      p.slice(0, f.t + 1).map(c => xy(c).join(',')).join(' '));
+    const ring = document.getElementById('ring' + i), g = f.targets[String(i)];
+    if (f.active[i] && g !== undefined && g >= 0) {{
+      const [gx, gy] = xy(D.goals[g]); ring.setAttribute('cx', gx); ring.setAttribute('cy', gy); ring.style.display = '';
+    }} else ring.style.display = 'none';
+  }}
+  for (let g = 0; g < D.k; g++) document.getElementById('goal' + g).style.display = f.remaining.includes(g) ? '' : 'none';
+  document.getElementById('side').textContent = f.lines.join('\\n');
+  document.getElementById('tlabel').textContent = 't = ' + f.t;
+  document.getElementById('slider').value = j;
+}}
+let j = 0, timer = null;
+document.getElementById('slider').oninput = e => {{ j = +e.target.value; show(j); }};
+document.getElementById('play').onclick = () => {{
+  if (timer) {{ clearInterval(timer); timer = null; document.getElementById('play').textContent = 'play'; return; }}
+  document.getElementById('play').textContent = 'pause';
+  timer = setInterval(() => {{ j = (j + 1) % D.frames.length; show(j); }}, 1000 / fps);
+}};
+show(0);
+</script></body></html>
+"""
+    tmp = out.with_name(f".{out.name}.tmp")
+    tmp.write_text(page, encoding="utf-8")
+    tmp.replace(out)
+
+
+def write_replay(outdir: str | Path, *, world: str, strategy: str, out: str | Path, trial: int = 0,
+                 fps: float = 2.0) -> Path:
+    """Animate a stored episode into ``out`` (.gif or .html, chosen by the suffix)."""
+    path = Path(out)
+    suffix = path.suffix.lower()
+    if suffix not in (".gif", ".html", ".htm"):
+        raise InputError(f"--out must end in .gif or .html, got {path.name!r}")
+    sc, ep = load_episode(outdir, world=world, strategy=strategy, trial=trial)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if suffix == ".gif":
+        write_gif(sc, ep, path, fps)
+    else:
+        write_html(sc, ep, path, fps)
+    return path
