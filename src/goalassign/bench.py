@@ -57,7 +57,9 @@ def paper_column(spec: StrategySpec) -> str:
     key = paper_key(spec)
     if key is not None:
         return PAPER[key][0]
-    return "static" if spec.policy in ("optimal", "min-sum", "random") else "executed"
+    # Assignment methods (exact, random, and the decentralized protocols) are scored statically, like Optimal.
+    static = ("optimal", "min-sum", "random", "auction", "cbaa", "bottleneck")
+    return "static" if spec.policy in static else "executed"
 
 
 def episode_row(result: Any, trial: int = 0) -> dict[str, Any]:
@@ -259,13 +261,17 @@ def summarise(rows: Iterable[dict[str, Any]], specs: Sequence[StrategySpec]) -> 
 def format_table(summaries: Sequence[StrategySummary]) -> str:
     """Plain-text table: the column the paper used is marked with *."""
     ks = sorted({k for s in summaries for k in s.per_agents})
-    head = ["strategy", "static", "executed", "gap to opt", "paper", "fail"] + [f"k={k}" for k in ks]
+    # Message-passing strategies (restricted information) report mean messages and rounds per episode.
+    comm = [f for f in ("messages", "rounds") if any(f in s.extra for s in summaries)]
+    head = (["strategy", "static", "executed", "gap to opt", "paper", "fail"]
+            + [f"{f}/ep" for f in comm] + [f"k={k}" for k in ks])
     lines = []
     for s in summaries:
         st = _fmt(s.static) + ("*" if s.column == "static" else "")
         ex = _fmt(s.executed) + ("*" if s.column != "static" else "")
         lines.append(
             [s.name, st, ex, _fmt(s.gap), f"{s.paper:.2f}" if s.paper is not None else "-", str(s.failures)]
+            + [f"{s.extra[f] / max(1, s.episodes):.1f}" if f in s.extra else "-" for f in comm]
             + [f"{s.per_agents[k]:.2f}" if k in s.per_agents else "-" for k in ks]
         )
     widths = [max(len(r[i]) for r in [head, *lines]) for i in range(len(head))]

@@ -76,6 +76,12 @@ PRESETS: dict[str, GeneratorSpec] = {
     "paper-large": GeneratorSpec(size=20, agents=(8, 12), obstacles=(15, 30)),
     "dense": GeneratorSpec(size=20, agents=(2, 6), obstacles=None, density=0.3),
     "scale-256": GeneratorSpec(size=256, agents=(1000, 1000), obstacles=None, density=0.2),
+    # Structured layouts (goalassign.layouts): obstacles come from the layout.
+    "maze-32": GeneratorSpec(size=32, agents=(2, 8), obstacles=None, layout="maze"),
+    "rooms-32": GeneratorSpec(size=32, agents=(4, 12), obstacles=None, layout="rooms"),
+    "warehouse-64": GeneratorSpec(size=64, agents=(20, 50), obstacles=None, layout="warehouse"),
+    "maze-256": GeneratorSpec(size=256, agents=(100, 100), obstacles=None, layout="maze"),
+    "warehouse-256": GeneratorSpec(size=256, agents=(1000, 1000), obstacles=None, layout="warehouse"),
 }
 
 

@@ -368,6 +368,7 @@ def run_episode(
     finished_on: list[int | None] = [None] * k
     collisions = 0
     sum_of_costs: int | None = None
+    error: str | None = None
 
     if execution == "static":
         failed = static_mk is None
@@ -390,6 +391,7 @@ def run_episode(
         finished_on = [g if a is not None else None for g, a in zip(initial, arrivals, strict=True)]
         sum_of_costs = plan.sum_of_costs
         policy.count("mapf_expanded", plan.expanded)
+        error = plan.error
         if plan.error:
             ep.steps.append({"mapf_error": plan.error})
     else:
@@ -429,4 +431,5 @@ def run_episode(
         steps=ep.steps,
         stats=stats,
         calls=policy.records(),
+        error=error,
     )

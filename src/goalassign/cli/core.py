@@ -176,6 +176,10 @@ def simulate(files: tuple[str, ...], map_file: str | None, scen_file: str | None
 @click.option("--seed", type=int, default=0, show_default=True, help="World and policy seed.")
 @click.option("--dir", "scen_dir", type=click.Path(file_okay=False, exists=True), default=None,
               help="Use the scenario files of this folder instead of generating worlds.")
+@click.option("--map", "map_file", type=click.Path(dir_okay=False), default=None,
+              help="MovingAI .map file: bench on one world from --map/--scen with --agents K agents.")
+@click.option("--scen", "scen_file", type=click.Path(dir_okay=False), default=None,
+              help="MovingAI .scen file (its first K lines; K from --agents).")
 @click.option("--strategies", default="optimal,min-sum,greedy,random", show_default=True,
               help="Comma-separated policies, all run on the same worlds.")
 @run_options
@@ -184,8 +188,9 @@ def simulate(files: tuple[str, ...], map_file: str | None, scen_file: str | None
 @click.option("--out", type=click.Path(file_okay=False), default=None, help="Write episodes.csv and summary.json here.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as one JSON object.")
 def bench(preset: str, size: int | None, agents_range: str | None, obstacles: str | None, density: float | None,
-          keep_unreachable: bool, worlds: int, seed: int, scen_dir: str | None, strategies: str,
-          workers: int | None, out: str | None, as_json: bool, **opts: Any) -> None:
+          keep_unreachable: bool, worlds: int, seed: int, scen_dir: str | None, map_file: str | None,
+          scen_file: str | None, strategies: str, workers: int | None, out: str | None, as_json: bool,
+          **opts: Any) -> None:
     """Run every strategy on the same worlds and compare with the paper.
 
     Prints, per strategy, the mean static makespan (max BFS distance of the
@@ -204,6 +209,12 @@ def bench(preset: str, size: int | None, agents_range: str | None, obstacles: st
             raise InputError("no .yaml/.yml/.json scenario files", scen_dir)
         scenarios = [sc for _, sc in load_inputs(tuple(map(str, files)))]
         n = len(scenarios)
+    elif map_file or scen_file:
+        lo, hi = _range(agents_range, "--agents") if agents_range else (0, 0)
+        if not agents_range or lo != hi:
+            raise InputError("--map and --scen need --agents K (one number)")
+        scenarios = [sc for _, sc in load_inputs((), map_file, scen_file, lo)]
+        scen_dir, agents_range, n = f"{map_file}+{Path(scen_file or '').name}", None, 1
     else:
         n = worlds
     gen = _generator(preset, size, agents_range, obstacles, density, keep_unreachable)

@@ -1,0 +1,354 @@
+"""Collision-free execution: conflict-free paths for a fixed assignment (pymapf), checked by us.
+
+:func:`plan_paths` hands the t=0 assignment to a MAPF solver of ``pymapf``
+(``lacam`` by default; ``pibt``, ``cbs``, ``prioritized``) and validates the
+answer with :func:`check_plan`, our own checker: an invalid plan is a failure
+with an error, never a result. Rules: each timestep every agent waits or moves
+to a 4-neighbour inside the grid and off obstacles; no two agents share a cell
+at the same timestep (vertex conflict) and no two agents trade cells in one
+step (swap conflict); every agent starts on its start cell and ends on its
+goal, where it stays (a path shorter than the makespan means "waits on its
+last cell").
+
+Coordinates: our cells are ``(row, col)`` with row 0 at the **bottom**;
+pymapf's :class:`~pymapf.GridMap` is indexed ``grid[row][col]`` with row 0 at
+the **top** (its drawings put row 0 first). We convert explicitly with
+:func:`to_pymapf` / :func:`from_pymapf` (``row' = size - 1 - row``), so plots
+made by pymapf look like ours; the checker runs in our coordinates, so a
+conversion mistake could only ever show up as a rejected plan.
+
+Speed: pymapf's PIBT and LaCAM build a pure-Python Dijkstra table per agent,
+which dominates at hundreds of agents on 256x256. While they run we substitute
+a distance oracle backed by our numba BFS fields (same exact distances; the
+substitute checks it is asked about the very goals it holds, else pymapf's own
+is used). CBS and prioritized planning stay as pymapf ships them and are meant
+for small instances; a wall-clock ``time_limit`` applies to every solver (for
+prioritized planning it is checked between agents).
+
+The makespan is the last arrival (the time from which every agent stays on its
+goal) and the sum of costs is the sum of arrival times. A plan longer than
+``max_steps`` is a failure, as in the step simulations.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .distance import UNREACHABLE, Distances
+from .world import Scenario, goal_label
+
+Cell = tuple[int, int]
+
+MAPF_SOLVERS: tuple[str, ...] = ("lacam", "pibt", "cbs", "prioritized")
+#: Default wall-clock budget of one MAPF solve, in seconds.
+DEFAULT_TIME_LIMIT = 60.0
+#: At most this many problems are listed by :func:`check_plan`.
+MAX_PROBLEMS = 50
+
+
+@dataclass
+class MapfPlan:
+    """Outcome of :func:`plan_paths`.
+
+    ``paths[i]`` holds agent i's cell at t = 0..makespan (padded with its goal);
+    ``arrivals[i]`` the time from which it stays on its goal (None if failed).
+    On failure ``paths`` holds each agent's start only and ``error`` says why.
+    """
+
+    failed: bool
+    makespan: int
+    paths: list[list[Cell]]
+    arrivals: list[int | None]
+    sum_of_costs: int | None
+    expanded: int = 0
+    error: str | None = None
+    solver: str = "lacam"
+    runtime: float = 0.0
+    problems: list[str] = field(default_factory=list)
+
+
+def to_pymapf(cell: Sequence[int], size: int) -> Cell:
+    """Our ``(row, col)`` (row 0 at the bottom) -> pymapf ``(row, col)`` (row 0 at the top)."""
+    return (size - 1 - int(cell[0]), int(cell[1]))
+
+
+def from_pymapf(cell: Sequence[int], size: int) -> Cell:
+    """Inverse of :func:`to_pymapf` (the map is its own inverse)."""
+    return (size - 1 - int(cell[0]), int(cell[1]))
+
+
+def _cell_text(c: Sequence[int]) -> str:
+    return f"[{int(c[0])}, {int(c[1])}]"
+
+
+def check_plan(
+    scenario: Scenario, goals_per_agent: Sequence[int | Sequence[int]], paths: Sequence[Sequence[Sequence[int]]]
+) -> list[str]:
+    """Problems of a joint plan in our coordinates; an empty list means it is valid.
+
+    ``goals_per_agent[i]`` is agent i's goal, as a goal index into
+    ``scenario.goals`` or as a ``(row, col)`` cell. ``paths[i][t]`` is agent i's
+    cell at timestep t; a shorter path means the agent waits on its last cell.
+    Checked: one path per agent, each starting on the agent's start cell, every
+    step a wait or a move to a 4-neighbour, never off the grid or onto an
+    obstacle, ending on the agent's goal, no vertex conflict and no swap
+    conflict at any timestep (including the padded tail).
+    """
+    k, n = scenario.k, scenario.size
+    problems: list[str] = []
+    if len(paths) != k:
+        return [f"the plan has {len(paths)} paths for {k} agents"]
+    if len(goals_per_agent) != k:
+        return [f"{len(goals_per_agent)} goals given for {k} agents"]
+    goals: list[Cell] = []
+    for i, g in enumerate(goals_per_agent):
+        if isinstance(g, int | np.integer):
+            if not 0 <= int(g) < k:
+                return [f"agent {i + 1}: no such goal index {int(g)}"]
+            goals.append((int(scenario.goals[int(g)][0]), int(scenario.goals[int(g)][1])))
+        else:
+            goals.append((int(g[0]), int(g[1])))
+    arrs: list[np.ndarray] = []
+    for i, p in enumerate(paths):
+        try:
+            a = np.asarray(p, dtype=np.int64)
+        except (TypeError, ValueError):
+            problems.append(f"agent {i + 1}: the path is not a list of [row, col] cells")
+            continue
+        if a.ndim != 2 or a.shape[1] != 2 or a.shape[0] == 0:
+            problems.append(f"agent {i + 1}: the path is empty or not a list of [row, col] cells")
+            continue
+        arrs.append(a)
+    if problems:
+        return problems
+
+    def add(msg: str) -> bool:
+        problems.append(msg)
+        return len(problems) < MAX_PROBLEMS
+
+    for i, a in enumerate(arrs):
+        start = scenario.agents[i]
+        if (a[0, 0] != start[0] or a[0, 1] != start[1]) and not add(
+            f"agent {i + 1} starts at {_cell_text(a[0])}, not on its start {_cell_text(start)}"
+        ):
+            return problems
+        inside = (a[:, 0] >= 0) & (a[:, 0] < n) & (a[:, 1] >= 0) & (a[:, 1] < n)
+        for t in np.nonzero(~inside)[0][:3]:
+            if not add(f"agent {i + 1} is outside the {n}x{n} grid at {_cell_text(a[t])} at t={t}"):
+                return problems
+        ok = np.nonzero(inside)[0]
+        on_obs = ok[scenario.obstacles[a[ok, 0], a[ok, 1]]]
+        for t in on_obs[:3]:
+            if not add(f"agent {i + 1} is on an obstacle {_cell_text(a[t])} at t={t}"):
+                return problems
+        step = np.abs(np.diff(a, axis=0)).sum(axis=1)
+        for t in np.nonzero(step > 1)[0][:3]:
+            if not add(f"agent {i + 1} jumps from {_cell_text(a[t])} to {_cell_text(a[t + 1])} "
+                       f"between t={t} and t={t + 1}"):
+                return problems
+        if (int(a[-1, 0]), int(a[-1, 1])) != goals[i] and not add(
+            f"agent {i + 1} ends at {_cell_text(a[-1])}, not on its goal {_cell_text(goals[i])}"
+        ):
+            return problems
+    if problems:
+        return problems
+    # Conflicts over the padded joint plan: cell ids, one column per timestep.
+    horizon = max(a.shape[0] for a in arrs)
+    ids = np.empty((k, horizon), dtype=np.int64)
+    for i, a in enumerate(arrs):
+        cid = a[:, 0] * n + a[:, 1]
+        ids[i, : len(cid)] = cid
+        ids[i, len(cid):] = cid[-1]
+    order = np.argsort(ids, axis=0, kind="stable")
+    srt = np.take_along_axis(ids, order, axis=0)
+    dup_r, dup_t = np.nonzero(srt[1:] == srt[:-1])
+    for r, t in zip(dup_r.tolist(), dup_t.tolist(), strict=True):
+        i, j = sorted((int(order[r, t]), int(order[r + 1, t])))
+        cell = divmod(int(ids[i, t]), n)
+        if not add(f"agents {i + 1} and {j + 1} are both at {_cell_text(cell)} at t={t} (vertex conflict)"):
+            return problems
+    if horizon > 1:
+        a_, b_ = ids[:, :-1], ids[:, 1:]
+        moving = a_ != b_
+        cells = np.int64(n * n)
+        ts = np.broadcast_to(np.arange(horizon - 1, dtype=np.int64), a_.shape)
+        fwd = (ts * cells + a_) * cells + b_
+        rev = (ts * cells + b_) * cells + a_
+        hit = moving & np.isin(rev, fwd[moving])
+        seen: set[tuple[int, int, int]] = set()
+        for i, t in zip(*np.nonzero(hit), strict=True):
+            i, t = int(i), int(t)
+            j = int(np.nonzero((ids[:, t] == ids[i, t + 1]) & (ids[:, t + 1] == ids[i, t]))[0][0])
+            key = (min(i, j), max(i, j), t)
+            if key in seen:
+                continue
+            seen.add(key)
+            ci, cj = divmod(int(ids[i, t]), n), divmod(int(ids[j, t]), n)
+            if not add(f"agents {key[0] + 1} and {key[1] + 1} swap {_cell_text(ci)} <-> {_cell_text(cj)} "
+                       f"between t={t} and t={t + 1} (swap conflict)"):
+                return problems
+    return problems
+
+
+# -- fast distances for pymapf's PIBT / LaCAM ---------------------------------------------
+
+class _FieldOracle:
+    """pymapf distance-oracle interface over our BFS fields (pymapf coordinates)."""
+
+    def __init__(self, fields: dict[str, np.ndarray]) -> None:
+        self._fields = fields
+
+    def __call__(self, name: str, cell: Cell) -> float:
+        d = int(self._fields[name][cell])
+        return float("inf") if d == UNREACHABLE else float(d)
+
+    def reachable(self, name: str, cell: Cell) -> bool:
+        return int(self._fields[name][cell]) != UNREACHABLE
+
+
+_PATCH_LOCK = threading.Lock()
+
+
+@contextmanager
+def _fast_distances(fields: dict[str, np.ndarray], goals: dict[str, Cell]) -> Iterator[None]:
+    try:
+        import pymapf.algorithms.lacam as lacam_mod
+        import pymapf.algorithms.pibt as pibt_mod
+    except ImportError:  # pragma: no cover - layout of another pymapf version
+        yield
+        return
+    original: Any = getattr(pibt_mod, "_DistanceOracle", None)
+    if original is None or getattr(lacam_mod, "_DistanceOracle", None) is not original:
+        yield  # pragma: no cover - not the pymapf we know: use its own oracle
+        return
+
+    def factory(grid: Any, goals_by_name: dict[str, Cell], allow_diagonals: bool = False) -> Any:
+        if allow_diagonals or dict(goals_by_name) != goals:
+            return original(grid, goals_by_name, allow_diagonals)
+        return _FieldOracle(fields)
+
+    with _PATCH_LOCK:
+        pibt_mod._DistanceOracle = factory
+        lacam_mod._DistanceOracle = factory
+        try:
+            yield
+        finally:
+            pibt_mod._DistanceOracle = original
+            lacam_mod._DistanceOracle = original
+
+
+class _Timeout(Exception):
+    pass
+
+
+def _failed(scenario: Scenario, solver: str, error: str, max_steps: int, runtime: float = 0.0,
+            expanded: int = 0, problems: list[str] | None = None) -> MapfPlan:
+    starts = [[(int(r), int(c))] for r, c in scenario.agents]
+    return MapfPlan(True, max_steps, starts, [None] * scenario.k, None, expanded, error, solver, runtime,
+                    problems or [])
+
+
+def plan_paths(
+    scenario: Scenario,
+    targets: Sequence[int],
+    dist: Distances | None = None,
+    *,
+    solver: str = "lacam",
+    max_steps: int = 100,
+    time_limit: float = DEFAULT_TIME_LIMIT,
+    seed: int = 0,
+) -> MapfPlan:
+    """Conflict-free paths taking agent i to goal ``targets[i]``, validated by :func:`check_plan`.
+
+    Never raises for a solver failure: a missing target, an unreachable goal, a
+    solver that finds nothing (or times out), an invalid plan or one longer
+    than ``max_steps`` all give ``failed=True`` with ``error`` set.
+    """
+    if solver not in MAPF_SOLVERS:
+        raise ValueError(f"unknown MAPF solver {solver!r}; choose from {', '.join(MAPF_SOLVERS)}")
+    import pymapf
+
+    k, n = scenario.k, scenario.size
+    targets = [int(g) for g in targets]
+    if len(targets) != k:
+        raise ValueError(f"{len(targets)} targets for {k} agents")
+    for i, g in enumerate(targets):
+        if not 0 <= g < k:
+            return _failed(scenario, solver, f"agent {i + 1} has no target", max_steps)
+    if len(set(targets)) != k:
+        return _failed(scenario, solver, "two agents share a target", max_steps)
+    dist = dist if dist is not None else Distances(scenario)
+    for i, g in enumerate(targets):
+        if dist.matrix[i, g] == UNREACHABLE:
+            return _failed(scenario, solver, f"agent {i + 1} cannot reach goal {goal_label(g)}", max_steps)
+
+    grid = pymapf.GridMap(scenario.obstacles[::-1, :])  # pymapf row 0 = our top row
+    names = [f"a{i + 1}" for i in range(k)]
+    goal_cells = {names[i]: to_pymapf(scenario.goals[g], n) for i, g in enumerate(targets)}
+    agents = [pymapf.Agent(names[i], to_pymapf(scenario.agents[i], n), goal_cells[names[i]]) for i in range(k)]
+    problem = pymapf.MAPFProblem(grid, agents)
+    fields = {names[i]: dist.fields[g][::-1, :] for i, g in enumerate(targets)}
+
+    started = time.perf_counter()
+    observer: Callable[[Any], None] | None = None
+    if solver == "lacam":
+        algo = pymapf.get_solver("lacam", time_limit=time_limit, seed=seed)
+    elif solver == "pibt":
+        algo = pymapf.get_solver("pibt", max_timestep=max_steps, seed=seed, time_limit=time_limit)
+    elif solver == "cbs":
+        algo = pymapf.get_solver("cbs", time_limit=time_limit, max_expansions=100_000)
+    else:
+        algo = pymapf.get_solver("prioritized")
+
+        def _deadline(event: Any) -> None:
+            if time.perf_counter() - started > time_limit:
+                raise _Timeout
+
+        observer = _deadline
+
+    try:
+        with _fast_distances(fields, goal_cells):
+            solution = algo.solve(problem, observer=observer)
+    except _Timeout:
+        return _failed(scenario, solver, f"{solver} found no plan within {time_limit:g} s", max_steps,
+                       time.perf_counter() - started)
+    except (MemoryError, RecursionError) as exc:
+        return _failed(scenario, solver, f"{solver} gave up: {type(exc).__name__}", max_steps,
+                       time.perf_counter() - started)
+    runtime = time.perf_counter() - started
+    if solution is None:
+        why = "within its limits" if runtime < time_limit else f"within {time_limit:g} s"
+        return _failed(scenario, solver, f"{solver} found no plan {why}", max_steps, runtime)
+
+    raw: list[list[Cell]] = []
+    for name in names:
+        p = solution.paths.get(name)
+        raw.append([from_pymapf(c, n) for c in p] if p else [])
+    expanded = int(solution.expansions)
+    problems = check_plan(scenario, targets, raw)
+    if problems:
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        return _failed(scenario, solver, f"invalid plan from {solver}: {problems[0]}{more}", max_steps,
+                       runtime, expanded, problems)
+    # Arrival = the time from which the agent stays on its goal.
+    arrivals: list[int | None] = []
+    for i, p in enumerate(raw):
+        goal = (int(scenario.goals[targets[i]][0]), int(scenario.goals[targets[i]][1]))
+        t = len(p) - 1
+        while t > 0 and p[t - 1] == goal:
+            t -= 1
+        arrivals.append(t)
+    makespan = max((a for a in arrivals if a is not None), default=0)
+    if makespan > max_steps:
+        return _failed(scenario, solver, f"the {solver} plan takes {makespan} steps, more than max_steps "
+                       f"{max_steps}", max_steps, runtime, expanded)
+    paths = [(p + [p[-1]] * (makespan + 1 - len(p)))[: makespan + 1] for p in raw]
+    soc = int(sum(a for a in arrivals if a is not None))
+    return MapfPlan(False, makespan, paths, arrivals, soc, expanded, None, solver, runtime)
