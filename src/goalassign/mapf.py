@@ -224,14 +224,16 @@ def _fast_distances(fields: dict[str, np.ndarray], goals: dict[str, Cell]) -> It
     except ImportError:  # pragma: no cover - layout of another pymapf version
         yield
         return
-    original: Any = getattr(pibt_mod, "_DistanceOracle", None)
+    original = getattr(pibt_mod, "_DistanceOracle", None)
     if original is None or getattr(lacam_mod, "_DistanceOracle", None) is not original:
         yield  # pragma: no cover - not the pymapf we know: use its own oracle
         return
+    assert original is not None
+    fallback: Callable[..., Any] = original
 
     def factory(grid: Any, goals_by_name: dict[str, Cell], allow_diagonals: bool = False) -> Any:
         if allow_diagonals or dict(goals_by_name) != goals:
-            return original(grid, goals_by_name, allow_diagonals)
+            return fallback(grid, goals_by_name, allow_diagonals)
         return _FieldOracle(fields)
 
     with _PATCH_LOCK:
