@@ -20,7 +20,6 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from .distance import Distances
 from .world import MAX_AGENTS, MAX_SIZE, Scenario
 
 Layout = Literal["random", "maze", "rooms", "warehouse"]
@@ -133,12 +132,28 @@ def draw(spec: GeneratorSpec, rng: np.random.Generator) -> Scenario:
     return draw_layout(spec, rng, k)
 
 
+def all_connected(sc: Scenario) -> bool:
+    """Whether every agent can reach every goal (same answer as ``Distances(sc).feasible``).
+
+    On a 4-connected grid reachability is symmetric and transitive, so this
+    holds iff all agent and goal cells lie in one connected component of the
+    free cells: one O(N^2) labelling instead of k BFS fields (which matters at
+    k=1000 on 256x256, where most random draws are rejected).
+    """
+    from scipy import ndimage
+
+    labels, _ = ndimage.label(~sc.obstacles, structure=[[0, 1, 0], [1, 1, 1], [0, 1, 0]])
+    cells = np.concatenate([sc.agents, sc.goals])
+    found = labels[cells[:, 0], cells[:, 1]]
+    return bool((found > 0).all() and (found == found[0]).all())
+
+
 def generate_one(spec: GeneratorSpec, seed: int, index: int) -> tuple[Scenario, int]:
     """World ``index`` of ``seed`` and the number of rejected draws before it."""
     rng = world_rng(seed, index)
     for attempt in range(spec.max_attempts):
         sc = draw(spec, rng)
-        if not spec.require_reachable or Distances(sc).feasible:
+        if not spec.require_reachable or all_connected(sc):
             meta = {"seed": int(seed), "index": int(index), "rejected": attempt}
             return Scenario(sc.size, sc.agents, sc.goals, sc.obstacles, f"w{index:05d}", meta), attempt
     raise GenerationError(
