@@ -64,9 +64,14 @@ def compute_table(store: Any, n_boot: int = 10_000) -> list[dict[str, Any]]:
     for srow in store.strategies():
         name = srow["name"]
         mine = by_strategy.get(name, [])
+        # The paper row is the one the file configured (a fallback model still stands in for it).
         spec = _spec(srow)
-        column = paper_column(spec)
-        key = paper_key(spec)
+        try:
+            configured = StrategySpec.model_validate({**srow["configured"], "name": name}) if srow["configured"] else spec
+        except ValueError:
+            configured = spec
+        key = paper_key(configured)
+        column = PAPER[key][0] if key else paper_column(spec)
         per_world: dict[str, list[tuple[float, float]]] = {}
         agents: dict[str, int] = {}
         for ep in mine:

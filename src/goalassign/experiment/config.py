@@ -29,14 +29,11 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from ..errors import InputError
 from ..generate import PRESETS, GeneratorSpec
 from ..spec import LLM_FIELDS, StrategySpec
-
-PresetName = Literal["paper", "paper-large", "dense", "scale-256"]
-assert set(PresetName.__args__) == set(PRESETS), "PresetName must list generate.PRESETS"  # type: ignore[attr-defined]
 
 #: Model the embedded llama-cpp backend runs when a strategy names none.
 EMBEDDED_MODEL = "SmolLM2-135M-Instruct (embedded llama-cpp)"
@@ -47,8 +44,9 @@ class Worlds(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    preset: PresetName | None = Field(
-        None, description="Generator preset (paper: N=20, k in 2..6, 15..30 obstacles). Give this or 'dir'."
+    preset: str | None = Field(
+        None, description="Generator preset, one of goalassign.generate.PRESETS (paper: N=20, k in 2..6, "
+        "15..30 obstacles; paper-large, dense, ...). Give this or 'dir'."
     )
     count: int = Field(100, ge=1, le=1_000_000, description="Number of generated worlds (preset only).")
     seed: int = Field(0, ge=0, description="World i is generated from (seed, i), the same on every machine.")
@@ -65,6 +63,13 @@ class Worlds(BaseModel):
         "files by their stem)."
     )
     first: int | None = Field(None, ge=1, description="Only the first N worlds (after 'subset').")
+
+    @field_validator("preset")
+    @classmethod
+    def _known_preset(cls, v: str | None) -> str | None:
+        if v is not None and v not in PRESETS:
+            raise ValueError(f"unknown preset {v!r}; choose from {', '.join(PRESETS)}")
+        return v
 
     @model_validator(mode="after")
     def _one_source(self) -> Worlds:
@@ -378,6 +383,6 @@ def resolve_plan(exp: Experiment, *, full: bool = False, env: dict[str, str] | N
             note = f"{note}; {entry.notes}" if note else entry.notes
         plan.strategies.append(PlannedStrategy(
             name=entry.name, spec=spec, configured=configured, worlds=limit, position=pos,
-            model_used=model_used(spec), fallback=swapped, skipped=skipped, note=note,
+            model_used="(not run)" if skipped else model_used(spec), fallback=swapped, skipped=skipped, note=note,
         ))
     return plan

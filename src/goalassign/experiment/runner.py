@@ -311,7 +311,7 @@ def run_experiment(
             _drive(store, run_id, cpu_jobs, llm_jobs, exp, outdir, workers, executor, ray_address,
                    n_pending, progress, summary)
         finally:
-            store.end_run(run_id, summary.status, summary.written)
+            store.end_run(run_id, summary.status)
         summary.seconds = time.perf_counter() - t_start
         say(f"{summary.status}: {summary.written} episodes written in {summary.seconds:.1f}s "
             f"({summary.skipped + summary.written} of {summary.planned} stored)"
@@ -430,8 +430,19 @@ def _drive(store: Store, run_id: int, cpu_jobs: list[CpuJob],
             summary.per_strategy[res["strategy"]] = summary.per_strategy.get(res["strategy"], 0) + 1
         bar.update(res)
 
+    # Ctrl-C sets a flag that the loop checks between episodes, so an interrupt never lands inside
+    # a store write; a second Ctrl-C raises KeyboardInterrupt at once.
+    interrupted = threading.Event()
+    previous: Any = None
+    if threading.current_thread() is threading.main_thread():
+        def _on_sigint(signum: int, frame: Any) -> None:
+            if interrupted.is_set():
+                raise KeyboardInterrupt
+            interrupted.set()
+
+        previous = signal.signal(signal.SIGINT, _on_sigint)
     try:
-        while remaining > 0:
+        while remaining > 0 and not interrupted.is_set():
             if inline_jobs:
                 for msg in run_cpu_task(inline_jobs.pop(0)):
                     _handle(msg)
@@ -441,6 +452,8 @@ def _drive(store: Store, run_id: int, cpu_jobs: list[CpuJob],
             except queue.Empty:
                 continue
             _handle(msg)
+        if interrupted.is_set():
+            raise KeyboardInterrupt
     except KeyboardInterrupt:
         summary.interrupted = True
         stop.set()
@@ -459,6 +472,8 @@ def _drive(store: Store, run_id: int, cpu_jobs: list[CpuJob],
         for fn in cleanup:
             fn()
     finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
         bar.close()
 
 

@@ -173,10 +173,12 @@ class Store:
             )
             return int(cur.lastrowid or 0)
 
-    def end_run(self, run_id: int, status: str, written: int) -> None:
+    def end_run(self, run_id: int, status: str) -> None:
+        """Close a run; its episode count is read from the store (exact even after an interrupt)."""
         with self.transaction() as db:
-            db.execute("UPDATE runs SET ended=?, status=?, episodes_written=? WHERE id=?",
-                       (_now(), status, written, run_id))
+            db.execute("UPDATE runs SET ended=?, status=?, episodes_written="
+                       "(SELECT COUNT(*) FROM episodes WHERE run_id=?) WHERE id=?",
+                       (_now(), status, run_id, run_id))
 
     def runs(self) -> list[dict[str, Any]]:
         return [dict(r) for r in self.db.execute("SELECT * FROM runs ORDER BY id")]

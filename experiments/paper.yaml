@@ -1,0 +1,68 @@
+# The paper's Table I on 100 seeded 'paper' worlds (N=20, k in 2..6, 15..30 obstacles),
+# plus rows of our own. Run:   goalassign run experiments/paper.yaml   (writes runs/paper/report.html)
+#
+# LLM rows: GPT-4.1 through the openai backend when OPENAI_API_KEY is set. Without a key they
+# fall back to the embedded SmolLM2-135M (llama-cpp, compact prompt, no image); it takes seconds
+# per call on a laptop, so the fallback rows run on the first `fallback.worlds` worlds only.
+# The LLaVA row needs an OpenAI-compatible endpoint serving LLaVA (e.g. Ollama:
+# LLAVA_BASE_URL=http://127.0.0.1:11434/v1); without one it is skipped with a note.
+# `goalassign run experiments/paper.yaml --full` runs every row on all 100 worlds.
+title: "Decentralized goal assignment: the paper's Table I, reproduced"
+description: >-
+  Mean makespan over 100 seeded random 20x20 worlds (2-6 agents, 15-30 obstacles), each strategy on the
+  same worlds. Optimal and Random are scored statically (the max BFS distance of their assignment), the
+  other rows by the paper's step simulation, as in the paper.
+worlds: {preset: paper, count: 100, seed: 0}
+trials: 1
+out: runs/paper
+llm_concurrency: 2
+fallback:
+  action: swap
+  set: {backend: llama-cpp, base_url: null, model: null, api_key_env: null, image: false, template: compact}
+  worlds: 3
+strategies:
+  # --- the paper's rows
+  - {name: Optimal, policy: optimal}
+  - name: GPT-4.1 every step, distances
+    policy: llm
+    backend: openai
+    model: gpt-4.1
+    ranking: every-step
+    distances: true
+    image: true
+    temperature: 0
+  - name: GPT-4.1 once, distances
+    policy: llm
+    backend: openai
+    model: gpt-4.1
+    ranking: once
+    distances: true
+    image: true
+    temperature: 0
+  - name: GPT-4.1 every step, no distances
+    policy: llm
+    backend: openai
+    model: gpt-4.1
+    ranking: every-step
+    distances: false
+    image: true
+    temperature: 0
+  - {name: Greedy, policy: greedy, ranking: every-step}
+  - {name: Random, policy: random}
+  - name: LLaVA every step
+    policy: llm
+    backend: openai
+    model: llava
+    base_url_env: LLAVA_BASE_URL
+    ranking: every-step
+    distances: true
+    image: true
+    temperature: 0
+    fallback: {action: skip}
+  # --- ours
+  - {name: Min-sum (Hungarian), policy: min-sum}
+  - {name: "Optimal, simulated", policy: optimal, execution: reference,
+     notes: "the optimal assignment walked by the paper's step simulation (collisions can delay it)"}
+  - {name: Auction, policy: auction}
+  - {name: CBAA, policy: cbaa}
+  - {name: Bottleneck (distributed), policy: bottleneck}
