@@ -208,7 +208,7 @@ def fig_gap_distribution(rows: list[dict[str, Any]]) -> bytes:
     if shown:
         data = [r["gaps"] for r in shown][::-1]
         labels = [f"{r['strategy']} (n={len(r['gaps'])})" for r in shown][::-1]
-        bp = ax.boxplot(data, vert=False, patch_artist=True, showmeans=True,
+        bp = ax.boxplot(data, orientation="horizontal", patch_artist=True, showmeans=True,
                         medianprops={"color": "black"},
                         meanprops={"marker": "D", "markerfacecolor": "white", "markeredgecolor": "black",
                                    "markersize": 5})
@@ -348,8 +348,8 @@ def write_report(outdir: str | Path, *, n_boot: int = 10_000) -> dict[str, Any]:
 <style>
 body{{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:2em auto;max-width:1150px;color:#222}}
 table{{border-collapse:collapse;font-size:13px;margin:1em 0}}
-th,td{{border:1px solid #ccc;padding:4px 7px;text-align:right}}
-th{{background:#f0f0f0}} td:first-child,th:first-child,td:nth-child(11){{text-align:left}}
+th,td{{border:1px solid #ccc;padding:4px 7px;text-align:right}} td{{white-space:nowrap}}
+th{{background:#f0f0f0}} td:first-child,th:first-child,td:nth-child(11),th:nth-child(11){{text-align:left}}
 tr:nth-child(even) td{{background:#fafafa}} figure{{margin:1.5em 0}} img{{max-width:100%}}
 .legend{{font-size:13px;color:#555}} ul{{font-size:14px}}
 </style></head><body>
