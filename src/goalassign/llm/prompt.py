@@ -1,0 +1,301 @@
+"""Prompts of LLM agents: the variables of one agent's view, rendered by a template.
+
+Templates are Jinja2 files (``templates/paper.j2``, ``templates/compact.j2``, or
+a file of your own passed as ``--template PATH``), rendered in a sandbox with
+``trim_blocks``/``lstrip_blocks`` and strict undefined variables (a typo in a
+template is an error, not an empty string). Variants are options, not copies:
+every template sees the same variables and decides what to show with ``{% if %}``.
+
+Variables (coordinates are ``(row, col)``, row 0 at the bottom, col 0 at the left):
+
+=================  ==========================================================
+``agent``          this agent's number (1-based; lower numbers have priority)
+``size``           grid side N
+``n_agents``       agents still on the board (including this one)
+``n_goals``        unclaimed goals
+``t``              timestep (0 at the start)
+``round``          1, or 2 in the second round of the two-round protocol
+``ranking_mode``   ``"once"`` (rank at t=0 only) or ``"every-step"``
+``position``       this agent's cell, formatted ``"(r, c)"``; also ``row``, ``col``
+``cell``           this agent's cell index ``r*N + c + 1`` (as in the image)
+``letters``        unclaimed goal letters, list; ``letters_text`` ``"A, B, C"``
+``goals``          unclaimed goals: dicts ``letter, row, col, pos, cell``
+``goals_text``     ``"A at (1, 4); B at (0, 6)"``
+``claimed_text``   letters of goals already claimed, or ``""``
+``others``         other active agents: dicts ``number, row, col, pos, cell``
+``others_text``    ``"agent 2 at (3, 5); ..."`` or ``"none"``
+``obstacles``      obstacle cells (the world's own), list of ``(r, c)``
+``obstacles_text`` ``"(3, 3), (4, 4)"`` or ``"none"``
+``obstacle_rows_text`` the same grouped by row: ``"3: 3, 7; 4: 4"`` (row: cols)
+``n_obstacles``    number of obstacle cells
+``show_distances`` the distance-table variant is on
+``distance_table`` text table: agents (rows) x unclaimed goals, BFS steps
+                   from current cells around obstacles, ``-`` = unreachable
+``distance_rows``  the same as dicts ``agent, is_self, distances`` (letter -> int|None)
+``others_mode``    ``"none"``, ``"previous"`` or ``"provisional"``
+``declared``       other agents' declared targets (dicts ``agent, goal``) or ``[]``
+``declared_text``  ``"agent 2 -> B; agent 3 -> none"`` or ``""``
+``declared_kind``  what ``declared`` is: ``"targets from the previous step"``,
+                   ``"provisional first-round choices"``, or ``""``
+``memory``         the memory variant is on
+``last_moves``     this agent's last 5 moves (``up``/``down``/``left``/``right``/``stay``)
+``last_choices``   this agent's last 5 assigned targets (letters; ``none`` if none)
+``moves_text``, ``choices_text``  the same joined by ``", "`` (``"none yet"`` if empty)
+``image``          the labeled grid image is attached
+``answer_format``  the JSON object to answer with, as text
+``restricted``     restricted information: only this agent's own data is shown
+=================  ==========================================================
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from ..distance import UNREACHABLE
+from ..errors import InputError
+from ..policies.base import AgentView
+from ..world import goal_label
+
+#: Templates shipped with the package (``--template NAME``).
+BUILTIN_TEMPLATES: tuple[str, ...] = ("paper", "compact")
+#: How many past moves / choices the memory variant shows.
+MEMORY = 5
+
+ANSWER_FORMAT = '{"reasoning": "...", "explanation": "...", "ranking": ["A", "B", ...]}'
+
+
+@dataclass(frozen=True)
+class PromptOptions:
+    """The prompt variants (see the CLI's --distances, --image, --others, --memory, --ranking)."""
+
+    distances: bool = True
+    image: bool = False
+    others: str = "previous"
+    memory: bool = True
+    ranking: str = "every-step"
+
+
+@dataclass(frozen=True)
+class PromptTemplate:
+    """A loaded template: its name (builtin name or file path), source and content hash."""
+
+    name: str
+    source: str
+
+    @property
+    def sha(self) -> str:
+        return hashlib.sha256(self.source.encode("utf-8")).hexdigest()[:16]
+
+    def render(self, variables: dict[str, Any]) -> str:
+        import jinja2
+
+        try:
+            text = _compile(self.source).render(**variables)
+        except jinja2.TemplateError as exc:
+            raise InputError(f"template {self.name}: {exc}") from None
+        # Tidy: no trailing spaces, at most one blank line in a row, one final newline.
+        lines = [ln.rstrip() for ln in text.splitlines()]
+        out: list[str] = []
+        for ln in lines:
+            if ln == "" and (not out or out[-1] == ""):
+                continue
+            out.append(ln)
+        while out and out[-1] == "":
+            out.pop()
+        return "\n".join(out) + "\n"
+
+
+@lru_cache(maxsize=32)
+def _compile(source: str) -> Any:
+    import jinja2
+    from jinja2.sandbox import SandboxedEnvironment
+
+    env = SandboxedEnvironment(
+        trim_blocks=True,
+        lstrip_blocks=True,
+        keep_trailing_newline=True,
+        undefined=jinja2.StrictUndefined,
+        autoescape=False,
+    )
+    try:
+        return env.from_string(source)
+    except jinja2.TemplateSyntaxError as exc:
+        raise InputError(f"template syntax error at line {exc.lineno}: {exc.message}") from None
+
+
+def load_template(spec: str | None) -> PromptTemplate:
+    """A builtin template by name (default ``paper``) or a template file by path."""
+    name = spec or "paper"
+    if name in BUILTIN_TEMPLATES:
+        text = resources.files("goalassign.llm").joinpath("templates", f"{name}.j2").read_text("utf-8")
+        return PromptTemplate(name, text)
+    p = Path(name)
+    if not p.is_file():
+        raise InputError(
+            f"no such template {name!r}: give {' or '.join(BUILTIN_TEMPLATES)} or a template file"
+        )
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"cannot read template: {exc}", p) from None
+    _compile(text)  # syntax errors surface now, not at the first call
+    return PromptTemplate(str(p), text)
+
+
+def _pos(r: int, c: int) -> str:
+    return f"({r}, {c})"
+
+
+def _cell(r: int, c: int, n: int) -> str:
+    return f"{r * n + c + 1:0{len(str(n * n))}d}"
+
+
+def prompt_variables(view: AgentView, opts: PromptOptions) -> dict[str, Any]:
+    """Every template variable of one agent's prompt (see the module docstring)."""
+    st = view.state
+    sc = st.scenario
+    n = sc.size
+    me = view.index
+    restricted = view.information != "full"
+    r0, c0 = view.position
+    remaining = list(st.remaining)
+    letters = [goal_label(g) for g in remaining]
+    goals = []
+    for g in remaining:
+        r, c = int(sc.goals[g][0]), int(sc.goals[g][1])
+        goals.append({"letter": goal_label(g), "row": r, "col": c, "pos": _pos(r, c), "cell": _cell(r, c, n)})
+    claimed = [goal_label(g) for g in range(sc.k) if g not in set(remaining)]
+
+    others = []
+    for i in st.active_agents:
+        if i == me:
+            continue
+        r, c = int(st.positions[i][0]), int(st.positions[i][1])
+        others.append({"number": i + 1, "row": r, "col": c, "pos": _pos(r, c), "cell": _cell(r, c, n)})
+    obstacles = sc.obstacle_cells
+
+    # Distance table: current cells, around obstacles, other agents ignored.
+    rows_agents = [me] if restricted else st.active_agents
+    distance_rows = []
+    for i in rows_agents:
+        r, c = int(st.positions[i][0]), int(st.positions[i][1])
+        d: Any = st.distances.fields[remaining, r, c] if remaining else []
+        distance_rows.append({
+            "agent": i + 1,
+            "is_self": i == me,
+            "distances": {lab: (None if int(v) == UNREACHABLE else int(v)) for lab, v in zip(letters, d, strict=True)},
+        })
+    table = _distance_table(distance_rows, letters)
+
+    declared: list[dict[str, Any]] = []
+    declared_kind = ""
+    source = None
+    if opts.others == "previous" and st.t > 0:
+        source, declared_kind = st.targets, "targets from the previous step"
+    elif opts.others == "provisional" and st.provisional is not None:
+        source, declared_kind = st.provisional, "provisional first-round choices"
+    if source is not None:
+        for i in st.active_agents:
+            if i == me:
+                continue
+            g = int(source[i])
+            declared.append({"agent": i + 1, "goal": goal_label(g) if g >= 0 else None})
+    declared_text = "; ".join(f"agent {d['agent']} -> {d['goal'] or 'none'}" for d in declared)
+
+    moves = list(st.moves[me][-MEMORY:]) if st.moves and opts.memory else []
+    choices = [goal_label(g) if g >= 0 else "none" for g in (st.choices[me][-MEMORY:] if st.choices and opts.memory else [])]
+
+    return {
+        "agent": me + 1,
+        "size": n,
+        "n_agents": len(st.active_agents),
+        "n_goals": len(remaining),
+        "t": int(st.t),
+        "round": 2 if st.provisional is not None else 1,
+        "ranking_mode": opts.ranking,
+        "position": _pos(r0, c0),
+        "row": r0,
+        "col": c0,
+        "cell": _cell(r0, c0, n),
+        "letters": letters,
+        "letters_text": ", ".join(letters),
+        "goals": goals,
+        "goals_text": "; ".join(f"{g['letter']} at {g['pos']}" for g in goals),
+        "claimed_text": ", ".join(claimed),
+        "others": [] if restricted else others,
+        "others_text": "none" if restricted or not others else "; ".join(f"agent {o['number']} at {o['pos']}" for o in others),
+        "obstacles": obstacles,
+        "obstacles_text": ", ".join(_pos(r, c) for r, c in obstacles) or "none",
+        "obstacle_rows_text": _by_row(obstacles),
+        "n_obstacles": len(obstacles),
+        "show_distances": bool(opts.distances),
+        "distance_table": table,
+        "distance_rows": distance_rows,
+        "others_mode": opts.others,
+        "declared": declared,
+        "declared_text": declared_text,
+        "declared_kind": declared_kind,
+        "memory": bool(opts.memory),
+        "last_moves": moves,
+        "last_choices": choices,
+        "moves_text": ", ".join(moves) or "none yet",
+        "choices_text": ", ".join(choices) or "none yet",
+        "image": bool(opts.image),
+        "answer_format": ANSWER_FORMAT,
+        "restricted": restricted,
+    }
+
+
+def _by_row(cells: list[tuple[int, int]]) -> str:
+    rows: dict[int, list[int]] = {}
+    for r, c in cells:
+        rows.setdefault(r, []).append(c)
+    return "; ".join(f"{r}: {', '.join(map(str, sorted(cs)))}" for r, cs in sorted(rows.items())) or "none"
+
+
+def _distance_table(rows: list[dict[str, Any]], letters: list[str]) -> str:
+    if not letters:
+        return ""
+    head = ["agent", *letters]
+    body = []
+    for row in rows:
+        label = f"{row['agent']} (you)" if row["is_self"] else str(row["agent"])
+        body.append([label] + ["-" if row["distances"][lab] is None else str(row["distances"][lab]) for lab in letters])
+    widths = [max(len(r[i]) for r in [head, *body]) for i in range(len(head))]
+    fmt = lambda r: " | ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True)))  # noqa: E731
+    return "\n".join([fmt(head), "-+-".join("-" * w for w in widths), *(fmt(r) for r in body)])
+
+
+def build_prompt(view: AgentView, template: PromptTemplate, opts: PromptOptions) -> str:
+    """The text of one agent's prompt."""
+    return template.render(prompt_variables(view, opts))
+
+
+def answer_schema(letters: list[str], *, max_chars: int | None = None, exact_items: bool = False) -> dict[str, Any]:
+    """JSON schema of the answer ``{"reasoning", "explanation", "ranking"}``.
+
+    ``ranking`` items are restricted to the unclaimed ``letters``. For grammar-
+    constrained local models, ``max_chars`` bounds the two free-text fields so a
+    complete object always fits in the token budget, and ``exact_items`` asks
+    for exactly one entry per goal.
+    """
+    reasoning: dict[str, Any] = {"type": "string"}
+    explanation: dict[str, Any] = {"type": "string"}
+    if max_chars is not None:
+        reasoning["maxLength"] = max(8, max_chars * 3 // 4)
+        explanation["maxLength"] = max(8, max_chars // 4)
+    ranking: dict[str, Any] = {"type": "array", "items": {"type": "string", "enum": list(letters)}}
+    if exact_items:
+        ranking["minItems"] = len(letters)
+        ranking["maxItems"] = len(letters)
+    return {
+        "type": "object",
+        "properties": {"reasoning": reasoning, "explanation": explanation, "ranking": ranking},
+        "required": ["reasoning", "explanation", "ranking"],
+        "additionalProperties": False,
+    }

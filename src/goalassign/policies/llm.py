@@ -1,0 +1,318 @@
+"""LLM agents: each agent asks a language model to rank the unclaimed goals.
+
+Per agent and call: the prompt template (``paper``, ``compact`` or a file)
+rendered from the agent's view, optionally the labeled grid image, sent as one
+user message to the backend (``openai``: any OpenAI-compatible endpoint;
+``llama-cpp``: an embedded GGUF model). The answer is parsed into a complete
+ranking (``ok`` / ``repaired`` / ``fallback``, see :mod:`goalassign.llm.parse`);
+a failed request (after retries) gets the distance-order fallback. No answer
+or error stops a run, except a misconfiguration (unknown model, bad key).
+
+The agents of one step ask in parallel (a thread pool of ``concurrency``
+workers; calls to an embedded model are serialised). Answers are cached
+(:mod:`goalassign.llm.cache`), every call is recorded (``records()``; JSONL
+under ``Runtime.records_dir`` with images once under ``images/<sha256>.png``).
+
+Defaults: template ``paper``, distances shown, no image, others' targets from
+the previous step, memory on, temperature 0, seed = the episode's seed,
+``max_tokens`` 1024 (openai) or 256 (llama-cpp), concurrency 4 (openai) or 1.
+
+``stats()``: ``calls`` (real model calls), ``cache_hits``, ``errors``,
+``retries``, ``prompt_tokens`` and ``completion_tokens`` (of every answer of
+the episode, cached or not, so a rerun reports the same numbers),
+``cost_usd`` (their estimated price; absent for models without a price) and
+``llm_seconds`` (wall time of the real calls).
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import json
+import re
+import time
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import IO, TYPE_CHECKING, Any
+
+import numpy as np
+
+from ..errors import InputError
+from ..llm.backends import Backend, BackendError, Reply, Request, default_structured, make_backend
+from ..llm.cache import Cache, cache_key
+from ..llm.parse import parse_answer
+from ..llm.pricing import cost_usd, load_prices, price_of
+from ..llm.prompt import PromptOptions, answer_schema, build_prompt, load_template
+from ..runtime import Runtime
+from ..world import goal_label
+from .base import AgentView, EpisodeContext, Policy, Ranking
+
+if TYPE_CHECKING:
+    from ..spec import StrategySpec
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("_") or "world"
+
+
+class LLMPolicy(Policy):
+    """Goal rankings from a language model (see the module docstring)."""
+
+    name = "llm"
+    default_ranking = "every-step"
+
+    def __init__(self, spec: StrategySpec, runtime: Runtime | None = None, *, backend: Backend | None = None,
+                 backoff: float = 1.0) -> None:
+        super().__init__(information=spec.information)
+        self.spec = spec
+        self.runtime = runtime or Runtime()
+        self.template = load_template(spec.template)
+        self.backend_name = spec.backend or ("openai" if spec.base_url else "llama-cpp")
+        local = self.backend_name == "llama-cpp"
+        self.options = PromptOptions(
+            distances=True if spec.distances is None else spec.distances,
+            image=bool(spec.image),
+            others=spec.others or "previous",
+            memory=True if spec.memory is None else spec.memory,
+            ranking=spec.resolved_ranking(),
+        )
+        if self.options.image and local:
+            raise InputError("--image needs a vision model behind --backend openai; "
+                             "the llama-cpp backend is text-only")
+        self.temperature = 0.0 if spec.temperature is None else float(spec.temperature)
+        self.max_tokens = spec.max_tokens or (256 if local else 1024)
+        self.structured = spec.structured or ("json_object" if local else default_structured(spec.base_url))
+        self.concurrency = spec.concurrency or (1 if local else 4)
+        self._backoff = backoff
+        self._backend = backend
+        self._cache: Cache | None = None
+        self._pool: ThreadPoolExecutor | None = None
+        self._prices = load_prices()
+        self._records: list[dict[str, Any]] = []
+        self._file: IO[str] | None = None
+        self._images: dict[bytes, tuple[bytes, str]] = {}
+        self._saved: set[str] = set()
+
+    @classmethod
+    def from_spec(cls, spec: StrategySpec, runtime: Runtime | None = None) -> LLMPolicy:
+        return cls(spec, runtime)
+
+    # ----------------------------------------------------------------- lifecycle
+
+    @property
+    def backend(self) -> Backend:
+        if self._backend is None:
+            s = self.spec
+            self._backend = make_backend(self.backend_name, base_url=s.base_url, model=s.model,
+                                         api_key_env=s.api_key_env, model_path=s.model_path, n_ctx=s.n_ctx,
+                                         timeout=s.timeout, max_retries=s.max_retries, backoff=self._backoff)
+        return self._backend
+
+    def start(self, ctx: EpisodeContext) -> None:
+        super().start(ctx)
+        self._close_file()
+        self._records = []
+        self._images = {}
+        self.counters = {"calls": 0, "cache_hits": 0, "errors": 0, "retries": 0,
+                         "prompt_tokens": 0, "completion_tokens": 0}
+        self._seconds = 0.0
+        rt = self.runtime
+        if rt.use_cache and not rt.dry_run and self._cache is None:
+            self._cache = Cache(rt.cache_path)
+        if rt.records_dir is not None:
+            folder = Path(rt.records_dir)
+            folder.mkdir(parents=True, exist_ok=True)
+            name = f"{_slug(ctx.world_id or ctx.scenario.name)}-{_slug(self.spec.display_name)}-" \
+                   f"{self.spec.fingerprint()}-t{ctx.trial}.jsonl"
+            self._file = (folder / name).open("w", encoding="utf-8")
+
+    def _close_file(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+    def close(self) -> None:
+        self._close_file()
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+        if self._backend is not None:
+            self._backend.close()
+        if self._cache is not None:
+            self._cache.close()
+            self._cache = None
+
+    def records(self) -> list[dict[str, Any]]:
+        return list(self._records)
+
+    def stats(self) -> dict[str, Any]:
+        out: dict[str, Any] = dict(self.counters)
+        out["llm_seconds"] = round(getattr(self, "_seconds", 0.0), 3)
+        model = self.spec.model if self.backend_name == "openai" else "local"
+        price = price_of(model or "gpt-4.1", self.backend_name, self.spec.base_url, self._prices)
+        cost = cost_usd(out.get("prompt_tokens", 0), out.get("completion_tokens", 0), price)
+        if cost is not None:
+            out["cost_usd"] = round(cost, 6)
+        return out
+
+    # ------------------------------------------------------------------- ranking
+
+    def rank(self, view: AgentView) -> Ranking:
+        return self.rank_many([view])[0]
+
+    def rank_many(self, views: Sequence[AgentView]) -> list[Ranking]:
+        if not views:
+            return []
+        image = self._image(views[0]) if self.options.image else None
+        if len(views) == 1 or self.concurrency == 1:
+            results = [self._ask(v, image) for v in views]
+        else:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(max_workers=self.concurrency, thread_name_prefix="llm")
+            results = list(self._pool.map(lambda v: self._ask(v, image), views))
+        out = []
+        for ranking, record in results:  # agent order: records are deterministic
+            self._note(record)
+            out.append(ranking)
+        return out
+
+    def _seed(self) -> int:
+        if self.spec.llm_seed is not None:
+            return int(self.spec.llm_seed)
+        assert self.ctx is not None
+        ss = np.random.SeedSequence([abs(int(self.ctx.seed)), int(self.ctx.trial), 7])
+        return int(ss.generate_state(1)[0] % (2**31))
+
+    def _image(self, view: AgentView) -> tuple[bytes, str]:
+        """PNG and its sha256 of the current state (one per state, shared by the step's agents)."""
+        from ..render import render_state, write_png
+
+        st = view.state
+        key = st.positions.tobytes() + st.active.tobytes() + np.asarray(st.remaining, dtype=np.int64).tobytes()
+        hit = self._images.get(key)
+        if hit is None:
+            png = render_state(st.scenario, st.positions, st.active, st.remaining)
+            hit = (png, hashlib.sha256(png).hexdigest())
+            self._images = {key: hit}
+        png, sha = hit
+        if self.runtime.records_dir is not None and sha not in self._saved:
+            path = Path(self.runtime.records_dir) / "images" / f"{sha}.png"
+            if not path.exists():
+                write_png(path, png)
+            self._saved.add(sha)
+        return hit
+
+    def _ask(self, view: AgentView, image: tuple[bytes, str] | None) -> tuple[Ranking, dict[str, Any]]:
+        st = view.state
+        text = build_prompt(view, self.template, self.options)
+        if image is not None:
+            url = "data:image/png;base64," + base64.b64encode(image[0]).decode("ascii")
+            content: Any = [{"type": "text", "text": text}, {"type": "image_url", "image_url": {"url": url}}]
+            shown: Any = [{"type": "text", "text": text},
+                          {"type": "image", "sha256": image[1], "path": f"images/{image[1]}.png"}]
+        else:
+            content = shown = text
+        messages = [{"role": "user", "content": content}]
+        letters = [goal_label(g) for g in st.remaining]
+        schema = None
+        if self.structured != "none":
+            grammar = self.structured == "json_object"  # grammar-constrained: bound the free text
+            budget = max(16, self.max_tokens - 24 - 4 * len(letters)) if grammar else None
+            schema = answer_schema(letters, max_chars=budget, exact_items=grammar)
+        seed = self._seed()
+        params: dict[str, Any] = {"temperature": self.temperature, "seed": seed, "max_tokens": self.max_tokens,
+                                  "structured": self.structured, "schema": schema}
+        fallback = view.by_distance()
+        record: dict[str, Any] = {
+            "world": self.ctx.world_id if self.ctx else "",
+            "trial": self.ctx.trial if self.ctx else 0,
+            "strategy": self.spec.display_name,
+            "fingerprint": self.spec.fingerprint(),
+            "agent": view.index + 1,
+            "step": int(st.t),
+            "round": 2 if st.provisional is not None else 1,
+            "template": self.template.name,
+            "template_sha": self.template.sha,
+            "backend": self.backend_name,
+            "parameters": {k: v for k, v in params.items() if k != "schema"},
+            "messages": [{"role": "user", "content": shown}],
+        }
+        if self.runtime.dry_run:
+            ranking = Ranking(fallback, "fallback", {"reasoning": None, "explanation": None, "notes": ["dry run"]})
+            record.update(dry_run=True, response=None, ranking=[goal_label(g) for g in fallback],
+                          status="fallback", notes=["dry run"], cache_hit=False, retries=0,
+                          prompt_tokens=0, completion_tokens=0, latency_s=0.0, error=None)
+            return ranking, record
+
+        backend = self.backend
+        ident = backend.identity()
+        record["model"] = ident.get("model")
+        if "base_url" in ident:
+            record["base_url"] = ident["base_url"]
+        key = cache_key(ident, params, messages)
+        reply: Reply | None = None
+        error: str | None = None
+        retries = 0
+        latency = 0.0
+        hit = self._cache.get(key) if self._cache is not None else None
+        if hit is not None:
+            reply = Reply(text=str(hit.get("text", "")), prompt_tokens=int(hit.get("prompt_tokens", 0)),
+                          completion_tokens=int(hit.get("completion_tokens", 0)), model=hit.get("model"),
+                          finish_reason=hit.get("finish_reason"))
+        else:
+            t0 = time.perf_counter()
+            try:
+                reply = backend.complete(Request(messages, self.temperature, seed, self.max_tokens,
+                                                 schema, self.structured))
+                retries = reply.retries
+            except BackendError as exc:
+                if exc.fatal:
+                    raise InputError(f"LLM backend {self.backend_name}: {exc}") from None
+                error, retries = str(exc), exc.retries
+            latency = time.perf_counter() - t0
+            if reply is not None and self._cache is not None:
+                self._cache.put(key, {"text": reply.text, "prompt_tokens": reply.prompt_tokens,
+                                      "completion_tokens": reply.completion_tokens, "model": reply.model,
+                                      "finish_reason": reply.finish_reason})
+        if reply is not None:
+            ranking = parse_answer(reply.text, st.remaining, st.scenario.k, fallback)
+        else:
+            ranking = Ranking(list(fallback), "fallback",
+                              {"reasoning": None, "explanation": None, "notes": ["request failed"]})
+        record.update(
+            response=None if reply is None else reply.text,
+            response_model=None if reply is None else reply.model,
+            finish_reason=None if reply is None else reply.finish_reason,
+            ranking=[goal_label(g) for g in ranking.goals],
+            status=ranking.status,
+            notes=ranking.info.get("notes", []),
+            reasoning=ranking.info.get("reasoning"),
+            explanation=ranking.info.get("explanation"),
+            error=error,
+            prompt_tokens=0 if reply is None else reply.prompt_tokens,
+            completion_tokens=0 if reply is None else reply.completion_tokens,
+            latency_s=round(latency, 4),
+            retries=retries,
+            cache_hit=hit is not None,
+            cache_key=key,
+        )
+        return ranking, record
+
+    def _note(self, record: dict[str, Any]) -> None:
+        """Count and store one call record (main thread only)."""
+        if not record.get("dry_run"):
+            if record["cache_hit"]:
+                self.count("cache_hits")
+            elif record["response"] is not None or record["error"] is not None:
+                self.count("calls")
+            if record["error"] is not None:
+                self.count("errors")
+            self.count("retries", int(record["retries"]))
+            self.count("prompt_tokens", int(record["prompt_tokens"]))
+            self.count("completion_tokens", int(record["completion_tokens"]))
+            self._seconds += float(record["latency_s"])
+        self._records.append(record)
+        if self._file is not None:
+            self._file.write(json.dumps(record, ensure_ascii=False, sort_keys=True) + "\n")
+            self._file.flush()

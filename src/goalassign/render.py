@@ -1,0 +1,192 @@
+"""The paper-style labeled grid image (what LLM agents see, and what replays draw).
+
+Cell ``(row, col)`` is drawn with row 0 at the **bottom**. White cells with thin
+grey grid lines; obstacles black with a white "O"; unclaimed goals red squares
+with a white letter; active agents blue circles with a white number; every
+other cell shows a small grey index ``r*N + c + 1``, zero-padded, counting
+left to right from the bottom row. Thick coloured borders (top green, bottom
+orange, left yellow, right blue) give the orientation, and a thick black
+diagonal bar marks two obstacles that touch only at a corner. Claimed goals
+and finished agents are not drawn.
+
+:func:`render_state` returns PNG bytes that depend on the state only (no
+timestamp, no software tag, fixed size and dpi): the same state gives the same
+bytes, which the LLM cache relies on. :func:`draw_state` draws onto any
+matplotlib ``Axes`` (replays, figures).
+"""
+
+from __future__ import annotations
+
+import io
+import threading
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import numpy as np
+
+from .world import Scenario, goal_label
+
+#: Image side in pixels (at :data:`DPI`).
+SIZE_PX = 480
+DPI = 100
+
+BORDER_COLOURS = {"top": "#2e9d3a", "bottom": "#f08c00", "left": "#f2d600", "right": "#1f5fd6"}
+GOAL_COLOUR = "#d62728"
+AGENT_COLOUR = "#1f5fd6"
+GRID_COLOUR = "#b0b0b0"
+INDEX_COLOUR = "#9a9a9a"
+
+#: Thickness of the coloured borders, as a fraction of the image side.
+BORDER_FRACTION = 0.018
+
+_lock = threading.Lock()
+
+
+def corner_touches(obstacles: np.ndarray) -> list[tuple[tuple[int, int], tuple[int, int]]]:
+    """Pairs of obstacle cells that touch only at a corner (both side cells free)."""
+    ob = np.asarray(obstacles, dtype=bool)
+    n_r, n_c = ob.shape
+    out: list[tuple[tuple[int, int], tuple[int, int]]] = []
+    for r in range(n_r - 1):
+        for c in range(n_c - 1):
+            a, b = ob[r, c], ob[r, c + 1]
+            d, e = ob[r + 1, c], ob[r + 1, c + 1]
+            if a and e and not b and not d:
+                out.append(((r, c), (r + 1, c + 1)))
+            if b and d and not a and not e:
+                out.append(((r, c + 1), (r + 1, c)))
+    return out
+
+
+def draw_state(
+    ax: Any,
+    scenario: Scenario,
+    positions: np.ndarray | Sequence[Sequence[int]] | None = None,
+    active: np.ndarray | Sequence[bool] | None = None,
+    remaining: Iterable[int] | None = None,
+    *,
+    indices: bool = True,
+    borders: bool = True,
+) -> None:
+    """Draw the labeled grid of a state onto matplotlib ``ax``.
+
+    ``positions`` (k, 2) default to the scenario's start cells, ``active`` to
+    all agents, ``remaining`` to all goals. Only active agents and remaining
+    goals are drawn. Font sizes scale with the axes' size in pixels.
+    """
+    from matplotlib.patches import Circle, Rectangle
+
+    n = scenario.size
+    pos = np.asarray(scenario.agents if positions is None else positions, dtype=np.int64).reshape(-1, 2)
+    act = np.ones(scenario.k, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+    rem = list(range(scenario.k)) if remaining is None else [int(g) for g in remaining]
+
+    fig = ax.figure
+    width_px = ax.get_position().width * fig.get_figwidth() * fig.dpi
+    border_px = max(3.0, width_px * BORDER_FRACTION) if borders else 0.0
+    margin = border_px * n / (width_px - 2 * border_px)  # border thickness in cells
+    cell_pt = (width_px - 2 * border_px) / n * 72.0 / fig.dpi  # one cell, in points
+
+    ax.set_xlim(-margin, n + margin)
+    ax.set_ylim(-margin, n + margin)
+    ax.set_aspect("equal")
+    ax.set_axis_off()
+    ax.add_patch(Rectangle((0, 0), n, n, facecolor="white", edgecolor="none", zorder=0))
+
+    grid_lw = max(0.3, min(1.0, cell_pt * 0.03))
+    lines = np.arange(n + 1)
+    ax.vlines(lines, 0, n, colors=GRID_COLOUR, linewidth=grid_lw, zorder=1)
+    ax.hlines(lines, 0, n, colors=GRID_COLOUR, linewidth=grid_lw, zorder=1)
+
+    used: set[tuple[int, int]] = set()
+    label_fs = cell_pt * 0.55
+    for r, c in scenario.obstacle_cells:
+        used.add((r, c))
+        ax.add_patch(Rectangle((c, r), 1, 1, facecolor="black", edgecolor="none", zorder=2))
+        ax.text(c + 0.5, r + 0.5, "O", color="white", ha="center", va="center",
+                fontsize=label_fs * 0.8, fontweight="bold", zorder=3)
+
+    bar_lw = max(1.5, cell_pt * 0.22)
+    for (r1, c1), (r2, c2) in corner_touches(scenario.obstacles):
+        # centre to centre: only the part across the shared corner shows on white
+        ax.plot([c1 + 0.5, c2 + 0.5], [r1 + 0.5, r2 + 0.5], color="black", linewidth=bar_lw,
+                solid_capstyle="butt", zorder=2.5)
+
+    inset = 0.08
+    for g in rem:
+        r, c = int(scenario.goals[g][0]), int(scenario.goals[g][1])
+        used.add((r, c))
+        ax.add_patch(Rectangle((c + inset, r + inset), 1 - 2 * inset, 1 - 2 * inset,
+                               facecolor=GOAL_COLOUR, edgecolor="none", zorder=2))
+        label = goal_label(g)
+        ax.text(c + 0.5, r + 0.5, label, color="white", ha="center", va="center",
+                fontsize=label_fs / max(1, len(label)) ** 0.5, fontweight="bold", zorder=3)
+
+    for i in np.nonzero(act)[0]:
+        r, c = int(pos[i][0]), int(pos[i][1])
+        used.add((r, c))
+        ax.add_patch(Circle((c + 0.5, r + 0.5), 0.42, facecolor=AGENT_COLOUR, edgecolor="none", zorder=5))
+        label = str(int(i) + 1)
+        ax.text(c + 0.5, r + 0.5, label, color="white", ha="center", va="center",
+                fontsize=label_fs / max(1, len(label)) ** 0.5, fontweight="bold", zorder=6)
+
+    if indices:
+        width = len(str(n * n))
+        idx_fs = min(cell_pt * 0.9 / max(2, width) * 0.95, cell_pt * 0.32)
+        if idx_fs >= 2.0:  # unreadably small on very large grids: leave them out
+            for r in range(n):
+                for c in range(n):
+                    if (r, c) in used:
+                        continue
+                    ax.text(c + 0.5, r + 0.5, f"{r * n + c + 1:0{width}d}", color=INDEX_COLOUR,
+                            ha="center", va="center", fontsize=idx_fs, zorder=1)
+
+    if borders:
+        b = margin
+        ax.add_patch(Rectangle((-b, n), n + 2 * b, b, facecolor=BORDER_COLOURS["top"], edgecolor="none", zorder=7))
+        ax.add_patch(Rectangle((-b, -b), n + 2 * b, b, facecolor=BORDER_COLOURS["bottom"], edgecolor="none", zorder=7))
+        ax.add_patch(Rectangle((-b, 0), b, n, facecolor=BORDER_COLOURS["left"], edgecolor="none", zorder=7))
+        ax.add_patch(Rectangle((n, 0), b, n, facecolor=BORDER_COLOURS["right"], edgecolor="none", zorder=7))
+
+
+def render_state(
+    scenario: Scenario,
+    positions: np.ndarray | Sequence[Sequence[int]] | None = None,
+    active: np.ndarray | Sequence[bool] | None = None,
+    remaining: Iterable[int] | None = None,
+    *,
+    size_px: int = SIZE_PX,
+) -> bytes:
+    """PNG bytes of the labeled grid of a state (deterministic: same state, same bytes).
+
+    Arguments as in :func:`draw_state`; the image is ``size_px`` square.
+    """
+    import matplotlib as mpl
+    import matplotlib.style
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    # matplotlib's global state (rcParams, font cache) is not thread-safe; LLM agents
+    # of one step may render concurrently.
+    with _lock, mpl.rc_context():
+        matplotlib.style.use("default")
+        mpl.rcParams["svg.hashsalt"] = "goalassign"
+        fig = Figure(figsize=(size_px / DPI, size_px / DPI), dpi=DPI, facecolor="white")
+        FigureCanvasAgg(fig)
+        ax = fig.add_axes((0.0, 0.0, 1.0, 1.0))
+        draw_state(ax, scenario, positions, active, remaining)
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=DPI, facecolor="white",
+                    metadata={"Software": None})
+    return buf.getvalue()
+
+
+def write_png(path: Any, data: bytes) -> None:
+    """Write PNG bytes atomically."""
+    from pathlib import Path
+
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(f".{p.name}.{threading.get_ident()}.tmp")
+    tmp.write_bytes(data)
+    tmp.replace(p)
