@@ -14,6 +14,7 @@ import os
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +22,7 @@ import numpy as np
 
 from .distance import Distances
 from .generate import GeneratorSpec, generate_one
+from .runtime import Runtime
 from .spec import StrategySpec
 from .stats import t_ci
 from .world import Scenario
@@ -90,36 +92,40 @@ def _bench_execution(spec: StrategySpec) -> StrategySpec:
     return spec
 
 
-def run_world(scenario: Scenario, specs: Sequence[StrategySpec], seed: int, trial: int = 0) -> list[dict[str, Any]]:
-    """All strategies on one world (distances computed once)."""
+def run_world(scenario: Scenario, specs: Sequence[StrategySpec], seed: int, trial: int = 0,
+              runtime: Runtime | None = None) -> list[dict[str, Any]]:
+    """All strategies on one world (distances computed once); ``runtime``: LLM cache/records."""
     from . import run_strategy
 
     dist = Distances(scenario)
     rows = []
     for spec in specs:
-        res = run_strategy(scenario, _bench_execution(spec), seed=seed, trial=trial, distances=dist)
+        res = run_strategy(scenario, _bench_execution(spec), seed=seed, trial=trial, distances=dist,
+                           runtime=runtime)
         rows.append(episode_row(res, trial))
     return rows
 
 
-def _generated_chunk(args: tuple[str, list[str], int, list[int]]) -> list[dict[str, Any]]:
+def _generated_chunk(args: tuple[str, list[str], int, list[int]],
+                     runtime: Runtime | None = None) -> list[dict[str, Any]]:
     gen_json, spec_json, seed, indices = args
     gen = GeneratorSpec.model_validate_json(gen_json)
     specs = [StrategySpec.model_validate_json(s) for s in spec_json]
     rows: list[dict[str, Any]] = []
     for i in indices:
         sc, _ = generate_one(gen, seed, i)
-        rows.extend(run_world(sc, specs, seed=_episode_seed(seed, i)))
+        rows.extend(run_world(sc, specs, seed=_episode_seed(seed, i), runtime=runtime))
     return rows
 
 
-def _scenario_chunk(args: tuple[list[dict[str, Any]], list[str], int, list[int]]) -> list[dict[str, Any]]:
+def _scenario_chunk(args: tuple[list[dict[str, Any]], list[str], int, list[int]],
+                    runtime: Runtime | None = None) -> list[dict[str, Any]]:
     scen_dicts, spec_json, seed, indices = args
     specs = [StrategySpec.model_validate_json(s) for s in spec_json]
     rows: list[dict[str, Any]] = []
     for d, i in zip(scen_dicts, indices, strict=True):
         sc = Scenario.from_dict(d, name=d.get("name", f"w{i:05d}"))
-        rows.extend(run_world(sc, specs, seed=_episode_seed(seed, i)))
+        rows.extend(run_world(sc, specs, seed=_episode_seed(seed, i), runtime=runtime))
     return rows
 
 
@@ -142,12 +148,14 @@ def run_bench(
     scenarios: Sequence[Scenario] | None = None,
     workers: int | None = None,
     progress: Callable[[int], None] | None = None,
+    runtime: Runtime | None = None,
 ) -> list[dict[str, Any]]:
     """Episode rows of every strategy on every world, in world order.
 
     Worlds come from ``generator`` (``worlds`` of them, seed ``seed``) or from
     ``scenarios``. CPU-bound work is spread over ``workers`` processes
     (default: the machine's cores); LLM strategies run in-process.
+    ``runtime`` says where LLM strategies cache and record (see :class:`Runtime`).
     """
     workers = workers or default_workers()
     spec_json = [s.model_dump_json() for s in specs]
@@ -168,6 +176,8 @@ def run_bench(
         assert generator is not None
         jobs = [(generator.model_dump_json(), spec_json, seed, b) for b in batches]
         fn = _generated_chunk
+    if runtime is not None:
+        fn = partial(fn, runtime=runtime)
     in_process = workers == 1 or any(s.policy == "llm" for s in specs) or len(jobs) == 1
     out: list[dict[str, Any]] = []
     if in_process:
@@ -234,7 +244,8 @@ def summarise(rows: Iterable[dict[str, Any]], specs: Sequence[StrategySpec]) -> 
             per_k.setdefault(int(r["agents"]), []).append(s)
         extra: dict[str, float] = {}
         for field in ("calls", "prompt_tokens", "completion_tokens", "messages", "rounds",
-                      "status_ok", "status_repaired", "status_fallback"):
+                      "status_ok", "status_repaired", "status_fallback",
+                      "cache_hits", "retries", "errors", "cost_usd"):
             vals = [float(r[field]) for r in mine if r.get(field) is not None]
             if vals:
                 extra[field] = sum(vals)
@@ -280,7 +291,26 @@ def format_table(summaries: Sequence[StrategySummary]) -> str:
     body = [fmt_row(head), sep, *(fmt_row(r) for r in lines)]
     body.append("* the column the paper scored this strategy on; ± is the 95% CI half-width; "
                 "k=N: mean of that column by number of agents.")
+    body.extend(llm_usage_lines(summaries))
     return "\n".join(body)
+
+
+def llm_usage_lines(summaries: Sequence[StrategySummary]) -> list[str]:
+    """One line per LLM strategy: calls, cache hits, tokens, answer statuses, estimated cost."""
+    out = []
+    for s in summaries:
+        x = s.extra
+        if "prompt_tokens" not in x:
+            continue
+        cost = f", est. ${x['cost_usd']:.4f}" if "cost_usd" in x else ", cost unknown (no price for the model)"
+        out.append(
+            f"{s.name}: {int(x.get('calls', 0))} model calls, {int(x.get('cache_hits', 0))} cache hits, "
+            f"{int(x.get('retries', 0))} retries; {int(x['prompt_tokens'])} prompt + "
+            f"{int(x.get('completion_tokens', 0))} completion tokens{cost}; answers "
+            f"{int(x.get('status_ok', 0))} ok / {int(x.get('status_repaired', 0))} repaired / "
+            f"{int(x.get('status_fallback', 0))} fallback"
+        )
+    return out
 
 
 def _fmt(ci: dict[str, Any]) -> str:

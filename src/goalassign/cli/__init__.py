@@ -29,9 +29,9 @@ def cli() -> None:
 
 
 def _register() -> None:
-    from . import core, experiment, maps
+    from . import core, experiment, llm, maps
 
-    for module in (core, experiment, maps):
+    for module in (core, experiment, llm, maps):
         for command in module.COMMANDS:
             cli.add_command(command)
 

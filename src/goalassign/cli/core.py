@@ -17,7 +17,16 @@ from ..generate import PRESETS, GenerationError, GeneratorSpec, generate_one, ge
 from ..solvers import solve as solve_matrix
 from ..spec import POLICY_NAMES
 from ..world import save_scenario
-from .options import build_spec, llm_options, load_inputs, map_options, parse_policies, run_options
+from .options import (
+    build_runtime,
+    build_spec,
+    llm_options,
+    load_inputs,
+    map_options,
+    parse_policies,
+    run_options,
+    runtime_options,
+)
 
 
 def _generator(preset: str, size: int | None, agents: str | None, obstacles: str | None,
@@ -144,6 +153,7 @@ def solve(files: tuple[str, ...], map_file: str | None, scen_file: str | None, n
               required=True, help="Ranking policy of every agent.")
 @run_options
 @llm_options
+@runtime_options
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of stochastic policies (random).")
 @click.option("--paths", is_flag=True, help="With --json: add each agent's path, one cell per timestep.")
 @click.option("--steps", "record_steps", is_flag=True, help="With --json: add each step's rankings and targets.")
@@ -154,12 +164,27 @@ def simulate(files: tuple[str, ...], map_file: str | None, scen_file: str | None
 
     The JSON line has file, strategy, makespan, failed, collisions,
     finished_on (agent -> goal letter), arrivals (agent -> step), the t=0
-    assignment, its static makespan and the optimal makespan.
+    assignment, its static makespan and the optimal makespan. LLM strategies
+    add calls, cache_hits, retries, prompt_tokens, completion_tokens, cost_usd
+    and the count of each answer status (status_ok / _repaired / _fallback).
     """
+    runtime = build_runtime(opts)
     spec = build_spec(strategy, **opts)
+    if runtime.dry_run:
+        if spec.policy != "llm":
+            raise click.UsageError("--dry-run applies to --strategy llm")
+        if runtime.records_dir is None:
+            from dataclasses import replace
+
+            runtime = replace(runtime, records_dir=Path("goalassign-dry-run"))
     paths = paths or spec.resolved_execution() == "mapf"
     for name, sc in load_inputs(files, map_file, scen_file, n_agents):
-        res = run_strategy(sc, spec, seed=seed, record_steps=record_steps)
+        res = run_strategy(sc, spec, seed=seed, record_steps=record_steps, runtime=runtime)
+        if runtime.dry_run:
+            from .llm import print_dry_run
+
+            print_dry_run(name, res, runtime.records_dir, as_json)
+            continue
         rec = {"file": name, **res.to_json(paths=paths, steps=record_steps)}
         rec["strategy"] = spec.display_name
         if as_json:
@@ -184,6 +209,7 @@ def simulate(files: tuple[str, ...], map_file: str | None, scen_file: str | None
               help="Comma-separated policies, all run on the same worlds.")
 @run_options
 @llm_options
+@runtime_options
 @click.option("--workers", type=click.IntRange(1), default=None, help="Worker processes. [default: all cores]")
 @click.option("--out", type=click.Path(file_okay=False), default=None, help="Write episodes.csv and summary.json here.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as one JSON object.")
@@ -201,6 +227,7 @@ def bench(preset: str, size: int | None, agents_range: str | None, obstacles: st
     """
     from tqdm import tqdm
 
+    runtime = build_runtime(opts)
     specs = [build_spec(p, **opts) for p in parse_policies(strategies)]
     scenarios = None
     if scen_dir:
@@ -220,7 +247,7 @@ def bench(preset: str, size: int | None, agents_range: str | None, obstacles: st
     gen = _generator(preset, size, agents_range, obstacles, density, keep_unreachable)
     with tqdm(total=n, desc="bench", unit="world", disable=not sys.stderr.isatty()) as bar:
         rows = run_bench(specs, generator=gen, worlds=worlds, seed=seed, scenarios=scenarios,
-                         workers=workers, progress=bar.update)
+                         workers=workers, progress=bar.update, runtime=runtime)
     summaries = summarise(rows, specs)
     if out:
         write_outputs(Path(out), rows, summaries)

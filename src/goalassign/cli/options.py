@@ -10,6 +10,7 @@ import click
 from pydantic import ValidationError
 
 from ..errors import InputError
+from ..runtime import Runtime
 from ..spec import LLM_FIELDS, POLICY_NAMES, StrategySpec
 from ..world import Scenario, load_scenario
 
@@ -62,11 +63,48 @@ llm_options = _stack(
     click.option("--llm-seed", type=int, default=None, help="Sampling seed passed to the model."),
     click.option("--structured", type=click.Choice(["json_schema", "json_object", "none"]), default=None,
                  help="Structured output: OpenAI json_schema, json_object with a schema (llama.cpp servers), or none."),
-    click.option("--max-tokens", type=int, default=None, help="Completion token cap."),
+    click.option("--max-tokens", type=int, default=None,
+                 help="Completion token cap. [default: 1024 openai, 256 llama-cpp]"),
     click.option("--timeout", type=float, default=None, help="Seconds per request before it is retried."),
     click.option("--max-retries", type=int, default=None, help="Retries on timeouts, HTTP 429 and 5xx."),
     click.option("--concurrency", type=click.IntRange(1, 256), default=None, help="LLM requests in flight at once."),
 )
+
+
+#: Where LLM strategies cache and record (these never change results).
+runtime_options = _stack(
+    click.option("--dry-run", is_flag=True,
+                 help="LLM strategies build every prompt (and image) but call no model: simulate prints "
+                      "the t=0 prompts; answers are the distance order, recorded as fallback."),
+    click.option("--no-cache", is_flag=True, help="Bypass the LLM answer cache (neither read nor write)."),
+    click.option("--cache", "cache_path", type=click.Path(dir_okay=False), default=None,
+                 help="LLM answer cache (SQLite). [default: $GOALASSIGN_CACHE or ~/.cache/goalassign/llm-cache.sqlite]"),
+    click.option("--records", "records_dir", type=click.Path(file_okay=False), default=None,
+                 help="Write every LLM call here: one JSONL file per episode, images once under images/."),
+    click.option("--prices", type=click.Path(dir_okay=False, exists=True), default=None,
+                 help="YAML price table for cost_usd (model: {input: USD, output: USD} per 1M tokens). "
+                      "[default: $GOALASSIGN_PRICES, else built-in OpenAI list prices]"),
+)
+
+
+def build_runtime(opts: dict[str, Any]) -> Runtime:
+    """Pop the :data:`runtime_options` from ``opts`` and build the :class:`Runtime`."""
+    import os
+
+    prices = opts.pop("prices", None)
+    if prices:
+        from ..llm.pricing import ENV, load_prices
+
+        load_prices(prices)  # a bad file fails now, with its name
+        os.environ[ENV] = str(Path(prices).resolve())  # policies (and workers) read it from there
+    cache = opts.pop("cache_path", None)
+    records = opts.pop("records_dir", None)
+    return Runtime(
+        cache_path=Path(cache) if cache else None,
+        use_cache=not opts.pop("no_cache", False),
+        records_dir=Path(records) if records else None,
+        dry_run=bool(opts.pop("dry_run", False)),
+    )
 
 
 def build_spec(policy: str, **opts: Any) -> StrategySpec:

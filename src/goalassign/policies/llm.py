@@ -77,7 +77,7 @@ class LLMPolicy(Policy):
             memory=True if spec.memory is None else spec.memory,
             ranking=spec.resolved_ranking(),
         )
-        if self.options.image and local:
+        if self.options.image and local and not self.runtime.dry_run:
             raise InputError("--image needs a vision model behind --backend openai; "
                              "the llama-cpp backend is text-only")
         self.temperature = 0.0 if spec.temperature is None else float(spec.temperature)
