@@ -97,7 +97,10 @@ def compute_table(store: Any, n_boot: int = 10_000) -> list[dict[str, Any]]:
             vals = [ep[field] for ep in eps if ep.get(field) is not None]
             return float(sum(vals)) if vals else None
 
-        calls = total("calls")
+        # Model answers, fresh or from the cache (a cached re-run reports the same numbers).
+        answers = [float((ep.get("stats") or {}).get("calls") or 0) + float((ep.get("stats") or {}).get("cache_hits") or 0)
+                   for ep in mine if (ep.get("stats") or {}).get("calls") is not None]
+        calls = float(sum(answers)) if answers else None
         pt, ct = total("prompt_tokens"), total("completion_tokens")
         tokens = None if pt is None and ct is None else (pt or 0) + (ct or 0)
         rows.append({

@@ -273,9 +273,10 @@ class Store:
         for seq, rec in enumerate(result.get("calls") or []):
             usage = rec.get("usage") if isinstance(rec.get("usage"), dict) else {}
             calls.append((
-                row["world"], row["strategy"], trial, seq, _int(rec.get("t")),
+                row["world"], row["strategy"], trial, seq, _int(rec.get("t", rec.get("step"))),
                 _int(rec.get("agent")), rec.get("model"), rec.get("status"),
-                None if rec.get("cached") is None else int(bool(rec.get("cached"))),
+                None if rec.get("cached", rec.get("cache_hit")) is None
+                else int(bool(rec.get("cached", rec.get("cache_hit")))),
                 _int(rec.get("prompt_tokens", usage.get("prompt_tokens"))),
                 _int(rec.get("completion_tokens", usage.get("completion_tokens"))),
                 None if rec.get("cost_usd") is None else float(rec["cost_usd"]),
