@@ -1,0 +1,157 @@
+"""Prompt templates: golden text of every template and variant, and the prompt's promises.
+
+Regenerate the golden files after an intended change with
+``GOALASSIGN_UPDATE_GOLDEN=1 pytest tests/test_llm_prompt.py`` and review the diff.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from goalassign.distance import Distances
+from goalassign.errors import InputError
+from goalassign.llm.prompt import (
+    BUILTIN_TEMPLATES,
+    PromptOptions,
+    build_prompt,
+    load_template,
+    prompt_variables,
+)
+from goalassign.policies.base import AgentView, EpisodeState
+from goalassign.world import Scenario
+
+GOLDEN = Path(__file__).parent / "golden"
+UPDATE = os.environ.get("GOALASSIGN_UPDATE_GOLDEN") == "1"
+
+
+def scenario() -> Scenario:
+    return Scenario.from_cells(
+        6,
+        agents=[[0, 0], [2, 3], [5, 5]],
+        goals=[[1, 4], [0, 5], [4, 1]],
+        obstacles=[[2, 2], [3, 3], [4, 4], [1, 1]],
+        name="golden",
+    )
+
+
+def mid_state(provisional: bool = False) -> EpisodeState:
+    """t=2: agent 3 has finished on goal C; agents 1 and 2 remain with goals A and B."""
+    sc = scenario()
+    st = EpisodeState(
+        scenario=sc,
+        distances=Distances(sc),
+        t=2,
+        positions=np.array([[0, 2], [2, 4], [4, 1]]),
+        active=np.array([True, True, False]),
+        remaining=[0, 1],
+        targets=np.array([1, 0, 2]),
+        provisional=np.array([0, 1, -1]) if provisional else None,
+        moves=[["right", "right"], ["right", "stay"], ["left", "down"]],
+        choices=[[1, 1], [0, 0], [2, 2]],
+    )
+    return st
+
+
+def start_state() -> EpisodeState:
+    sc = scenario()
+    k = sc.k
+    return EpisodeState(sc, Distances(sc), 0, sc.agents.copy(), np.ones(k, bool), list(range(k)),
+                        np.full(k, -1), moves=[[] for _ in range(k)], choices=[[] for _ in range(k)])
+
+
+VARIANTS: dict[str, tuple[str, PromptOptions, bool]] = {
+    # name: (template, options, two-round state)
+    "paper-default": ("paper", PromptOptions(), False),
+    "paper-no-distances": ("paper", PromptOptions(distances=False), False),
+    "paper-image": ("paper", PromptOptions(image=True), False),
+    "paper-others-none": ("paper", PromptOptions(others="none"), False),
+    "paper-others-provisional": ("paper", PromptOptions(others="provisional"), True),
+    "paper-no-memory": ("paper", PromptOptions(memory=False), False),
+    "paper-once": ("paper", PromptOptions(ranking="once"), False),
+    "compact-default": ("compact", PromptOptions(), False),
+    "compact-image": ("compact", PromptOptions(image=True), False),
+    "compact-minimal": ("compact", PromptOptions(distances=False, others="none", memory=False, ranking="once"), False),
+}
+
+
+def check_golden(name: str, text: str) -> None:
+    path = GOLDEN / f"prompt-{name}.txt"
+    if UPDATE or not path.exists():
+        if not UPDATE:
+            pytest.fail(f"missing golden file {path}; run with GOALASSIGN_UPDATE_GOLDEN=1")
+        path.parent.mkdir(exist_ok=True)
+        path.write_text(text, encoding="utf-8")
+        return
+    assert text == path.read_text(encoding="utf-8"), f"prompt {name} changed; see {path}"
+
+
+@pytest.mark.parametrize("name", sorted(VARIANTS))
+def test_golden_prompt(name: str) -> None:
+    template, opts, two_round = VARIANTS[name]
+    view = AgentView(1, mid_state(provisional=two_round))  # agent 2
+    check_golden(name, build_prompt(view, load_template(template), opts))
+
+
+def test_golden_prompt_at_start() -> None:
+    check_golden("paper-start", build_prompt(AgentView(0, start_state()), load_template("paper"), PromptOptions()))
+
+
+@pytest.mark.parametrize("template", BUILTIN_TEMPLATES)
+def test_prompt_promises(template: str) -> None:
+    text = build_prompt(AgentView(1, mid_state()), load_template(template), PromptOptions(image=True))
+    assert "(row, col), row 0 at the bottom" in text
+    # the world's own obstacles
+    assert "(1, 1), (2, 2), (3, 3), (4, 4)" in text or "1: 1; 2: 2; 3: 3; 4: 4" in text
+    assert not any(ch in text for ch in "\u201c\u201d\u2018\u2019"), "curly quotes"
+    assert '"ranking"' in text and "A, B" in text
+    assert "C at" not in text  # claimed goal C is gone
+    assert "agent 3 at" not in text  # finished agent 3 is gone
+
+
+def test_compact_is_shorter() -> None:
+    view = AgentView(0, mid_state())
+    paper = build_prompt(view, load_template("paper"), PromptOptions(image=True))
+    compact = build_prompt(view, load_template("compact"), PromptOptions(image=True))
+    assert len(compact) < 0.6 * len(paper)
+
+
+def test_variables_follow_options() -> None:
+    st = mid_state(provisional=True)
+    v = prompt_variables(AgentView(0, st), PromptOptions(others="previous"))
+    assert v["declared"] == [{"agent": 2, "goal": "A"}] and v["declared_kind"].startswith("targets")
+    v = prompt_variables(AgentView(0, st), PromptOptions(others="provisional"))
+    assert v["declared"] == [{"agent": 2, "goal": "B"}] and v["round"] == 2
+    v = prompt_variables(AgentView(0, st), PromptOptions(others="none", memory=False))
+    assert v["declared"] == [] and v["last_moves"] == []
+    v = prompt_variables(AgentView(0, st), PromptOptions())
+    assert v["last_moves"] == ["right", "right"] and v["last_choices"] == ["B", "B"]
+    assert v["distance_rows"][0]["distances"] == {"A": 3, "B": 3}
+    v = prompt_variables(AgentView(0, st, information="restricted"), PromptOptions())
+    assert v["others"] == [] and len(v["distance_rows"]) == 1
+
+
+def test_user_template(tmp_path: Path) -> None:
+    p = tmp_path / "mine.j2"
+    p.write_text("Agent {{ agent }} at {{ position }}; rank {{ letters_text }}.\n"
+                 "{% if show_distances %}{{ distance_table }}{% endif %}\n")
+    t = load_template(str(p))
+    assert t.name == str(p) and len(t.sha) == 16
+    text = build_prompt(AgentView(0, mid_state()), t, PromptOptions(distances=False))
+    assert text == "Agent 1 at (0, 2); rank A, B.\n"
+
+
+def test_template_errors(tmp_path: Path) -> None:
+    with pytest.raises(InputError, match="no such template"):
+        load_template("nonexistent-template")
+    bad = tmp_path / "bad.j2"
+    bad.write_text("{% if %}")
+    with pytest.raises(InputError, match="syntax"):
+        load_template(str(bad))
+    typo = tmp_path / "typo.j2"
+    typo.write_text("{{ agnet }}")
+    with pytest.raises(InputError, match="agnet"):
+        build_prompt(AgentView(0, mid_state()), load_template(str(typo)), PromptOptions())
