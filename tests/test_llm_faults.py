@@ -1,0 +1,294 @@
+"""The openai backend against a scripted HTTP server of our own: faults, retries, records, cache.
+
+The server answers each agent (found by "You are agent N" in the prompt) from
+its own script, so results do not depend on the order requests arrive in.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import threading
+import time
+from collections.abc import Iterator
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from goalassign.errors import InputError
+from goalassign.policies.llm import LLMPolicy
+from goalassign.runtime import Runtime
+from goalassign.simulate import run_episode
+from goalassign.spec import StrategySpec
+from goalassign.world import Scenario
+
+Action = tuple[Any, ...]
+
+
+class ScriptedServer:
+    """OpenAI-compatible /v1/chat/completions with per-agent scripts of actions.
+
+    Actions: ("ok",) a valid ranking in letter order; ("content", text);
+    ("status", code, headers); ("hang", seconds); ("garbage",) a non-JSON body;
+    ("delay", seconds) then ok. The last action of a script repeats.
+    """
+
+    def __init__(self) -> None:
+        self.scripts: dict[int, list[Action]] = {}
+        self.requests: list[dict[str, Any]] = []
+        self.lock = threading.Lock()
+        self.in_flight = 0
+        self.max_in_flight = 0
+        srv = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *args: Any) -> None:
+                pass
+
+            def do_POST(self) -> None:
+                body = json.loads(self.rfile.read(int(self.headers.get("Content-Length", 0))) or b"{}")
+                content = body["messages"][0]["content"]
+                text = content if isinstance(content, str) else content[0]["text"]
+                m = re.search(r"You are agent (\d+)", text)
+                agent = int(m.group(1)) if m else 0
+                with srv.lock:
+                    srv.requests.append({"agent": agent, "time": time.monotonic(), "body": body,
+                                         "auth": self.headers.get("Authorization")})
+                    script = srv.scripts.get(agent) or [("ok",)]
+                    action = script.pop(0) if len(script) > 1 else script[0]
+                    srv.in_flight += 1
+                    srv.max_in_flight = max(srv.max_in_flight, srv.in_flight)
+                try:
+                    self.act(action, body)
+                except (BrokenPipeError, ConnectionResetError):
+                    pass
+                finally:
+                    with srv.lock:
+                        srv.in_flight -= 1
+
+            def act(self, action: Action, body: dict[str, Any]) -> None:
+                kind = action[0]
+                if kind == "hang":
+                    time.sleep(action[1])
+                    return
+                if kind == "status":
+                    data = json.dumps({"error": {"message": f"scripted {action[1]}", "type": "test"}}).encode()
+                    self.send_response(action[1])
+                    for k, v in (action[2] if len(action) > 2 else {}).items():
+                        self.send_header(k, v)
+                    self.send_header("Content-Type", "application/json")
+                    self.send_header("Content-Length", str(len(data)))
+                    self.end_headers()
+                    self.wfile.write(data)
+                    return
+                if kind == "garbage":
+                    data = b"<html>this is not json"
+                    self.send_response(200)
+                    self.send_header("Content-Type", "application/json")
+                    self.send_header("Content-Length", str(len(data)))
+                    self.end_headers()
+                    self.wfile.write(data)
+                    return
+                if kind == "delay":
+                    time.sleep(action[1])
+                if kind == "content":
+                    answer = action[1]
+                else:
+                    letters = letters_of(body)
+                    answer = json.dumps({"reasoning": "scripted", "explanation": "letter order", "ranking": letters})
+                reply = {
+                    "id": "x", "object": "chat.completion", "created": 0, "model": body.get("model"),
+                    "choices": [{"index": 0, "finish_reason": "stop",
+                                 "message": {"role": "assistant", "content": answer}}],
+                    "usage": {"prompt_tokens": 100, "completion_tokens": 10, "total_tokens": 110},
+                }
+                data = json.dumps(reply).encode()
+                self.send_response(200)
+                self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", str(len(data)))
+                self.end_headers()
+                self.wfile.write(data)
+
+        self.server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.server.daemon_threads = True
+        self.url = f"http://127.0.0.1:{self.server.server_address[1]}/v1"
+        self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
+        self.thread.start()
+
+    def close(self) -> None:
+        self.server.shutdown()
+        self.server.server_close()
+
+
+def letters_of(body: dict[str, Any]) -> list[str]:
+    fmt = body.get("response_format") or {}
+    schema = (fmt.get("json_schema") or {}).get("schema") or fmt.get("schema") or {}
+    return list(schema.get("properties", {}).get("ranking", {}).get("items", {}).get("enum", ["A", "B", "C"]))
+
+
+@pytest.fixture()
+def server(monkeypatch: pytest.MonkeyPatch) -> Iterator[ScriptedServer]:
+    monkeypatch.setenv("NO_PROXY", "127.0.0.1,localhost")
+    monkeypatch.setenv("no_proxy", "127.0.0.1,localhost")
+    s = ScriptedServer()
+    yield s
+    s.close()
+
+
+def world(k: int = 2) -> Scenario:
+    agents = [[0, 0], [4, 4], [0, 4]][:k]
+    goals = [[2, 1], [3, 3], [1, 4]][:k]
+    return Scenario.from_cells(5, agents=agents, goals=goals, obstacles=[[2, 2]], name=f"faults{k}")
+
+
+def run(server: ScriptedServer, tmp: Path, k: int = 2, runtime: Runtime | None = None, **opts: Any):
+    spec_opts: dict[str, Any] = {"policy": "llm", "base_url": server.url, "model": "scripted", "ranking": "once",
+                                 "template": "compact", "timeout": 5.0, "max_retries": 3, "concurrency": 1}
+    spec_opts.update(opts)
+    spec = StrategySpec(**spec_opts)
+    rt = runtime or Runtime(cache_path=tmp / "cache.sqlite", use_cache=False, records_dir=tmp / "records")
+    policy = LLMPolicy(spec, rt, backoff=0.01)
+    try:
+        return run_episode(world(k), policy, ranking="once", max_steps=30)
+    finally:
+        policy.close()
+
+
+def by_agent(res: Any) -> dict[int, dict[str, Any]]:
+    return {c["agent"]: c for c in res.calls}
+
+
+def test_429_with_retry_after_and_5xx_are_retried(server: ScriptedServer, tmp_path: Path) -> None:
+    server.scripts = {1: [("status", 429, {"Retry-After": "1"}), ("ok",)],
+                      2: [("status", 500), ("status", 503), ("ok",)]}
+    res = run(server, tmp_path)
+    calls = by_agent(res)
+    assert calls[1]["retries"] == 1 and calls[1]["status"] == "ok" and calls[1]["error"] is None
+    assert calls[2]["retries"] == 2 and calls[2]["status"] == "ok"
+    assert res.stats["retries"] == 3 and res.stats["calls"] == 2 and res.stats["status_ok"] == 2
+    t1 = [r["time"] for r in server.requests if r["agent"] == 1]
+    assert len(t1) == 2 and t1[1] - t1[0] >= 0.9  # Retry-After: 1 honoured
+    assert len([r for r in server.requests if r["agent"] == 2]) == 3  # no double retry (SDK retries off)
+    assert not res.failed
+
+
+def test_timeouts_are_retried_then_fall_back(server: ScriptedServer, tmp_path: Path) -> None:
+    server.scripts = {1: [("hang", 1.5), ("ok",)], 2: [("hang", 1.5)]}
+    res = run(server, tmp_path, timeout=0.4, max_retries=1)
+    calls = by_agent(res)
+    assert calls[1]["retries"] == 1 and calls[1]["status"] == "ok"
+    assert calls[2]["retries"] == 1 and calls[2]["status"] == "fallback"
+    assert "Timeout" in calls[2]["error"]
+    assert res.stats["errors"] == 1 and res.stats["status_fallback"] == 1
+    assert calls[2]["ranking"] == ["B", "A"]  # distance order of agent 2 at (4, 4)
+    assert not res.failed
+
+
+def test_retries_exhausted_on_500(server: ScriptedServer, tmp_path: Path) -> None:
+    server.scripts = {2: [("status", 500)]}
+    res = run(server, tmp_path, max_retries=2)
+    calls = by_agent(res)
+    assert calls[2]["status"] == "fallback" and calls[2]["retries"] == 2 and "500" in calls[2]["error"]
+    assert len([r for r in server.requests if r["agent"] == 2]) == 3
+    assert res.stats["status_ok"] == 1 and res.stats["status_fallback"] == 1
+
+
+def test_malformed_answers_never_stop_a_run(server: ScriptedServer, tmp_path: Path) -> None:
+    server.scripts = {1: [("garbage",)], 2: [("content", "I would go to B, I think {not json")]}
+    res = run(server, tmp_path)
+    calls = by_agent(res)
+    assert calls[1]["status"] == "fallback"
+    assert calls[2]["status"] == "fallback" and calls[2]["error"] is None
+    assert calls[2]["response"].startswith("I would go")
+    assert not res.failed
+
+
+def test_unknown_letters_are_repaired(server: ScriptedServer, tmp_path: Path) -> None:
+    server.scripts = {1: [("content", '{"reasoning": "r", "explanation": "e", "ranking": ["Z", "b", "B"]}')],
+                      2: [("content", '```json\n{"ranking": ["goal a", "B)"]}\n```')]}
+    res = run(server, tmp_path)
+    calls = by_agent(res)
+    assert calls[1]["status"] == "repaired" and calls[1]["ranking"] == ["B", "A"]
+    assert calls[2]["status"] == "ok" and calls[2]["ranking"] == ["A", "B"]
+    assert res.stats["status_repaired"] == 1 and res.stats["status_ok"] == 1
+    assert res.initial_targets == [1, 0]
+
+
+def test_bad_key_stops_with_a_clear_error(server: ScriptedServer, tmp_path: Path) -> None:
+    server.scripts = {1: [("status", 401)]}
+    with pytest.raises(InputError, match="AuthenticationError"):
+        run(server, tmp_path)
+
+
+@pytest.mark.parametrize("cap", [1, 2])
+def test_concurrency_caps_requests_in_flight(server: ScriptedServer, tmp_path: Path, cap: int) -> None:
+    server.scripts = {i: [("delay", 0.4)] for i in (1, 2, 3)}
+    t0 = time.monotonic()
+    res = run(server, tmp_path, k=3, concurrency=cap)
+    assert server.max_in_flight == cap
+    assert res.stats["calls"] == 3
+    assert [c["agent"] for c in res.calls] == [1, 2, 3]  # records in agent order
+    if cap == 2:
+        assert time.monotonic() - t0 < 1.1  # 2 + 1 in parallel, not 3 in a row
+
+
+def test_records_cache_and_no_secret(server: ScriptedServer, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    secret = "sk-test-VERY-SECRET-0123456789"
+    monkeypatch.setenv("GA_TEST_KEY", secret)
+    rt = Runtime(cache_path=tmp_path / "cache.sqlite", records_dir=tmp_path / "records")
+    first = run(server, tmp_path, runtime=rt, api_key_env="GA_TEST_KEY", image=True)
+    assert all(r["auth"] == f"Bearer {secret}" for r in server.requests)
+    n = len(server.requests)
+    assert n == 2 and first.stats["calls"] == 2 and first.stats["cache_hits"] == 0
+    second = run(server, tmp_path, runtime=rt, api_key_env="GA_TEST_KEY", image=True)
+    assert len(server.requests) == n  # zero model calls the second time
+    assert second.stats["calls"] == 0 and second.stats["cache_hits"] == 2
+    assert second.initial_targets == first.initial_targets
+    assert second.stats["prompt_tokens"] == first.stats["prompt_tokens"] == 200
+    third = run(server, tmp_path, runtime=Runtime(cache_path=rt.cache_path, use_cache=False,
+                                                  records_dir=rt.records_dir), api_key_env="GA_TEST_KEY", image=True)
+    assert third.stats["calls"] == 2 and len(server.requests) == n + 2
+
+    files = [p for p in tmp_path.rglob("*") if p.is_file()]
+    assert any(p.suffix == ".jsonl" for p in files) and any(p.suffix == ".png" for p in files)
+    for p in files:
+        assert secret.encode() not in p.read_bytes(), p
+    jsonl = next(p for p in files if p.suffix == ".jsonl")
+    recs = [json.loads(line) for line in jsonl.read_text().splitlines()]
+    assert len(recs) == 2
+    rec = recs[0]
+    for key in ("world", "agent", "step", "round", "template", "template_sha", "messages", "response", "ranking",
+                "status", "model", "parameters", "prompt_tokens", "completion_tokens", "latency_s", "retries",
+                "cache_hit"):
+        assert key in rec, key
+    image_part = rec["messages"][0]["content"][1]
+    assert image_part["type"] == "image" and (tmp_path / "records" / image_part["path"]).is_file()
+    assert len(list((tmp_path / "records" / "images").iterdir())) == 1  # saved once
+    # The request itself carried the image as a data URL content part.
+    sent = server.requests[0]["body"]["messages"][0]["content"]
+    assert sent[1]["type"] == "image_url" and sent[1]["image_url"]["url"].startswith("data:image/png;base64,")
+
+
+def test_request_shapes(server: ScriptedServer, tmp_path: Path) -> None:
+    run(server, tmp_path, temperature=0.3, llm_seed=42, max_tokens=77)
+    body = server.requests[0]["body"]
+    assert isinstance(body["messages"][0]["content"], str)  # plain string without an image
+    assert body["temperature"] == 0.3 and body["seed"] == 42 and body["max_tokens"] == 77
+    assert body["response_format"]["type"] == "json_object"  # default for a non-OpenAI endpoint
+    assert body["response_format"]["schema"]["properties"]["ranking"]["items"]["enum"] == ["A", "B"]
+    server.requests.clear()
+    run(server, tmp_path, structured="json_schema")
+    fmt = server.requests[0]["body"]["response_format"]
+    assert fmt["type"] == "json_schema" and fmt["json_schema"]["strict"] is True
+    server.requests.clear()
+    run(server, tmp_path, structured="none")
+    assert "response_format" not in server.requests[0]["body"]
+
+
+def test_default_structured_mode() -> None:
+    from goalassign.llm.backends import default_structured
+
+    assert default_structured("https://api.openai.com/v1") == "json_schema"
+    assert default_structured("http://127.0.0.1:8080/v1") == "json_object"
