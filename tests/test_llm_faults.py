@@ -292,3 +292,19 @@ def test_default_structured_mode() -> None:
 
     assert default_structured("https://api.openai.com/v1") == "json_schema"
     assert default_structured("http://127.0.0.1:8080/v1") == "json_object"
+
+
+def test_dry_run_prints_prompts_and_calls_nothing(tmp_path: Path) -> None:
+    from click.testing import CliRunner
+
+    from goalassign.cli import cli
+    from goalassign.world import save_scenario
+
+    f = save_scenario(world(), tmp_path / "tiny.yaml")
+    res = CliRunner().invoke(cli, ["simulate", str(f), "--strategy", "llm", "--image", "--dry-run",
+                                   "--records", str(tmp_path / "rec")])
+    assert res.exit_code == 0, res.output
+    assert res.output.count("===== ") == 2 and "You are agent 2" in res.output
+    assert len(list((tmp_path / "rec" / "images").glob("*.png"))) >= 1
+    recs = [json.loads(line) for p in (tmp_path / "rec").glob("*.jsonl") for line in p.read_text().splitlines()]
+    assert recs and all(r["dry_run"] and r["response"] is None for r in recs)
