@@ -26,12 +26,13 @@ Variables (coordinates are ``(row, col)``, row 0 at the bottom, col 0 at the lef
 ``others_text``    ``"agent 2 at (3, 5); ..."`` or ``"none"``
 ``obstacles``      obstacle cells (the world's own), list of ``(r, c)``
 ``obstacles_text`` ``"(3, 3), (4, 4)"`` or ``"none"``
-``obstacle_rows_text`` the same grouped by row: ``"3: 3, 7; 4: 4"`` (row: cols)
+``obstacle_rows_text``
+                   the same grouped by row: ``"3: 3, 7; 4: 4"`` (row: cols)
 ``n_obstacles``    number of obstacle cells
 ``show_distances`` the distance-table variant is on
 ``distance_table`` text table: agents (rows) x unclaimed goals, BFS steps
                    from current cells around obstacles, ``-`` = unreachable
-``distance_rows``  the same as dicts ``agent, is_self, distances`` (letter -> int|None)
+``distance_rows``  the same as dicts ``agent, is_self, distances`` (letter -> int, None if unreachable)
 ``others_mode``    ``"none"``, ``"previous"`` or ``"provisional"``
 ``declared``       other agents' declared targets (dicts ``agent, goal``) or ``[]``
 ``declared_text``  ``"agent 2 -> B; agent 3 -> none"`` or ``""``
@@ -40,7 +41,8 @@ Variables (coordinates are ``(row, col)``, row 0 at the bottom, col 0 at the lef
 ``memory``         the memory variant is on
 ``last_moves``     this agent's last 5 moves (``up``/``down``/``left``/``right``/``stay``)
 ``last_choices``   this agent's last 5 assigned targets (letters; ``none`` if none)
-``moves_text``, ``choices_text``  the same joined by ``", "`` (``"none yet"`` if empty)
+``moves_text``     ``last_moves`` joined by ``", "`` (``"none yet"`` if empty)
+``choices_text``   ``last_choices`` joined the same way
 ``image``          the labeled grid image is attached
 ``answer_format``  the JSON object to answer with, as text
 ``restricted``     restricted information: only this agent's own data is shown
