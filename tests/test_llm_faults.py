@@ -308,3 +308,33 @@ def test_dry_run_prints_prompts_and_calls_nothing(tmp_path: Path) -> None:
     assert len(list((tmp_path / "rec" / "images").glob("*.png"))) >= 1
     recs = [json.loads(line) for p in (tmp_path / "rec").glob("*.jsonl") for line in p.read_text().splitlines()]
     assert recs and all(r["dry_run"] and r["response"] is None for r in recs)
+
+
+def test_every_step_prompts_carry_memory_and_previous_targets(server: ScriptedServer, tmp_path: Path) -> None:
+    spec = StrategySpec(policy="llm", base_url=server.url, model="scripted", ranking="every-step",
+                        template="paper", concurrency=2)
+    policy = LLMPolicy(spec, Runtime(use_cache=False), backoff=0.01)
+    try:
+        res = run_episode(world(2), policy, ranking="every-step", max_steps=30, record_steps=True)
+    finally:
+        policy.close()
+    assert not res.failed and res.stats["calls"] == len(res.calls) > 2
+    later = [c for c in res.calls if c["step"] == 1 and c["agent"] == 1][0]
+    text = later["messages"][0]["content"]
+    assert "targets from the previous step: agent 2 -> " in text
+    assert "Your last moves: " in text and "none yet" not in text.split("Your last moves: ")[1].split("\n")[0]
+    assert res.steps[0]["reasoning"] == {"1": "scripted", "2": "scripted"}  # reasoning reaches the steps
+
+
+def test_two_round_protocol_shows_provisional_choices(server: ScriptedServer, tmp_path: Path) -> None:
+    spec = StrategySpec(policy="llm", base_url=server.url, model="scripted", ranking="once", template="compact",
+                        protocol="two-round", others="provisional")
+    policy = LLMPolicy(spec, Runtime(use_cache=False), backoff=0.01)
+    try:
+        res = run_episode(world(2), policy, ranking="once", protocol="two-round", max_steps=30)
+    finally:
+        policy.close()
+    assert [(c["agent"], c["round"]) for c in res.calls] == [(1, 1), (2, 1), (1, 2), (2, 2)]
+    r2 = res.calls[2]["messages"][0]["content"]
+    assert "(round 2)" in r2 and "provisional first-round choices: agent 2 -> B" in r2
+    assert "provisional" not in res.calls[0]["messages"][0]["content"]
