@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -43,7 +44,11 @@ def run(experiment_file: str, out: str | None, workers: int | None, executor: st
         ray_address=ray_address, full=full, progress=progress, report=with_report, argv=sys.argv,
     )
     if summary.interrupted:
-        sys.exit(130)
+        # LLM threads may still be inside a native model call; leave without interpreter teardown
+        # (everything finished is committed and the store is closed).
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(130)
     if summary.errors:
         sys.exit(1)
 

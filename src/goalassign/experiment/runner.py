@@ -250,6 +250,8 @@ def run_experiment(
     # Everything is validated before the store is touched.
     store = Store(outdir)
     try:
+        for ps in plan.strategies:
+            store.check_strategy(ps.name, ps.spec.fingerprint(), ps.spec.options())
         store.register_worlds((w.wid, w.data) for w in worlds)
         for ps in plan.strategies:
             store.register_strategy(

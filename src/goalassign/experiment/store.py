@@ -210,10 +210,8 @@ class Store:
             "SELECT world, position, agents, size, hash FROM worlds ORDER BY position, world")]
 
     # ---------------------------------------------------------------- strategies
-    def register_strategy(self, *, name: str, fingerprint: str, policy: str, options: dict[str, Any],
-                          configured: dict[str, Any], model_used: str, fallback: bool, note: str,
-                          position: int, world_limit: int | None, skipped: bool) -> None:
-        """Record a strategy; the same name with other options (fingerprint) is refused."""
+    def check_strategy(self, name: str, fingerprint: str, options: dict[str, Any]) -> None:
+        """Raise :class:`InputError` if ``name`` has stored episodes made with other options."""
         row = self.db.execute("SELECT fingerprint, options FROM strategies WHERE name=?", (name,)).fetchone()
         if row is not None and row["fingerprint"] != fingerprint:
             n = self.db.execute("SELECT COUNT(*) FROM episodes WHERE strategy=?", (name,)).fetchone()[0]
@@ -223,6 +221,12 @@ class Store:
                 raise InputError(
                     f"strategy {name!r} has other options ({', '.join(diff)}) than the {n} episodes already "
                     f"stored under that name; rename it or use a new out folder", self.path.parent)
+
+    def register_strategy(self, *, name: str, fingerprint: str, policy: str, options: dict[str, Any],
+                          configured: dict[str, Any], model_used: str, fallback: bool, note: str,
+                          position: int, world_limit: int | None, skipped: bool) -> None:
+        """Record a strategy; the same name with other options (fingerprint) is refused."""
+        self.check_strategy(name, fingerprint, options)
         with self.transaction() as db:
             db.execute(
                 "INSERT INTO strategies VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT(name) DO UPDATE SET "
