@@ -91,7 +91,7 @@ def test_bus_and_agent_are_local() -> None:
     assert bus.messages == 2 and bus.deliver() == [(0, "x"), (1, "y")] and bus.rounds == 1
     a = Agent(3, np.array([4, UNREACHABLE, 2]))
     assert a.own_min() == 2 and a.own_max() == 4
-    assert set(a.__slots__) == {"index", "row", "_cost"}  # nothing but the own row
+    assert set(a.__slots__) == {"index", "row", "_cost", "_base"}  # only the own row and views of it
 
 
 def _forbid_team_matrix(monkeypatch: pytest.MonkeyPatch) -> list[str]:

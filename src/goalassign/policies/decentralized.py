@@ -138,12 +138,13 @@ class Agent:
     method reads only ``self.row`` and public information passed in.
     """
 
-    __slots__ = ("index", "row", "_cost")
+    __slots__ = ("index", "row", "_cost", "_base")
 
     def __init__(self, index: int, row: np.ndarray) -> None:
         self.index = index
         self.row = np.asarray(row, dtype=np.int64)
         self._cost = self.row
+        self._base = -self.row
 
     # -- local views of the own row ---------------------------------------------------
     def use_costs(self, big: int, threshold: int | None = None) -> None:
@@ -152,6 +153,13 @@ class Agent:
         if threshold is not None:
             bad |= self.row > threshold
         self._cost = np.where(bad, big, self.row)
+
+    def use_threshold(self, threshold: int) -> None:
+        """0/1 cost row for a feasibility auction: 1 for a goal beyond ``threshold`` (or unreachable)."""
+        self._cost = ((self.row == UNREACHABLE) | (self.row > threshold)).astype(np.int64)
+
+    def within(self, goal: int, threshold: int) -> bool:
+        return UNREACHABLE < int(self.row[goal]) <= threshold
 
     def own_min(self) -> int:
         """Smallest reachable distance in the own row (-1 if none)."""
@@ -167,9 +175,12 @@ class Agent:
         return int(self._cost[goal])
 
     # -- auction ------------------------------------------------------------------------
-    def auction_bid(self, price: np.ndarray, scale: int, eps: int) -> tuple[int, int]:
+    def start_auction(self, scale: int) -> None:
+        self._base = -scale * self._cost
+
+    def auction_bid(self, price: np.ndarray, eps: int) -> tuple[int, int]:
         """Best goal under ``value = -scale*cost - price`` and the bid that keeps eps-CS."""
-        value = -scale * self._cost - price
+        value = self._base - price
         j = int(np.argmax(value))
         best = int(value[j])
         if value.shape[0] > 1:
@@ -213,23 +224,33 @@ def _result(D: np.ndarray, goal_of: np.ndarray, solver: str) -> Assignment:
     return Assignment(goal_of, mk, total, True, solver)
 
 
-def _run_auction(agents: list[Agent], n_goals: int, bus: Bus, scale: int) -> np.ndarray:
-    """Jacobi auction with eps-scaling over the agents' current cost rows; returns goal_of."""
+def _run_auction(agents: list[Agent], n_goals: int, bus: Bus, scale: int,
+                 price: np.ndarray | None = None, eps0: int | None = None) -> np.ndarray:
+    """Jacobi auction with eps-scaling over the agents' current cost rows; returns goal_of.
+
+    ``price`` (public, updated in place) may start from an earlier run's prices:
+    on a square problem the auction is correct from any initial prices.
+    """
     n = len(agents)
     ledger = Ledger.empty(n, n_goals)
     if n == 0:
         return ledger.goal_of
+    if price is not None and n == n_goals:
+        ledger.price = price
+    for a in agents:
+        a.start_auction(scale)
     span = max(int(a._cost.max()) - int(a._cost.min()) for a in agents) * scale
     # eps-scaling keeps prices between phases; that is only valid for square problems
     # (with spare goals, unassigned goals must keep the lowest price), so those get one phase.
-    eps = max(1, span // 4) if n == n_goals else 1
+    eps = (eps0 if eps0 is not None else max(1, span // 4)) if n == n_goals else 1
     while True:
         ledger.owner[:] = -1
         ledger.goal_of[:] = -1
         while (ledger.goal_of < 0).any():
-            for a in agents:  # every unassigned agent bids, from its own row and the public prices
-                if ledger.goal_of[a.index] < 0:
-                    bus.broadcast(a.index, a.auction_bid(ledger.price, scale, eps))
+            for i in np.flatnonzero(ledger.goal_of < 0).tolist():
+                # every unassigned agent bids, from its own row and the public prices
+                a = agents[i]
+                bus.broadcast(a.index, a.auction_bid(ledger.price, eps))
             best: dict[int, tuple[int, int]] = {}
             for sender, (j, b) in bus.deliver():  # every agent applies the same rule: highest bid wins
                 if j not in best or b > best[j][0] or (b == best[j][0] and sender < best[j][1]):
@@ -292,11 +313,11 @@ def cbaa(D: np.ndarray) -> ProtocolResult:
     bus = Bus()
     while True:
         sent = bus.messages
-        for a in agents:
-            if ledger.goal_of[a.index] < 0:
-                bid = a.cbaa_bid(ledger.price, ledger.owner, top)
-                if bid is not None:
-                    bus.broadcast(a.index, bid)
+        for i in np.flatnonzero(ledger.goal_of < 0).tolist():
+            a = agents[i]
+            bid = a.cbaa_bid(ledger.price, ledger.owner, top)
+            if bid is not None:
+                bus.broadcast(a.index, bid)
         if bus.messages == sent:  # nobody can (or needs to) bid: every agent knows it is over
             break
         received = bus.deliver()
@@ -333,27 +354,39 @@ def bottleneck(D: np.ndarray) -> ProtocolResult:
         return [int(v) for _, v in bus.deliver()]
 
     # Lower bound: every agent needs some goal -> max over agents of their row minimum.
-    mins = exchange([a.own_min() for a in agents])
-    lb = max(mins)
+    lb = max(exchange([a.own_min() for a in agents]))
 
-    def probe(threshold: int | None) -> tuple[np.ndarray, int | None]:
-        for a in agents:
-            a.use_costs(big, threshold)
-        goal_of = _run_auction(agents, n_goals, bus, scale)
-        won = exchange([a.reported_cost(int(goal_of[a.index])) for a in agents])
-        return goal_of, None if max(won) >= big else max(won)
-
-    best, hi = probe(None)  # min-sum over reachable pairs: its makespan is an upper bound
-    if hi is None or lb < 0:
+    # Upper bound: a min-sum auction over reachable pairs; each agent then broadcasts the
+    # distance it won. Its makespan bounds the optimum, and it is already min-sum among the
+    # assignments within that makespan.
+    for a in agents:
+        a.use_costs(big)
+    best = _run_auction(agents, n_goals, bus, scale)
+    won = exchange([a.reported_cost(int(best[a.index])) for a in agents])
+    if max(won) >= big or lb < 0:
         return ProtocolResult(_result(D, best, "bottleneck"), bus.messages, bus.rounds)
+    ub = hi = max(won)
+
+    # Bisect the threshold with feasibility auctions: each agent marks the goals of its own row
+    # beyond t as cost 1 (others 0); the restricted problem is feasible iff the exact min-sum
+    # auction uses no cost-1 goal. Each agent broadcasts the distance it won, or -1 for a
+    # goal beyond t, so all learn feasibility and the achieved makespan.
     lo = lb
     while lo < hi:
         mid = (lo + hi) // 2
-        goal_of, mk = probe(mid)
-        if mk is None:
+        for a in agents:
+            a.use_threshold(mid)
+        goal_of = _run_auction(agents, n_goals, bus, scale)
+        won = exchange([int(a.row[g]) if a.within(g := int(goal_of[a.index]), mid) else -1 for a in agents])
+        if min(won) < 0:
             lo = mid + 1
         else:
-            best, hi = goal_of, mk
+            hi = max(won)
+    if hi < ub:
+        # Ties by min-sum: one more auction on the rows restricted to the agreed threshold.
+        for a in agents:
+            a.use_costs(big, hi)
+        best = _run_auction(agents, n_goals, bus, scale)
     return ProtocolResult(_result(D, best, "bottleneck"), bus.messages, bus.rounds)
 
 
