@@ -32,17 +32,20 @@ Three protocols, each a pure function over a matrix returning
 * :func:`bottleneck` -- decentralized **min-max** assignment, ties by min-sum,
   equal in makespan and sum to :func:`goalassign.solvers.optimal`. Agents agree
   on a lower bound (each broadcasts the minimum of its row: ``k`` messages) and
-  an upper bound (a min-sum auction, then each broadcasts its assigned
-  distance). They then bisect the threshold ``t``: each agent restricts its own
-  row to the goals within ``t`` (others cost a penalty larger than any complete
-  assignment), an auction runs, and each agent broadcasts the distance it won
-  (``k`` messages), so all learn both whether the restricted problem is feasible
-  and the achieved makespan. ``O(log(UB - LB))`` auctions.
+  an upper bound (a min-sum auction, then each broadcasts the distance it won).
+  They then bisect the threshold ``t`` with feasibility auctions: each agent
+  marks the goals of its own row beyond ``t`` as cost 1 and the rest as cost 0,
+  an exact auction runs, and each agent broadcasts the distance it won (or -1
+  for a goal beyond ``t``: ``k`` messages), so all learn whether everyone can
+  be served within ``t`` and the makespan achieved. A last auction on the rows
+  restricted to the agreed threshold breaks ties by min-sum.
+  ``O(log(UB - LB))`` auctions.
 
 Message complexity (``k`` agents, costs up to ``C``): auction ``O(k^2 log(kC))``
 bids in the worst case (eps-scaling) and typically ``O(k log(kC))``; CBAA at
 most ``k`` bids per round and at most ``k^2`` bids in total (typically a few
-``k``); bottleneck ``O(log C)`` auctions plus ``2k`` per probe.
+``k``); bottleneck ``O(log C)`` auctions plus ``k`` per probe and ``2k`` for
+the bounds. Each message is O(1) numbers (a goal and a bid, or one distance).
 
 Policies: at every ranking call the protocol runs over the current own rows of
 the active agents (once per state, cached), and each agent ranks the goal it
