@@ -59,7 +59,8 @@ llm_options = _stack(
     click.option("--distances/--no-distances", default=None, help="Show the agent-goal distance table. [default: on]"),
     click.option("--image/--no-image", default=None, help="Attach the labeled grid image. [default: off]"),
     click.option("--others", type=click.Choice(["none", "previous", "provisional"]), default=None,
-                 help="Others' declared targets in the prompt. [default: previous]"),
+                 help="Others' declared targets in the prompt: none, the previous step's, or the round-1 choices "
+                      "of --protocol two-round. [default: previous; provisional with two-round]"),
     click.option("--memory/--no-memory", default=None, help="Show the agent's last 5 moves and choices. [default: on]"),
     click.option("--temperature", type=float, default=None, help="Sampling temperature. [default: 0]"),
     click.option("--llm-seed", type=int, default=None, help="Sampling seed passed to the model. [default: derived from the episode seed]"),

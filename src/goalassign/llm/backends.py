@@ -36,6 +36,8 @@
 
 from __future__ import annotations
 
+import atexit
+import contextlib
 import email.utils
 import importlib.util
 import os
@@ -332,8 +334,19 @@ def load_llama(path: str, n_ctx: int) -> tuple[Any, threading.Lock]:
         except (ValueError, RuntimeError) as exc:
             raise InputError(f"cannot load model {path}: {exc}") from None
         entry = (model, threading.Lock())
+        if not _MODELS:
+            atexit.register(_close_models)
         _MODELS[key] = entry
         return entry
+
+
+def _close_models() -> None:
+    """Free cached models before interpreter teardown (``Llama.__del__`` fails once llama.cpp is unloaded)."""
+    with _MODELS_LOCK:
+        for model, _ in _MODELS.values():
+            with contextlib.suppress(Exception):
+                model.close()
+        _MODELS.clear()
 
 
 class LlamaCppBackend(Backend):

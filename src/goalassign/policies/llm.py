@@ -14,7 +14,7 @@ workers; calls to an embedded model are serialised). Answers are cached
 under ``Runtime.records_dir`` with images once under ``images/<sha256>.png``).
 
 Defaults: template ``paper``, distances shown, no image, others' targets from
-the previous step, memory on, temperature 0, seed = the episode's seed,
+the previous step (their provisional choices under the two-round protocol), memory on, temperature 0, seed = the episode's seed,
 ``max_tokens`` 1024 (openai) or 256 (llama-cpp), concurrency 4 (openai) or 1.
 
 ``stats()``: ``calls`` (real model calls), ``cache_hits``, ``errors``,
@@ -73,7 +73,7 @@ class LLMPolicy(Policy):
         self.options = PromptOptions(
             distances=True if spec.distances is None else spec.distances,
             image=bool(spec.image),
-            others=spec.others or "previous",
+            others=spec.others or ("provisional" if spec.protocol == "two-round" else "previous"),
             memory=True if spec.memory is None else spec.memory,
             ranking=spec.resolved_ranking(),
         )
