@@ -18,6 +18,7 @@ matplotlib ``Axes`` (replays, figures).
 from __future__ import annotations
 
 import io
+import os
 import threading
 from collections.abc import Iterable, Sequence
 from typing import Any
@@ -187,6 +188,6 @@ def write_png(path: Any, data: bytes) -> None:
 
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(f".{p.name}.{threading.get_ident()}.tmp")
+    tmp = p.with_name(f".{p.name}.{os.getpid()}.{threading.get_ident()}.tmp")
     tmp.write_bytes(data)
     tmp.replace(p)
