@@ -199,6 +199,17 @@ def write_html(sc: Scenario, ep: dict[str, Any], out: Path, fps: float = 2.0) ->
         parts.append(f'<rect x="{c * cell}" y="{y(r)}" width="{cell}" height="{cell}" fill="black"/>'
                      f'<text x="{c * cell + cell / 2}" y="{y(r) + cell / 2}" font-size="{fs:.1f}" fill="white" '
                      f'text-anchor="middle" dominant-baseline="central">O</text>')
+    goal_cells = {(int(r), int(c)) for r, c in sc.goals}
+    obstacle_cells = set(sc.obstacle_cells)
+    width = len(str(n * n))
+    if cell >= 16:
+        ifs = min(cell * 0.9 / max(2, width), cell * 0.32)
+        for r in range(n):
+            for c in range(n):
+                if (r, c) not in goal_cells and (r, c) not in obstacle_cells:
+                    parts.append(f'<text x="{c * cell + cell / 2}" y="{y(r) + cell / 2}" font-size="{ifs:.1f}" '
+                                 f'fill="#9a9a9a" text-anchor="middle" dominant-baseline="central">'
+                                 f'{r * n + c + 1:0{width}d}</text>')
     for g in range(sc.k):
         r, c = (int(v) for v in sc.goals[g])
         parts.append(f'<g id="goal{g}"><rect x="{c * cell + 2}" y="{y(r) + 2}" width="{cell - 4}" height="{cell - 4}" '
