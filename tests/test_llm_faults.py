@@ -338,3 +338,29 @@ def test_two_round_protocol_shows_provisional_choices(server: ScriptedServer, tm
     r2 = res.calls[2]["messages"][0]["content"]
     assert "(round 2)" in r2 and "provisional first-round choices: agent 2 -> B" in r2
     assert "provisional" not in res.calls[0]["messages"][0]["content"]
+
+
+def test_cli_runtime_options(server: ScriptedServer, tmp_path: Path) -> None:
+    from click.testing import CliRunner
+
+    from goalassign.cli import cli
+    from goalassign.world import save_scenario
+
+    f = save_scenario(world(), tmp_path / "w.yaml")
+    base = ["simulate", str(f), "--strategy", "llm", "--base-url", server.url, "--model", "scripted",
+            "--ranking", "once", "--template", "compact", "--cache", str(tmp_path / "c.sqlite"), "--json"]
+
+    def once(*extra: str) -> dict[str, Any]:
+        res = CliRunner().invoke(cli, [*base, *extra])
+        assert res.exit_code == 0, res.output
+        return dict(json.loads(res.output.strip().splitlines()[-1]))
+
+    first = once("--records", str(tmp_path / "rec"))
+    assert first["calls"] == 2 and first["cache_hits"] == 0 and first["status_ok"] == 2
+    assert first["prompt_tokens"] == 200 and first["completion_tokens"] == 20 and first["cost_usd"] == 0.0
+    assert len(list((tmp_path / "rec").glob("*.jsonl"))) == 1
+    second = once()
+    assert second["calls"] == 0 and second["cache_hits"] == 2 and len(server.requests) == 2
+    third = once("--no-cache")
+    assert third["calls"] == 2 and len(server.requests) == 4
+    assert first["assignment"] == second["assignment"] == third["assignment"]
