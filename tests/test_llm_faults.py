@@ -74,7 +74,8 @@ class ScriptedServer:
                     time.sleep(action[1])
                     return
                 if kind == "status":
-                    data = json.dumps({"error": {"message": f"scripted {action[1]}", "type": "test"}}).encode()
+                    message = action[3] if len(action) > 3 else f"scripted {action[1]}"
+                    data = json.dumps({"error": {"message": message, "type": "test"}}).encode()
                     self.send_response(action[1])
                     for k, v in (action[2] if len(action) > 2 else {}).items():
                         self.send_header(k, v)
@@ -364,3 +365,16 @@ def test_cli_runtime_options(server: ScriptedServer, tmp_path: Path) -> None:
     third = once("--no-cache")
     assert third["calls"] == 2 and len(server.requests) == 4
     assert first["assignment"] == second["assignment"] == third["assignment"]
+
+
+def test_unsupported_parameters_are_adapted(server: ScriptedServer, tmp_path: Path) -> None:
+    """Newer OpenAI models reject max_tokens (use max_completion_tokens) and a non-default temperature."""
+    rename = "Unsupported parameter: 'max_tokens' is not supported with this model. Use 'max_completion_tokens' instead."
+    drop = "Unsupported value: 'temperature' does not support 0.0 with this model."
+    server.scripts = {1: [("status", 400, {}, rename), ("status", 400, {}, drop), ("ok",)]}
+    res = run(server, tmp_path, model="adapt-test-model")
+    assert res.stats["status_ok"] == 2 and res.stats["errors"] == 0
+    bodies = [r["body"] for r in server.requests]
+    assert "max_tokens" in bodies[0] and "max_completion_tokens" in bodies[1] and "temperature" in bodies[1]
+    assert "temperature" not in bodies[2]
+    assert all("max_tokens" not in b and "temperature" not in b for b in bodies[3:])  # remembered

@@ -235,6 +235,9 @@ def default_structured(base_url: str | None) -> str:
     return "json_schema" if (urlsplit(base_url).hostname or "") == "api.openai.com" else "json_object"
 
 
+_UNSUPPORTED: dict[tuple[str, str], set[str]] = {}
+
+
 class OpenAIBackend(Backend):
     """Any OpenAI-compatible chat-completions endpoint through the official SDK."""
 
@@ -256,18 +259,37 @@ class OpenAIBackend(Backend):
             max_retries=0,  # ours on top (call_with_retries); never both
         )
         self.base_url = public_url(str(self._client.base_url))
+        #: Parameters the endpoint rejected (newer OpenAI models refuse max_tokens / temperature),
+        #: remembered per endpoint and model for the rest of the process.
+        self._unsupported = _UNSUPPORTED.setdefault((self.base_url, self.model), set())
+
+    def _adapt(self, cause: BaseException | None, kwargs: dict[str, Any]) -> bool:
+        """After HTTP 400 "unsupported parameter": drop or rename it for this and later calls."""
+        import openai
+
+        if not isinstance(cause, openai.BadRequestError):
+            return False
+        msg = str(cause).lower()
+        if "max_tokens" in kwargs and "max_completion_tokens" in msg:
+            self._unsupported.add("max_tokens")
+            kwargs["max_completion_tokens"] = kwargs.pop("max_tokens")
+            return True
+        for name in ("temperature", "seed"):
+            if name in kwargs and name in msg and ("unsupported" in msg or "not support" in msg):
+                self._unsupported.add(name)
+                del kwargs[name]
+                return True
+        return False
 
     def identity(self) -> dict[str, Any]:
         return {"backend": self.name, "base_url": self.base_url, "model": self.model}
 
     def complete(self, request: Request) -> Reply:
-        kwargs: dict[str, Any] = {
-            "model": self.model,
-            "messages": request.messages,
-            "temperature": request.temperature,
-            "max_tokens": request.max_tokens,
-        }
-        if request.seed is not None:
+        kwargs: dict[str, Any] = {"model": self.model, "messages": request.messages}
+        if "temperature" not in self._unsupported:
+            kwargs["temperature"] = request.temperature
+        kwargs["max_completion_tokens" if "max_tokens" in self._unsupported else "max_tokens"] = request.max_tokens
+        if request.seed is not None and "seed" not in self._unsupported:
             kwargs["seed"] = request.seed
         fmt = self.response_format(request)
         if fmt is not None:
@@ -276,7 +298,19 @@ class OpenAIBackend(Backend):
         def call() -> Any:
             return self._client.chat.completions.create(**kwargs)
 
-        resp, retries, _ = call_with_retries(call, max_retries=self.max_retries, backoff=self.backoff)
+        retries = 0
+        for _ in range(4):  # at most one adaptation per parameter
+            try:
+                resp, r, _ = call_with_retries(call, max_retries=self.max_retries, backoff=self.backoff)
+                retries += r
+                break
+            except BackendError as exc:
+                retries += exc.retries
+                if not self._adapt(exc.__cause__, kwargs):
+                    exc.retries = retries
+                    raise
+        else:  # pragma: no cover - every adaptation removes a parameter, so the loop ends
+            raise BackendError("request rejected", retries=retries)
         try:
             choice = resp.choices[0]
             text = choice.message.content or ""
