@@ -11,6 +11,8 @@ each), so a 256x256 grid with 1000 goals takes a fraction of a second.
 
 from __future__ import annotations
 
+import functools
+
 import numba
 import numpy as np
 
@@ -99,6 +101,13 @@ class Distances:
     def row(self, cell: tuple[int, int] | np.ndarray) -> np.ndarray:
         """Distances from ``cell`` to every goal."""
         return self.fields[:, int(cell[0]), int(cell[1])]
+
+    @functools.cached_property
+    def optimal_makespan(self) -> int | None:
+        """The bottleneck (Optimal) value of :attr:`matrix`, None if infeasible; computed once."""
+        from .solvers import bottleneck_value
+
+        return bottleneck_value(self.matrix)
 
     @property
     def feasible(self) -> bool:

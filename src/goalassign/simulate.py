@@ -27,6 +27,7 @@ even if another agent claims them) or ``every-step``.
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
@@ -108,6 +109,46 @@ class EpisodeResult:
         return asdict(self)
 
 
+class _Grid:
+    """Plain-Python views of a world's grid and distance fields, for the step loops.
+
+    Built lazily and shared by every episode on the same :class:`Distances` (the
+    bench runs several strategies per world); scalar reads from nested lists are
+    much faster than from numpy arrays.
+    """
+
+    def __init__(self, distances: Distances) -> None:
+        # No reference to ``distances`` itself: it is the weak key this object is stored under.
+        self.arrays = distances.fields
+        self.size = distances.scenario.size
+        self.free: list[list[bool]] = (~distances.scenario.obstacles).tolist()
+        self.fields: dict[int, list[list[int]]] = {}
+        self.moves: dict[tuple[int, int], list[tuple[int, tuple[int, int]]]] = {}
+
+    def field(self, goal: int) -> list[list[int]]:
+        """BFS distance field of ``goal`` as nested lists, ``field[row][col]``."""
+        f = self.fields.get(goal)
+        if f is None:
+            f = self.fields[goal] = self.arrays[goal].tolist()
+        return f
+
+    def neighbours(self, cell: tuple[int, int]) -> list[tuple[int, tuple[int, int]]]:
+        """``(move index, cell)`` of the in-grid, obstacle-free neighbours, in MOVES order."""
+        out = self.moves.get(cell)
+        if out is None:
+            n, free = self.size, self.free
+            out = []
+            for m, (dr, dc) in enumerate(MOVES):
+                rr, cc = cell[0] + dr, cell[1] + dc
+                if 0 <= rr < n and 0 <= cc < n and free[rr][cc]:
+                    out.append((m, (rr, cc)))
+            self.moves[cell] = out
+        return out
+
+
+_GRIDS: weakref.WeakKeyDictionary[Distances, _Grid] = weakref.WeakKeyDictionary()
+
+
 class _Episode:
     """Mutable state of one simulated episode."""
 
@@ -136,9 +177,30 @@ class _Episode:
             moves=[[] for _ in range(k)],
             choices=[[] for _ in range(k)],
         )
-        self.paths: list[list[tuple[int, int]]] = [[(int(r), int(c))] for r, c in scenario.agents]
+        #: Agent cells as tuples, kept equal to ``state.positions`` (plain Python reads are faster).
+        self.cells: list[tuple[int, int]] = [(int(r), int(c)) for r, c in scenario.agents.tolist()]
+        self.paths: list[list[tuple[int, int]]] = [[cell] for cell in self.cells]
+        self.goal_at: dict[tuple[int, int], int] = {
+            (int(r), int(c)): g for g, (r, c) in enumerate(scenario.goals.tolist())
+        }
         self.steps: list[dict[str, Any]] = []
         self.statuses: dict[str, int] = {"ok": 0, "repaired": 0, "fallback": 0}
+        grid = _GRIDS.get(distances)
+        if grid is None:
+            grid = _GRIDS[distances] = _Grid(distances)
+        self.field = grid.field
+        self.neighbours = grid.neighbours
+
+    def move(self, i: int, cell: tuple[int, int], m: int) -> None:
+        """Agent ``i`` steps to the neighbour ``cell`` (move ``m``)."""
+        self.cells[i] = cell
+        self.state.positions[i] = cell
+        self.state.moves[i].append(MOVE_NAMES[m])
+        self.paths[i].append(cell)
+
+    def stay(self, i: int) -> None:
+        self.state.moves[i].append("stay")
+        self.paths[i].append(self.cells[i])
 
     def _ask(self, agents: list[int]) -> dict[int, Ranking]:
         views = [AgentView(i, self.state, self.policy.information) for i in agents]
@@ -153,10 +215,9 @@ class _Episode:
             self.statuses[ans.status] = self.statuses.get(ans.status, 0) + 1
         return out
 
-    def rank_and_resolve(self) -> np.ndarray:
-        """One protocol round (or two) for all active agents; returns targets (k,), -1 = none."""
+    def rank_and_resolve(self, agents: list[int]) -> np.ndarray:
+        """One protocol round (or two) for the active ``agents``; returns targets (k,), -1 = none."""
         st = self.state
-        agents = st.active_agents
         answers = self._ask(agents)
         provisional: np.ndarray | None = None
         if self.protocol == "two-round":
@@ -193,25 +254,6 @@ class _Episode:
         return targets
 
 
-def _best_free_neighbour(
-    field_: np.ndarray, pos: np.ndarray, size: int, obstacles: np.ndarray, occupied: set[tuple[int, int]]
-) -> tuple[tuple[int, int] | None, int]:
-    """Reference move rule: the free neighbour with the smallest distance (ties in MOVES order)."""
-    best: tuple[int, int] | None = None
-    best_d = 0
-    best_m = -1
-    r, c = int(pos[0]), int(pos[1])
-    for m, (dr, dc) in enumerate(MOVES):
-        rr, cc = r + dr, c + dc
-        if not (0 <= rr < size and 0 <= cc < size) or obstacles[rr, cc] or (rr, cc) in occupied:
-            continue
-        d = int(field_[rr, cc])
-        d = np.iinfo(np.int64).max if d == UNREACHABLE else d
-        if best is None or d < best_d:
-            best, best_d, best_m = (rr, cc), d, m
-    return best, best_m
-
-
 def _bfs_path(field_: np.ndarray, start: tuple[int, int], size: int) -> list[tuple[int, int]]:
     """Shortest path down a goal's distance field (ties up, down, left, right)."""
     path = [start]
@@ -229,65 +271,85 @@ def _bfs_path(field_: np.ndarray, start: tuple[int, int], size: int) -> list[tup
     return path
 
 
+#: Stands in for an UNREACHABLE neighbour when comparing distances (any real distance is smaller).
+_FAR = 1 << 62
+
+
 def _finish(
-    ep: _Episode, t: int, arrivals: list[int | None], finished_on: list[int | None], own_only: bool
-) -> None:
+    ep: _Episode, agents: list[int], t: int, arrivals: list[int | None], finished_on: list[int | None],
+    own_only: bool,
+) -> list[int]:
+    """An agent standing on an unclaimed goal (``own_only``: its own target) finishes and claims it.
+
+    Returns the agents still active.
+    """
     st = ep.state
-    goal_at = {(int(ep.sc.goals[g][0]), int(ep.sc.goals[g][1])): g for g in st.remaining}
-    for i in st.active_agents:
-        g = goal_at.get((int(st.positions[i][0]), int(st.positions[i][1])))
-        if g is None or (own_only and g != st.targets[i]):
+    still = []
+    for i in agents:
+        g = ep.goal_at.get(ep.cells[i])
+        if g is None or g not in st.remaining or (own_only and g != st.targets[i]):
+            still.append(i)
             continue
         st.active[i] = False
         st.remaining.remove(g)
-        del goal_at[(int(st.positions[i][0]), int(st.positions[i][1]))]
         arrivals[i] = t
         finished_on[i] = g
+    return still
 
 
-def _step_reference(ep: _Episode) -> int:
-    st, sc = ep.state, ep.sc
-    occupied = {(int(st.positions[i][0]), int(st.positions[i][1])) for i in st.active_agents}
-    claimed: set[tuple[int, int]] = set()
+def _step_reference(ep: _Episode, agents: list[int]) -> int:
+    """Move and collide (steps 3 and 4 of the reference rules); returns the collisions counted."""
+    targets = ep.state.targets.tolist()
+    occupied = {ep.cells[i] for i in agents}  # cells occupied at the start of the step
+    proposed: set[tuple[int, int]] = set()
     collisions = 0
-    for i in st.active_agents:
-        g = int(st.targets[i])
-        if g < 0:
-            ep.paths[i].append(ep.paths[i][-1])
-            st.moves[i].append("stay")
-            continue
-        cell, m = _best_free_neighbour(ep.dist.fields[g], st.positions[i], sc.size, sc.obstacles, occupied)
-        if cell is None:
-            st.moves[i].append("stay")
-        elif cell in claimed:
-            collisions += 1
-            st.moves[i].append("stay")
+    for i in agents:  # index order, so on a same-cell proposal the lower-numbered agent moves
+        g = targets[i]
+        best: tuple[int, int] | None = None
+        best_d = best_m = 0
+        if g >= 0:
+            f = ep.field(g)
+            # The free neighbour nearest the target, even if farther than the current cell;
+            # strict < keeps the first in MOVES order (up, down, left, right) on ties.
+            for m, cell in ep.neighbours(ep.cells[i]):
+                if cell in occupied:
+                    continue
+                d = f[cell[0]][cell[1]]
+                if d == UNREACHABLE:
+                    d = _FAR
+                if best is None or d < best_d:
+                    best, best_d, best_m = cell, d, m
+        if best is not None and best in proposed:
+            collisions += 1  # a lower-numbered agent proposed this cell: stay
+            best = None
+        if best is None:
+            ep.stay(i)
         else:
-            claimed.add(cell)
-            st.positions[i] = cell
-            st.moves[i].append(MOVE_NAMES[m])
-        ep.paths[i].append((int(st.positions[i][0]), int(st.positions[i][1])))
+            proposed.add(best)
+            ep.move(i, best, best_m)
     return collisions
 
 
-def _step_strict(ep: _Episode) -> int:
-    st, sc = ep.state, ep.sc
-    agents = st.active_agents
-    cur = {i: (int(st.positions[i][0]), int(st.positions[i][1])) for i in agents}
+def _step_strict(ep: _Episode, agents: list[int]) -> int:
+    """Conflict-free stepping along shortest paths; returns how many moves were blocked."""
+    st = ep.state
+    targets = st.targets.tolist()
+    cur = {i: ep.cells[i] for i in agents}
     want: dict[int, tuple[int, int]] = {}
+    move_of: dict[int, int] = {}
     for i in agents:
-        g = int(st.targets[i])
+        g = targets[i]
         want[i] = cur[i]
         if g < 0:
             continue
-        f = ep.dist.fields[g]
-        d0 = int(f[cur[i]])
+        f = ep.field(g)
+        d0 = f[cur[i][0]][cur[i][1]]
         if d0 <= 0:
             continue
-        for dr, dc in MOVES:
-            rr, cc = cur[i][0] + dr, cur[i][1] + dc
-            if 0 <= rr < sc.size and 0 <= cc < sc.size and int(f[rr, cc]) == d0 - 1:
-                want[i] = (rr, cc)
+        for m, cell in ep.neighbours(cur[i]):
+            if f[cell[0]][cell[1]] == d0 - 1:
+                want[i] = cell
+                move_of[i] = m
                 break
     blocked = 0
     changed = True
@@ -314,12 +376,9 @@ def _step_strict(ep: _Episode) -> int:
                 changed = True
     for i in agents:
         if want[i] != cur[i]:
-            dr, dc = want[i][0] - cur[i][0], want[i][1] - cur[i][1]
-            st.moves[i].append(MOVE_NAMES[MOVES.index((dr, dc))])
+            ep.move(i, want[i], move_of[i])
         else:
-            st.moves[i].append("stay")
-        st.positions[i] = want[i]
-        ep.paths[i].append(want[i])
+            ep.stay(i)
     return blocked
 
 
@@ -349,14 +408,12 @@ def run_episode(
         raise ValueError("max_steps must be >= 1")
     dist = distances if distances is not None else Distances(scenario)
     k = scenario.k
-    from . import solvers
-
-    opt = solvers.optimal(dist.matrix)
+    optimal_makespan = dist.optimal_makespan
     policy.start(EpisodeContext(scenario, dist, seed, scenario.name, trial))
     ep = _Episode(scenario, policy, dist, protocol, record_steps)
     st = ep.state
 
-    targets0 = ep.rank_and_resolve()
+    targets0 = ep.rank_and_resolve(st.active_agents)
     st.targets = targets0.copy()
     initial = [int(g) for g in targets0]
     static_mk: int | None = None
@@ -398,14 +455,15 @@ def run_episode(
         step = _step_reference if execution == "reference" else _step_strict
         own_only = execution == "strict"
         t = 0
-        while st.active.any() and t < max_steps:
+        agents = st.active_agents
+        while agents and t < max_steps:
             if t > 0 and ranking == "every-step":
-                st.targets = ep.rank_and_resolve()
-            collisions += step(ep)
+                st.targets = ep.rank_and_resolve(agents)
+            collisions += step(ep, agents)
             t += 1
             st.t = t
-            _finish(ep, t, arrivals, finished_on, own_only)
-        failed = bool(st.active.any())
+            agents = _finish(ep, agents, t, arrivals, finished_on, own_only)
+        failed = bool(agents)
         makespan = max_steps if failed else t
         if not failed:
             sum_of_costs = int(sum(a for a in arrivals if a is not None))
@@ -425,7 +483,7 @@ def run_episode(
         finished_on=finished_on,
         initial_targets=initial,
         static_makespan=static_mk,
-        optimal_makespan=opt.makespan,
+        optimal_makespan=optimal_makespan,
         paths=ep.paths,
         sum_of_costs=sum_of_costs,
         steps=ep.steps,

@@ -44,7 +44,7 @@ class EpisodeState:
 
     @property
     def active_agents(self) -> list[int]:
-        return [int(i) for i in np.nonzero(self.active)[0]]
+        return np.flatnonzero(self.active).tolist()
 
     def matrix(self) -> np.ndarray:
         """Current distances, active agents (rows, index order) x remaining goals (columns)."""
@@ -91,12 +91,14 @@ class AgentView:
 
     def by_distance(self, goals: Sequence[int] | None = None) -> list[int]:
         """Goals (default: remaining) sorted by (current distance, letter); unreachable last."""
-        goals = list(self.state.remaining if goals is None else goals)
+        goals = [int(g) for g in (self.state.remaining if goals is None else goals)]
+        if not goals:
+            return []
         r, c = self.position
-        d = self.state.distances.fields[goals, r, c].astype(np.int64) if goals else np.zeros(0)
-        key = np.where(d == UNREACHABLE, np.iinfo(np.int64).max, d)
-        order = np.lexsort((np.asarray(goals), key))
-        return [goals[i] for i in order]
+        far = 1 << 62
+        d = self.state.distances.fields[goals, r, c].tolist()
+        keyed = sorted((far if x == UNREACHABLE else x, g) for x, g in zip(d, goals, strict=True))
+        return [g for _, g in keyed]
 
 
 @dataclass
