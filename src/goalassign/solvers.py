@@ -24,6 +24,7 @@ import itertools
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.sparse import csr_matrix
@@ -101,6 +102,68 @@ def _matching(mask: np.ndarray) -> np.ndarray:
     return np.asarray(maximum_bipartite_matching(graph, perm_type="column"), dtype=np.int64)
 
 
+@numba.njit(cache=True, nogil=True)
+def _saturates_rows_small(mask: np.ndarray) -> bool:  # pragma: no cover
+    """Kuhn's augmenting paths on a dense mask: can every row be matched? (small k only)"""
+    k, n = mask.shape
+    row_of_col = np.full(n, -1, dtype=np.int64)
+    for i in range(k):  # greedy start
+        for j in range(n):
+            if mask[i, j] and row_of_col[j] < 0:
+                row_of_col[j] = i
+                break
+    matched = np.zeros(k, dtype=np.bool_)
+    for j in range(n):
+        if row_of_col[j] >= 0:
+            matched[row_of_col[j]] = True
+    seen = np.zeros(n, dtype=np.int64)
+    rows = np.empty(k, dtype=np.int64)  # DFS stack: row at each depth,
+    nxt = np.empty(k, dtype=np.int64)  # the next column it tries,
+    via = np.empty(k, dtype=np.int64)  # and the column it took
+    for root in range(k):
+        if matched[root]:
+            continue
+        depth = 0
+        rows[0] = root
+        nxt[0] = 0
+        found = False
+        while depth >= 0 and not found:
+            i = rows[depth]
+            j = nxt[depth]
+            while j < n and not (mask[i, j] and seen[j] != root + 1):
+                j += 1
+            if j == n:
+                depth -= 1
+                continue
+            seen[j] = root + 1
+            nxt[depth] = j + 1
+            via[depth] = j
+            if row_of_col[j] < 0:
+                found = True
+            else:
+                depth += 1
+                rows[depth] = row_of_col[j]
+                nxt[depth] = 0
+        if not found:
+            return False  # no augmenting path now means none later (Berge)
+        for d in range(depth + 1):
+            row_of_col[via[d]] = rows[d]
+        matched[root] = True
+    return True
+
+
+#: Below this many rows the bottleneck search matches with the small numba kernel, above it with
+#: scipy's Hopcroft-Karp on a sparse graph.
+_SMALL_K = 64
+
+
+def _saturates_rows(mask: np.ndarray) -> bool:
+    """Whether ``mask`` (rows <= columns) has a matching that covers every row."""
+    if mask.shape[0] <= _SMALL_K:
+        return bool(_saturates_rows_small(np.ascontiguousarray(mask)))
+    return bool((_matching(mask) >= 0).all())
+
+
 def _infeasible(finite: np.ndarray, solver: str) -> Assignment:
     return Assignment(_matching(finite), None, None, False, solver)
 
@@ -115,37 +178,54 @@ def _lsa(cost: np.ndarray) -> np.ndarray:
 def bottleneck_value(D: np.ndarray) -> int | None:
     """The linear bottleneck assignment value of ``D`` (None if infeasible)."""
     m = _check(D)
-    finite = m != UNREACHABLE
     if m.shape[0] == 0:
         return 0
-    if (_matching(finite) < 0).any():
-        return None
-    return _bottleneck(m, finite)
+    return _bottleneck(m, m != UNREACHABLE)
 
 
-def _bottleneck(m: np.ndarray, finite: np.ndarray) -> int:
-    values = np.unique(m[finite])
-    # Lower bound: every agent needs some goal (and, when square, every goal some agent).
+def _distinct(values: np.ndarray) -> np.ndarray:
+    """Sorted distinct values of a non-negative int array (a counting pass when they are small)."""
+    if values.size == 0:
+        return values
+    top = int(values.max())
+    if top <= 4 * values.size + 1024:
+        return np.flatnonzero(np.bincount(values, minlength=top + 1)).astype(np.int64)
+    return np.unique(values)
+
+
+def _bottleneck(m: np.ndarray, finite: np.ndarray) -> int | None:
+    """Smallest threshold t such that the pairs with finite distance <= t cover every row; None if none."""
     big = np.iinfo(np.int64).max
     masked = np.where(finite, m, big)
-    lb = int(masked.min(axis=1).max())
+    row_min = masked.min(axis=1)
+    if (row_min == big).any():
+        return None  # an agent reaches no goal
+    # Lower bound: every agent needs some goal (and, when square, every goal some agent).
+    lb = int(row_min.max())
     if m.shape[0] == m.shape[1]:
-        lb = max(lb, int(masked.min(axis=0).max()))
+        col_min = masked.min(axis=0)
+        if (col_min == big).any():
+            return None
+        lb = max(lb, int(col_min.max()))
+    values = _distinct(m[finite])
     lo = int(np.searchsorted(values, lb))
-    hi = len(values) - 1  # feasible (checked by the caller)
-    # Gallop up from the lower bound (the answer is usually close to it), then bisect.
+    hi = len(values) - 1
+    # Gallop up from the lower bound (the answer is usually at or near it), then bisect. The
+    # last gallop probe is the largest value, so an infeasible matrix is found on the way.
     step = 1
     probe = lo
-    while probe < hi:
-        if (_matching(finite & (m <= values[probe])) >= 0).all():
+    while True:
+        if _saturates_rows(finite & (m <= values[probe])):
             hi = probe
             break
+        if probe == hi:
+            return None
         lo = probe + 1
         probe = min(hi, probe + step)
         step *= 2
     while lo < hi:
         mid = (lo + hi) // 2
-        if (_matching(finite & (m <= values[mid])) >= 0).all():
+        if _saturates_rows(finite & (m <= values[mid])):
             hi = mid
         else:
             lo = mid + 1
@@ -158,9 +238,9 @@ def optimal(D: np.ndarray) -> Assignment:
     finite = m != UNREACHABLE
     if m.shape[0] == 0:
         return Assignment(np.zeros(0, dtype=np.int64), 0, 0, True, "optimal")
-    if (_matching(finite) < 0).any():
-        return _infeasible(finite, "optimal")
     t = _bottleneck(m, finite)
+    if t is None:
+        return _infeasible(finite, "optimal")
     allowed = finite & (m <= t)
     big = int(m.max() + 1) * m.shape[0] + 1
     goal_of = _lsa(np.where(allowed, m, big))
