@@ -120,6 +120,8 @@ def build_spec(policy: str, **opts: Any) -> StrategySpec:
             data.pop(f, None)
     if data.get("execution") is None:
         data.pop("execution", None)
+    if policy in ("optimal", "min-sum") and data.get("information", "full") != "full":
+        raise InputError(f"policy {policy!r} solves the whole team's problem and needs --information full")
     try:
         return StrategySpec(**data)
     except ValidationError as exc:
