@@ -3,8 +3,8 @@
 #
 # LLM rows: GPT-4.1 through the openai backend when OPENAI_API_KEY is set. Without a key they
 # fall back to the embedded SmolLM2-135M (llama-cpp, compact prompt, no image); it takes seconds
-# per call on a laptop (an every-step episode makes 20-60 calls), so the fallback rows run on the
-# first 2 worlds only (`fallback.worlds`), with a 64-token answer cap.
+# per call on 2 cores (an every-step episode makes 20-80 calls), so the fallback rows run on the
+# first world only (`fallback.worlds`; raise it for more), with a 64-token answer cap.
 # The LLaVA row needs an OpenAI-compatible endpoint serving LLaVA (e.g. Ollama:
 # LLAVA_BASE_URL=http://127.0.0.1:11434/v1); without one it is skipped with a note.
 # `goalassign run experiments/paper.yaml --full` runs every row on all 100 worlds.
@@ -21,7 +21,7 @@ fallback:
   action: swap
   set: {backend: llama-cpp, base_url: null, model: null, api_key_env: null, image: false, template: compact,
         max_tokens: 64}
-  worlds: 2
+  worlds: 1
 strategies:
   # --- the paper's rows
   - {name: Optimal, policy: optimal}

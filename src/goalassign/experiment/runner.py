@@ -296,9 +296,12 @@ def run_experiment(
             if ps.note:
                 say(f"note: {ps.name}: {ps.note}")
         limited = [ps for ps in active if ps.worlds is not None and ps.worlds < len(worlds)]
-        if limited:
-            say("note: " + ", ".join(f"{ps.name} on the first {ps.worlds}" for ps in limited)
-                + f" of {len(worlds)} worlds" + ("" if full else " (--full runs all)"))
+        by_limit: dict[int, list[str]] = {}
+        for ps in limited:
+            by_limit.setdefault(int(ps.worlds or 0), []).append(repr(ps.name))
+        for n_lim, names in sorted(by_limit.items()):
+            say(f"note: subset: {', '.join(names)} run on the first {n_lim} of {len(worlds)} worlds"
+                + ("" if full else " (--full runs all)"))
         say(f"{outdir}: {planned} episodes planned, {skipped} already stored, {n_pending} to run "
             f"({len(worlds)} worlds x {len(active)} strategies x {exp.trials} trial(s); executor {executor}, "
             f"{workers} worker(s))")
