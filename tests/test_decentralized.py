@@ -148,3 +148,20 @@ def test_once_runs_protocol_once_every_step_more() -> None:
     every = run_strategy(sc, StrategySpec(policy="auction", execution="reference", ranking="every-step"))
     assert once.stats["protocol_runs"] == 1
     assert every.stats["protocol_runs"] > 1 and every.stats["messages"] > once.stats["messages"]
+
+
+def test_bench_reports_messages_and_rounds() -> None:
+    from goalassign.bench import format_table, run_bench, summarise
+
+    specs = [StrategySpec(policy=p) for p in ("optimal", "greedy", "auction", "cbaa", "bottleneck")]
+    rows = run_bench(specs, worlds=6, seed=1, workers=1)
+    summaries = {s.name: s for s in summarise(rows, specs)}
+    assert summaries["bottleneck"].gap["mean"] == 0.0  # paired gap to Optimal on the static column
+    assert summaries["bottleneck"].column == "static"
+    assert summaries["auction"].extra["messages"] > 0 and summaries["cbaa"].extra["rounds"] > 0
+    assert "messages" not in summaries["greedy"].extra
+    text = format_table(list(summaries.values()))
+    head = text.splitlines()[0]
+    assert "messages/ep" in head and "rounds/ep" in head
+    greedy_line = next(line for line in text.splitlines() if line.startswith("greedy"))
+    assert " - " in greedy_line
