@@ -136,6 +136,10 @@ def test_llama_cpp_in_process(shared: dict[str, Path]) -> None:
     assert [c["response"] for c in second.calls] == [c["response"] for c in first.calls]
     assert second.initial_targets == first.initial_targets
     assert len(list((shared["dir"] / "records-inproc").glob("*.jsonl"))) == 1
+    # Deterministic: the same request without the cache gives the same answers.
+    third = run_strategy(world(), s, runtime=Runtime(use_cache=False))
+    check_plumbing(third, calls=2, hits=0)
+    assert [c["response"] for c in third.calls] == [c["response"] for c in first.calls]
 
 
 def test_openai_backend_against_llama_cpp_server(llama_server: str, shared: dict[str, Path]) -> None:
