@@ -22,7 +22,7 @@
     Retries: the SDK's own retries are switched off (``max_retries=0``) and
     :func:`call_with_retries` (tenacity) retries timeouts, connection errors,
     HTTP 429 and 5xx up to ``max_retries`` times, waiting what ``Retry-After``
-    (or ``retry-after-ms``) asks, else an exponential backoff. Nothing is
+    (or ``retry-after-ms``) asks (at most 60 s), else an exponential backoff. Nothing is
     retried twice over.
 
 ``llama-cpp``

@@ -217,7 +217,8 @@ class LLMPolicy(Policy):
         letters = [goal_label(g) for g in st.remaining]
         schema = None
         if self.structured != "none":
-            grammar = self.structured == "json_object"  # grammar-constrained: bound the free text
+            # grammar-constrained (llama.cpp turns json_object + schema into a grammar): bound the free text
+            grammar = self.structured == "json_object" or self.backend_name == "llama-cpp"
             budget = max(16, self.max_tokens - 24 - 4 * len(letters)) if grammar else None
             schema = answer_schema(letters, max_chars=budget, exact_items=grammar)
         seed = self._seed()
