@@ -86,6 +86,7 @@ class LLMPolicy(Policy):
         self.concurrency = spec.concurrency or (1 if local else 4)
         self._backoff = backoff
         self._backend = backend
+        self._owns_backend = backend is None
         self._cache: Cache | None = None
         self._pool: ThreadPoolExecutor | None = None
         self._prices = load_prices()
@@ -137,8 +138,9 @@ class LLMPolicy(Policy):
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None
-        if self._backend is not None:
+        if self._backend is not None and self._owns_backend:
             self._backend.close()
+            self._backend = None  # a later start() makes a fresh one
         if self._cache is not None:
             self._cache.close()
             self._cache = None
