@@ -251,6 +251,10 @@ class LLMPolicy(Policy):
         backend = self.backend
         ident = backend.identity()
         record["model"] = ident.get("model")
+        record["identity"] = ident  # what answered (part of the cache key); never a secret
+        if self.backend_name == "openai":
+            record["parameters"].update(timeout=self.spec.timeout or 120.0,
+                                        max_retries=3 if self.spec.max_retries is None else self.spec.max_retries)
         if "base_url" in ident:
             record["base_url"] = ident["base_url"]
         key = cache_key(ident, params, messages)
