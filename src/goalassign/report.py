@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from .bench import PAPER, paper_column, paper_key
+from .bench import PAPER, paper_key
 from .spec import StrategySpec
 from .stats import bootstrap_ci
 
@@ -71,7 +71,9 @@ def compute_table(store: Any, n_boot: int = 10_000) -> list[dict[str, Any]]:
         except ValueError:
             configured = spec
         key = paper_key(configured)
-        column = PAPER[key][0] if key else paper_column(spec)
+        if key and PAPER[key][0] == "static" and spec.resolved_execution() != "static":
+            key = None  # e.g. Optimal walked by the simulation: not the paper's (static) row
+        column = PAPER[key][0] if key else ("static" if spec.resolved_execution() == "static" else "executed")
         per_world: dict[str, list[tuple[float, float]]] = {}
         agents: dict[str, int] = {}
         for ep in mine:
