@@ -404,6 +404,9 @@ def _drive(store: Store, run_id: int, cpu_jobs: list[CpuJob],
                     res = run_strategy(sc, spec, seed=seed, trial=trial, record_steps=exp.record_steps != "none",
                                        runtime=runtime)
                     msg = {"name": spec.display_name, "trial": trial, "seed": seed, "result": _plain(res)}
+                except InputError as exc:  # misconfiguration (bad key, unknown model): stops the run
+                    msg = {"name": spec.display_name, "trial": trial, "seed": seed, "world": w.wid,
+                           "error": str(exc), "fatal": str(exc)}
                 except Exception as exc:
                     msg = {"name": spec.display_name, "trial": trial, "seed": seed, "world": w.wid,
                            "error": f"{type(exc).__name__}: {exc}"}
@@ -425,6 +428,9 @@ def _drive(store: Store, run_id: int, cpu_jobs: list[CpuJob],
                 bar.update(None)
             return
         remaining -= 1
+        if "fatal" in msg:
+            summary.errors.append(msg["fatal"])
+            raise InputError(f"strategy {msg['name']!r}: {msg['fatal']}")
         if "error" in msg:
             summary.errors.append(f"{msg.get('world', '?')}/{msg['name']}: {msg['error']}")
             bar.update(None)
@@ -434,6 +440,16 @@ def _drive(store: Store, run_id: int, cpu_jobs: list[CpuJob],
             summary.written += 1
             summary.per_strategy[res["strategy"]] = summary.per_strategy.get(res["strategy"], 0) + 1
         bar.update(res)
+
+    cleaned = False
+
+    def _cleanup() -> None:
+        nonlocal cleaned
+        if not cleaned:
+            cleaned = True
+            stop.set()
+            for fn in cleanup:
+                fn()
 
     # Ctrl-C sets a flag that the loop checks between episodes, so an interrupt never lands inside
     # a store write; a second Ctrl-C raises KeyboardInterrupt at once.
@@ -461,9 +477,7 @@ def _drive(store: Store, run_id: int, cpu_jobs: list[CpuJob],
             raise KeyboardInterrupt
     except KeyboardInterrupt:
         summary.interrupted = True
-        stop.set()
-        for fn in cleanup:
-            fn()
+        _cleanup()
         # Keep what finished before the interrupt.
         while True:
             try:
@@ -472,11 +486,8 @@ def _drive(store: Store, run_id: int, cpu_jobs: list[CpuJob],
                 break
             if "result" in msg:
                 _handle(msg)
-    else:
-        stop.set()
-        for fn in cleanup:
-            fn()
     finally:
+        _cleanup()
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
         bar.close()
