@@ -166,7 +166,8 @@ def table_cells(r: dict[str, Any]) -> list[str]:
 
 
 def _figure_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    return [r for r in rows if r["episodes"] and r["policy"] != "optimal"]
+    # The static Optimal row is the reference (its gap is 0 by definition).
+    return [r for r in rows if r["episodes"] and not (r["policy"] == "optimal" and r["column"] == "static")]
 
 
 def fig_gap_by_agents(rows: list[dict[str, Any]]) -> bytes:
@@ -176,7 +177,7 @@ def fig_gap_by_agents(rows: list[dict[str, Any]]) -> bytes:
 
     shown = _figure_rows(rows)
     ks = sorted({k for r in shown for k in r["gap_by_agents"]})
-    fig = Figure(figsize=(9, 4.8), dpi=110)
+    fig = Figure(figsize=(9, 5.2 + 0.18 * max(0, len(shown) - 3)), dpi=110)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
     n = max(1, len(shown))
@@ -194,7 +195,7 @@ def fig_gap_by_agents(rows: list[dict[str, Any]]) -> bytes:
     ax.axhline(0, color="black", linewidth=0.8)
     ax.grid(axis="y", alpha=0.3)
     if shown:
-        ax.legend(fontsize=8, ncol=2, frameon=False)
+        ax.legend(fontsize=8, ncol=3, frameon=False, loc="upper center", bbox_to_anchor=(0.5, -0.13))
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", metadata={"Software": None})
