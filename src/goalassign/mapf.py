@@ -301,7 +301,7 @@ def plan_paths(
     started = time.perf_counter()
     observer: Callable[[Any], None] | None = None
     if solver == "lacam":
-        algo = pymapf.get_solver("lacam", time_limit=time_limit, seed=seed)
+        algo = pymapf.get_solver("lacam", time_limit=time_limit, seed=seed, max_expansions=200_000)
     elif solver == "pibt":
         algo = pymapf.get_solver("pibt", max_timestep=max_steps, seed=seed, time_limit=time_limit)
     elif solver == "cbs":
@@ -326,7 +326,16 @@ def plan_paths(
                        time.perf_counter() - started)
     runtime = time.perf_counter() - started
     if solution is None:
-        why = "within its limits" if runtime < time_limit else f"within {time_limit:g} s"
+        if runtime >= time_limit:
+            why = f"within {time_limit:g} s"
+        elif solver == "lacam":
+            why = "within its 200000 expansions (LaCAM is complete only without limits)"
+        elif solver == "pibt":
+            why = f"within {max_steps} steps (PIBT is incomplete: a livelock or a dead end)"
+        elif solver == "prioritized":
+            why = "(prioritized planning is incomplete: a lower-priority agent is blocked)"
+        else:
+            why = "within its limits"
         return _failed(scenario, solver, f"{solver} found no plan {why}", max_steps, runtime)
 
     raw: list[list[Cell]] = []
