@@ -73,6 +73,29 @@ def wait_for_episodes(proc: subprocess.Popen[str], out: Path, at_least: int, tim
     pytest.fail("no episodes stored in time")
 
 
+def _children(pid: int) -> list[int]:
+    try:
+        return [int(p) for p in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
+
+
+def _assert_gone(pids: list[int], timeout: float = 10) -> None:
+    end = time.time() + timeout
+    alive = list(pids)
+    while alive and time.time() < end:
+        alive = [p for p in alive if Path(f"/proc/{p}").exists() and "Z" not in _state(p)]
+        time.sleep(0.1)
+    assert not alive, f"orphaned worker processes: {alive}"
+
+
+def _state(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return "Z"
+
+
 @pytest.fixture(scope="module")
 def reference_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[tuple[Any, ...]]]:
     """An uninterrupted run of the interruption experiment (the results to match)."""
@@ -89,8 +112,11 @@ def test_kill_9_then_resume(tmp_path: Path, reference_run: tuple[Path, list[tupl
     exp = write_exp(tmp_path, "kill", 600, out)
     proc = cli("run", str(exp), "--workers", "2", "--no-report")
     n = wait_for_episodes(proc, out, 50)
+    workers = _children(proc.pid)
+    assert workers or not sys.platform.startswith("linux")  # the process pool is running
     proc.kill()  # SIGKILL: no cleanup at all
     proc.wait(10)
+    _assert_gone(workers)  # pool workers die with their driver
     partial = stored(out)
     assert n <= partial < 1800, "the run must really have been cut short"
     proc = cli("run", str(exp), "--workers", "2", "--no-report")

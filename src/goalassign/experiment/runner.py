@@ -174,8 +174,33 @@ def run_cpu_task(job: CpuJob) -> list[dict[str, Any]]:
     return out
 
 
-def _ignore_sigint() -> None:
+def _worker_init() -> None:
+    """Pool workers: Ctrl-C is the driver's business, and a worker dies with its driver.
+
+    A driver killed with ``kill -9`` cannot shut its pool down, and its workers would
+    wait on their task queue forever: on Linux the kernel kills them
+    (``PR_SET_PDEATHSIG``); elsewhere a watchdog thread notices the new parent.
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    parent = os.getppid()
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:  # the driver died before prctl took effect
+        os._exit(1)
+
+    def _watch() -> None:
+        while True:
+            time.sleep(1.0)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=_watch, daemon=True, name="goalassign-parent-watch").start()
 
 
 # ----------------------------------------------------------------- driver
@@ -351,7 +376,7 @@ def _drive(store: Store, run_id: int, cpu_jobs: list[CpuJob],
         elif executor == "process":
             from concurrent.futures import ProcessPoolExecutor
 
-            pool = ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint)
+            pool = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init)
 
             def _done(fut: Any, *, n: int) -> None:
                 if fut.cancelled():
