@@ -44,7 +44,7 @@ class StrategySpec(BaseModel):
         None,
         description="How targets become a makespan: 'reference' step simulation, 'static' max BFS distance, "
         "'strict' conflict-free stepping, 'mapf' conflict-free paths from a MAPF solver "
-        "(default: static for optimal/min-sum/random, reference otherwise).",
+        "(default: static for optimal/min-sum/random/auction/cbaa/bottleneck, reference otherwise).",
     )
     protocol: Literal["one-round", "two-round"] = Field(
         "one-round", description="Two-round: round-1 rankings are broadcast as provisional choices first."
