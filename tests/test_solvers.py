@@ -1,0 +1,168 @@
+"""Exact solvers: optimal (bottleneck, then min sum) against the brute-force oracle, min-sum, infeasibility."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import linear_sum_assignment
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import maximum_bipartite_matching
+
+from goalassign import solvers
+from goalassign.distance import UNREACHABLE, Distances
+from goalassign.generate import GeneratorSpec, generate
+from goalassign.solvers import (
+    Assignment,
+    assignment_cost,
+    bottleneck_value,
+    brute_force,
+    min_sum,
+    optimal,
+    solve,
+)
+
+
+def _random_matrix(rng: np.random.Generator) -> np.ndarray:
+    k = int(rng.integers(1, 8))
+    n = k if k == 7 else k + int(rng.integers(0, 3))  # keeps the oracle's permutations few
+    top = int(rng.choice([1, 2, 3, 5, 10, 40]))  # small ranges give many ties
+    m = rng.integers(0, top + 1, size=(k, n))
+    m[rng.random((k, n)) < rng.choice([0.0, 0.1, 0.3, 0.6])] = UNREACHABLE
+    return m
+
+
+def _agree(m: np.ndarray) -> Assignment:
+    a, b = optimal(m), brute_force(m)
+    assert (a.feasible, a.makespan, a.sum_of_costs) == (b.feasible, b.makespan, b.sum_of_costs), m
+    assert bottleneck_value(m) == b.makespan
+    if a.feasible:
+        assert len(set(a.goal_of.tolist())) == m.shape[0]
+        assert assignment_cost(m, a.goal_of) == (a.makespan, a.sum_of_costs)
+    return a
+
+
+def test_optimal_equals_brute_force_on_matrices() -> None:
+    rng = np.random.default_rng(2024)
+    infeasible = ties = 0
+    for _ in range(700):
+        m = _random_matrix(rng)
+        a = _agree(m)
+        infeasible += not a.feasible
+        ties += len(np.unique(m)) < m.size
+    assert infeasible > 20 and ties > 500  # the sample exercises both
+
+
+def test_optimal_equals_brute_force_on_worlds() -> None:
+    specs = [
+        GeneratorSpec(),  # the paper preset
+        GeneratorSpec(size=6, agents=(2, 8), obstacles=(4, 14), require_reachable=False),
+        GeneratorSpec(size=10, agents=(6, 8), obstacles=(10, 40)),
+    ]
+    infeasible = 0
+    for i, spec in enumerate(specs):
+        for sc in generate(spec, 200, seed=100 + i).scenarios:
+            a = _agree(Distances(sc).matrix)
+            infeasible += not a.feasible
+    assert infeasible > 10
+
+
+def test_optimal_breaks_bottleneck_ties_by_sum() -> None:
+    m = np.array([[5, 1], [5, 5]])  # both assignments have max 5; the identity sums to 10, the swap to 6
+    a = optimal(m)
+    assert (a.makespan, a.sum_of_costs, a.goal_of.tolist()) == (5, 6, [1, 0])
+    # min-sum may pay a larger makespan for a smaller sum
+    m = np.array([[0, 5], [5, 9]])
+    assert (optimal(m).makespan, optimal(m).sum_of_costs) == (5, 10)
+    assert (min_sum(m).makespan, min_sum(m).sum_of_costs) == (9, 9)
+    m = np.array([[0, 4, 9], [9, 0, 9], [4, 9, 5]])
+    assert optimal(m).makespan == 5 and min_sum(m).sum_of_costs == 5
+
+
+def test_min_sum_matches_lsa_and_bounds() -> None:
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        m = rng.integers(0, 30, size=(5, 6))
+        r, c = linear_sum_assignment(m)
+        ms, op = min_sum(m), optimal(m)
+        assert ms.sum_of_costs == int(m[r, c].sum())
+        assert op.makespan is not None and ms.makespan is not None
+        assert op.makespan <= ms.makespan and op.sum_of_costs >= ms.sum_of_costs
+
+
+def test_infeasible_is_reported_not_raised() -> None:
+    m = np.array([[1, UNREACHABLE, UNREACHABLE], [2, UNREACHABLE, UNREACHABLE], [3, 4, 5]])
+    for fn in (optimal, min_sum, brute_force):
+        a = fn(m)
+        assert not a.feasible and a.makespan is None and a.sum_of_costs is None
+        matched = a.goal_of[a.goal_of >= 0]
+        assert len(set(matched.tolist())) == len(matched) == 2  # a maximum partial matching
+        assert all(m[i, g] != UNREACHABLE for i, g in enumerate(a.goal_of) if g >= 0)
+        assert None in a.as_dict().values()
+    assert bottleneck_value(m) is None
+    assert not optimal(np.full((3, 3), UNREACHABLE)).feasible
+    assert assignment_cost(m, np.array([0, 1, 2])) == (None, None)
+
+
+def test_edge_shapes_and_input_errors() -> None:
+    empty = np.zeros((0, 0), dtype=np.int64)
+    for fn in (optimal, min_sum, brute_force):
+        a = fn(empty)
+        assert a.feasible and a.makespan == 0
+    assert optimal(np.array([[7]])).makespan == 7
+    assert optimal(np.array([[3.0, 1.0]])).makespan == 1  # integral floats are accepted
+    with pytest.raises(ValueError, match="2-D"):
+        optimal(np.arange(3))
+    with pytest.raises(ValueError, match="more agents than goals"):
+        optimal(np.zeros((3, 2), dtype=int))
+    with pytest.raises(ValueError, match="integers"):
+        optimal(np.array([[0.5, 1.0]]))
+    with pytest.raises(ValueError, match=">= 0"):
+        optimal(np.array([[-2, 1]]))
+    with pytest.raises(ValueError, match="limited to k <= 8"):
+        brute_force(np.zeros((9, 9), dtype=int))
+    with pytest.raises(ValueError, match="unknown solver"):
+        solve(np.zeros((1, 1), dtype=int), "nope")
+    assert solve(np.array([[1, 2], [2, 1]]), "min-sum").sum_of_costs == 2
+    assert optimal(np.array([[1, 2]])).as_dict() == {"1": "A"}
+    assert optimal(np.array([[2, 1]])).as_dict(labels=False) == {"1": 1}
+
+
+def _threshold_oracle(m: np.ndarray) -> int | None:
+    """Smallest t whose finite entries <= t match every row (scipy's Hopcroft-Karp, linear scan)."""
+    for t in np.unique(m[m != UNREACHABLE]):
+        g = csr_matrix(((m != UNREACHABLE) & (m <= t)).astype(np.int8))
+        if (maximum_bipartite_matching(g, perm_type="column") >= 0).all():
+            return int(t)
+    return None
+
+
+@pytest.mark.parametrize("k", [9, 30, 64, 65, 120])
+def test_bottleneck_against_threshold_scan(k: int) -> None:
+    """Both matching kernels (small numba, large scipy) give the bottleneck of a linear scan."""
+    rng = np.random.default_rng(k)
+    for _ in range(8):
+        m = rng.integers(0, int(rng.choice([3, 20, 500])), size=(k, k + int(rng.integers(0, 3))))
+        m[rng.random(m.shape) < rng.choice([0.0, 0.5, 0.9])] = UNREACHABLE
+        expect = _threshold_oracle(m)
+        assert bottleneck_value(m) == expect
+        a = optimal(m)
+        assert a.makespan == expect and a.feasible == (expect is not None)
+
+
+def test_large_k_2000() -> None:
+    rng = np.random.default_rng(0)
+    m = rng.integers(0, 400, size=(2000, 2000))
+    a = optimal(m)
+    assert a.feasible and len(set(a.goal_of.tolist())) == 2000
+    t = a.makespan
+    assert t is not None
+    below = csr_matrix((m <= t - 1).astype(np.int8))
+    assert (maximum_bipartite_matching(below, perm_type="column") < 0).any()  # t - 1 is not enough
+    assert assignment_cost(m, a.goal_of)[0] == t
+
+
+def test_small_kernel_directly() -> None:
+    assert solvers._saturates_rows_small(np.ones((3, 4), dtype=bool))
+    assert not solvers._saturates_rows_small(np.array([[True, False], [True, False]]))
+    # needs an augmenting path: greedy takes column 0 for row 0
+    assert solvers._saturates_rows_small(np.array([[True, True], [True, False]]))
