@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
 from .. import solvers
+from ..distance import UNREACHABLE
 from .base import AgentView, EpisodeContext, Policy, Ranking
 
 
@@ -16,8 +17,32 @@ class Greedy(Policy):
     name = "greedy"
     default_ranking = "every-step"
 
+    #: Below this many agents x goals per step, per-agent ranking (plain Python) is faster.
+    VECTOR_MIN = 4096
+
     def rank(self, view: AgentView) -> Ranking:
         return Ranking(view.by_distance())
+
+    def rank_many(self, views: Sequence[AgentView]) -> list[Ranking]:
+        """Same rankings as :meth:`rank`, computed for all agents of a step at once.
+
+        One argsort of the (goals x agents) distance block on the unique key
+        ``distance * G + goal`` (unreachable above every distance), i.e. the
+        (distance, letter) order of :meth:`AgentView.by_distance`.
+        """
+        if not views:
+            return []
+        st = views[0].state
+        goals = np.asarray(st.remaining, dtype=np.int64)
+        if len(views) * goals.size < self.VECTOR_MIN or any(v.state is not st for v in views):
+            return [self.rank(v) for v in views]
+        idx = np.fromiter((v.index for v in views), dtype=np.int64, count=len(views))
+        pos = st.positions[idx]
+        d = st.distances.fields[goals][:, pos[:, 0], pos[:, 1]].astype(np.int64)  # (goals, agents)
+        far = int(d.max()) + 1
+        key = np.where(d == UNREACHABLE, far, d) * (int(goals.max()) + 1) + goals[:, None]
+        ranked = goals[np.argsort(key, axis=0)]
+        return [Ranking(col) for col in ranked.T.tolist()]
 
 
 class RandomPolicy(Policy):
