@@ -31,7 +31,7 @@ Three protocols, each a pure function over a matrix returning
   greedy "closest pair first" assignment, not an optimum.
 * :func:`bottleneck` -- decentralized **min-max** assignment, ties by min-sum,
   equal in makespan and sum to :func:`goalassign.solvers.optimal`. Agents agree
-  on a lower bound (each broadcasts the minimum of its row: ``k`` messages) and
+  on a lower bound (from the opening round: the largest row minimum) and
   an upper bound (a min-sum auction, then each broadcasts the distance it won).
   They then bisect the threshold ``t`` with feasibility auctions: each agent
   marks the goals of its own row beyond ``t`` as cost 1 and the rest as cost 0,
@@ -40,6 +40,11 @@ Three protocols, each a pure function over a matrix returning
   be served within ``t`` and the makespan achieved. A last auction on the rows
   restricted to the agreed threshold breaks ties by min-sum.
   ``O(log(UB - LB))`` auctions.
+
+Every protocol opens with one round in which each agent broadcasts the minimum
+and maximum of its own row (``k`` messages): that gives the bottleneck lower
+bound and a penalty cost for unreachable pairs that exceeds any complete
+assignment, so no agent needs to know anything global in advance.
 
 Message complexity (``k`` agents, costs up to ``C``): auction ``O(k^2 log(kC))``
 bids in the worst case (eps-scaling) and typically ``O(k log(kC))``; CBAA at
@@ -212,11 +217,19 @@ def _agents(D: np.ndarray) -> list[Agent]:
     return [Agent(i, m[i]) for i in range(m.shape[0])]
 
 
-def _big(agents: list[Agent]) -> int:
-    # Larger than any sum of k finite entries (agents learn the max by one broadcast each;
-    # we fold that into the upper-bound exchange and do not count it separately).
-    top = max((a.own_max() for a in agents), default=0)
-    return (top + 1) * max(1, len(agents)) + 1
+def _bounds(agents: list[Agent], bus: Bus) -> tuple[int, int]:
+    """One counted round: each agent broadcasts (min, max) of its own row.
+
+    Returns the lower bound ``max_i min_j D_ij`` (-1 if some agent reaches no
+    goal) and the penalty ``big`` for unreachable or forbidden pairs, larger
+    than the sum of any k finite entries.
+    """
+    for a in agents:
+        bus.broadcast(a.index, (a.own_min(), a.own_max()))
+    got = [payload for _, payload in bus.deliver()]
+    lb = max((lo for lo, _ in got), default=0)
+    top = max((hi for _, hi in got), default=0)
+    return lb, (top + 1) * max(1, len(agents)) + 1
 
 
 def _result(D: np.ndarray, goal_of: np.ndarray, solver: str) -> Assignment:
@@ -288,10 +301,10 @@ def auction(D: np.ndarray, eps: float | None = None) -> ProtocolResult:
         if not eps > 0:
             raise ValueError("eps must be > 0")
         scale = max(1, int(np.ceil(1.0 / eps)))
-    big = _big(agents)
+    bus = Bus()
+    _, big = _bounds(agents, bus)
     for a in agents:
         a.use_costs(big)
-    bus = Bus()
     goal_of = _run_auction(agents, n_goals, bus, scale)
     return ProtocolResult(_result(D, goal_of, "auction"), bus.messages, bus.rounds)
 
@@ -308,12 +321,12 @@ def cbaa(D: np.ndarray) -> ProtocolResult:
     agents = _agents(D)
     n = len(agents)
     n_goals = int(np.asarray(D).shape[1])
-    big = _big(agents)
+    bus = Bus()
+    _, big = _bounds(agents, bus)
     for a in agents:
         a.use_costs(big)
     top = big + 1
     ledger = Ledger.empty(n, n_goals)  # price = winning bid (0 = none), owner = winner
-    bus = Bus()
     while True:
         sent = bus.messages
         for i in np.flatnonzero(ledger.goal_of < 0).tolist():
@@ -349,15 +362,15 @@ def bottleneck(D: np.ndarray) -> ProtocolResult:
     if n == 0:
         return ProtocolResult(Assignment(np.zeros(0, dtype=np.int64), 0, 0, True, "bottleneck"), 0, 0)
     scale = n + 1
-    big = _big(agents)
 
     def exchange(values: list[int]) -> list[int]:
         for a, v in zip(agents, values, strict=True):
             bus.broadcast(a.index, v)
         return [int(v) for _, v in bus.deliver()]
 
-    # Lower bound: every agent needs some goal -> max over agents of their row minimum.
-    lb = max(exchange([a.own_min() for a in agents]))
+    # Lower bound: every agent needs some goal -> max over agents of their row minimum
+    # (the same round gives the penalty for forbidden pairs, from the row maxima).
+    lb, big = _bounds(agents, bus)
 
     # Upper bound: a min-sum auction over reachable pairs; each agent then broadcasts the
     # distance it won. Its makespan bounds the optimum, and it is already min-sum among the
