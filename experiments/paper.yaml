@@ -3,8 +3,9 @@
 #
 # LLM rows: GPT-4.1 through the openai backend when OPENAI_API_KEY is set. Without a key they
 # fall back to the embedded SmolLM2-135M (llama-cpp, compact prompt, no image); it takes seconds
-# per call on 2 cores (an every-step episode makes 20-80 calls), so the fallback rows run on the
-# first world only (`fallback.worlds`; raise it for more), with a 64-token answer cap.
+# per call on 2 cores (an every-step episode makes k x makespan calls, up to ~90 with 6 agents), so
+# the fallback rows run on two small worlds only (`fallback.subset`: w00009 with 3 agents, w00011
+# with 2), with a 64-token answer cap. Use `fallback.worlds: N` for the first N worlds instead.
 # The LLaVA row needs an OpenAI-compatible endpoint serving LLaVA (e.g. Ollama:
 # LLAVA_BASE_URL=http://127.0.0.1:11434/v1); without one it is skipped with a note.
 # `goalassign run experiments/paper.yaml --full` runs every row on all 100 worlds.
@@ -21,7 +22,7 @@ fallback:
   action: swap
   set: {backend: llama-cpp, base_url: null, model: null, api_key_env: null, image: false, template: compact,
         max_tokens: 64}
-  worlds: 1
+  subset: [w00009, w00011]   # 3 and 2 agents: about 85 model calls for the three rows
 strategies:
   # --- the paper's rows
   - {name: Optimal, policy: optimal}

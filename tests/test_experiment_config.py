@@ -59,14 +59,14 @@ def test_paper_experiment_rows() -> None:
     assert set(PAPER) <= keys  # every row of the paper's table is there
     llava = plan["LLaVA every step"]
     assert llava.skipped and "LLAVA_BASE_URL" in llava.note
-    limited = [p for p in plan.values() if p.worlds is not None]
-    assert limited and all(p.spec.policy == "llm" for p in limited)
+    limited = [p for p in plan.values() if p.worlds is not None or p.subset is not None]
+    assert limited and all(p.spec.policy == "llm" and p.fallback for p in limited)
     # With the endpoints configured, nothing falls back, and --full lifts every limit.
     env = {"OPENAI_API_KEY": "sk-x", "LLAVA_BASE_URL": "http://127.0.0.1:11434/v1"}
     plan = {p.name: p for p in resolve_plan(exp, env=env, full=True).strategies}
     assert plan["LLaVA every step"].spec.base_url == "http://127.0.0.1:11434/v1"
     assert not any(p.fallback or p.skipped for p in plan.values())
-    assert all(p.worlds is None for p in plan.values())
+    assert all(p.worlds is None and p.subset is None for p in plan.values())
 
 
 @pytest.mark.parametrize(("text", "expected"), [

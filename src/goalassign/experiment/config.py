@@ -116,6 +116,10 @@ class Fallback(BaseModel):
         None, ge=1, description="Run the swapped strategy on only the first N worlds "
         "(the embedded model takes seconds per call). Lifted by --full."
     )
+    subset: list[str] | None = Field(
+        None, description="Run the swapped strategy on only these world ids (e.g. a few small worlds). "
+        "Lifted by --full."
+    )
 
 
 #: Keys of a strategy entry that belong to the experiment, not to the StrategySpec.
@@ -295,6 +299,7 @@ class PlannedStrategy:
     fallback: bool = False
     skipped: bool = False
     note: str = ""
+    subset: frozenset[str] | None = None  # only these world ids, None = all
 
     @property
     def is_llm(self) -> bool:
@@ -347,6 +352,7 @@ def resolve_plan(exp: Experiment, *, full: bool = False, env: dict[str, str] | N
             data["execution"] = exp.execution
         limit = entry.worlds if entry.worlds is not None else (exp.llm_worlds if configured.policy == "llm" else None)
         note = ""
+        subset: frozenset[str] | None = None
         swapped = skipped = False
         why = _unreachable(entry, env)
         if why is None and entry.base_url_env:
@@ -369,20 +375,25 @@ def resolve_plan(exp: Experiment, *, full: bool = False, env: dict[str, str] | N
                 swapped = True
                 if fb.worlds is not None:
                     limit = fb.worlds if limit is None else min(limit, fb.worlds)
+                if fb.subset is not None:
+                    subset = frozenset(fb.subset)
         try:
             spec = StrategySpec.model_validate(data)
         except ValidationError as exc:
             raise InputError(f"strategies[{pos}] ({entry.name}): {_fmt_error(exc)}") from None
         if full:
             limit = None
+            subset = None
         if swapped:
             fb_set = (entry.fallback or exp.fallback).set
             opts = ", ".join(f"{k}={v}" for k, v in fb_set.items() if k in LLM_FIELDS and v is not None)
             note = f"{why}: configured {model_used(configured)}, ran {model_used(spec)} instead ({opts})"
+            if subset is not None and not full:
+                note += f" on worlds {', '.join(sorted(subset))}"
         if entry.notes:
             note = f"{note}; {entry.notes}" if note else entry.notes
         plan.strategies.append(PlannedStrategy(
-            name=entry.name, spec=spec, configured=configured, worlds=limit, position=pos,
+            name=entry.name, spec=spec, configured=configured, worlds=limit, position=pos, subset=subset,
             model_used="(not run)" if skipped else model_used(spec), fallback=swapped, skipped=skipped, note=note,
         ))
     return plan

@@ -271,6 +271,12 @@ def run_experiment(
     plan = resolve_plan(exp, full=full, env=env)
     worlds = build_worlds(exp)
     policy_seed = exp.seed if exp.seed is not None else exp.worlds.seed
+    known = {w.wid for w in worlds}
+    for ps in plan.strategies:
+        missing = sorted((ps.subset or frozenset()) - known)
+        if missing:
+            raise InputError(f"strategy {ps.name!r}: fallback.subset names world {missing[0]!r}, "
+                             "which is not among the experiment's worlds", source)
 
     # Everything is validated before the store is touched.
     store = Store(outdir)
@@ -300,6 +306,8 @@ def run_experiment(
                 for ps in cpu + llm:
                     if ps.worlds is not None and pos >= ps.worlds:
                         continue
+                    if ps.subset is not None and w.wid not in ps.subset:
+                        continue
                     planned += 1
                     key = (w.wid, ps.name, trial)
                     if key in done:
@@ -320,13 +328,16 @@ def run_experiment(
         for ps in plan.strategies:
             if ps.note:
                 say(f"note: {ps.name}: {ps.note}")
-        limited = [ps for ps in active if ps.worlds is not None and ps.worlds < len(worlds)]
-        by_limit: dict[int, list[str]] = {}
-        for ps in limited:
-            by_limit.setdefault(int(ps.worlds or 0), []).append(repr(ps.name))
-        for n_lim, names in sorted(by_limit.items()):
-            say(f"note: subset: {', '.join(names)} run on the first {n_lim} of {len(worlds)} worlds"
-                + ("" if full else " (--full runs all)"))
+        by_limit: dict[str, list[str]] = {}
+        for ps in active:
+            ids = [w.wid for pos, w in enumerate(worlds) if (ps.worlds is None or pos < ps.worlds)
+                   and (ps.subset is None or w.wid in ps.subset)]
+            if len(ids) < len(worlds):
+                what = (f"the first {len(ids)}" if ps.subset is None else ", ".join(ids[:10])
+                        + (" ..." if len(ids) > 10 else ""))
+                by_limit.setdefault(f"{what} ({len(ids)} of {len(worlds)} worlds)", []).append(repr(ps.name))
+        for what, names in by_limit.items():
+            say(f"note: subset: {', '.join(names)} run on {what}" + ("" if full else "; --full runs all"))
         say(f"{outdir}: {planned} episodes planned, {skipped} already stored, {n_pending} to run "
             f"({len(worlds)} worlds x {len(active)} strategies x {exp.trials} trial(s); executor {executor}, "
             f"{workers} worker(s))")
