@@ -161,8 +161,30 @@ def test_large_k_2000() -> None:
     assert assignment_cost(m, a.goal_of)[0] == t
 
 
-def test_small_kernel_directly() -> None:
-    assert solvers._saturates_rows_small(np.ones((3, 4), dtype=bool))
-    assert not solvers._saturates_rows_small(np.array([[True, False], [True, False]]))
-    # needs an augmenting path: greedy takes column 0 for row 0
-    assert solvers._saturates_rows_small(np.array([[True, True], [True, False]]))
+def test_matching_kernel_directly() -> None:
+    def sat(rows: list[list[bool]]) -> bool:
+        mask = np.array(rows, dtype=bool)
+        return solvers._saturates_rows(mask, np.full(mask.shape[1], -1, dtype=np.int64))
+
+    assert sat([[True] * 4] * 3)
+    assert not sat([[True, False], [True, False]])
+    assert sat([[True, True], [True, False]])  # needs an augmenting path: greedy gives row 0 column 0
+    m = solvers._matching(np.array([[True, False, False], [True, False, False], [True, True, True]]))
+    assert sorted(m.tolist()) == [-1, 0, 1] or sorted(m.tolist()) == [-1, 0, 2]
+
+
+def test_tight_threshold_graph_is_fast() -> None:
+    """A 2000x2000 world matrix whose bottleneck graph made scipy's Hopcroft-Karp take ~68 s."""
+    import time
+
+    rng = np.random.default_rng(3)
+    # Sparse near-tight structure: each row sees ~20 random columns at small costs, the rest far.
+    m = rng.integers(100, 400, size=(2000, 2000))
+    for i in range(2000):
+        m[i, rng.choice(2000, 20, replace=False)] = rng.integers(0, 25, size=20)
+    t = time.perf_counter()
+    a = optimal(m)
+    assert a.feasible and time.perf_counter() - t < 30  # generous; ~0.5 s here
+    assert a.makespan is not None and assignment_cost(m, a.goal_of)[0] == a.makespan
+    below = solvers._matching(m <= a.makespan - 1)
+    assert (below < 0).any()  # one less is not enough

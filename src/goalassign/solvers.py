@@ -6,10 +6,11 @@ pair with no path, and returns an :class:`Assignment`.
 
 * :func:`optimal` — linear bottleneck assignment (minimise the largest
   distance), ties broken by the smallest total distance. Polynomial: a search
-  over the distinct distance values with Hopcroft-Karp matching
-  (``scipy.sparse.csgraph.maximum_bipartite_matching``), then
-  ``scipy.optimize.linear_sum_assignment`` on the matrix restricted to the
-  bottleneck.
+  (gallop up from a lower bound, then bisect) over the distinct distance
+  values, each probe a bipartite matching by augmenting paths (numba, warm
+  started from the previous probe; scipy's Hopcroft-Karp took 68 s on one
+  tight 2000x2000 threshold graph), then ``scipy.optimize.linear_sum_assignment``
+  on the matrix restricted to the bottleneck.
 * :func:`min_sum` — the Hungarian / LSA assignment (smallest total distance).
 * :func:`brute_force` — all permutations, for ``k <= 8``; the tests' oracle.
 
@@ -27,8 +28,6 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 from scipy.optimize import linear_sum_assignment
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import maximum_bipartite_matching
 
 from .distance import UNREACHABLE
 
@@ -94,74 +93,94 @@ def assignment_cost(D: np.ndarray, goal_of: np.ndarray) -> tuple[int | None, int
     return int(vals.max()), int(vals.sum())
 
 
-def _matching(mask: np.ndarray) -> np.ndarray:
-    """Maximum bipartite matching: column of each row, -1 if unmatched."""
-    if mask.shape[0] == 0:
-        return np.zeros(0, dtype=np.int64)
-    graph = csr_matrix(mask.astype(np.int8))
-    return np.asarray(maximum_bipartite_matching(graph, perm_type="column"), dtype=np.int64)
-
-
 @numba.njit(cache=True, nogil=True)
-def _saturates_rows_small(mask: np.ndarray) -> bool:  # pragma: no cover
-    """Kuhn's augmenting paths on a dense mask: can every row be matched? (small k only)"""
-    k, n = mask.shape
-    row_of_col = np.full(n, -1, dtype=np.int64)
-    for i in range(k):  # greedy start
-        for j in range(n):
-            if mask[i, j] and row_of_col[j] < 0:
-                row_of_col[j] = i
-                break
-    matched = np.zeros(k, dtype=np.bool_)
+def _augment(indptr: np.ndarray, indices: np.ndarray, owner: np.ndarray, stop_early: bool) -> bool:  # pragma: no cover
+    """Kuhn's augmenting paths on a CSR bipartite graph (rows -> columns), in place.
+
+    ``owner[j]`` is the row matched to column ``j`` (-1: free) and may hold a
+    warm start (any matching of this graph). Returns whether every row ends up
+    matched; with ``stop_early`` it returns at the first row that cannot be
+    (no augmenting path now means none later), otherwise the matching left in
+    ``owner`` is maximum. O(rows x edges) in the worst case, never worse.
+    """
+    k = indptr.shape[0] - 1
+    n = owner.shape[0]
+    col_of = np.full(k, -1, dtype=np.int64)
     for j in range(n):
-        if row_of_col[j] >= 0:
-            matched[row_of_col[j]] = True
+        if owner[j] >= 0:
+            col_of[owner[j]] = j
+    for i in range(k):  # greedy start for the rows still free
+        if col_of[i] < 0:
+            for p in range(indptr[i], indptr[i + 1]):
+                if owner[indices[p]] < 0:
+                    owner[indices[p]] = i
+                    col_of[i] = indices[p]
+                    break
     seen = np.zeros(n, dtype=np.int64)
-    rows = np.empty(k, dtype=np.int64)  # DFS stack: row at each depth,
-    nxt = np.empty(k, dtype=np.int64)  # the next column it tries,
+    rows = np.empty(k, dtype=np.int64)  # DFS stack: the row at each depth,
+    nxt = np.empty(k, dtype=np.int64)  # the next edge it tries,
     via = np.empty(k, dtype=np.int64)  # and the column it took
+    complete = True
     for root in range(k):
-        if matched[root]:
+        if col_of[root] >= 0:
             continue
         depth = 0
         rows[0] = root
-        nxt[0] = 0
+        nxt[0] = indptr[root]
         found = False
         while depth >= 0 and not found:
             i = rows[depth]
-            j = nxt[depth]
-            while j < n and not (mask[i, j] and seen[j] != root + 1):
-                j += 1
-            if j == n:
+            p = nxt[depth]
+            end = indptr[i + 1]
+            while p < end and seen[indices[p]] == root + 1:
+                p += 1
+            if p == end:
                 depth -= 1
                 continue
+            j = indices[p]
             seen[j] = root + 1
-            nxt[depth] = j + 1
+            nxt[depth] = p + 1
             via[depth] = j
-            if row_of_col[j] < 0:
+            if owner[j] < 0:
                 found = True
             else:
                 depth += 1
-                rows[depth] = row_of_col[j]
-                nxt[depth] = 0
+                rows[depth] = owner[j]
+                nxt[depth] = indptr[owner[j]]
         if not found:
-            return False  # no augmenting path now means none later (Berge)
+            complete = False
+            if stop_early:
+                return False
+            continue
         for d in range(depth + 1):
-            row_of_col[via[d]] = rows[d]
-        matched[root] = True
-    return True
+            owner[via[d]] = rows[d]
+            col_of[rows[d]] = via[d]
+    return complete
 
 
-#: Below this many rows the bottleneck search matches with the small numba kernel, above it with
-#: scipy's Hopcroft-Karp on a sparse graph.
-_SMALL_K = 64
+def _csr(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(indptr, indices) of a dense boolean mask."""
+    rows, cols = np.nonzero(mask)
+    indptr = np.zeros(mask.shape[0] + 1, dtype=np.int64)
+    np.cumsum(np.bincount(rows, minlength=mask.shape[0]), out=indptr[1:])
+    return indptr, cols.astype(np.int64)
 
 
-def _saturates_rows(mask: np.ndarray) -> bool:
-    """Whether ``mask`` (rows <= columns) has a matching that covers every row."""
-    if mask.shape[0] <= _SMALL_K:
-        return bool(_saturates_rows_small(np.ascontiguousarray(mask)))
-    return bool((_matching(mask) >= 0).all())
+def _saturates_rows(mask: np.ndarray, owner: np.ndarray) -> bool:
+    """Whether ``mask`` has a matching covering every row; ``owner`` is a warm start, updated."""
+    indptr, indices = _csr(mask)
+    return bool(_augment(indptr, indices, owner, True))
+
+
+def _matching(mask: np.ndarray) -> np.ndarray:
+    """Maximum bipartite matching: column of each row, -1 if unmatched."""
+    owner = np.full(mask.shape[1], -1, dtype=np.int64)
+    indptr, indices = _csr(mask)
+    _augment(indptr, indices, owner, False)
+    goal_of = np.full(mask.shape[0], -1, dtype=np.int64)
+    matched = np.flatnonzero(owner >= 0)
+    goal_of[owner[matched]] = matched
+    return goal_of
 
 
 def _infeasible(finite: np.ndarray, solver: str) -> Assignment:
@@ -212,22 +231,29 @@ def _bottleneck(m: np.ndarray, finite: np.ndarray) -> int | None:
     hi = len(values) - 1
     # Gallop up from the lower bound (the answer is usually at or near it), then bisect. The
     # last gallop probe is the largest value, so an infeasible matrix is found on the way.
+    # ``warm`` is the matching of the largest infeasible threshold probed so far: still a matching
+    # at any larger threshold, so each probe starts from it.
+    warm = np.full(m.shape[1], -1, dtype=np.int64)
     step = 1
     probe = lo
     while True:
-        if _saturates_rows(finite & (m <= values[probe])):
+        trial = warm.copy()
+        if _saturates_rows(finite & (m <= values[probe]), trial):
             hi = probe
             break
         if probe == hi:
             return None
+        warm = trial
         lo = probe + 1
         probe = min(hi, probe + step)
         step *= 2
     while lo < hi:
         mid = (lo + hi) // 2
-        if _saturates_rows(finite & (m <= values[mid])):
+        trial = warm.copy()
+        if _saturates_rows(finite & (m <= values[mid]), trial):
             hi = mid
         else:
+            warm = trial
             lo = mid + 1
     return int(values[lo])
 
