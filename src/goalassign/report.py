@@ -353,8 +353,8 @@ def write_report(outdir: str | Path, *, n_boot: int = 10_000) -> dict[str, Any]:
 <html lang="en"><head><meta charset="utf-8"><title>{e(title)}</title>
 <style>
 body{{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:2em auto;max-width:1150px;color:#222}}
-table{{border-collapse:collapse;font-size:13px;margin:1em 0}}
-th,td{{border:1px solid #ccc;padding:4px 7px;text-align:right}} td{{white-space:nowrap}}
+table{{border-collapse:collapse;font-size:12px;margin:1em 0}}
+th,td{{border:1px solid #ccc;padding:3px 5px;text-align:right}} td{{white-space:nowrap}} td:nth-child(11){{white-space:normal;min-width:120px;max-width:170px}}
 th{{background:#f0f0f0}} td:first-child,th:first-child,td:nth-child(11),th:nth-child(11){{text-align:left}}
 tr:nth-child(even) td{{background:#fafafa}} figure{{margin:1.5em 0}} img{{max-width:100%}}
 .legend{{font-size:13px;color:#555}} ul{{font-size:14px}}

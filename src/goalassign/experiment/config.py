@@ -36,7 +36,7 @@ from ..generate import PRESETS, GeneratorSpec
 from ..spec import LLM_FIELDS, StrategySpec
 
 #: Model the embedded llama-cpp backend runs when a strategy names none.
-EMBEDDED_MODEL = "SmolLM2-135M-Instruct (embedded llama-cpp)"
+EMBEDDED_MODEL = "SmolLM2-135M-Instruct (llama-cpp)"
 
 
 class Worlds(BaseModel):
@@ -319,7 +319,7 @@ def model_used(spec: StrategySpec) -> str:
     backend = spec.backend or ("openai" if spec.base_url else "llama-cpp")
     if backend == "llama-cpp":
         if spec.model_path:
-            return f"{Path(spec.model_path).name} (embedded llama-cpp)"
+            return f"{Path(spec.model_path).name} (llama-cpp)"
         return spec.model or EMBEDDED_MODEL
     where = spec.base_url or "api.openai.com"
     return f"{spec.model or '?'} (openai backend, {where})"
