@@ -67,6 +67,7 @@ def main() -> None:
     ap.add_argument("--worlds", type=int, default=None, help="worlds in the bench row [10000]")
     args = ap.parse_args()
     reps = 2 if args.quick else 5
+    load_start = os.getloadavg()[0]
     rows: list[tuple[str, str, str, str]] = []
 
     def row(name: str, value: float, target: str = "", ratio: str = "") -> None:
@@ -110,7 +111,8 @@ def main() -> None:
 
     print(f"\nmachine: {os.cpu_count()} cores, {platform.processor() or platform.machine()}, "
           f"Python {platform.python_version()}, numpy {np.__version__}; "
-          f"load average {os.getloadavg()[0]:.1f} at the end\n")
+          f"1-min load average {load_start:.1f} at the start, {os.getloadavg()[0]:.1f} at the end "
+          "(other processes on the machine slow every figure, the bench row most)\n")
     widths = [max(len(r[i]) for r in [("figure", "time", "target", "ratio"), *rows]) for i in range(4)]
     for r in [("figure", "time", "target", "ratio"), tuple("-" * w for w in widths), *rows]:
         print("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)))

@@ -12,6 +12,8 @@ each), so a 256x256 grid with 1000 goals takes a fraction of a second.
 from __future__ import annotations
 
 import functools
+import os
+from concurrent.futures import ThreadPoolExecutor
 
 import numba
 import numpy as np
@@ -20,6 +22,9 @@ from .world import Scenario
 
 #: Marker for "no path" in every distance array of this package.
 UNREACHABLE: int = -1
+
+#: Sources per thread below which distance fields are computed on one thread (threads cost ~0.1 ms).
+_SOURCES_PER_THREAD = 32
 
 
 @numba.njit(cache=True, nogil=True)
@@ -66,7 +71,15 @@ def distance_fields(obstacles: np.ndarray, sources: np.ndarray) -> np.ndarray:
     free = np.ascontiguousarray(~np.asarray(obstacles, dtype=bool))
     src = np.ascontiguousarray(np.asarray(sources, dtype=np.int64).reshape(-1, 2))
     out = np.empty((src.shape[0], *free.shape), dtype=np.int32)
-    if src.shape[0]:
+    m = src.shape[0]
+    threads = min(os.cpu_count() or 1, m // _SOURCES_PER_THREAD)
+    if threads > 1:
+        # The kernel releases the GIL: split the sources into contiguous blocks, one per thread.
+        bounds = np.linspace(0, m, threads + 1).astype(int)
+        with ThreadPoolExecutor(threads) as pool:
+            list(pool.map(lambda ab: _bfs_many(free, src[ab[0]:ab[1]], out[ab[0]:ab[1]]),
+                          zip(bounds[:-1], bounds[1:], strict=True)))
+    elif m:
         _bfs_many(free, src, out)
     return out
 
