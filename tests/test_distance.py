@@ -88,3 +88,13 @@ def test_as_cost() -> None:
 def test_grid_sizes(n: int) -> None:
     f = distance_field(np.zeros((n, n), dtype=bool), (0, 0))
     assert f[n - 1, n - 1] == 2 * (n - 1)
+
+
+def test_many_sources_threaded_equal_plain() -> None:
+    rng = np.random.default_rng(5)
+    obstacles = rng.random((30, 30)) < 0.25
+    sources = rng.integers(0, 30, size=(150, 2))  # enough for the multi-thread path
+    fields = distance_fields(obstacles, sources)
+    for s in range(0, 150, 7):
+        r, c = sources[s]
+        assert np.array_equal(fields[s], _bfs(obstacles, (int(r), int(c))))
