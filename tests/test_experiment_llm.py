@@ -135,6 +135,12 @@ def test_llm_run_killed_then_resumed_from_cache(tmp_path: Path, fake_server: Fak
     model = con.execute("SELECT model_used FROM strategies WHERE name='fake-once'").fetchone()[0]
     con.close()
     assert n_calls == n_full and "fake-model" in model
+    # The replay shows each agent's ranking and reasoning beside the grid.
+    from goalassign.replay import write_replay
+
+    page = write_replay(full, world=reference[0][0], strategy="fake-once", out=tmp_path / "r.html").read_text()
+    assert "ranking A &gt;" in page or "ranking A >" in page
+    assert "I take A first." in page
 
     # kill -9 in the middle, then the same command again.
     fake_server.requests = 0
