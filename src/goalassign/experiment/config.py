@@ -182,8 +182,8 @@ class Experiment(BaseModel):
     trials: int = Field(1, ge=1, le=10_000, description="Runs of every strategy on every world "
                         "(trial t of a stochastic policy uses its own seed).")
     seed: int | None = Field(
-        None, ge=0, description="Seed of stochastic policies (random, LLM sampling seeds are per strategy); "
-        "default: the worlds' seed."
+        None, ge=0, description="Seed of stochastic policies (random, and LLM sampling unless a strategy "
+        "sets llm_seed): episode seeds derive from (seed, world index, trial); default: the worlds' seed."
     )
     execution: Literal["reference", "static", "strict", "mapf"] | None = Field(
         None, description="Execution model of strategies that do not name one "
