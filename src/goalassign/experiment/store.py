@@ -116,8 +116,8 @@ class Store:
 
     def __init__(self, path: str | Path, *, create: bool = True, readonly: bool = False) -> None:
         p = Path(path)
-        if p.is_dir() or p.suffix == "":
-            p = p / STORE_NAME
+        if p.is_dir() or p.suffix.lower() not in (".sqlite", ".db", ".sqlite3"):
+            p = p / STORE_NAME  # an experiment folder (even one named like runs/v1.5)
         self.path = p
         if not p.exists():
             if not create:
