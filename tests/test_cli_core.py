@@ -144,6 +144,9 @@ BAD_ARGS = [
     ["generate", "--count", "2"],
     ["generate", "--size", "3", "--agents", "5", "--out", "somewhere"],
     ["nosuchcommand"],
+    ["generate", "--count", "1", "--out", "/proc/not-writable"],
+    ["bench", "--worlds", "2", "--workers", "1", "--out", "/proc/not-writable"],
+    ["simulate", "--strategy", "greedy", "--max-steps", "0", "x.yaml"],
 ]
 
 

@@ -51,6 +51,17 @@ def _generator(preset: str, size: int | None, agents: str | None, obstacles: str
         raise InputError(str(exc).splitlines()[-1] if "\n" in str(exc) else str(exc)) from None
 
 
+def _writable(folder: Path) -> None:
+    """Create ``folder`` (and parents), or raise a one-line input error."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / ".goalassign-write-test"
+        probe.touch()
+        probe.unlink()
+    except OSError as exc:
+        raise InputError(f"cannot write here: {exc.strerror or exc}", folder) from None
+
+
 def _range(text: str, opt: str) -> tuple[int, int]:
     try:
         parts = [int(p) for p in text.replace("..", ",").split(",")]
@@ -100,7 +111,7 @@ def generate(preset: str, size: int | None, agents_range: str | None, obstacles:
     """
     spec = _generator(preset, size, agents_range, obstacles, density, keep_unreachable)
     folder = Path(out)
-    folder.mkdir(parents=True, exist_ok=True)
+    _writable(folder)
     rejected = 0
     from tqdm import tqdm
 
@@ -229,6 +240,8 @@ def bench(preset: str, size: int | None, agents_range: str | None, obstacles: st
 
     runtime = build_runtime(opts)
     specs = [build_spec(p, **opts) for p in parse_policies(strategies)]
+    if out:
+        _writable(Path(out))  # fail before the run, not after it
     scenarios = None
     if scen_dir:
         files = sorted(p for p in Path(scen_dir).iterdir() if p.suffix.lower() in (".yaml", ".yml", ".json"))
