@@ -226,8 +226,14 @@ class StrategySummary:
         }
 
 
-def summarise(rows: Iterable[dict[str, Any]], specs: Sequence[StrategySpec]) -> list[StrategySummary]:
-    """Per-strategy summary: static and executed means with 95% CIs, paired gap to optimal."""
+def summarise(
+    rows: Iterable[dict[str, Any]], specs: Sequence[StrategySpec], *, paper_worlds: bool = True
+) -> list[StrategySummary]:
+    """Per-strategy summary: static and executed means with 95% CIs, paired gap to optimal.
+
+    ``paper_worlds`` says whether the worlds follow the paper's distribution; only
+    then is the paper's number put beside a row.
+    """
     rows = list(rows)
     out = []
     for spec in specs:
@@ -254,7 +260,7 @@ def summarise(rows: Iterable[dict[str, Any]], specs: Sequence[StrategySpec]) -> 
             StrategySummary(
                 name=name,
                 column=column,
-                paper=PAPER[key][1] if key else None,
+                paper=PAPER[key][1] if key and paper_worlds else None,
                 static=sci.as_dict(),
                 executed=eci.as_dict(),
                 gap=gci.as_dict(),

@@ -109,6 +109,11 @@ class StrategySpec(BaseModel):
         data = self.model_dump(exclude={"name", "concurrency"}, exclude_none=True)
         data["ranking"] = self.resolved_ranking()
         data["execution"] = self.resolved_execution()
+        if self.policy == "llm":
+            # The template's text, not just its name: an edited template file is another strategy.
+            from .llm.prompt import load_template
+
+            data["template_sha"] = load_template(self.template).sha
         return data
 
     def fingerprint(self) -> str:

@@ -261,7 +261,9 @@ def bench(preset: str, size: int | None, agents_range: str | None, obstacles: st
     with tqdm(total=n, desc="bench", unit="world", disable=not sys.stderr.isatty()) as bar:
         rows = run_bench(specs, generator=gen, worlds=worlds, seed=seed, scenarios=scenarios,
                          workers=workers, progress=bar.update, runtime=runtime)
-    summaries = summarise(rows, specs)
+    # The paper's numbers belong beside rows only on the paper's own world distribution.
+    paper_worlds = scenarios is None and gen == get_preset("paper")
+    summaries = summarise(rows, specs, paper_worlds=paper_worlds)
     if out:
         write_outputs(Path(out), rows, summaries)
     if as_json:
