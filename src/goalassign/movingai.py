@@ -43,6 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .fileio import read_text
 from .world import MAX_SIZE, Scenario, ScenarioError
 
 FREE_CHARS = frozenset(".GS")
@@ -74,15 +75,7 @@ class ScenEntry:
 
 def _read(path: str | Path) -> tuple[Path, list[str]]:
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ScenarioError("no such file", p) from None
-    except IsADirectoryError:
-        raise ScenarioError("is a directory, not a file", p) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"cannot read: {exc}", p) from None
-    return p, text.splitlines()
+    return p, read_text(p, ScenarioError).splitlines()
 
 
 def _header_int(line: str, key: str, p: Path, lineno: int) -> int:

@@ -26,6 +26,7 @@ import numpy as np
 import yaml
 
 from .errors import InputError
+from .fileio import read_data
 
 #: Largest grid side accepted (a 4096x4096 grid of int32 distance fields is 64 MiB per goal).
 MAX_SIZE = 4096
@@ -217,22 +218,7 @@ def _cells(value: Any, key: str, size: int, source: str | Path | None) -> list[t
 def load_scenario(path: str | Path) -> Scenario:
     """Read a ``.yaml``/``.yml``/``.json`` scenario file (raises :class:`ScenarioError`)."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ScenarioError("no such file", p) from None
-    except IsADirectoryError:
-        raise ScenarioError("is a directory, not a scenario file", p) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"cannot read: {exc}", p) from None
-    try:
-        data = json.loads(text) if p.suffix.lower() == ".json" else yaml.safe_load(text)
-    except json.JSONDecodeError as exc:
-        raise ScenarioError(f"invalid JSON at line {exc.lineno}: {exc.msg}", p) from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark is not None else ""
-        raise ScenarioError(f"invalid YAML{where}", p) from None
+    data = read_data(p, ScenarioError)
     return Scenario.from_dict(data, name=p.stem, source=p)
 
 

@@ -22,16 +22,15 @@ machine and says, in notes, which fallbacks and limits were applied.
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from ..errors import InputError
+from ..fileio import read_data
 from ..generate import PRESETS, GeneratorSpec
 from ..spec import LLM_FIELDS, StrategySpec
 
@@ -261,21 +260,7 @@ def parse_experiment(data: Any, source: str | Path | None = None) -> Experiment:
 def load_experiment(path: str | Path) -> Experiment:
     """Read and validate an experiment file (raises :class:`InputError`: one line, file and field)."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError("no such file", p) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"cannot read: {exc}", p) from None
-    try:
-        data = json.loads(text) if p.suffix.lower() == ".json" else yaml.safe_load(text)
-    except json.JSONDecodeError as exc:
-        raise InputError(f"invalid JSON at line {exc.lineno}: {exc.msg}", p) from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark is not None else ""
-        raise InputError(f"invalid YAML{where}", p) from None
-    return parse_experiment(data, p)
+    return parse_experiment(read_data(p), p)
 
 
 def experiment_hash(exp: Experiment) -> str:
