@@ -170,3 +170,8 @@ def test_llm_run_killed_then_resumed_from_cache(tmp_path: Path, fake_server: Fak
     assert proc.returncode == 0, proc.stderr
     assert fake_server.requests == 0
     assert llm_episodes(out) == reference
+
+    # The report reads the LLM rows back from the store (their options re-validate).
+    proc = run_cli("report", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert "fake-once" in (out / "report.md").read_text()

@@ -109,13 +109,15 @@ class StrategySpec(BaseModel):
         data = self.model_dump(exclude={"name", "concurrency"}, exclude_none=True)
         data["ranking"] = self.resolved_ranking()
         data["execution"] = self.resolved_execution()
-        if self.policy == "llm":
-            # The template's text, not just its name: an edited template file is another strategy.
-            from .llm.prompt import load_template
-
-            data["template_sha"] = load_template(self.template).sha
         return data
 
     def fingerprint(self) -> str:
-        blob = json.dumps(self.options(), sort_keys=True, separators=(",", ":"))
+        """Hash of :meth:`options`, plus the prompt template's text for LLM strategies
+        (an edited template file is another strategy)."""
+        data = self.options()
+        if self.policy == "llm":
+            from .llm.prompt import load_template
+
+            data["template_sha"] = load_template(self.template).sha
+        blob = json.dumps(data, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
