@@ -181,3 +181,8 @@ def test_console_script(write_file: Callable[[str, str], Path], tmp_path: Path, 
     assert "Traceback" not in proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"error: {path}: ") and message in lines[0]
+
+
+def test_generator_error_names_the_problem(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    code, _, err = run_main(["generate", "--agents", "9..3", "--count", "1", "--out", str(tmp_path)], capsys)
+    assert "agents range must satisfy" in one_line_error(code, err)

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 import click
+from pydantic import ValidationError
 
 from .. import run_strategy
 from ..bench import format_table, run_bench, summarise, write_outputs
@@ -18,6 +19,7 @@ from ..solvers import solve as solve_matrix
 from ..spec import POLICY_NAMES
 from ..world import save_scenario
 from .options import (
+    _first_error,
     build_runtime,
     build_spec,
     llm_options,
@@ -47,8 +49,8 @@ def _generator(preset: str, size: int | None, agents: str | None, obstacles: str
         upd["require_reachable"] = False
     try:
         return GeneratorSpec.model_validate({**base.model_dump(), **upd})
-    except ValueError as exc:
-        raise InputError(str(exc).splitlines()[-1] if "\n" in str(exc) else str(exc)) from None
+    except ValidationError as exc:
+        raise InputError(_first_error(exc)) from None
 
 
 def _writable(folder: Path) -> None:
