@@ -16,13 +16,12 @@ has no price and no ``cost_usd``.
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
-from typing import Any
 from urllib.parse import urlsplit
 
 from ..errors import InputError
+from ..fileio import read_data
 
 ENV = "GOALASSIGN_PRICES"
 
@@ -50,19 +49,7 @@ def load_prices(path: str | Path | None = None) -> dict[str, tuple[float, float]
     if not src:
         return prices
     p = Path(src)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise InputError(f"cannot read price file: {exc.strerror or exc}", p) from None
-    try:
-        if p.suffix.lower() == ".json":
-            data: Any = json.loads(text)
-        else:
-            import yaml
-
-            data = yaml.safe_load(text)
-    except ValueError as exc:
-        raise InputError(f"invalid price file: {exc}", p) from None
+    data = read_data(p)
     if not isinstance(data, dict):
         raise InputError("a price file maps model names to {input: USD, output: USD} per 1M tokens", p)
     for model, entry in data.items():
