@@ -147,6 +147,7 @@ BAD_ARGS = [
     ["generate", "--count", "1", "--out", "/proc/not-writable"],
     ["bench", "--worlds", "2", "--workers", "1", "--out", "/proc/not-writable"],
     ["simulate", "--strategy", "greedy", "--max-steps", "0", "x.yaml"],
+    ["bench", "--density", "0.9", "--worlds", "2"],  # no reachable world: GenerationError in a worker
 ]
 
 

@@ -261,8 +261,11 @@ def bench(preset: str, size: int | None, agents_range: str | None, obstacles: st
         n = worlds
     gen = _generator(preset, size, agents_range, obstacles, density, keep_unreachable)
     with tqdm(total=n, desc="bench", unit="world", disable=not sys.stderr.isatty()) as bar:
-        rows = run_bench(specs, generator=gen, worlds=worlds, seed=seed, scenarios=scenarios,
-                         workers=workers, progress=bar.update, runtime=runtime)
+        try:
+            rows = run_bench(specs, generator=gen, worlds=worlds, seed=seed, scenarios=scenarios,
+                             workers=workers, progress=bar.update, runtime=runtime)
+        except GenerationError as exc:
+            raise InputError(str(exc)) from None
     # The paper's numbers belong beside rows only on the paper's own world distribution.
     paper_worlds = scenarios is None and gen == get_preset("paper")
     summaries = summarise(rows, specs, paper_worlds=paper_worlds)
