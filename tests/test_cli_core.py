@@ -140,6 +140,7 @@ BAD_ARGS = [
     ["bench", "--agents", "x"],
     ["bench", "--agents", "6..2", "--worlds", "1"],
     ["bench", "--strategies", "greedy,nope"],
+    ["bench", "--strategies", "greedy,random,greedy"],
     ["bench", "--worlds", "0"],
     ["generate", "--count", "2"],
     ["generate", "--size", "3", "--agents", "5", "--out", "somewhere"],

@@ -142,6 +142,9 @@ def parse_policies(text: str) -> list[str]:
     for n in names:
         if n not in POLICY_NAMES:
             raise click.BadParameter(f"unknown strategy {n!r}; choose from {', '.join(POLICY_NAMES)}")
+    if len(set(names)) != len(names):
+        # Rows are summarised by strategy name: a repeated one would pool both runs into one row.
+        raise click.BadParameter(f"a strategy is named twice in {text!r}")
     return names
 
 
