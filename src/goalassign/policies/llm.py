@@ -68,6 +68,8 @@ class LLMPolicy(Policy):
         self.spec = spec
         self.runtime = runtime or Runtime()
         self.template = load_template(spec.template)
+        #: Computed once: fingerprint() re-reads the template file, and every call record carries it.
+        self.fingerprint = spec.fingerprint()
         self.backend_name = spec.backend or ("openai" if spec.base_url else "llama-cpp")
         local = self.backend_name == "llama-cpp"
         self.options = PromptOptions(
@@ -125,7 +127,7 @@ class LLMPolicy(Policy):
             folder = Path(rt.records_dir)
             folder.mkdir(parents=True, exist_ok=True)
             name = f"{_slug(ctx.world_id or ctx.scenario.name)}-{_slug(self.spec.display_name)}-" \
-                   f"{self.spec.fingerprint()}-t{ctx.trial}.jsonl"
+                   f"{self.fingerprint}-t{ctx.trial}.jsonl"
             self._file = (folder / name).open("w", encoding="utf-8")
 
     def _close_file(self) -> None:
@@ -231,7 +233,7 @@ class LLMPolicy(Policy):
             "world": self.ctx.world_id if self.ctx else "",
             "trial": self.ctx.trial if self.ctx else 0,
             "strategy": self.spec.display_name,
-            "fingerprint": self.spec.fingerprint(),
+            "fingerprint": self.fingerprint,
             "agent": view.index + 1,
             "step": int(st.t),
             "round": 2 if st.provisional is not None else 1,
