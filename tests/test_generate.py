@@ -108,6 +108,8 @@ def test_generation_error_and_bad_specs() -> None:
         GeneratorSpec(size=3, agents=(5, 5), obstacles=(0, 0))
     with pytest.raises(ValueError):
         GeneratorSpec(agents=(3, 2))
+    with pytest.raises(ValueError, match="'obstacles' .* or 'density'"):
+        GeneratorSpec(obstacles=None)  # neither: the draw has no obstacle count
     with pytest.raises(ValueError, match="unknown preset"):
         get_preset("nope")
 

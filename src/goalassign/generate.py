@@ -60,9 +60,12 @@ class GeneratorSpec(BaseModel):
             if not (0 <= olo <= ohi):
                 raise ValueError("obstacles range must satisfy 0 <= lo <= hi")
         if self.layout == "random":
-            n_obs = self.obstacles[1] if self.density is None and self.obstacles else 0
             if self.density is not None:
                 n_obs = int(round(self.density * self.size * self.size))
+            elif self.obstacles is not None:
+                n_obs = self.obstacles[1]
+            else:
+                raise ValueError("a random layout needs 'obstacles' (a count range) or 'density'")
             if 2 * hi + n_obs > self.size * self.size:
                 raise ValueError(
                     f"{2 * hi} agents+goals and {n_obs} obstacles do not fit in {self.size}x{self.size}"
