@@ -32,6 +32,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from ..errors import InputError
 from ..fileio import read_data
 from ..generate import PRESETS, GeneratorSpec
+from ..llm.backends import resolve_backend
 from ..spec import LLM_FIELDS, StrategySpec
 
 #: Model the embedded llama-cpp backend runs when a strategy names none.
@@ -301,7 +302,7 @@ def model_used(spec: StrategySpec) -> str:
     """The model a strategy actually calls ('-' for classical policies)."""
     if spec.policy != "llm":
         return "-"
-    backend = spec.backend or ("openai" if spec.base_url else "llama-cpp")
+    backend = resolve_backend(spec.backend, spec.base_url)
     if backend == "llama-cpp":
         if spec.model_path:
             return f"{Path(spec.model_path).name} (llama-cpp)"
@@ -318,7 +319,7 @@ def _unreachable(entry: StrategyEntry, env: dict[str, str]) -> str | None:
     missing = [v for v in entry.requires_env if not env.get(v)]
     if entry.base_url_env and not env.get(entry.base_url_env):
         missing.insert(0, entry.base_url_env)
-    backend = spec.backend or ("openai" if spec.base_url else "llama-cpp")
+    backend = resolve_backend(spec.backend, spec.base_url)
     if backend == "openai" and not spec.base_url and not entry.base_url_env:
         key = spec.api_key_env or "OPENAI_API_KEY"
         if not env.get(key):

@@ -435,12 +435,17 @@ class LlamaCppBackend(Backend):
         )
 
 
+def resolve_backend(backend: str | None, base_url: str | None) -> str:
+    """The backend a strategy names; None means ``openai`` if ``base_url`` is given, else ``llama-cpp``."""
+    return backend or ("openai" if base_url else "llama-cpp")
+
+
 def make_backend(backend: str | None, *, base_url: str | None = None, model: str | None = None,
                  api_key_env: str | None = None, model_path: str | None = None, n_ctx: int | None = None,
                  timeout: float | None = None, max_retries: int | None = None,
                  backoff: float = 1.0) -> Backend:
     """The backend a strategy names (None: ``openai`` if ``base_url`` is given, else ``llama-cpp``)."""
-    name = backend or ("openai" if base_url else "llama-cpp")
+    name = resolve_backend(backend, base_url)
     if name == "openai":
         return OpenAIBackend(base_url, model, api_key_env, timeout=timeout or 120.0,
                              max_retries=3 if max_retries is None else max_retries, backoff=backoff)

@@ -39,7 +39,15 @@ from typing import IO, TYPE_CHECKING, Any
 import numpy as np
 
 from ..errors import InputError
-from ..llm.backends import Backend, BackendError, Reply, Request, default_structured, make_backend
+from ..llm.backends import (
+    Backend,
+    BackendError,
+    Reply,
+    Request,
+    default_structured,
+    make_backend,
+    resolve_backend,
+)
 from ..llm.cache import Cache, cache_key
 from ..llm.parse import parse_answer
 from ..llm.pricing import cost_usd, load_prices, price_of
@@ -70,7 +78,7 @@ class LLMPolicy(Policy):
         self.template = load_template(spec.template)
         #: Computed once: fingerprint() re-reads the template file, and every call record carries it.
         self.fingerprint = spec.fingerprint()
-        self.backend_name = spec.backend or ("openai" if spec.base_url else "llama-cpp")
+        self.backend_name = resolve_backend(spec.backend, spec.base_url)
         local = self.backend_name == "llama-cpp"
         self.options = PromptOptions(
             distances=True if spec.distances is None else spec.distances,
