@@ -60,6 +60,7 @@ from typing import Any
 
 from ..distance import UNREACHABLE
 from ..errors import InputError
+from ..fileio import read_text
 from ..policies.base import AgentView
 from ..world import goal_label
 
@@ -141,10 +142,7 @@ def load_template(spec: str | None) -> PromptTemplate:
         raise InputError(
             f"no such template {name!r}: give {' or '.join(BUILTIN_TEMPLATES)} or a template file"
         )
-    try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"cannot read template: {exc}", p) from None
+    text = read_text(p)
     _compile(text)  # syntax errors surface now, not at the first call
     return PromptTemplate(str(p), text)
 
