@@ -20,6 +20,7 @@ from ..spec import POLICY_NAMES
 from ..world import save_scenario
 from .options import (
     _first_error,
+    _stack,
     build_runtime,
     build_spec,
     llm_options,
@@ -76,7 +77,7 @@ def _range(text: str, opt: str) -> tuple[int, int]:
     raise click.BadParameter(f"expected N or LO..HI, got {text!r}", param_hint=opt)
 
 
-generator_options = [
+generator_options = _stack(
     click.option("--preset", type=click.Choice(sorted(PRESETS)), default="paper", show_default=True,
                  help="World distribution (paper: N=20, k in 2..6, 15..30 obstacles)."),
     click.option("--size", type=click.IntRange(2), default=None, help="Override the grid side N."),
@@ -86,20 +87,11 @@ generator_options = [
                  help="Obstacle fraction instead of a count."),
     click.option("--keep-unreachable", is_flag=True,
                  help="Keep worlds in which some agent cannot reach some goal (rejected by default)."),
-]
-
-
-def _with(options: list[Any]) -> Any:
-    def apply(fn: Any) -> Any:
-        for opt in reversed(options):
-            fn = opt(fn)
-        return fn
-
-    return apply
+)
 
 
 @click.command()
-@_with(generator_options)
+@generator_options
 @click.option("--count", type=click.IntRange(1), default=100, show_default=True, help="Number of worlds.")
 @click.option("--seed", type=int, default=0, show_default=True, help="World i comes from (seed, i) on every machine.")
 @click.option("--out", type=click.Path(file_okay=False), required=True, help="Folder for one scenario file per world.")
@@ -209,7 +201,7 @@ def simulate(files: tuple[str, ...], map_file: str | None, scen_file: str | None
 
 
 @click.command()
-@_with(generator_options)
+@generator_options
 @click.option("--worlds", type=click.IntRange(1), default=100, show_default=True, help="Number of generated worlds.")
 @click.option("--seed", type=int, default=0, show_default=True, help="World and policy seed.")
 @click.option("--dir", "scen_dir", type=click.Path(file_okay=False, exists=True), default=None,
