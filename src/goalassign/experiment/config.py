@@ -32,7 +32,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from ..errors import InputError
 from ..fileio import read_data
 from ..generate import PRESETS, GeneratorSpec
-from ..llm.backends import resolve_backend
+from ..llm.backends import public_url, resolve_backend
 from ..spec import LLM_FIELDS, StrategySpec
 
 #: Model the embedded llama-cpp backend runs when a strategy names none.
@@ -307,7 +307,7 @@ def model_used(spec: StrategySpec) -> str:
         if spec.model_path:
             return f"{Path(spec.model_path).name} (llama-cpp)"
         return spec.model or EMBEDDED_MODEL
-    where = spec.base_url or "api.openai.com"
+    where = public_url(spec.base_url) if spec.base_url else "api.openai.com"  # no user:key@ or ?key=
     return f"{spec.model or '?'} (openai backend, {where})"
 
 
