@@ -15,6 +15,7 @@ from ..bench import format_table, run_bench, summarise, write_outputs
 from ..distance import Distances
 from ..errors import InputError
 from ..generate import PRESETS, GenerationError, GeneratorSpec, generate_one, get_preset
+from ..solvers import BRUTE_FORCE_MAX_K
 from ..solvers import solve as solve_matrix
 from ..spec import POLICY_NAMES
 from ..world import save_scenario
@@ -137,8 +138,8 @@ def solve(files: tuple[str, ...], map_file: str | None, scen_file: str | None, n
     """
     for name, sc in load_inputs(files, map_file, scen_file, n_agents):
         dist = Distances(sc)
-        if solver == "brute-force" and sc.k > 8:
-            raise InputError(f"brute-force is limited to 8 agents, the scenario has {sc.k}", name)
+        if solver == "brute-force" and sc.k > BRUTE_FORCE_MAX_K:
+            raise InputError(f"brute-force is limited to {BRUTE_FORCE_MAX_K} agents, the scenario has {sc.k}", name)
         a = solve_matrix(dist.matrix, solver)
         rec: dict[str, Any] = {"file": name, "solver": solver, "agents": sc.k, "assignment": a.as_dict(),
                "makespan": a.makespan, "sum_of_costs": a.sum_of_costs, "feasible": a.feasible}
