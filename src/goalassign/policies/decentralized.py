@@ -240,25 +240,18 @@ def _result(D: np.ndarray, goal_of: np.ndarray, solver: str) -> Assignment:
     return Assignment(goal_of, mk, total, True, solver)
 
 
-def _run_auction(agents: list[Agent], n_goals: int, bus: Bus, scale: int,
-                 price: np.ndarray | None = None, eps0: int | None = None) -> np.ndarray:
-    """Jacobi auction with eps-scaling over the agents' current cost rows; returns goal_of.
-
-    ``price`` (public, updated in place) may start from an earlier run's prices:
-    on a square problem the auction is correct from any initial prices.
-    """
+def _run_auction(agents: list[Agent], n_goals: int, bus: Bus, scale: int) -> np.ndarray:
+    """Jacobi auction with eps-scaling over the agents' current cost rows; returns goal_of."""
     n = len(agents)
     ledger = Ledger.empty(n, n_goals)
     if n == 0:
         return ledger.goal_of
-    if price is not None and n == n_goals:
-        ledger.price = price
     for a in agents:
         a.start_auction(scale)
     span = max(int(a._cost.max()) - int(a._cost.min()) for a in agents) * scale
     # eps-scaling keeps prices between phases; that is only valid for square problems
     # (with spare goals, unassigned goals must keep the lowest price), so those get one phase.
-    eps = (eps0 if eps0 is not None else max(1, span // 4)) if n == n_goals else 1
+    eps = max(1, span // 4) if n == n_goals else 1
     while True:
         ledger.owner[:] = -1
         ledger.goal_of[:] = -1
@@ -294,7 +287,7 @@ def auction(D: np.ndarray, eps: float | None = None) -> ProtocolResult:
     """
     agents = _agents(D)
     n = len(agents)
-    n_goals = int(np.asarray(D).shape[1]) if np.asarray(D).ndim == 2 else 0
+    n_goals = int(np.asarray(D).shape[1])  # _agents checked that D is 2-D
     if eps is None:
         scale = n + 1
     else:
