@@ -152,7 +152,7 @@ CpuJob = tuple[dict[str, Any], int, list[tuple[str, int, int]], list[str], bool]
 def run_cpu_task(job: CpuJob) -> list[dict[str, Any]]:
     """All pending classical strategies on one world: ``(scenario, index, [(strategy, trial, seed)], specs, steps)``.
 
-    Returns one message per episode: ``{"name", "trial", "result"|"error", "wall_s"}``.
+    Returns one message per episode: ``{"name", "trial", "seed", "result"|("world", "error"), "wall_s"}``.
     """
     from .. import run_strategy
     from ..distance import Distances
@@ -169,8 +169,8 @@ def run_cpu_task(job: CpuJob) -> list[dict[str, Any]]:
             out.append({"name": name, "trial": trial, "seed": seed, "result": _plain(res),
                         "wall_s": time.perf_counter() - t0})
         except Exception as exc:  # reported by the driver; the episode stays pending
-            out.append({"name": name, "trial": trial, "seed": seed, "error": f"{type(exc).__name__}: {exc}",
-                        "wall_s": time.perf_counter() - t0})
+            out.append({"name": name, "trial": trial, "seed": seed, "world": sc.name,
+                        "error": f"{type(exc).__name__}: {exc}", "wall_s": time.perf_counter() - t0})
     return out
 
 
