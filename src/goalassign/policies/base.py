@@ -46,6 +46,10 @@ class EpisodeState:
     def active_agents(self) -> list[int]:
         return np.flatnonzero(self.active).tolist()
 
+    def key(self) -> tuple[int, bytes]:
+        """Identifies what a step's agents observe (t, active positions, remaining goals): a cache key."""
+        return self.t, self.positions[self.active].tobytes() + np.asarray(self.remaining).tobytes()
+
     def matrix(self) -> np.ndarray:
         """Current distances, active agents (rows, index order) x remaining goals (columns)."""
         fields = self.distances.fields[self.remaining]
@@ -99,6 +103,10 @@ class AgentView:
         d = self.state.distances.fields[goals, r, c].tolist()
         keyed = sorted((far if x == UNREACHABLE else x, g) for x, g in zip(d, goals, strict=True))
         return [g for _, g in keyed]
+
+    def own_first(self, goal: int) -> list[int]:
+        """``goal`` first, then the other remaining goals in :meth:`by_distance` order."""
+        return [goal, *(g for g in self.by_distance() if g != goal)]
 
 
 @dataclass

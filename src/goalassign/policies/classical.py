@@ -91,8 +91,7 @@ class SolverPolicy(Policy):
         self._cache: tuple[tuple[int, bytes], np.ndarray] | None = None
 
     def _solution(self, view: AgentView) -> np.ndarray:
-        st = view.state
-        key = (st.t, st.positions[st.active].tobytes() + np.asarray(st.remaining).tobytes())
+        key = view.state.key()
         if self._cache is None or self._cache[0] != key:
             self._cache = (key, type(self).solver(view.team_matrix()).goal_of)
         return self._cache[1]
@@ -102,9 +101,7 @@ class SolverPolicy(Policy):
         col = int(goal_of[view.row_in_team()])
         if col < 0:  # infeasible state: fall back to distance order
             return Ranking(view.by_distance())
-        mine = view.remaining[col]
-        rest = [g for g in view.by_distance() if g != mine]
-        return Ranking([mine, *rest])
+        return Ranking(view.own_first(view.remaining[col]))
 
 
 class OptimalPolicy(SolverPolicy):

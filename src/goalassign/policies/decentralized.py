@@ -423,7 +423,7 @@ class _ProtocolPolicy(Policy):
 
     def _won(self, view: AgentView) -> dict[int, int]:
         st = view.state
-        key = (st.t, st.positions[st.active].tobytes() + np.asarray(st.remaining).tobytes())
+        key = st.key()
         if self._cache is None or self._cache[0] != key:
             agents = st.active_agents
             # Each agent contributes only its own row (what it can observe itself).
@@ -439,11 +439,9 @@ class _ProtocolPolicy(Policy):
 
     def rank(self, view: AgentView) -> Ranking:
         col = self._won(view).get(view.index, -1)
-        order = view.by_distance()
         if col < 0:
-            return Ranking(order)
-        mine = view.remaining[col]
-        return Ranking([mine, *(g for g in order if g != mine)])
+            return Ranking(view.by_distance())
+        return Ranking(view.own_first(view.remaining[col]))
 
 
 class AuctionPolicy(_ProtocolPolicy):
