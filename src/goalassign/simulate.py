@@ -36,6 +36,7 @@ import numpy as np
 from .distance import UNREACHABLE, Distances
 from .policies.base import AgentView, EpisodeContext, EpisodeState, Policy, Ranking
 from .protocol import serial_dictatorship
+from .solvers import assignment_cost
 from .world import MOVE_NAMES, MOVES, Scenario, goal_label
 
 Execution = Literal["reference", "static", "strict", "mapf"]
@@ -416,10 +417,8 @@ def run_episode(
     targets0 = ep.rank_and_resolve(st.active_agents)
     st.targets = targets0.copy()
     initial = [int(g) for g in targets0]
-    static_mk: int | None = None
-    if (targets0 >= 0).all():
-        vals = dist.matrix[np.arange(k), targets0]
-        static_mk = None if (vals == UNREACHABLE).any() else int(vals.max())
+    # None when some agent has no target or cannot reach it.
+    static_mk, static_sum = assignment_cost(dist.matrix, targets0)
 
     arrivals: list[int | None] = [None] * k
     finished_on: list[int | None] = [None] * k
@@ -435,8 +434,7 @@ def run_episode(
                 arrivals[i] = int(dist.matrix[i, g])
                 finished_on[i] = g
                 ep.paths[i] = _bfs_path(dist.fields[g], ep.paths[i][0], scenario.size)
-        if not failed:
-            sum_of_costs = int(sum(a for a in arrivals if a is not None))
+        sum_of_costs = static_sum
     elif execution == "mapf":
         from .mapf import plan_paths
 
