@@ -29,6 +29,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from ..db import connect
 from ..errors import InputError
 
 STORE_NAME = "results.sqlite"
@@ -123,13 +124,9 @@ class Store:
             if not create:
                 raise InputError("no results store here (run `goalassign run` first)", p.parent)
             p.parent.mkdir(parents=True, exist_ok=True)
-        uri = f"file:{p}?mode=ro" if readonly else str(p)
-        self.db = sqlite3.connect(uri, uri=readonly, timeout=30, isolation_level=None,
-                                  check_same_thread=False)
+        self.db = connect(p, readonly=readonly, check_same_thread=False)
         self.db.row_factory = sqlite3.Row
         if not readonly:
-            self.db.execute("PRAGMA journal_mode=WAL")
-            self.db.execute("PRAGMA synchronous=NORMAL")
             self.db.executescript(SCHEMA)
             self.db.execute("INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
         else:

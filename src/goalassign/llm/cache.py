@@ -25,6 +25,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ..db import connect
+
 SCHEMA_VERSION = 1
 
 
@@ -61,10 +63,7 @@ class Cache:
         con: sqlite3.Connection | None = getattr(self._local, "con", None)
         if con is None or self._pid != os.getpid():  # after fork: never reuse the parent's connection
             self._pid = os.getpid()
-            con = sqlite3.connect(self.path, timeout=30.0, isolation_level=None, check_same_thread=True)
-            con.execute("PRAGMA journal_mode=WAL")
-            con.execute("PRAGMA synchronous=NORMAL")
-            con.execute("PRAGMA busy_timeout=30000")
+            con = connect(self.path)
             self._local.con = con
         return con
 
