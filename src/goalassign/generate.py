@@ -119,10 +119,12 @@ def _draw_random(spec: GeneratorSpec, rng: np.random.Generator, k: int) -> Scena
         assert spec.obstacles is not None
         n_obs = int(rng.integers(spec.obstacles[0], spec.obstacles[1] + 1))
     cells = rng.choice(n * n, size=2 * k + n_obs, replace=False)
-    rc = np.stack(np.divmod(cells, n), axis=1)
-    return Scenario.from_cells(
-        n, rc[:k].tolist(), rc[k : 2 * k].tolist(), rc[2 * k :].tolist()
-    )
+    rc = np.stack(np.divmod(cells, n), axis=1).astype(np.int64)
+    # Distinct in-grid cells by construction, so no from_cells validation: its per-cell Python loop
+    # dominated generation at k=1000 on 256x256, where most draws are rejected as unreachable.
+    obstacles = np.zeros((n, n), dtype=bool)
+    obstacles[rc[2 * k :, 0], rc[2 * k :, 1]] = True
+    return Scenario(n, rc[:k], rc[k : 2 * k], obstacles)
 
 
 def draw(spec: GeneratorSpec, rng: np.random.Generator) -> Scenario:
