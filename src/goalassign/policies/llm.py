@@ -177,6 +177,8 @@ class LLMPolicy(Policy):
         if not views:
             return []
         image = self._image(views[0]) if self.options.image else None
+        if not self.runtime.dry_run:
+            _ = self.backend  # made here, once: the pool's threads would race to make one each
         if len(views) == 1 or self.concurrency == 1:
             results = [self._ask(v, image) for v in views]
         else:
