@@ -52,9 +52,10 @@ class EpisodeState:
 
     def matrix(self) -> np.ndarray:
         """Current distances, active agents (rows, index order) x remaining goals (columns)."""
-        fields = self.distances.fields[self.remaining]
+        goals = np.asarray(self.remaining, dtype=np.int64)
         pos = self.positions[self.active]
-        return np.ascontiguousarray(fields[:, pos[:, 0], pos[:, 1]].T)
+        # One gather of the (goal, cell) pairs, not a copy of every remaining goal's whole field first.
+        return np.ascontiguousarray(self.distances.fields[goals[:, None], pos[:, 0], pos[:, 1]].T)
 
 
 @dataclass

@@ -38,7 +38,7 @@ class Greedy(Policy):
             return [self.rank(v) for v in views]
         idx = np.fromiter((v.index for v in views), dtype=np.int64, count=len(views))
         pos = st.positions[idx]
-        d = st.distances.fields[goals][:, pos[:, 0], pos[:, 1]].astype(np.int64)  # (goals, agents)
+        d = st.distances.fields[goals[:, None], pos[:, 0], pos[:, 1]].astype(np.int64)  # (goals, agents)
         far = int(d.max()) + 1
         key = np.where(d == UNREACHABLE, far, d) * (int(goals.max()) + 1) + goals[:, None]
         ranked = goals[np.argsort(key, axis=0)]
