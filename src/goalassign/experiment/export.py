@@ -76,10 +76,10 @@ def export_store(outdir: str | Path, dest: str | Path | None = None) -> list[Pat
     """Write episodes.csv, calls.csv, episodes.parquet, calls.parquet; returns their paths."""
     src = Path(outdir)
     to = Path(dest) if dest is not None else src
-    to.mkdir(parents=True, exist_ok=True)
     with Store(src, create=False) as store:
         episodes = episode_records(store)
         calls = store.calls()
+    to.mkdir(parents=True, exist_ok=True)  # only once the store has been read
     ep_fields = list(EPISODE_FIELDS) + [k for r in episodes[:1] for k in r if k not in EPISODE_FIELDS]
     call_fields = list(CALL_FIELDS)
     out = [to / "episodes.csv", to / "calls.csv", to / "episodes.parquet", to / "calls.parquet"]
