@@ -43,7 +43,8 @@ TABLE_FIELDS = (
 
 
 def _spec(row: dict[str, Any]) -> StrategySpec:
-    opts = {k: v for k, v in row["options"].items()}
+    # Only the keys StrategySpec knows: stores written before f69cc3b kept template_sha in options.
+    opts = {k: v for k, v in row["options"].items() if k in StrategySpec.model_fields}
     return StrategySpec.model_validate({**opts, "name": row["name"]})
 
 
