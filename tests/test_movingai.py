@@ -151,3 +151,13 @@ def test_cli_error_is_one_line(tmp_path: Path) -> None:
     with pytest.raises(SystemExit) as code:
         main(["convert", str(m), str(s), "--agents", "9", "--out", str(tmp_path / "x.yaml")])
     assert code.value.code == 2
+
+
+def test_convert_to_unwritable_place_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from goalassign.cli import main
+
+    m, s = write(tmp_path)
+    with pytest.raises(SystemExit) as code:
+        main(["convert", str(m), str(s), "--agents", "1", "--out", str(tmp_path / "no" / "such" / "x.yaml")])
+    err = capsys.readouterr().err
+    assert code.value.code == 2 and err.startswith("error: ") and len(err.strip().splitlines()) == 1

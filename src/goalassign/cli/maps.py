@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from ..errors import InputError
 from ..movingai import load_movingai
 from ..world import save_scenario
 
@@ -27,7 +28,10 @@ def convert(map_file: str, scen_file: str, n_agents: int, out: str) -> None:
     recomputed by 4-connected BFS; the file's octile lengths are ignored.
     """
     sc = load_movingai(map_file, scen_file, n_agents)
-    path = save_scenario(sc, Path(out))
+    try:
+        path = save_scenario(sc, Path(out))
+    except OSError as exc:
+        raise InputError(f"cannot write here: {exc.strerror or exc}", out) from None
     click.echo(f"wrote {path}: {sc.size}x{sc.size}, {sc.k} agents, {int(sc.obstacles.sum())} obstacles", err=True)
 
 
