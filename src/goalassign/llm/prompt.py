@@ -169,7 +169,8 @@ def prompt_variables(view: AgentView, opts: PromptOptions) -> dict[str, Any]:
     for g in remaining:
         r, c = int(sc.goals[g][0]), int(sc.goals[g][1])
         goals.append({"letter": goal_label(g), "row": r, "col": c, "pos": _pos(r, c), "cell": _cell(r, c, n)})
-    claimed = [goal_label(g) for g in range(sc.k) if g not in set(remaining)]
+    unclaimed = set(remaining)
+    claimed = [goal_label(g) for g in range(sc.k) if g not in unclaimed]
 
     others = []
     for i in st.active_agents:
