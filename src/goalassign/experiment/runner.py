@@ -281,12 +281,14 @@ def run_experiment(
     # Everything is validated before the store is touched.
     store = Store(outdir)
     try:
-        for ps in plan.strategies:
-            store.check_strategy(ps.name, ps.spec.fingerprint(), ps.spec.options())
+        idents = {ps.name: (ps.spec.fingerprint(), ps.spec.options()) for ps in plan.strategies}
+        for name, (fingerprint, options) in idents.items():
+            store.check_strategy(name, fingerprint, options)
         store.register_worlds((w.wid, w.data) for w in worlds)
         for ps in plan.strategies:
+            fingerprint, options = idents[ps.name]
             store.register_strategy(
-                name=ps.name, fingerprint=ps.spec.fingerprint(), policy=ps.spec.policy, options=ps.spec.options(),
+                name=ps.name, fingerprint=fingerprint, policy=ps.spec.policy, options=options,
                 configured=ps.configured.model_dump(exclude_none=True), model_used=ps.model_used,
                 fallback=ps.fallback, note=ps.note, position=ps.position, world_limit=ps.worlds,
                 skipped=ps.skipped,
