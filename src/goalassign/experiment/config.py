@@ -248,13 +248,9 @@ def parse_experiment(data: Any, source: str | Path | None = None) -> Experiment:
         exp = Experiment.model_validate(data)
     except ValidationError as exc:
         raise InputError(_fmt_error(exc), source) from None
-    if source is not None:
-        base = Path(source).parent
-        upd: dict[str, Any] = {}
-        if exp.worlds.dir is not None and not exp.worlds.dir.is_absolute():
-            upd["worlds"] = exp.worlds.model_copy(update={"dir": base / exp.worlds.dir})
-        if upd:
-            exp = exp.model_copy(update=upd)
+    if source is not None and exp.worlds.dir is not None and not exp.worlds.dir.is_absolute():
+        worlds = exp.worlds.model_copy(update={"dir": Path(source).parent / exp.worlds.dir})
+        exp = exp.model_copy(update={"worlds": worlds})
     return exp
 
 
