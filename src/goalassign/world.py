@@ -136,7 +136,7 @@ class Scenario:
         seen: dict[tuple[int, int], str] = {}
         for kind, cells in (("agent", a), ("goal", g), ("obstacle", o)):
             for i, (r, c) in enumerate(cells):
-                what = f"{kind} {i + 1 if kind == 'agent' else goal_label(i) if kind == 'goal' else i + 1}"
+                what = f"{kind} {goal_label(i) if kind == 'goal' else i + 1}"
                 if (r, c) in seen:
                     raise ScenarioError(f"cell [{r}, {c}] is used twice ({seen[(r, c)]} and {what})", source)
                 seen[(r, c)] = what
@@ -238,7 +238,7 @@ def _dump_yaml(data: dict[str, Any]) -> str:
     lines = []
     for key, value in data.items():
         if isinstance(value, list | dict):
-            # JSON is valid YAML; flow style keeps files small and diff-friendly.
+            # JSON is valid YAML.
             lines.append(f"{key}: " + json.dumps(value, separators=(", ", ": ")))
         else:
             lines.append(yaml.safe_dump({key: value}, sort_keys=False).strip())
