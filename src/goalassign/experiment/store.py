@@ -112,6 +112,10 @@ def _int(v: Any) -> int | None:
     return None if v is None else int(v)
 
 
+def _float(v: Any) -> float | None:
+    return None if v is None else float(v)
+
+
 class Store:
     """A results store (``OUTDIR/results.sqlite``)."""
 
@@ -263,7 +267,7 @@ class Store:
             "sum_of_costs": _int(result.get("sum_of_costs")),
             "calls": _int(stats.get("calls")), "prompt_tokens": _int(stats.get("prompt_tokens")),
             "completion_tokens": _int(stats.get("completion_tokens")),
-            "cost_usd": None if stats.get("cost_usd") is None else float(stats["cost_usd"]),
+            "cost_usd": _float(stats.get("cost_usd")),
             "error": result.get("error"), "wall_s": wall_s, "run_id": run_id, "finished_at": _now(),
             "initial_targets": result.get("initial_targets"), "arrivals": result.get("arrivals"),
             "finished_on": result.get("finished_on"), "paths": result.get("paths"),
@@ -273,16 +277,14 @@ class Store:
         calls = []
         for seq, rec in enumerate(result.get("calls") or []):
             usage = rec.get("usage") if isinstance(rec.get("usage"), dict) else {}
+            cached = rec.get("cached", rec.get("cache_hit"))
             calls.append((
                 row["world"], row["strategy"], trial, seq, _int(rec.get("t", rec.get("step"))),
                 _int(rec.get("agent")), rec.get("model"), rec.get("status"),
-                None if rec.get("cached", rec.get("cache_hit")) is None
-                else int(bool(rec.get("cached", rec.get("cache_hit")))),
+                None if cached is None else int(bool(cached)),
                 _int(rec.get("prompt_tokens", usage.get("prompt_tokens"))),
                 _int(rec.get("completion_tokens", usage.get("completion_tokens"))),
-                None if rec.get("cost_usd") is None else float(rec["cost_usd"]),
-                None if rec.get("latency_s", rec.get("latency")) is None
-                else float(rec.get("latency_s", rec.get("latency"))),
+                _float(rec.get("cost_usd")), _float(rec.get("latency_s", rec.get("latency"))),
                 json.dumps(rec, default=str),
             ))
         try:
