@@ -16,14 +16,6 @@ class MeanCI:
     high: float
     n: int
 
-    def fmt(self, digits: int = 2) -> str:
-        if self.n == 0:
-            return "-"
-        if self.n == 1 or self.low == self.high:
-            return f"{self.mean:.{digits}f}"
-        half = (self.high - self.low) / 2
-        return f"{self.mean:.{digits}f} ± {half:.{digits}f}"
-
     def as_dict(self) -> dict[str, float | int]:
         return {"mean": self.mean, "ci_low": self.low, "ci_high": self.high, "n": self.n}
 
