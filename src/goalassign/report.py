@@ -22,6 +22,7 @@ import base64
 import csv
 import html
 import io
+import json
 import math
 from pathlib import Path
 from typing import Any
@@ -101,8 +102,9 @@ def compute_table(store: Any, n_boot: int = 10_000) -> list[dict[str, Any]]:
             return float(sum(vals)) if vals else None
 
         # Model answers, fresh or from the cache (a cached re-run reports the same numbers).
-        answers = [float((ep.get("stats") or {}).get("calls") or 0) + float((ep.get("stats") or {}).get("cache_hits") or 0)
-                   for ep in mine if (ep.get("stats") or {}).get("calls") is not None]
+        stats = [ep.get("stats") or {} for ep in mine]
+        answers = [float(st["calls"] or 0) + float(st.get("cache_hits") or 0)
+                   for st in stats if st.get("calls") is not None]
         calls = float(sum(answers)) if answers else None
         pt, ct = total("prompt_tokens"), total("completion_tokens")
         tokens = None if pt is None and ct is None else (pt or 0) + (ct or 0)
@@ -293,8 +295,6 @@ def write_report(outdir: str | Path, *, n_boot: int = 10_000) -> dict[str, Any]:
     title = "goalassign experiment report"
     description = ""
     if runs and runs[-1].get("experiment"):
-        import json
-
         exp = json.loads(runs[-1]["experiment"])
         title = exp.get("title") or title
         description = exp.get("description") or ""
