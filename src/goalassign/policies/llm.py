@@ -40,6 +40,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..llm.backends import (
+    DEFAULT_MODEL,
     Backend,
     BackendError,
     Reply,
@@ -162,7 +163,7 @@ class LLMPolicy(Policy):
         out: dict[str, Any] = dict(self.counters)
         out["llm_seconds"] = round(getattr(self, "_seconds", 0.0), 3)
         model = self.spec.model if self.backend_name == "openai" else "local"
-        price = price_of(model or "gpt-4.1", self.backend_name, self.spec.base_url, self._prices)
+        price = price_of(model or DEFAULT_MODEL, self.backend_name, self.spec.base_url, self._prices)
         cost = cost_usd(out.get("prompt_tokens", 0), out.get("completion_tokens", 0), price)
         if cost is not None:
             out["cost_usd"] = round(cost, 6)
