@@ -227,7 +227,8 @@ def _bounds(agents: list[Agent], bus: Bus) -> tuple[int, int]:
     for a in agents:
         bus.broadcast(a.index, (a.own_min(), a.own_max()))
     got = [payload for _, payload in bus.deliver()]
-    lb = max((lo for lo, _ in got), default=0)
+    lows = [lo for lo, _ in got]
+    lb = UNREACHABLE if UNREACHABLE in lows else max(lows, default=0)  # max() alone hid a -1
     top = max((hi for _, hi in got), default=0)
     return lb, (top + 1) * max(1, len(agents)) + 1
 
