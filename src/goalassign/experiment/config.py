@@ -32,7 +32,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from ..errors import InputError
 from ..fileio import read_data
 from ..generate import PRESETS, GeneratorSpec
-from ..llm.backends import public_url, resolve_backend
+from ..llm.backends import DEFAULT_API_KEY_ENV, public_url, resolve_backend
 from ..spec import LLM_FIELDS, StrategySpec
 
 #: Model the embedded llama-cpp backend runs when a strategy names none.
@@ -317,7 +317,7 @@ def _unreachable(entry: StrategyEntry, env: dict[str, str]) -> str | None:
         missing.insert(0, entry.base_url_env)
     backend = resolve_backend(spec.backend, spec.base_url)
     if backend == "openai" and not spec.base_url and not entry.base_url_env:
-        key = spec.api_key_env or "OPENAI_API_KEY"
+        key = spec.api_key_env or DEFAULT_API_KEY_ENV
         if not env.get(key):
             missing.insert(0, key)
     return f"{', '.join(dict.fromkeys(missing))} not set" if missing else None
