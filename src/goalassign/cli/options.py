@@ -118,8 +118,6 @@ def build_spec(policy: str, **opts: Any) -> StrategySpec:
     if policy != "llm":
         for f in LLM_FIELDS:
             data.pop(f, None)
-    if data.get("execution") is None:
-        data.pop("execution", None)
     if policy in ("optimal", "min-sum") and data.get("information", "full") != "full":
         raise InputError(f"policy {policy!r} solves the whole team's problem and needs --information full")
     try:
