@@ -489,6 +489,17 @@ def _drive(store: Store, run_id: int, cpu_jobs: list[CpuJob],
             for fn in cleanup:
                 fn()
 
+    def _keep_finished() -> None:
+        """Stop the workers and commit the episodes that finished before the stop."""
+        _cleanup()
+        while True:
+            try:
+                msg = results.get_nowait()
+            except queue.Empty:
+                break
+            if "result" in msg:
+                _handle(msg)
+
     # Ctrl-C sets a flag that the loop checks between episodes, so an interrupt never lands inside
     # a store write; a second Ctrl-C raises KeyboardInterrupt at once.
     interrupted = threading.Event()
@@ -515,15 +526,10 @@ def _drive(store: Store, run_id: int, cpu_jobs: list[CpuJob],
             raise KeyboardInterrupt
     except KeyboardInterrupt:
         summary.interrupted = True
-        _cleanup()
-        # Keep what finished before the interrupt.
-        while True:
-            try:
-                msg = results.get_nowait()
-            except queue.Empty:
-                break
-            if "result" in msg:
-                _handle(msg)
+        _keep_finished()
+    except InputError:  # a fatal LLM misconfiguration: keep the other episodes that finished, then stop
+        _keep_finished()
+        raise
     finally:
         _cleanup()
         if previous is not None:
