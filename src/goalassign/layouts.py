@@ -173,8 +173,8 @@ def draw_layout(spec: GeneratorSpec, rng: np.random.Generator, k: int) -> Scenar
             f"of a {n}x{n} {spec.layout}"
         )
     cells = free[rng.choice(free.size, size=2 * k, replace=False)]
-    rc = np.stack(np.divmod(cells, n), axis=1)
+    rc = np.stack(np.divmod(cells, n), axis=1).astype(np.int64)
     # Cells outside the main component are walled off too, so no cell is free but unreachable.
-    obstacles = np.argwhere(~comp)
-    return Scenario.from_cells(n, rc[:k].tolist(), rc[k:].tolist(), obstacles.tolist(),
-                               meta={"layout": spec.layout})
+    # Distinct free cells by construction: no from_cells validation (its per-cell loop over the
+    # obstacles took three quarters of the draw).
+    return Scenario(n, rc[:k], rc[k:], ~comp, meta={"layout": spec.layout})
