@@ -161,3 +161,12 @@ def test_convert_to_unwritable_place_is_one_line(tmp_path: Path, capsys: pytest.
         main(["convert", str(m), str(s), "--agents", "1", "--out", str(tmp_path / "no" / "such" / "x.yaml")])
     err = capsys.readouterr().err
     assert code.value.code == 2 and err.startswith("error: ") and len(err.strip().splitlines()) == 1
+
+
+def test_error_line_numbers_count_blank_lines(tmp_path: Path) -> None:
+    m = tmp_path / "m.map"
+    m.write_text("type octile\nheight 3\nwidth 3\nmap\n...\n.@.\n...\n")
+    s = tmp_path / "m.scen"
+    s.write_text("version 1\n\n0\tm.map\t3\t3\t0\t0\t2\t2\t4\n\n0\tm.map\t3\t3\t2\t2\t1\t0\t4\n")
+    with pytest.raises(ScenarioError, match=r"line 3: goal \(2, 2\) is also the start of line 5"):
+        load_movingai(m, s, 2)

@@ -71,6 +71,7 @@ class ScenEntry:
     start: tuple[int, int]  # (x, y)
     goal: tuple[int, int]  # (x, y)
     optimal_length: float
+    line: int = 0  # 1-based line number in the file (blank lines are skipped, so not always index + 2)
 
 
 def _read(path: str | Path) -> tuple[Path, list[str]]:
@@ -152,7 +153,7 @@ def parse_scen(path: str | Path) -> list[ScenEntry]:
             length = float(parts[8])
         except ValueError:
             raise ScenarioError(f"line {n}: non-numeric field in {line.strip()!r}", p) from None
-        out.append(ScenEntry(bucket, parts[1], w, h, (sx, sy), (gx, gy), length))
+        out.append(ScenEntry(bucket, parts[1], w, h, (sx, sy), (gx, gy), length, n))
     return out
 
 
@@ -182,8 +183,8 @@ def load_movingai(map_file: str | Path, scen_file: str | Path, k: int) -> Scenar
     n = max(m.height, m.width)
     agents: list[tuple[int, int]] = []
     goals: list[tuple[int, int]] = []
-    for i, e in enumerate(entries[:k]):
-        line = i + 2
+    for e in entries[:k]:
+        line = e.line
         if (e.width, e.height) != (m.width, m.height):
             raise ScenarioError(f"line {line}: written for a {e.width}x{e.height} map, "
                                 f"{Path(map_file).name} is {m.width}x{m.height}", sp)
@@ -196,12 +197,12 @@ def load_movingai(map_file: str | Path, scen_file: str | Path, k: int) -> Scenar
         goals.append(to_cell(*e.goal, m.height))
     seen: dict[tuple[int, int], str] = {}
     for kind, cells in (("start", agents), ("goal", goals)):
-        for i, c in enumerate(cells):
+        for e, c in zip(entries, cells, strict=False):
             x, y = from_cell(c[0], c[1], m.height)
             if c in seen:
-                raise ScenarioError(f"line {i + 2}: {kind} ({x}, {y}) is also the {seen[c]}; "
+                raise ScenarioError(f"line {e.line}: {kind} ({x}, {y}) is also the {seen[c]}; "
                                     "agents and goals need distinct cells", sp)
-            seen[c] = f"{kind} of line {i + 2}"
+            seen[c] = f"{kind} of line {e.line}"
     mask = np.ones((n, n), dtype=bool)
     mask[: m.height, : m.width] = m.blocked[::-1, :]  # our row r is the map's line height-1-r
     rows, cols = np.nonzero(mask)
