@@ -39,3 +39,47 @@ def test_paper_numbers_only_beside_paper_worlds() -> None:
     assert _bench()["greedy"]["paper"] == 17.93
     assert _bench("--preset", "rooms-32")["optimal"]["paper"] is None
     assert _bench("--size", "30")["greedy"]["paper"] is None
+
+
+def test_paper_numbers_not_beside_non_paper_settings() -> None:
+    from goalassign.bench import paper_key
+
+    assert paper_key(StrategySpec(policy="greedy")) == "greedy"
+    assert paper_key(StrategySpec(policy="greedy", max_steps=50)) is None
+    assert paper_key(StrategySpec(policy="greedy", execution="mapf")) is None
+    assert paper_key(StrategySpec(policy="random", information="restricted")) is None
+
+
+def test_scenario_too_large_for_distance_fields_is_an_input_error() -> None:
+    import numpy as np
+    import pytest
+
+    from goalassign.distance import Distances
+    from goalassign.errors import InputError
+    from goalassign.world import Scenario
+
+    n, k = 4096, 200  # 200 fields of 4096x4096 int32 = 12.5 GiB
+    cells = np.arange(2 * k)
+    sc = Scenario(n, np.stack([cells[:k] // n, cells[:k] % n], 1), np.stack([cells[k:] // n, cells[k:] % n], 1),
+                  np.zeros((n, n), dtype=bool))
+    with pytest.raises(InputError, match="GiB of distance fields"):
+        Distances(sc)
+
+
+def test_generate_writes_nothing_when_a_later_world_cannot_be_drawn(tmp_path: Path, monkeypatch) -> None:
+    import goalassign.cli.core as core
+    from goalassign.errors import InputError
+    from goalassign.generate import GenerationError
+
+    real = core.generate_one
+
+    def flaky(spec, seed, index):  # world 0 draws fine, world 1 never does
+        if index == 1:
+            raise GenerationError("no world with every goal reachable")
+        return real(spec, seed, index)
+
+    monkeypatch.setattr(core, "generate_one", flaky)
+    out = tmp_path / "w"
+    res = CliRunner().invoke(cli, ["generate", "--count", "3", "--out", str(out)])
+    assert isinstance(res.exception, InputError)
+    assert not list(out.glob("*.yaml"))

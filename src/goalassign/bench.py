@@ -40,7 +40,9 @@ PAPER: dict[str, tuple[str, float]] = {
 
 
 def paper_key(spec: StrategySpec) -> str | None:
-    """Which paper row a strategy corresponds to, if any."""
+    """Which paper row a strategy corresponds to, if any (only the paper's own settings qualify)."""
+    if spec.max_steps != 100 or spec.information != "full" or spec.execution not in (None, "reference", "static"):
+        return None
     if spec.policy in ("optimal", "greedy", "random") and spec.protocol == "one-round":
         default = {"optimal": "once", "greedy": "every-step", "random": "once"}[spec.policy]
         return spec.policy if spec.resolved_ranking() == default else None

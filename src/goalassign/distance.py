@@ -18,10 +18,13 @@ from concurrent.futures import ThreadPoolExecutor
 import numba
 import numpy as np
 
+from .errors import InputError
 from .world import Scenario
 
 #: Marker for "no path" in every distance array of this package.
 UNREACHABLE: int = -1
+#: Largest memory the int32 goal fields of one scenario may take (k * N * N * 4 bytes).
+MAX_FIELD_BYTES: int = 8 * 2**30
 
 #: Sources per thread below which distance fields are computed on one thread (threads cost ~0.1 ms).
 _SOURCES_PER_THREAD = 32
@@ -103,6 +106,12 @@ class Distances:
     """
 
     def __init__(self, scenario: Scenario) -> None:
+        need = scenario.k * scenario.size * scenario.size * 4
+        if need > MAX_FIELD_BYTES:
+            raise InputError(
+                f"{scenario.k} goals on a {scenario.size}x{scenario.size} grid need "
+                f"{need / 2**30:.1f} GiB of distance fields (limit {MAX_FIELD_BYTES / 2**30:.0f} GiB)"
+            )
         self.scenario = scenario
         self.fields = distance_fields(scenario.obstacles, scenario.goals)
         self.matrix = agent_goal_matrix(self.fields, scenario.agents)

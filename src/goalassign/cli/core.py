@@ -110,6 +110,7 @@ def generate(preset: str, size: int | None, agents_range: str | None, obstacles:
     rejected = 0
     from tqdm import tqdm
 
+    worlds = []
     with tqdm(total=count, desc="generate", unit="world", disable=count < 200 or not sys.stderr.isatty()) as bar:
         for i in range(count):
             try:
@@ -117,8 +118,10 @@ def generate(preset: str, size: int | None, agents_range: str | None, obstacles:
             except GenerationError as exc:
                 raise InputError(str(exc)) from None
             rejected += rej
-            save_scenario(sc, folder / f"{sc.name}.{fmt}")
+            worlds.append(sc)
             bar.update()
+    for sc in worlds:  # every world is drawn before any file is written: nothing half-written
+        save_scenario(sc, folder / f"{sc.name}.{fmt}")
     click.echo(f"wrote {count} worlds to {folder} (seed {seed}, preset {preset}); "
                f"{rejected} draws rejected as unreachable", err=True)
 
