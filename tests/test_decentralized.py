@@ -123,7 +123,11 @@ def test_policies_never_read_team_matrix(policy: str, monkeypatch: pytest.Monkey
 
 def test_restricted_views_raise() -> None:
     sc = generate("paper", count=1, seed=1).scenarios[0]
-    pol = make_policy(StrategySpec(policy="optimal", information="restricted"))
+    from goalassign.policies.classical import OptimalPolicy
+
+    with pytest.raises(ValueError, match="needs information 'full'"):
+        StrategySpec(policy="optimal", information="restricted")
+    pol = OptimalPolicy(information="restricted")  # the library refuses the team matrix too
     with pytest.raises(PermissionError):
         run_episode(sc, pol, execution="static", ranking="once")
 

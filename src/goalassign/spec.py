@@ -88,6 +88,11 @@ class StrategySpec(BaseModel):
             used = [f for f in LLM_FIELDS if getattr(self, f) is not None]
             if used:
                 raise ValueError(f"option(s) {', '.join(used)} apply only to policy 'llm'")
+        if self.policy in ("optimal", "min-sum") and self.information != "full":
+            raise ValueError(
+                f"policy {self.policy!r} solves the whole team's problem and needs information 'full' "
+                "(auction, cbaa and bottleneck are the restricted-information methods)"
+            )
         return self
 
     @property

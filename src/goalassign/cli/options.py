@@ -118,8 +118,6 @@ def build_spec(policy: str, **opts: Any) -> StrategySpec:
     if policy != "llm":
         for f in LLM_FIELDS:
             data.pop(f, None)
-    if policy in ("optimal", "min-sum") and data.get("information", "full") != "full":
-        raise InputError(f"policy {policy!r} solves the whole team's problem and needs --information full")
     try:
         return StrategySpec(**data)
     except ValidationError as exc:
@@ -129,7 +127,7 @@ def build_spec(policy: str, **opts: Any) -> StrategySpec:
 def _first_error(exc: ValidationError) -> str:
     err = exc.errors()[0]
     where = ".".join(str(x) for x in err.get("loc", ()))
-    msg = str(err.get("msg", "invalid value"))
+    msg = str(err.get("msg", "invalid value")).removeprefix("Value error, ")
     return f"{where}: {msg}" if where else msg
 
 
