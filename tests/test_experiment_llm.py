@@ -10,11 +10,13 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from http.server import BaseHTTPRequestHandler
 from pathlib import Path
 from typing import Any
 
 import pytest
+
+from fakeopenai import Loopback, completion, letters_of, send
 
 pytest.importorskip("goalassign.policies.llm")
 
@@ -38,39 +40,16 @@ class FakeOpenAI:
                     fake.requests += 1
                 if fake.delay:
                     time.sleep(fake.delay)
-                letters = fake.letters(body)
+                letters = letters_of(body, default="ABCDEF")
                 answer = {"reasoning": f"I take {letters[0]} first.", "explanation": "closest first",
                           "ranking": letters}
-                reply = {
-                    "id": "chatcmpl-fake", "object": "chat.completion", "created": 0, "model": body.get("model", "fake"),
-                    "choices": [{"index": 0, "finish_reason": "stop",
-                                 "message": {"role": "assistant", "content": json.dumps(answer)}}],
-                    "usage": {"prompt_tokens": 50, "completion_tokens": 20, "total_tokens": 70},
-                }
-                data = json.dumps(reply).encode()
-                self.send_response(200)
-                self.send_header("Content-Type", "application/json")
-                self.send_header("Content-Length", str(len(data)))
-                self.end_headers()
-                self.wfile.write(data)
+                send(self, 200, completion(json.dumps(answer), body.get("model", "fake"), 50, 20))
 
-        self.server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        self.url = f"http://127.0.0.1:{self.server.server_address[1]}/v1"
-        self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
-        self.thread.start()
-
-    @staticmethod
-    def letters(body: dict[str, Any]) -> list[str]:
-        """The remaining goals, from the answer schema if the request has one, else A..F."""
-        fmt = body.get("response_format") or {}
-        schema = (fmt.get("json_schema") or {}).get("schema") or fmt.get("schema") or {}
-        items = ((schema.get("properties") or {}).get("ranking") or {}).get("items") or {}
-        enum = items.get("enum")
-        return list(enum) if enum else list("ABCDEF")
+        self.loopback = Loopback(Handler)
+        self.url = self.loopback.url
 
     def close(self) -> None:
-        self.server.shutdown()
-        self.server.server_close()
+        self.loopback.close()
 
 
 @pytest.fixture()

@@ -11,12 +11,13 @@ import re
 import threading
 import time
 from collections.abc import Iterator
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from http.server import BaseHTTPRequestHandler
 from pathlib import Path
 from typing import Any
 
 import pytest
 
+from fakeopenai import Loopback, completion, letters_of, send
 from goalassign.errors import InputError
 from goalassign.policies.llm import LLMPolicy
 from goalassign.runtime import Runtime
@@ -75,22 +76,11 @@ class ScriptedServer:
                     return
                 if kind == "status":
                     message = action[3] if len(action) > 3 else f"scripted {action[1]}"
-                    data = json.dumps({"error": {"message": message, "type": "test"}}).encode()
-                    self.send_response(action[1])
-                    for k, v in (action[2] if len(action) > 2 else {}).items():
-                        self.send_header(k, v)
-                    self.send_header("Content-Type", "application/json")
-                    self.send_header("Content-Length", str(len(data)))
-                    self.end_headers()
-                    self.wfile.write(data)
+                    send(self, action[1], {"error": {"message": message, "type": "test"}},
+                         action[2] if len(action) > 2 else None)
                     return
                 if kind == "garbage":
-                    data = b"<html>this is not json"
-                    self.send_response(200)
-                    self.send_header("Content-Type", "application/json")
-                    self.send_header("Content-Length", str(len(data)))
-                    self.end_headers()
-                    self.wfile.write(data)
+                    send(self, 200, b"<html>this is not json")
                     return
                 if kind == "delay":
                     time.sleep(action[1])
@@ -99,34 +89,13 @@ class ScriptedServer:
                 else:
                     letters = letters_of(body)
                     answer = json.dumps({"reasoning": "scripted", "explanation": "letter order", "ranking": letters})
-                reply = {
-                    "id": "x", "object": "chat.completion", "created": 0, "model": body.get("model"),
-                    "choices": [{"index": 0, "finish_reason": "stop",
-                                 "message": {"role": "assistant", "content": answer}}],
-                    "usage": {"prompt_tokens": 100, "completion_tokens": 10, "total_tokens": 110},
-                }
-                data = json.dumps(reply).encode()
-                self.send_response(200)
-                self.send_header("Content-Type", "application/json")
-                self.send_header("Content-Length", str(len(data)))
-                self.end_headers()
-                self.wfile.write(data)
+                send(self, 200, completion(answer, body.get("model"), 100, 10))
 
-        self.server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        self.server.daemon_threads = True
-        self.url = f"http://127.0.0.1:{self.server.server_address[1]}/v1"
-        self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
-        self.thread.start()
+        self.loopback = Loopback(Handler)
+        self.url = self.loopback.url
 
     def close(self) -> None:
-        self.server.shutdown()
-        self.server.server_close()
-
-
-def letters_of(body: dict[str, Any]) -> list[str]:
-    fmt = body.get("response_format") or {}
-    schema = (fmt.get("json_schema") or {}).get("schema") or fmt.get("schema") or {}
-    return list(schema.get("properties", {}).get("ranking", {}).get("items", {}).get("enum", ["A", "B", "C"]))
+        self.loopback.close()
 
 
 @pytest.fixture()
