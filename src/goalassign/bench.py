@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from .distance import Distances
+from .fileio import atomic_path, write_atomic
 from .generate import GeneratorSpec, generate_one
 from .runtime import Runtime
 from .spec import StrategySpec
@@ -337,12 +338,8 @@ def write_outputs(out: Path, rows: Sequence[dict[str, Any]], summaries: Sequence
         for key in r:
             if key not in fields:
                 fields.append(key)
-    tmp = out / "episodes.csv.tmp"
-    with tmp.open("w", newline="") as fh:
+    with atomic_path(out / "episodes.csv") as tmp, tmp.open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=fields)
         w.writeheader()
         w.writerows(rows)
-    tmp.replace(out / "episodes.csv")
-    tmp = out / "summary.json.tmp"
-    tmp.write_text(json.dumps({"strategies": [s.as_dict() for s in summaries]}, indent=2) + "\n")
-    tmp.replace(out / "summary.json")
+    write_atomic(out / "summary.json", json.dumps({"strategies": [s.as_dict() for s in summaries]}, indent=2) + "\n")

@@ -18,7 +18,6 @@ matplotlib ``Axes`` (replays, figures).
 from __future__ import annotations
 
 import io
-import os
 import threading
 from collections.abc import Iterable, Sequence
 from typing import Any
@@ -186,8 +185,8 @@ def write_png(path: Any, data: bytes) -> None:
     """Write PNG bytes atomically."""
     from pathlib import Path
 
+    from .fileio import write_atomic
+
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(f".{p.name}.{os.getpid()}.{threading.get_ident()}.tmp")
-    tmp.write_bytes(data)
-    tmp.replace(p)
+    write_atomic(p, data)

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from .errors import InputError
+from .fileio import atomic_path, write_atomic
 from .world import Scenario, goal_index, goal_label
 
 TRAIL_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22",
@@ -168,9 +169,8 @@ def write_gif(sc: Scenario, ep: dict[str, Any], out: Path, fps: float = 2.0) -> 
         return []
 
     anim = FuncAnimation(fig, draw, frames=len(frs), blit=False)
-    tmp = out.with_name(f".{out.stem}.tmp{out.suffix}")
-    anim.save(str(tmp), writer=PillowWriter(fps=fps))  # type: ignore[arg-type,unused-ignore]
-    tmp.replace(out)
+    with atomic_path(out) as tmp:
+        anim.save(str(tmp), writer=PillowWriter(fps=fps))  # type: ignore[arg-type,unused-ignore]
 
 
 def _ring(x: float, y: float, colour: str) -> Any:
@@ -282,9 +282,7 @@ document.getElementById('play').onclick = () => {{
 show(0);
 </script></body></html>
 """
-    tmp = out.with_name(f".{out.name}.tmp")
-    tmp.write_text(page, encoding="utf-8")
-    tmp.replace(out)
+    write_atomic(out, page)
 
 
 def write_replay(outdir: str | Path, *, world: str, strategy: str, out: str | Path, trial: int = 0,

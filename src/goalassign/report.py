@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from .bench import PAPER, paper_key
+from .fileio import write_atomic
 from .spec import StrategySpec
 from .stats import bootstrap_ci
 
@@ -376,6 +377,4 @@ tr:nth-child(even) td{{background:#fafafa}} figure{{margin:1.5em 0}} img{{max-wi
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data)
-    tmp.replace(path)
+    write_atomic(path, data)

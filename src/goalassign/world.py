@@ -26,7 +26,7 @@ import numpy as np
 import yaml
 
 from .errors import InputError
-from .fileio import read_data
+from .fileio import read_data, write_atomic
 
 #: Largest grid side accepted (a 4096x4096 grid of int32 distance fields is 64 MiB per goal).
 MAX_SIZE = 4096
@@ -227,10 +227,7 @@ def save_scenario(scenario: Scenario, path: str | Path) -> Path:
     p = Path(path)
     data = scenario.to_dict()
     text = json.dumps(data) + "\n" if p.suffix.lower() == ".json" else _dump_yaml(data)
-    tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(p)
-    return p
+    return write_atomic(p, text)
 
 
 def _dump_yaml(data: dict[str, Any]) -> str:

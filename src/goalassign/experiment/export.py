@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from ..fileio import atomic_path
 from .store import Store
 
 #: Episode columns exported first (then every scalar counter of the episodes' stats).
@@ -47,12 +48,10 @@ def episode_records(store: Store) -> list[dict[str, Any]]:
 
 
 def _write_csv(path: Path, fields: list[str], rows: list[dict[str, Any]]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with tmp.open("w", newline="", encoding="utf-8") as fh:
+    with atomic_path(path) as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
         w = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
         w.writeheader()
         w.writerows(rows)
-    tmp.replace(path)
 
 
 def _write_parquet(path: Path, fields: list[str], rows: list[dict[str, Any]]) -> None:
@@ -67,9 +66,8 @@ def _write_parquet(path: Path, fields: list[str], rows: list[dict[str, Any]]) ->
         except (pa.ArrowInvalid, pa.ArrowTypeError):
             arrays[f] = pa.array([None if v is None else str(v) for v in vals], type=pa.string())
     table = pa.table(arrays) if rows else pa.table({f: pa.array([], type=pa.string()) for f in fields})
-    tmp = path.with_name(f".{path.name}.tmp")
-    pq.write_table(table, tmp)
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp)
 
 
 def export_store(outdir: str | Path, dest: str | Path | None = None) -> list[Path]:
