@@ -1,12 +1,35 @@
-"""Reading user files with one-line errors that name the file."""
+"""Reading user files with hard limits and one-line errors that name the file; atomic writes.
+
+Every user file (scenario, experiment, pricing, template, MovingAI map) is read by
+:func:`read_text` or :func:`read_data`, which refuse, with one short line each:
+
+* anything but a regular file (a FIFO, ``/dev/zero``, a directory): opened without
+  blocking and checked with ``fstat`` before a byte is read;
+* a file larger than :data:`MAX_DATA_BYTES` (YAML/JSON) or :data:`MAX_TEXT_BYTES` (other
+  text), checked before reading; ``GOALASSIGN_MAX_FILE_MB`` raises both for a huge world;
+* nesting deeper than :data:`MAX_DEPTH` (checked before the parser sees the text: libyaml
+  recurses in C and would crash, the JSON decoder raises ``RecursionError``);
+* an integer (or float) literal longer than :data:`MAX_NUMBER_CHARS` characters;
+* YAML aliases that expand to more than :data:`MAX_ALIAS_NODES` nodes (an "alias bomb");
+* a duplicate key in a mapping (YAML or JSON): the last one would silently win;
+* YAML tags other than the plain scalar ones (``!!binary``, ``!!set``, ``!!python/...``).
+
+YAML is read from libyaml's event stream (``yaml.CSafeLoader`` when PyYAML has libyaml,
+else the pure-Python parser) and built into Python objects here, without libyaml's
+recursive composer: the same values as ``yaml.safe_load`` (merge keys ``<<`` included),
+about eight times faster on large flow-style files. Messages quote values through
+:func:`short`, so no error is longer than one short line.
+"""
 
 from __future__ import annotations
 
 import json
 import os
+import re
+import stat
 import threading
-from collections.abc import Iterator
-from contextlib import contextmanager
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Any
 
@@ -14,32 +37,329 @@ import yaml
 
 from .errors import InputError
 
+#: Largest YAML or JSON file read (bytes). A scenario of 1,000,000 obstacle cells is about 12 MB.
+MAX_DATA_BYTES = 32 * 1024 * 1024
+#: Largest other text file read (MovingAI maps and scenarios, prompt templates).
+MAX_TEXT_BYTES = 64 * 1024 * 1024
+#: Environment variable that, in MiB, replaces both size limits (for a user with a huge world).
+MAX_FILE_MB_ENV = "GOALASSIGN_MAX_FILE_MB"
+#: Deepest nesting of lists and mappings accepted (a scenario needs 3, an experiment file 5).
+MAX_DEPTH = 64
+#: Longest integer or float literal, in characters (Python refuses ints of over 4,300 digits).
+MAX_NUMBER_CHARS = 100
+#: Most nodes that YAML aliases (``*name``) may add by repeating their anchors' contents.
+MAX_ALIAS_NODES = 100_000
+#: Longest quoted value inside an error message.
+MAX_QUOTE_CHARS = 60
 
-def read_text(path: str | Path, error: type[InputError] = InputError) -> str:
-    """The file's UTF-8 text; a missing, unreadable or directory path raises ``error``."""
+
+class LimitError(InputError):
+    """A file exceeds one of this module's limits."""
+
+
+def clip(text: str, limit: int = MAX_QUOTE_CHARS) -> str:
+    """``text`` on one line, cut to ``limit`` characters (ending in ``...`` when cut)."""
+    text = " ".join(str(text).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def short(value: Any, limit: int = MAX_QUOTE_CHARS) -> str:
+    """``repr(value)`` on one line, cut to ``limit`` characters, for messages."""
+    return clip(_REPR.repr(value), limit)  # reprlib: never builds the repr of a huge or deep value
+
+
+def _short_repr() -> Any:
+    import reprlib
+
+    r = reprlib.Repr()
+    r.maxlevel, r.maxlist, r.maxtuple, r.maxdict, r.maxset = 3, 6, 6, 4, 4
+    r.maxstring = r.maxother = r.maxlong = MAX_QUOTE_CHARS
+    return r
+
+
+_REPR = _short_repr()
+
+
+def _size_limit(default: int) -> int:
+    raw = os.environ.get(MAX_FILE_MB_ENV)
+    if not raw:
+        return default
+    try:
+        mb = float(raw)
+    except ValueError:
+        raise InputError(f"{MAX_FILE_MB_ENV} must be a number of MiB, got {short(raw)}") from None
+    if not mb > 0:
+        raise InputError(f"{MAX_FILE_MB_ENV} must be positive, got {short(raw)}")
+    return int(mb * 1024 * 1024)
+
+
+def read_bytes(path: str | Path, error: type[InputError] = InputError, *, limit: int = MAX_TEXT_BYTES) -> bytes:
+    """The bytes of a regular file of at most ``limit`` bytes; anything else raises ``error``."""
     p = Path(path)
     try:
-        return p.read_text(encoding="utf-8")
+        fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
     except FileNotFoundError:
         raise error("no such file", p) from None
     except IsADirectoryError:
         raise error("is a directory, not a file", p) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise error(f"cannot read: {exc}", p) from None
+    except OSError as exc:
+        raise error(f"cannot read: {exc.strerror or exc}", p) from None
+    try:
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise error("is a directory, not a file", p)
+        if not stat.S_ISREG(st.st_mode):
+            kind = ("a FIFO" if stat.S_ISFIFO(st.st_mode) else "a device" if stat.S_ISCHR(st.st_mode)
+                    or stat.S_ISBLK(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode) else "special")
+            raise error(f"not a regular file ({kind})", p)
+        if st.st_size > limit:
+            raise LimitError(f"file is {_mib(st.st_size)}, over the limit of {_mib(limit)} "
+                             f"(set {MAX_FILE_MB_ENV} to raise it)", p)
+        chunks: list[bytes] = []
+        total = 0
+        while True:
+            chunk = os.read(fd, min(1 << 20, limit + 1 - total))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            total += len(chunk)
+            if total > limit:
+                raise LimitError(f"file grew over the limit of {_mib(limit)} while being read", p)
+        return b"".join(chunks)
+    except OSError as exc:
+        raise error(f"cannot read: {exc.strerror or exc}", p) from None
+    finally:
+        os.close(fd)
+
+
+def _mib(n: int) -> str:
+    return f"{n / (1024 * 1024):.1f} MiB" if n >= 1024 * 1024 else f"{n} bytes"
+
+
+def read_text(path: str | Path, error: type[InputError] = InputError, *, limit: int | None = None) -> str:
+    """The UTF-8 text of a regular file (see :func:`read_bytes`); any problem raises ``error``."""
+    p = Path(path)
+    data = read_bytes(p, error, limit=_size_limit(MAX_TEXT_BYTES) if limit is None else limit)
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise error(f"cannot read: not UTF-8 text (byte {exc.start})", p) from None
 
 
 def read_data(path: str | Path, error: type[InputError] = InputError) -> Any:
-    """Parsed YAML (or JSON, by a ``.json`` suffix); a syntax error raises ``error`` with its line."""
+    """Parsed YAML (or JSON, by a ``.json`` suffix) within this module's limits; problems raise ``error``."""
     p = Path(path)
-    text = read_text(p, error)
+    text = read_text(p, error, limit=_size_limit(MAX_DATA_BYTES))
+    return parse_data(text, json_format=p.suffix.lower() == ".json", source=p, error=error)
+
+
+def parse_data(text: str, *, json_format: bool = False, source: str | Path | None = None,
+               error: type[InputError] = InputError) -> Any:
+    """Parse YAML (or JSON) text with the limits of :func:`read_data`."""
     try:
-        return json.loads(text) if p.suffix.lower() == ".json" else yaml.safe_load(text)
+        return _load_json(text) if json_format else _load_yaml(text)
+    except _Problem as exc:
+        raise error(exc.message, source) from None
     except json.JSONDecodeError as exc:
-        raise error(f"invalid JSON at line {exc.lineno}: {exc.msg}", p) from None
+        raise error(f"invalid JSON at line {exc.lineno}: {exc.msg}", source) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""
-        raise error(f"invalid YAML{where}", p) from None
+        problem = getattr(exc, "problem", None)
+        raise error(f"invalid YAML{where}" + (f": {clip(problem, 80)}" if problem else ""), source) from None
+    except RecursionError:  # only if MAX_DEPTH was raised above the interpreter's limit
+        raise error(f"nested deeper than {MAX_DEPTH} levels", source) from None
+
+
+class _Problem(Exception):
+    def __init__(self, message: str, line: int | None = None) -> None:
+        super().__init__(message)
+        self.message = f"line {line + 1}: {message}" if line is not None else message
+
+
+# ------------------------------------------------------------------------------ JSON
+
+_JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"', re.DOTALL)
+_NOT_BRACKET = re.compile(r"[^\[\]{}]+")
+
+
+def _json_depth(text: str) -> int:
+    """Deepest bracket nesting of JSON text (strings skipped), without parsing it."""
+    import numpy as np
+
+    brackets = _NOT_BRACKET.sub("", _JSON_STRING.sub("", text)).encode("ascii")
+    if not brackets:
+        return 0
+    b = np.frombuffer(brackets, dtype=np.uint8)
+    step = (b == ord("[")).astype(np.int32) + (b == ord("{")) - (b == ord("]")) - (b == ord("}"))
+    return int(np.cumsum(step, dtype=np.int32).max())
+
+
+def _json_number(kind: type[int] | type[float]) -> Callable[[str], Any]:
+    def parse(s: str) -> Any:
+        if len(s) > MAX_NUMBER_CHARS:
+            raise _Problem(f"a number of {len(s)} characters (the limit is {MAX_NUMBER_CHARS})")
+        return kind(s)
+
+    return parse
+
+
+def _json_pairs(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    out = dict(pairs)
+    if len(out) != len(pairs):
+        seen: set[str] = set()
+        for k, _ in pairs:
+            if k in seen:
+                raise _Problem(f"duplicate key {short(k)}")
+            seen.add(k)
+    return out
+
+
+def _load_json(text: str) -> Any:
+    depth = _json_depth(text)
+    if depth > MAX_DEPTH:
+        raise _Problem(f"nested {depth} levels deep (the limit is {MAX_DEPTH})")
+    return json.loads(text, object_pairs_hook=_json_pairs, parse_int=_json_number(int),
+                      parse_float=_json_number(float))
+
+
+# ------------------------------------------------------------------------------ YAML
+
+_Loader: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+_T = "tag:yaml.org,2002:"
+_SCALAR_TAGS = frozenset(_T + t for t in ("str", "int", "float", "bool", "null", "timestamp", "merge", "value"))
+_SEQ_TAG, _MAP_TAG = _T + "seq", _T + "map"
+_PLAIN_INT = re.compile(r"[-+]?(?:0|[1-9][0-9]*)\Z")
+
+
+class _Frame:
+    """An open sequence or mapping while its events are read."""
+
+    __slots__ = ("anchor", "is_map", "items", "key_lines", "line", "nodes")
+
+    def __init__(self, is_map: bool, anchor: str | None, line: int) -> None:
+        self.is_map = is_map
+        self.anchor = anchor
+        self.line = line
+        self.items: list[Any] = []  # values, or alternating keys and values
+        self.key_lines: list[int] = []  # mappings: the line of each key
+        self.nodes = 1  # this collection plus everything in it, aliases expanded
+
+
+def _load_yaml(text: str) -> Any:
+    loader = _Loader(text)
+    try:
+        return _build(loader)
+    finally:
+        loader.dispose()
+
+
+def _build(loader: Any) -> Any:
+    """Python objects from the loader's event stream: one document, within the limits."""
+    anchors: dict[str, tuple[Any, int]] = {}
+    stack: list[_Frame] = []
+    alias_nodes = 0
+    documents = 0
+    result: Any = None
+
+    def add(value: Any, nodes: int, line: int | None) -> None:
+        nonlocal result
+        if stack:
+            top = stack[-1]
+            if top.is_map and not len(top.items) % 2:
+                top.key_lines.append(line or 0)
+            top.items.append(value)
+            top.nodes += nodes
+        else:
+            result = value
+
+    while loader.check_event():
+        ev = loader.get_event()
+        line = ev.start_mark.line if ev.start_mark is not None else None
+        if isinstance(ev, yaml.ScalarEvent):
+            value = _scalar(loader, ev, line)
+            if ev.anchor is not None:
+                anchors[ev.anchor] = (value, 1)
+            add(value, 1, line)
+        elif isinstance(ev, yaml.SequenceStartEvent | yaml.MappingStartEvent):
+            is_map = isinstance(ev, yaml.MappingStartEvent)
+            if ev.tag not in (None, "!", _MAP_TAG if is_map else _SEQ_TAG):
+                raise _Problem(f"unsupported YAML tag {short(ev.tag)}", line)
+            if len(stack) >= MAX_DEPTH:
+                raise _Problem(f"nested deeper than {MAX_DEPTH} levels", line)
+            stack.append(_Frame(is_map, ev.anchor, line or 0))
+        elif isinstance(ev, yaml.SequenceEndEvent | yaml.MappingEndEvent):
+            frame = stack.pop()
+            value = _mapping(frame) if frame.is_map else frame.items
+            if frame.anchor is not None:
+                anchors[frame.anchor] = (value, frame.nodes)
+            add(value, frame.nodes, frame.line)
+        elif isinstance(ev, yaml.AliasEvent):
+            if ev.anchor not in anchors:
+                raise _Problem(f"undefined (or recursive) alias {short('*' + str(ev.anchor))}", line)
+            value, nodes = anchors[ev.anchor]
+            alias_nodes += nodes
+            if alias_nodes > MAX_ALIAS_NODES:
+                raise _Problem(f"aliases expand to over {MAX_ALIAS_NODES} nodes (an alias bomb?)", line)
+            add(value, nodes, line)
+        elif isinstance(ev, yaml.DocumentStartEvent):
+            documents += 1
+            if documents > 1:
+                raise _Problem("expected one YAML document, found more", line)
+    return result
+
+
+_MERGE = object()
+
+
+def _scalar(loader: Any, ev: Any, line: int | None) -> Any:
+    tag = ev.tag
+    value = ev.value
+    if tag is None or tag == "!":
+        if ev.implicit[0] and _PLAIN_INT.match(value) and len(value) <= MAX_NUMBER_CHARS:
+            return int(value)  # the common case, without the resolver's regexes
+        tag = loader.resolve(yaml.ScalarNode, value, ev.implicit)
+    if tag not in _SCALAR_TAGS:
+        raise _Problem(f"unsupported YAML tag {short(tag)}", line)
+    if tag == _T + "merge":
+        return _MERGE
+    if tag in (_T + "int", _T + "float") and len(value) > MAX_NUMBER_CHARS:
+        raise _Problem(f"a number of {len(value)} characters (the limit is {MAX_NUMBER_CHARS})", line)
+    if tag in (_T + "str", _T + "value"):
+        return value
+    node = yaml.ScalarNode(tag, value, ev.start_mark, ev.end_mark, ev.style)
+    try:
+        return loader.yaml_constructors[tag](loader, node)
+    except (ValueError, OverflowError) as exc:  # e.g. timestamp 2020-13-45
+        raise _Problem(f"bad {tag.removeprefix(_T)} {short(value)}: {clip(str(exc))}", line) from None
+
+
+def _mapping(frame: _Frame) -> dict[Any, Any]:
+    items = frame.items
+    out: dict[Any, Any] = {}
+    merged: dict[Any, Any] = {}
+    for i in range(0, len(items), 2):
+        key, value = items[i], items[i + 1]
+        if key is _MERGE:
+            sources = value if isinstance(value, list) else [value]
+            for src in reversed(sources):  # the first mapping listed wins, as in yaml.safe_load
+                if not isinstance(src, dict):
+                    raise _Problem("a merge key '<<' needs a mapping or a list of mappings", frame.line)
+                merged.update(src)
+            continue
+        try:
+            hash(key)
+        except TypeError:
+            raise _Problem(f"a mapping key must be a scalar, got {short(key)}", frame.key_lines[i // 2]) from None
+        if key in out:
+            raise _Problem(f"duplicate key {short(key)}", frame.key_lines[i // 2])
+        out[key] = value
+    if merged:
+        out = {**merged, **out}
+    return out
+
+
+# ------------------------------------------------------------------------------ writing
 
 
 @contextmanager
@@ -48,15 +368,30 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
 
     The temporary name is unique per process and thread and keeps the suffix (writers
     that choose a format by it still work); on an exception it is removed, so a reader
-    never sees a half-written file.
+    never sees a half-written file. A full disk, a read-only file system or a missing
+    folder raises :class:`InputError` (one line naming ``path``).
     """
     p = Path(path)
     tmp = p.with_name(f".{p.stem}.{os.getpid()}.{threading.get_ident()}.tmp{p.suffix}")
     try:
         yield tmp
         tmp.replace(p)
+    except OSError as exc:
+        raise write_error(exc, p) from None
     finally:
-        tmp.unlink(missing_ok=True)
+        with suppress(OSError):
+            tmp.unlink(missing_ok=True)
+
+
+def write_error(exc: OSError, path: str | Path) -> InputError:
+    """One-line :class:`InputError` for a failed write (disk full, read-only, no folder)."""
+    import errno
+
+    why = {errno.ENOSPC: "no space left on the device", errno.EROFS: "read-only file system",
+           errno.EDQUOT: "disk quota exceeded", errno.ENOTDIR: "a parent path is a file, not a folder",
+           errno.ENOENT: "no such folder", errno.EACCES: "permission denied",
+           errno.EPERM: "permission denied"}.get(exc.errno or 0, exc.strerror or type(exc).__name__)
+    return InputError(f"cannot write: {why}", path)
 
 
 def write_atomic(path: str | Path, data: bytes | str) -> Path:
