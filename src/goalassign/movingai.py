@@ -30,7 +30,8 @@ the top line** of the map; our cells are ``(row, col)`` with row 0 at the
 Our scenarios are square: a ``H x W`` map becomes an ``N x N`` grid with
 ``N = max(H, W)``; the extra rows (above the map's top line, rows ``H..N-1``)
 and columns (right of it, ``W..N-1``) are obstacles, so the map keeps its
-coordinates and nobody can walk into the padding.
+coordinates and nobody can walk into the padding. The padding is kept as (at
+most two) ``obstacle_rects`` rectangles, so a 1x4096 map is a small file.
 
 Every problem raises :class:`~goalassign.world.ScenarioError` with a one-line
 message naming the file.
@@ -205,9 +206,21 @@ def load_movingai(map_file: str | Path, scen_file: str | Path, k: int) -> Scenar
             seen[c] = f"{kind} of line {e.line}"
     mask = np.ones((n, n), dtype=bool)
     mask[: m.height, : m.width] = m.blocked[::-1, :]  # our row r is the map's line height-1-r
-    rows, cols = np.nonzero(mask)
     meta = {"map": Path(map_file).name, "scen": sp.name, "map_height": m.height, "map_width": m.width}
-    return Scenario.from_cells(
-        n, agents, goals, np.stack([rows, cols], axis=1).tolist(),
-        name=f"{Path(map_file).stem}-{sp.stem}-{k}", meta=meta, source=sp,
+    # Built directly: every cell was checked above (inside the map, free, distinct), and the
+    # padding stays two rectangles instead of up to 16 million listed cells.
+    return Scenario(
+        n, np.asarray(agents, dtype=np.int64).reshape(-1, 2), np.asarray(goals, dtype=np.int64).reshape(-1, 2),
+        mask, name=f"{Path(map_file).stem}-{sp.stem}-{k}", meta=meta, obstacle_rects=padding_rects(m.height, m.width),
     )
+
+
+def padding_rects(height: int, width: int) -> tuple[tuple[int, int, int, int], ...]:
+    """The obstacle rectangles that square an ``height x width`` map: rows above it, columns right of it."""
+    n = max(height, width)
+    rects = []
+    if height < n:
+        rects.append((height, 0, n - 1, n - 1))
+    if width < n:
+        rects.append((0, width, height - 1, n - 1))
+    return tuple(rects)

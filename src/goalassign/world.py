@@ -11,8 +11,14 @@ Scenario files are YAML (the reference format) or JSON with the same keys::
     goals: [[1, 4], [0, 6]]
     obstacles: [[3, 3], [4, 4]]
 
-Everything loaded is validated; a problem raises :class:`ScenarioError`, whose
-message is one line naming the file and the problem.
+Optional keys: ``name`` (a string), ``meta`` (a mapping of anything YAML can
+hold; dates become ISO strings) and ``obstacle_rects``, a list of inclusive
+rectangles ``[row0, col0, row1, col1]`` that are obstacles as a whole (a
+MovingAI map's padding is two of them instead of millions of cells).
+
+Everything loaded is validated, with strict types (``obstacles: false`` is an
+error, not "no obstacles"; ``true`` is not the integer 1); a problem raises
+:class:`ScenarioError`, whose message is one line naming the file and the problem.
 """
 
 from __future__ import annotations
@@ -26,12 +32,14 @@ import numpy as np
 import yaml
 
 from .errors import InputError
-from .fileio import read_data, write_atomic
+from .fileio import clip, read_data, short, write_atomic
 
 #: Largest grid side accepted (a 4096x4096 grid of int32 distance fields is 64 MiB per goal).
 MAX_SIZE = 4096
 #: Largest number of agents (and goals) accepted.
 MAX_AGENTS = 20_000
+#: Most ``obstacle_rects`` a scenario may list.
+MAX_RECTS = 10_000
 
 #: (drow, dcol) of the four moves in the reference tie order: up, down, left, right.
 MOVES: tuple[tuple[int, int], ...] = ((1, 0), (-1, 0), (0, -1), (0, 1))
@@ -80,6 +88,8 @@ class Scenario:
     obstacles: np.ndarray
     name: str = ""
     meta: dict[str, Any] = field(default_factory=dict)
+    #: Inclusive ``(row0, col0, row1, col1)`` rectangles of ``obstacles`` written as rectangles, not cells.
+    obstacle_rects: tuple[tuple[int, int, int, int], ...] = ()
 
     @property
     def k(self) -> int:
@@ -117,6 +127,7 @@ class Scenario:
         name: str = "",
         meta: dict[str, Any] | None = None,
         source: str | Path | None = None,
+        obstacle_rects: Any = (),
     ) -> Scenario:
         """Validate raw cell lists and build a scenario (raises :class:`ScenarioError`)."""
         if isinstance(size, bool) or not isinstance(size, int | np.integer):
@@ -127,6 +138,7 @@ class Scenario:
         a = _cells(agents, "agents", size, source)
         g = _cells(goals, "goals", size, source)
         o = _cells(obstacles, "obstacles", size, source)
+        rects = _rects(obstacle_rects, size, source)
         if len(a) == 0:
             raise ScenarioError("the scenario has no agents", source)
         if len(a) != len(g):
@@ -141,6 +153,15 @@ class Scenario:
                     raise ScenarioError(f"cell [{r}, {c}] is used twice ({seen[(r, c)]} and {what})", source)
                 seen[(r, c)] = what
         mask = np.zeros((size, size), dtype=bool)
+        for r0, c0, r1, c1 in rects:
+            mask[r0 : r1 + 1, c0 : c1 + 1] = True
+        if rects:
+            for kind, cells in (("agent", a), ("goal", g), ("obstacle", o)):
+                for i, (r, c) in enumerate(cells):
+                    if mask[r, c]:
+                        what = f"{kind} {goal_label(i) if kind == 'goal' else i + 1}"
+                        raise ScenarioError(f"cell [{r}, {c}] of {what} is inside an obstacle_rects rectangle",
+                                            source)
         if o:
             arr = np.asarray(o, dtype=np.int64)
             mask[arr[:, 0], arr[:, 1]] = True
@@ -150,7 +171,8 @@ class Scenario:
             goals=np.asarray(g, dtype=np.int64).reshape(-1, 2),
             obstacles=mask,
             name=name,
-            meta=dict(meta or {}),
+            meta=plain_meta(meta or {}),
+            obstacle_rects=rects,
         )
 
     @classmethod
@@ -160,29 +182,46 @@ class Scenario:
         for key in ("size", "agents", "goals"):
             if key not in data:
                 raise ScenarioError(f"missing key '{key}'", source)
-        unknown = set(data) - {"size", "agents", "goals", "obstacles", "name", "meta"}
+        unknown = set(data) - {"size", "agents", "goals", "obstacles", "obstacle_rects", "name", "meta"}
         if unknown:
-            raise ScenarioError(f"unknown key(s): {', '.join(sorted(map(str, unknown)))}", source)
-        meta = data.get("meta") or {}
+            raise ScenarioError(f"unknown key(s): {clip(', '.join(sorted(map(str, unknown))), 80)}", source)
+        meta = data.get("meta")
+        if meta is None:
+            meta = {}
         if not isinstance(meta, dict):
-            raise ScenarioError("'meta' must be a mapping", source)
+            raise ScenarioError(f"'meta' must be a mapping, got {type(meta).__name__}", source)
+        own = data.get("name")
+        if own is not None and not isinstance(own, str):
+            raise ScenarioError(f"'name' must be a string, got {type(own).__name__}", source)
         return cls.from_cells(
             data["size"],
             data["agents"],
             data["goals"],
-            data.get("obstacles") or [],
-            name=str(data.get("name") or name),
+            data.get("obstacles"),
+            name=own or name,
             meta=meta,
             source=source,
+            obstacle_rects=data.get("obstacle_rects"),
         )
 
     def to_dict(self) -> dict[str, Any]:
+        """The file form: ``obstacles`` lists the cells outside ``obstacle_rects`` (all, without rects)."""
+        if self.obstacle_rects:
+            cells = self.obstacles.copy()
+            for r0, c0, r1, c1 in self.obstacle_rects:
+                cells[r0 : r1 + 1, c0 : c1 + 1] = False
+            rows, cols = np.nonzero(cells)
+            obstacles = np.stack([rows, cols], axis=1).tolist()
+        else:
+            obstacles = [list(c) for c in self.obstacle_cells]
         out: dict[str, Any] = {
             "size": self.size,
             "agents": self.agents.tolist(),
             "goals": self.goals.tolist(),
-            "obstacles": [list(c) for c in self.obstacle_cells],
+            "obstacles": obstacles,
         }
+        if self.obstacle_rects:
+            out["obstacle_rects"] = [list(r) for r in self.obstacle_rects]
         if self.name:
             out["name"] = self.name
         if self.meta:
@@ -191,28 +230,85 @@ class Scenario:
 
     def with_agents(self, agents: np.ndarray) -> Scenario:
         """Same world and goals, agents moved (no validation: for internal use)."""
-        return Scenario(self.size, np.asarray(agents), self.goals, self.obstacles, self.name, self.meta)
+        return Scenario(self.size, np.asarray(agents), self.goals, self.obstacles, self.name, self.meta,
+                        self.obstacle_rects)
+
+
+def plain_meta(meta: dict[Any, Any]) -> dict[str, Any]:
+    """``meta`` as JSON-able data: dates and times as ISO strings, keys as strings.
+
+    A YAML ``meta`` may hold dates (``when: 2020-01-01``) or non-string keys; the
+    results store and JSON files need plain data, and a world must load the same
+    way from YAML and from the JSON it is stored as.
+    """
+    import datetime as dt
+
+    def plain(v: Any) -> Any:
+        if isinstance(v, dict):
+            return {key(k): plain(x) for k, x in v.items()}
+        if isinstance(v, list | tuple):
+            return [plain(x) for x in v]
+        if isinstance(v, dt.date | dt.datetime | dt.time):
+            return v.isoformat()
+        if isinstance(v, np.integer):
+            return int(v)
+        if isinstance(v, np.floating):
+            return float(v)
+        return v
+
+    def key(k: Any) -> str:
+        if isinstance(k, str):
+            return k
+        if isinstance(k, dt.date | dt.datetime | dt.time):
+            return k.isoformat()
+        return json.dumps(k)  # 1 -> "1", true -> "true", null -> "null", as json.dumps would
+
+    out = plain(meta)
+    assert isinstance(out, dict)
+    return out
 
 
 def _cells(value: Any, key: str, size: int, source: str | Path | None) -> list[tuple[int, int]]:
     if value is None:
         return []
     if not isinstance(value, list | tuple | np.ndarray):
-        raise ScenarioError(f"'{key}' must be a list of [row, col] cells", source)
+        raise ScenarioError(f"'{key}' must be a list of [row, col] cells, got {type(value).__name__}", source)
     out: list[tuple[int, int]] = []
     for i, cell in enumerate(value):
         if not isinstance(cell, list | tuple | np.ndarray) or len(cell) != 2:
-            raise ScenarioError(f"{key}[{i}] must be a [row, col] pair, got {cell!r}", source)
+            raise ScenarioError(f"{key}[{i}] must be a [row, col] pair, got {short(cell)}", source)
         rc = []
         for v in cell:
             if isinstance(v, bool) or not isinstance(v, int | np.integer):
-                raise ScenarioError(f"{key}[{i}] has a non-integer coordinate: {list(cell)!r}", source)
+                raise ScenarioError(f"{key}[{i}] has a non-integer coordinate: {short(list(cell))}", source)
             rc.append(int(v))
         r, c = rc
         if not (0 <= r < size and 0 <= c < size):
             raise ScenarioError(f"{key}[{i}] = [{r}, {c}] is outside the {size}x{size} grid", source)
         out.append((r, c))
     return out
+
+
+def _rects(value: Any, size: int, source: str | Path | None) -> tuple[tuple[int, int, int, int], ...]:
+    if value is None or (isinstance(value, tuple) and not value):
+        return ()
+    if not isinstance(value, list | tuple):
+        raise ScenarioError(f"'obstacle_rects' must be a list of [row0, col0, row1, col1], got "
+                            f"{type(value).__name__}", source)
+    if len(value) > MAX_RECTS:
+        raise ScenarioError(f"{len(value)} obstacle_rects exceeds the limit of {MAX_RECTS}", source)
+    out = []
+    for i, rect in enumerate(value):
+        if (not isinstance(rect, list | tuple) or len(rect) != 4
+                or any(isinstance(v, bool) or not isinstance(v, int | np.integer) for v in rect)):
+            raise ScenarioError(f"obstacle_rects[{i}] must be four integers [row0, col0, row1, col1], "
+                                f"got {short(rect)}", source)
+        r0, c0, r1, c1 = (int(v) for v in rect)
+        if not (0 <= r0 <= r1 < size and 0 <= c0 <= c1 < size):
+            raise ScenarioError(f"obstacle_rects[{i}] = {[r0, c0, r1, c1]} is not a rectangle inside the "
+                                f"{size}x{size} grid (row0 <= row1, col0 <= col1)", source)
+        out.append((r0, c0, r1, c1))
+    return tuple(out)
 
 
 def load_scenario(path: str | Path) -> Scenario:
