@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from .distance import Distances
+from .errors import InputError
 from .fileio import atomic_path, write_atomic
 from .generate import GeneratorSpec, generate_one
 from .runtime import Runtime
@@ -142,6 +143,15 @@ def default_workers() -> int:
     return max(1, min(os.cpu_count() or 1, 8))
 
 
+def unique_names(specs: Sequence[StrategySpec]) -> None:
+    """Raise :class:`InputError` if two strategies share a display name (their rows would merge)."""
+    seen: set[str] = set()
+    for spec in specs:
+        if spec.display_name in seen:
+            raise InputError(f"two strategies are named {spec.display_name!r}; give each a distinct name")
+        seen.add(spec.display_name)
+
+
 def run_bench(
     specs: Sequence[StrategySpec],
     *,
@@ -160,6 +170,7 @@ def run_bench(
     (default: the machine's cores); LLM strategies run in-process.
     ``runtime`` says where LLM strategies cache and record (see :class:`Runtime`).
     """
+    unique_names(specs)
     workers = workers or default_workers()
     spec_json = [s.model_dump_json() for s in specs]
     if scenarios is not None:
@@ -237,6 +248,7 @@ def summarise(
     ``paper_worlds`` says whether the worlds follow the paper's distribution; only
     then is the paper's number put beside a row.
     """
+    unique_names(specs)
     rows = list(rows)
     out = []
     for spec in specs:

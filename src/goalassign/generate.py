@@ -159,7 +159,7 @@ def generate_one(spec: GeneratorSpec, seed: int, index: int) -> tuple[Scenario, 
     for attempt in range(spec.max_attempts):
         sc = draw(spec, rng)
         if not spec.require_reachable or all_connected(sc):
-            meta = {"seed": int(seed), "index": int(index), "rejected": attempt}
+            meta = {**sc.meta, "seed": int(seed), "index": int(index), "rejected": attempt}  # layouts keep "layout"
             return Scenario(sc.size, sc.agents, sc.goals, sc.obstacles, f"w{index:05d}", meta), attempt
     raise GenerationError(
         f"no world with every goal reachable after {spec.max_attempts} draws (seed {seed}, world {index})"

@@ -36,6 +36,8 @@ from .options import (
 def _generator(preset: str, size: int | None, agents: str | None, obstacles: str | None,
                density: float | None, keep_unreachable: bool) -> GeneratorSpec:
     base = get_preset(preset)
+    if obstacles is not None and density is not None:
+        raise InputError("--obstacles and --density both set the obstacles; give one of them")
     upd: dict[str, Any] = {}
     if size is not None:
         upd["size"] = size
