@@ -1,12 +1,18 @@
 """BFS distances on the 4-connected grid.
 
-Distances are ``int32``; :data:`UNREACHABLE` (-1) marks a cell that cannot be
-reached. No float ``inf`` ever appears in these arrays: code that needs an
-ordering should use :func:`as_cost`, which maps the marker to a large finite
-value.
+:data:`UNREACHABLE` (-1) marks a cell that cannot be reached. No float ``inf``
+ever appears in these arrays: code that needs an ordering should use
+:func:`as_cost`, which maps the marker to a large finite value.
 
-The BFS kernel is compiled with numba (one queue-based BFS per source, O(N^2)
-each), so a 256x256 grid with 1000 goals takes a fraction of a second.
+:func:`distance_fields` returns ``int32`` fields; :class:`Distances` stores its
+goal fields in the smallest signed integer type that holds the grid's largest
+possible distance (:func:`field_dtype`: ``int8``, ``int16`` or ``int32``), with
+the same values, and keeps its agent-goal :attr:`~Distances.matrix` ``int32``.
+
+The BFS kernel is compiled with numba: one level-synchronous BFS per source on
+a grid padded with a blocked border (no bounds checks in the inner loop), the
+sources split over all cores (threads; the kernel releases the GIL), so a
+256x256 grid with 1000 goals takes a fraction of a second.
 """
 
 from __future__ import annotations
@@ -14,12 +20,14 @@ from __future__ import annotations
 import functools
 import os
 from concurrent.futures import ThreadPoolExecutor
+from typing import TYPE_CHECKING, Any
 
-import numba
 import numpy as np
 
 from .errors import InputError
-from .world import Scenario
+
+if TYPE_CHECKING:
+    from .world import Scenario
 
 #: Marker for "no path" in every distance array of this package.
 UNREACHABLE: int = -1
@@ -28,62 +36,166 @@ MAX_FIELD_BYTES: int = 8 * 2**30
 
 #: Sources per thread below which distance fields are computed on one thread (threads cost ~0.1 ms).
 _SOURCES_PER_THREAD = 32
+#: Value of a free, not yet reached cell in the padded BFS scratch (obstacles and the border hold -1).
+_UNSEEN = -2
 
 
-@numba.njit(cache=True, nogil=True)
-def _bfs_many(free: np.ndarray, sources: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover
-    n_rows, n_cols = free.shape
-    n = n_rows * n_cols
-    queue = np.empty(n, dtype=np.int64)
-    dr = np.array([1, -1, 0, 0])
-    dc = np.array([0, 0, -1, 1])
+def _bfs_block(template: np.ndarray, n_cols: int, sources: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover
+    """BFS from each padded source cell; ``out[s]`` gets the interior, unreached cells as -1.
+
+    ``template`` is the flattened ``(rows + 2) x (n_cols + 2)`` grid: -1 on obstacles and the
+    border, :data:`_UNSEEN` on free cells; ``sources`` are padded flat cell indices. Compiled by
+    :func:`_kernels` (plain Python here, so that importing this module does not import numba).
+    """
+    width = n_cols + 2
+    n_rows = out.shape[1]
+    dist = np.empty(template.shape[0], dtype=np.int32)
+    queue = np.empty(template.shape[0], dtype=np.int32)
     for s in range(sources.shape[0]):
         field = out[s]
-        field[:, :] = -1
-        r0 = sources[s, 0]
-        c0 = sources[s, 1]
-        if not free[r0, c0]:
+        p0 = sources[s]
+        if template[p0] != _UNSEEN:  # the source stands on an obstacle
+            field[:, :] = -1
             continue
-        field[r0, c0] = 0
+        dist[:] = template
+        dist[p0] = 0
+        queue[0] = p0
         head = 0
-        tail = 0
-        queue[tail] = r0 * n_cols + c0
-        tail += 1
-        while head < tail:
-            cell = queue[head]
-            head += 1
-            r = cell // n_cols
-            c = cell - r * n_cols
-            d = field[r, c] + 1
-            for m in range(4):
-                rr = r + dr[m]
-                cc = c + dc[m]
-                if 0 <= rr < n_rows and 0 <= cc < n_cols and free[rr, cc] and field[rr, cc] < 0:
-                    field[rr, cc] = d
-                    queue[tail] = rr * n_cols + cc
+        tail = 1
+        d = 0
+        while head < tail:  # one BFS level per pass: every cell popped in it is at distance d
+            d += 1
+            end = tail
+            while head < end:
+                p = queue[head]
+                head += 1
+                q = p + width
+                if dist[q] == _UNSEEN:
+                    dist[q] = d
+                    queue[tail] = q
                     tail += 1
+                q = p - width
+                if dist[q] == _UNSEEN:
+                    dist[q] = d
+                    queue[tail] = q
+                    tail += 1
+                q = p - 1
+                if dist[q] == _UNSEEN:
+                    dist[q] = d
+                    queue[tail] = q
+                    tail += 1
+                q = p + 1
+                if dist[q] == _UNSEEN:
+                    dist[q] = d
+                    queue[tail] = q
+                    tail += 1
+        for r in range(n_rows):
+            base = (r + 1) * width + 1
+            for c in range(n_cols):
+                v = dist[base + c]
+                field[r, c] = v if v >= 0 else -1
 
 
-def distance_fields(obstacles: np.ndarray, sources: np.ndarray) -> np.ndarray:
+def _longest_bound(template: np.ndarray, n_cols: int) -> int:  # pragma: no cover - compiled
+    """An upper bound on every BFS distance of the padded grid ``template`` (see :func:`_bfs_block`).
+
+    One BFS from the first cell of each connected component: its eccentricity ``e``
+    bounds the component's diameter by ``2 e`` (triangle inequality), and the
+    component's size minus one bounds it too.
+    """
+    width = n_cols + 2
+    dist = template.copy()
+    queue = np.empty(template.shape[0], dtype=np.int32)
+    bound = 0
+    for p0 in range(template.shape[0]):
+        if dist[p0] != _UNSEEN:
+            continue
+        dist[p0] = 0
+        queue[0] = p0
+        head = 0
+        tail = 1
+        d = 0
+        while head < tail:
+            end = tail
+            while head < end:
+                p = queue[head]
+                head += 1
+                for q in (p + width, p - width, p - 1, p + 1):
+                    if dist[q] == _UNSEEN:
+                        dist[q] = d + 1
+                        queue[tail] = q
+                        tail += 1
+            if tail > end:
+                d += 1
+        bound = max(bound, min(2 * d, tail - 1))
+    return bound
+
+
+@functools.cache
+def _kernels() -> tuple[Any, Any]:
+    """:func:`_bfs_block` and :func:`_longest_bound` compiled by numba (or loaded from its
+    on-disk cache), on first use."""
+    import numba
+
+    jit = numba.njit(cache=True, nogil=True)
+    return jit(_bfs_block), jit(_longest_bound)
+
+
+def _template(blocked: np.ndarray) -> np.ndarray:
+    """The flattened padded grid of the kernels: -1 on obstacles and the border, :data:`_UNSEEN` on free cells."""
+    n_rows, n_cols = blocked.shape
+    template = np.full((n_rows + 2, n_cols + 2), -1, dtype=np.int32)
+    template[1:-1, 1:-1][~blocked] = _UNSEEN
+    return template.ravel()
+
+
+def field_dtype(obstacles: np.ndarray) -> np.dtype[Any]:
+    """Smallest signed integer type that holds every BFS distance of this grid (and -1).
+
+    A shortest path visits each free cell at most once, so no distance exceeds the
+    number of free cells minus one; when that does not settle it, one BFS per
+    connected component bounds each component's diameter by twice an
+    eccentricity (about the cost of one distance field).
+    """
+    blocked = np.asarray(obstacles, dtype=bool)
+    longest = int(blocked.size - np.count_nonzero(blocked)) - 1
+    if longest > np.iinfo(np.int8).max:
+        longest = min(longest, int(_kernels()[1](_template(blocked), blocked.shape[1])))
+    for dt in (np.int8, np.int16):
+        if longest <= np.iinfo(dt).max:
+            return np.dtype(dt)
+    return np.dtype(np.int32)
+
+
+def distance_fields(obstacles: np.ndarray, sources: np.ndarray, dtype: Any = np.int32) -> np.ndarray:
     """BFS distance from each source cell to every cell.
 
     ``obstacles`` is a ``(N, N)`` bool mask, ``sources`` a ``(m, 2)`` array of
-    ``(row, col)``. Returns ``(m, N, N)`` int32; obstacle cells, unreachable
-    cells and fields of sources standing on an obstacle hold :data:`UNREACHABLE`.
+    ``(row, col)``. Returns ``(m, N, N)`` of ``dtype`` (``int32`` unless told;
+    it must hold the grid's largest distance, see :func:`field_dtype`);
+    obstacle cells, unreachable cells and fields of sources standing on an
+    obstacle hold :data:`UNREACHABLE`.
     """
-    free = np.ascontiguousarray(~np.asarray(obstacles, dtype=bool))
-    src = np.ascontiguousarray(np.asarray(sources, dtype=np.int64).reshape(-1, 2))
-    out = np.empty((src.shape[0], *free.shape), dtype=np.int32)
+    blocked = np.asarray(obstacles, dtype=bool)
+    n_rows, n_cols = blocked.shape
+    template = _template(blocked)
+    src = np.asarray(sources, dtype=np.int64).reshape(-1, 2)
+    padded = np.ascontiguousarray((src[:, 0] + 1) * (n_cols + 2) + src[:, 1] + 1)
+    out = np.empty((src.shape[0], n_rows, n_cols), dtype=dtype)
     m = src.shape[0]
+    if not m:
+        return out
+    bfs_block = _kernels()[0]
     threads = min(os.cpu_count() or 1, m // _SOURCES_PER_THREAD)
     if threads > 1:
         # The kernel releases the GIL: split the sources into contiguous blocks, one per thread.
+        # (Threads rather than numba.prange: safe to call from several threads at once and after fork.)
         bounds = np.linspace(0, m, threads + 1).astype(int)
         with ThreadPoolExecutor(threads) as pool:
-            list(pool.map(lambda ab: _bfs_many(free, src[ab[0]:ab[1]], out[ab[0]:ab[1]]),
+            list(pool.map(lambda ab: bfs_block(template, n_cols, padded[ab[0]:ab[1]], out[ab[0]:ab[1]]),
                           zip(bounds[:-1], bounds[1:], strict=True)))
-    elif m:
-        _bfs_many(free, src, out)
+    else:
+        bfs_block(template, n_cols, padded, out)
     return out
 
 
@@ -93,16 +205,17 @@ def distance_field(obstacles: np.ndarray, source: tuple[int, int]) -> np.ndarray
 
 
 def agent_goal_matrix(fields: np.ndarray, agents: np.ndarray) -> np.ndarray:
-    """``(k_agents, k_goals)`` distances, from goal fields ``(k_goals, N, N)``."""
+    """``(k_agents, k_goals)`` ``int32`` distances, from goal fields ``(k_goals, N, N)``."""
     a = np.asarray(agents, dtype=np.int64).reshape(-1, 2)
-    return np.ascontiguousarray(fields[:, a[:, 0], a[:, 1]].T)
+    return np.ascontiguousarray(fields[:, a[:, 0], a[:, 1]].T, dtype=np.int32)
 
 
 class Distances:
     """Goal distance fields of a scenario and its agent-goal matrix.
 
-    ``fields[g]`` is the BFS field from goal ``g``; ``matrix[i, g]`` the distance
-    from agent ``i``'s start cell to goal ``g``.
+    ``fields[g]`` is the BFS field from goal ``g`` (dtype :func:`field_dtype`);
+    ``matrix[i, g]`` the distance from agent ``i``'s start cell to goal ``g``
+    (``int32``).
     """
 
     def __init__(self, scenario: Scenario) -> None:
@@ -113,7 +226,7 @@ class Distances:
                 f"{need / 2**30:.1f} GiB of distance fields (limit {MAX_FIELD_BYTES / 2**30:.0f} GiB)"
             )
         self.scenario = scenario
-        self.fields = distance_fields(scenario.obstacles, scenario.goals)
+        self.fields = distance_fields(scenario.obstacles, scenario.goals, field_dtype(scenario.obstacles))
         self.matrix = agent_goal_matrix(self.fields, scenario.agents)
 
     def at(self, goal: int, cell: tuple[int, int] | np.ndarray) -> int:
