@@ -20,11 +20,13 @@ def letters_of(body: dict[str, Any], default: str = "ABC") -> list[str]:
     return list(items.get("enum") or default)
 
 
-def completion(content: str, model: Any, prompt_tokens: int, completion_tokens: int) -> dict[str, Any]:
+def completion(content: str, model: Any, prompt_tokens: int, completion_tokens: int,
+               finish_reason: str = "stop") -> dict[str, Any]:
     """A chat.completion response body with one assistant message."""
     return {
         "id": "chatcmpl-fake", "object": "chat.completion", "created": 0, "model": model,
-        "choices": [{"index": 0, "finish_reason": "stop", "message": {"role": "assistant", "content": content}}],
+        "choices": [{"index": 0, "finish_reason": finish_reason,
+                     "message": {"role": "assistant", "content": content}}],
         "usage": {"prompt_tokens": prompt_tokens, "completion_tokens": completion_tokens,
                   "total_tokens": prompt_tokens + completion_tokens},
     }

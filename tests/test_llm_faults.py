@@ -19,7 +19,7 @@ import pytest
 
 from fakeopenai import Loopback, completion, letters_of, send
 from goalassign.errors import InputError
-from goalassign.policies.llm import LLMPolicy
+from goalassign.policies.llm import LLMPolicy, LLMRequestError
 from goalassign.runtime import Runtime
 from goalassign.simulate import run_episode
 from goalassign.spec import StrategySpec
@@ -33,7 +33,8 @@ class ScriptedServer:
 
     Actions: ("ok",) a valid ranking in letter order; ("content", text);
     ("status", code, headers); ("hang", seconds); ("garbage",) a non-JSON body;
-    ("delay", seconds) then ok. The last action of a script repeats.
+    ("delay", seconds) then ok; ("length", text) text cut at the token cap. The last action
+    of a script repeats.
     """
 
     def __init__(self) -> None:
@@ -84,12 +85,13 @@ class ScriptedServer:
                     return
                 if kind == "delay":
                     time.sleep(action[1])
-                if kind == "content":
+                if kind in ("content", "length"):
                     answer = action[1]
                 else:
-                    letters = letters_of(body)
+                    letters = letters_of(body, "AB")
                     answer = json.dumps({"reasoning": "scripted", "explanation": "letter order", "ranking": letters})
-                send(self, 200, completion(answer, body.get("model"), 100, 10))
+                send(self, 200, completion(answer, body.get("model"), 100, 10,
+                                           "length" if kind == "length" else "stop"))
 
         self.loopback = Loopback(Handler)
         self.url = self.loopback.url
@@ -144,35 +146,115 @@ def test_429_with_retry_after_and_5xx_are_retried(server: ScriptedServer, tmp_pa
     assert not res.failed
 
 
-def test_timeouts_are_retried_then_fall_back(server: ScriptedServer, tmp_path: Path) -> None:
+def _records(tmp: Path) -> dict[int, dict[str, Any]]:
+    recs = [json.loads(line) for p in (tmp / "records").glob("*.jsonl") for line in p.read_text().splitlines()]
+    return {r["agent"]: r for r in recs}
+
+
+def test_timeouts_are_retried_then_the_episode_is_an_error(server: ScriptedServer, tmp_path: Path) -> None:
+    """A request that still fails after its retries is never turned into a ranking."""
     server.scripts = {1: [("hang", 1.5), ("ok",)], 2: [("hang", 1.5)]}
-    res = run(server, tmp_path, timeout=0.4, max_retries=1)
-    calls = by_agent(res)
+    with pytest.raises(LLMRequestError, match=r"1 request\(s\) failed at t=0 \(agent 2.*Timeout"):
+        run(server, tmp_path, timeout=0.4, max_retries=1)
+    calls = _records(tmp_path)  # both calls are still recorded
     assert calls[1]["retries"] == 1 and calls[1]["status"] == "ok"
-    assert calls[2]["retries"] == 1 and calls[2]["status"] == "fallback"
-    assert "Timeout" in calls[2]["error"]
-    assert res.stats["errors"] == 1 and res.stats["status_fallback"] == 1
-    assert calls[2]["ranking"] == ["B", "A"]  # distance order of agent 2 at (4, 4)
-    assert not res.failed
+    assert calls[2]["retries"] == 1 and "Timeout" in calls[2]["error"] and calls[2]["response"] is None
 
 
 def test_retries_exhausted_on_500(server: ScriptedServer, tmp_path: Path) -> None:
     server.scripts = {2: [("status", 500)]}
-    res = run(server, tmp_path, max_retries=2)
-    calls = by_agent(res)
-    assert calls[2]["status"] == "fallback" and calls[2]["retries"] == 2 and "500" in calls[2]["error"]
+    with pytest.raises(LLMRequestError, match="500"):
+        run(server, tmp_path, max_retries=2)
+    assert _records(tmp_path)[2]["retries"] == 2
     assert len([r for r in server.requests if r["agent"] == 2]) == 3
-    assert res.stats["status_ok"] == 1 and res.stats["status_fallback"] == 1
+
+
+def test_dead_endpoint_stops_at_once_naming_it(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Connection refused at an episode's first call: a one-line error within seconds, no result."""
+    import socket
+    import subprocess
+    import sys
+
+    from goalassign.world import save_scenario
+
+    monkeypatch.setenv("NO_PROXY", "127.0.0.1,localhost")
+    with socket.socket() as s:  # a free port that nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    f = save_scenario(world(), tmp_path / "w.yaml")
+    t0 = time.monotonic()
+    res = subprocess.run([sys.executable, "-c", "from goalassign.cli import main; main()", "simulate", str(f),
+                          "--strategy", "llm", "--base-url", f"http://127.0.0.1:{port}/v1", "--model", "local",
+                          "--no-cache"], capture_output=True, text=True, timeout=60)
+    assert time.monotonic() - t0 < 10  # a bound of the issue, not a speed figure
+    assert res.returncode == 2, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and f"127.0.0.1:{port}" in lines[0]
+    assert "makespan" not in res.stdout
+
+
+def test_truncated_answers_are_counted_and_never_cached(server: ScriptedServer, tmp_path: Path) -> None:
+    server.scripts = {1: [("length", '{"reasoning": "I will think about B and then')],
+                      2: [("length", '```json\n{"ranking": ["A", "B"], "reasoning": "cut')]}
+    rt = Runtime(cache_path=tmp_path / "cache.sqlite", records_dir=tmp_path / "records")
+    res = run(server, tmp_path, runtime=rt)
+    calls = by_agent(res)
+    assert calls[1]["status"] == "truncated" and calls[1]["ranking"] == ["A", "B"]  # distance order
+    assert calls[2]["status"] == "truncated" and calls[2]["ranking"] == ["A", "B"]  # what was readable
+    assert res.stats["status_truncated"] == 2 and res.stats["calls"] == 2
+    again = run(server, tmp_path, runtime=rt)
+    assert again.stats["cache_hits"] == 0 and again.stats["calls"] == 2 and len(server.requests) == 4
+
+
+def test_random_goal_on_a_bad_answer_is_seeded(server: ScriptedServer, tmp_path: Path) -> None:
+    """on_bad_answer=random: one random unclaimed goal, as the reference code did, but seeded."""
+    server.scripts = {1: [("content", "no idea")], 2: [("content", "no idea")]}
+    picks = []
+    for _ in range(2):
+        res = run(server, tmp_path, on_bad_answer="random")
+        calls = by_agent(res)
+        assert calls[1]["status"] == "fallback" and len(calls[1]["ranking"]) == 1
+        picks.append((calls[1]["ranking"], calls[2]["ranking"]))
+    assert picks[0] == picks[1]
+
+
+def test_paper_template_decodes_as_the_paper(server: ScriptedServer, tmp_path: Path) -> None:
+    """Template 'paper': temperature 1e-7, no response_format, no token cap; JSON from the fenced block."""
+    fenced = 'Let me think. {"1": "B"} is not it.\n```json\n{"reasoning": "r", "explanation": "e", "ranking": ["B", "A"]}\n```'
+    server.scripts = {1: [("content", fenced)], 2: [("content", fenced)]}
+    res = run(server, tmp_path, template="paper")
+    body = server.requests[0]["body"]
+    assert body["temperature"] == 1e-7 and "response_format" not in body and "max_tokens" not in body
+    assert [c["status"] for c in res.calls] == ["ok", "ok"] and res.calls[0]["ranking"] == ["B", "A"]
+
+
+def test_rejected_tiny_temperature_is_sent_as_zero_and_recorded(server: ScriptedServer, tmp_path: Path) -> None:
+    msg = "Invalid 'temperature': expected a value of 0 or at least 0.01."
+    server.scripts = {1: [("status", 400, {}, msg), ("ok",)]}
+    res = run(server, tmp_path, template="paper", model="min-temp-model")
+    bodies = [r["body"] for r in server.requests]
+    assert bodies[0]["temperature"] == 1e-7 and bodies[1]["temperature"] == 0.0
+    assert res.calls[0]["adapted"] == {"temperature": 0.0} and res.stats["adapted"] == 2
 
 
 def test_malformed_answers_never_stop_a_run(server: ScriptedServer, tmp_path: Path) -> None:
-    server.scripts = {1: [("garbage",)], 2: [("content", "I would go to B, I think {not json")]}
+    server.scripts = {1: [("content", "[[[[" * 3000)], 2: [("content", "I would go to B, I think {not json")]}
     res = run(server, tmp_path)
     calls = by_agent(res)
-    assert calls[1]["status"] == "fallback"
+    assert calls[1]["status"] == "fallback" and calls[1]["error"] is None
     assert calls[2]["status"] == "fallback" and calls[2]["error"] is None
     assert calls[2]["response"].startswith("I would go")
     assert not res.failed
+    sent = server.requests[0]["body"]["messages"][0]["content"]
+    assert isinstance(sent, str)
+
+
+def test_a_body_that_is_not_a_response_is_a_request_error(server: ScriptedServer, tmp_path: Path) -> None:
+    server.scripts = {1: [("garbage",)]}
+    with pytest.raises(LLMRequestError, match="agent 1"):
+        run(server, tmp_path, image=True)
+    sent = server.requests[0]["body"]["messages"][0]["content"]
+    assert sent[1]["type"] == "image_url" and sent[1]["image_url"]["url"].startswith("data:image/png;base64,")
 
 
 def test_unknown_letters_are_repaired(server: ScriptedServer, tmp_path: Path) -> None:
@@ -242,7 +324,7 @@ def test_records_cache_and_no_secret(server: ScriptedServer, tmp_path: Path, mon
 
 
 def test_request_shapes(server: ScriptedServer, tmp_path: Path) -> None:
-    run(server, tmp_path, temperature=0.3, llm_seed=42, max_tokens=77)
+    run(server, tmp_path, temperature=0.3, llm_seed=42, max_tokens=77)  # template compact
     body = server.requests[0]["body"]
     assert isinstance(body["messages"][0]["content"], str)  # plain string without an image
     assert body["temperature"] == 0.3 and body["seed"] == 42 and body["max_tokens"] == 77
@@ -291,8 +373,9 @@ def test_every_step_prompts_carry_memory_and_previous_targets(server: ScriptedSe
     assert not res.failed and res.stats["calls"] == len(res.calls) > 2
     later = [c for c in res.calls if c["step"] == 1 and c["agent"] == 1][0]
     text = later["messages"][0]["content"]
-    assert "targets from the previous step: agent 2 -> " in text
-    assert "Your last moves: " in text and "none yet" not in text.split("Your last moves: ")[1].split("\n")[0]
+    assert "Goals the other agents declared at the previous step: agent 2 -> " in text
+    assert "Your last moves: (0, 0) -> " in text  # from-cell -> to-cell
+    assert "Your earlier goal selections: step 0: goal " in text and "(letter order)" in text
     assert res.steps[0]["reasoning"] == {"1": "scripted", "2": "scripted"}  # reasoning reaches the steps
 
 

@@ -7,6 +7,8 @@ import threading
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from goalassign.errors import InputError
 from goalassign.llm.cache import Cache, cache_key
@@ -141,3 +143,39 @@ def test_prices(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     f.write_text("mystery: cheap\n")
     with pytest.raises(InputError, match="mystery"):
         load_prices()
+
+
+# --- any text is safe: never an exception, always one of the statuses
+
+
+@pytest.mark.parametrize("text", [
+    "[" * 5000, "{" * 5000, '{"a":' * 5000, "]" * 5000 + "[" * 5000, '{"ranking": ' + "[" * 5000,
+    "word " * 200_000, "{" + " x" * 500_000, "\x00\xff" * 1000, '{"ranking": ["A", ' * 3000,
+    '{"ranking": [' + '{"goal": ' * 3000 + '"A"' + "}" * 3000 + "]}",
+])
+def test_hostile_answers_give_a_status(text: str) -> None:
+    r = parse(text)
+    assert r.status in ("ok", "repaired", "fallback", "truncated")
+    assert sorted(r.goals) == REMAINING
+
+
+def test_a_later_object_with_a_ranking_is_not_hidden() -> None:
+    r = parse('First {"1": "B"} as a note, then {"reasoning": "r", "explanation": "e", "ranking": ["B", "C", "A"]}')
+    assert r.goals == [1, 2, 0] and r.status == "ok"
+    fenced = 'Plan: {"agent": 1}\n```json\n{"note": 1}\n```\n```json\n{"ranking": ["A", "B", "C"]}\n```'
+    assert parse(fenced).goals == [0, 1, 2]
+
+
+def test_truncated_flag_and_random_bad_answer() -> None:
+    r = parse_answer('{"ranking": ["B"', REMAINING, 4, BY_DISTANCE, truncated=True)
+    assert r.status == "truncated" and r.goals[0] == 1
+    r = parse_answer("nothing here", REMAINING, 4, BY_DISTANCE, bad_answer=[0])
+    assert r.status == "fallback" and r.goals == [0]
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.text(max_size=400) | st.text(alphabet='{}[]":,ABCrankig \n`', max_size=400))
+def test_fuzz_never_raises(text: str) -> None:
+    r = parse(text)
+    assert r.status in ("ok", "repaired", "fallback", "truncated")
+    assert len(set(r.goals)) == len(r.goals) and set(r.goals) <= set(REMAINING)

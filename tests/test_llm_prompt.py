@@ -52,6 +52,8 @@ def mid_state(provisional: bool = False) -> EpisodeState:
         provisional=np.array([0, 1, -1]) if provisional else None,
         moves=[["right", "right"], ["right", "stay"], ["left", "down"]],
         choices=[[1, 1], [0, 0], [2, 2]],
+        trail=[[(0, 0), (0, 1), (0, 2)], [(2, 3), (2, 4), (2, 4)], [(5, 5), (5, 4), (4, 4)]],
+        answers=[[(0, 1, "B is mine"), (1, 1, None)], [(0, 0, "A is closest"), (1, 0, "still A")], [(0, 2, None)] * 2],
     )
     return st
 
@@ -69,9 +71,16 @@ VARIANTS: dict[str, tuple[str, PromptOptions, bool]] = {
     "paper-no-distances": ("paper", PromptOptions(distances=False), False),
     "paper-image": ("paper", PromptOptions(image=True), False),
     "paper-others-none": ("paper", PromptOptions(others="none"), False),
-    "paper-others-provisional": ("paper", PromptOptions(others="provisional"), True),
     "paper-no-memory": ("paper", PromptOptions(memory=False), False),
-    "paper-once": ("paper", PromptOptions(ranking="once"), False),
+    "paper-defects": ("paper", PromptOptions(image=True, reference_defects=True), False),
+    "paper-restricted": ("paper", PromptOptions(), False),
+    "informed-default": ("informed", PromptOptions(), False),
+    "informed-no-distances": ("informed", PromptOptions(distances=False), False),
+    "informed-image": ("informed", PromptOptions(image=True), False),
+    "informed-others-none": ("informed", PromptOptions(others="none"), False),
+    "informed-others-provisional": ("informed", PromptOptions(others="provisional"), True),
+    "informed-no-memory": ("informed", PromptOptions(memory=False), False),
+    "informed-once": ("informed", PromptOptions(ranking="once"), False),
     "compact-default": ("compact", PromptOptions(), False),
     "compact-image": ("compact", PromptOptions(image=True), False),
     "compact-minimal": ("compact", PromptOptions(distances=False, others="none", memory=False, ranking="once"), False),
@@ -92,16 +101,60 @@ def check_golden(name: str, text: str) -> None:
 @pytest.mark.parametrize("name", sorted(VARIANTS))
 def test_golden_prompt(name: str) -> None:
     template, opts, two_round = VARIANTS[name]
-    view = AgentView(1, mid_state(provisional=two_round))  # agent 2
+    info = "restricted" if name.endswith("-restricted") else "full"
+    view = AgentView(1, mid_state(provisional=two_round), information=info)  # type: ignore[arg-type]  # agent 2
     check_golden(name, build_prompt(view, load_template(template), opts))
 
 
-def test_golden_prompt_at_start() -> None:
-    check_golden("paper-start", build_prompt(AgentView(0, start_state()), load_template("paper"), PromptOptions()))
+@pytest.mark.parametrize("template", ["paper", "informed"])
+def test_golden_prompt_at_start(template: str) -> None:
+    view = AgentView(0, start_state())
+    check_golden(f"{template}-start", build_prompt(view, load_template(template), PromptOptions()))
+
+
+def test_paper_prompt_is_the_same_for_both_ranking_modes() -> None:
+    view = AgentView(1, mid_state())
+    t = load_template("paper")
+    once = build_prompt(view, t, PromptOptions(ranking="once"))
+    assert once == build_prompt(view, t, PromptOptions(ranking="every-step"))
+
+
+def test_paper_prompt_carries_only_the_reference_information() -> None:
+    text = build_prompt(AgentView(1, mid_state()), load_template("paper"), PromptOptions(image=True))
+    low = text.lower()
+    # what the paper's model was never told
+    for phrase in ("priority", "lower-numbered", "lowest-numbered", "at every timestep", "collected once",
+                   "claims it", "higher-numbered agent waits"):
+        assert phrase not in low, phrase
+    # what it was told, in its order
+    heads = ["## Who you are", "## How the team is scored", "## Legend", "## Key reasoning rules",
+             "## Team checklist", "## Conflict guidelines", "## Ranking guidelines", "## Current state",
+             "## Distances", "## Question", "## Answer"]
+    assert [text.index(h) for h in heads] == sorted(text.index(h) for h in heads)
+    rules = text.split("## Key reasoning rules")[1].split("##")[0]
+    assert rules.count("\n1.") + sum(rules.count(f"\n{i}.") for i in range(2, 7)) == 6
+    assert "trust the image" in rules
+    checklist = text.split("## Team checklist")[1].split("##")[0]
+    assert all(f"\n{i}." in checklist for i in range(1, 7)) and "\n7." not in checklist
+    assert "used later to give every agent a goal" in text
+    # memory: moves from cell to cell, selections with the agent's own explanation
+    assert "(2, 3) -> (2, 4), (2, 4) -> (2, 4)" in text
+    assert "step 0: goal A (A is closest); step 1: goal A (still A)" in text
+    # the full table: finished agent 3 as infinity, claimed goal C marked
+    assert "C*" in text and "3       | \u221e" in text.replace("3 ", "3 ", 1)
+    assert "```json" in text and "step-by-step" in text
+
+
+def test_reference_defects_reproduce_the_reference_prompt() -> None:
+    view = AgentView(1, mid_state())
+    text = build_prompt(view, load_template("paper"), PromptOptions(reference_defects=True))
+    assert "Obstacles: (2, 2), (3, 3), (4, 1)." in text  # not the world's (1, 1), (2, 2), (3, 3), (4, 4)
+    assert "\u201cranking\u201d" in text
 
 
 @pytest.mark.parametrize("template", BUILTIN_TEMPLATES)
 def test_prompt_promises(template: str) -> None:
+    """Every builtin template: the world's own obstacles, straight quotes, only what is current."""
     text = build_prompt(AgentView(1, mid_state()), load_template(template), PromptOptions(image=True))
     assert "(row, col), row 0 at the bottom" in text
     # the world's own obstacles
@@ -114,7 +167,7 @@ def test_prompt_promises(template: str) -> None:
 
 def test_compact_is_shorter() -> None:
     view = AgentView(0, mid_state())
-    paper = build_prompt(view, load_template("paper"), PromptOptions(image=True))
+    paper = build_prompt(view, load_template("informed"), PromptOptions(image=True))
     compact = build_prompt(view, load_template("compact"), PromptOptions(image=True))
     assert len(compact) < 0.6 * len(paper)
 

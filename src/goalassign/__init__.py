@@ -46,6 +46,7 @@ def run_strategy(scenario: Scenario, spec: StrategySpec | str, *, seed: int = 0,
             distances=distances,
             record_steps=record_steps,
             mapf_solver=spec.mapf_solver,
+            lost_target=spec.resolved_lost_target(),  # type: ignore[arg-type]
         )
     finally:
         policy.close()

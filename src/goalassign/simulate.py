@@ -21,8 +21,12 @@
     Conflict-free paths for the t=0 assignment from a MAPF solver
     (:mod:`goalassign.mapf`), checked by our own plan checker.
 
-Ranking is ``once`` (rank and resolve at t=0 only; targets then stay fixed,
-even if another agent claims them) or ``every-step``.
+Ranking is ``once`` (rank and resolve at t=0 only; targets then stay fixed)
+or ``every-step``. Under ``once``, an agent whose target another agent claims
+first has lost it: with ``lost_target="stand"`` (the reference code's rule, the
+default) it has no target from then on and stands still, so the run fails at
+the step limit; with ``"walk"`` it keeps walking toward the claimed cell and
+may finish on another unclaimed goal it steps on.
 """
 
 from __future__ import annotations
@@ -33,8 +37,9 @@ from typing import Any, Literal
 
 import numpy as np
 
+from . import simkernel
 from .distance import UNREACHABLE, Distances
-from .policies.base import AgentView, EpisodeContext, EpisodeState, Policy, Ranking
+from .policies.base import RANK_STATUSES, AgentView, EpisodeContext, EpisodeState, Policy, Ranking
 from .protocol import serial_dictatorship
 from .solvers import assignment_cost
 from .world import MOVE_NAMES, MOVES, Scenario, goal_label
@@ -42,6 +47,7 @@ from .world import MOVE_NAMES, MOVES, Scenario, goal_label
 Execution = Literal["reference", "static", "strict", "mapf"]
 RankingMode = Literal["once", "every-step"]
 ProtocolMode = Literal["one-round", "two-round"]
+LostTarget = Literal["stand", "walk"]
 
 EXECUTIONS: tuple[str, ...] = ("reference", "static", "strict", "mapf")
 RANKINGS: tuple[str, ...] = ("once", "every-step")
@@ -181,11 +187,13 @@ class _Episode:
         #: Agent cells as tuples, kept equal to ``state.positions`` (plain Python reads are faster).
         self.cells: list[tuple[int, int]] = [(int(r), int(c)) for r, c in scenario.agents.tolist()]
         self.paths: list[list[tuple[int, int]]] = [[cell] for cell in self.cells]
+        self.state.trail = self.paths  # the same lists: what the agents have walked so far
+        self.state.answers = [[] for _ in range(k)]
         self.goal_at: dict[tuple[int, int], int] = {
             (int(r), int(c)): g for g, (r, c) in enumerate(scenario.goals.tolist())
         }
         self.steps: list[dict[str, Any]] = []
-        self.statuses: dict[str, int] = {"ok": 0, "repaired": 0, "fallback": 0}
+        self.statuses: dict[str, int] = dict.fromkeys(RANK_STATUSES, 0)
         grid = _GRIDS.get(distances)
         if grid is None:
             grid = _GRIDS[distances] = _Grid(distances)
@@ -235,6 +243,8 @@ class _Episode:
         targets[agents] = resolved
         for i, g in zip(agents, resolved, strict=True):
             st.choices[i].append(g)
+            ans = answers[i]
+            st.answers[i].append((int(st.t), int(ans.goals[0]) if ans.goals else -1, ans.info.get("explanation")))
         if self.record_steps:
             entry: dict[str, Any] = {
                 "t": st.t,
@@ -296,6 +306,14 @@ def _finish(
         arrivals[i] = t
         finished_on[i] = g
     return still
+
+
+def _drop_lost_targets(st: EpisodeState, agents: list[int]) -> None:
+    """Rank once: an active agent whose target was claimed by another agent has no target any more."""
+    remaining = set(st.remaining)
+    for i in agents:
+        if st.targets[i] >= 0 and int(st.targets[i]) not in remaining:
+            st.targets[i] = -1
 
 
 def _step_reference(ep: _Episode, agents: list[int]) -> int:
@@ -397,6 +415,7 @@ def run_episode(
     distances: Distances | None = None,
     record_steps: bool = False,
     mapf_solver: str = "lacam",
+    lost_target: LostTarget = "stand",
 ) -> EpisodeResult:
     """Run one strategy (a policy plus execution options) on one scenario."""
     if execution not in EXECUTIONS:
@@ -407,6 +426,8 @@ def run_episode(
         raise ValueError(f"unknown protocol {protocol!r}; choose from {', '.join(PROTOCOLS)}")
     if max_steps < 1:
         raise ValueError("max_steps must be >= 1")
+    if lost_target not in ("stand", "walk"):
+        raise ValueError(f"unknown lost_target {lost_target!r}; choose stand or walk")
     dist = distances if distances is not None else Distances(scenario)
     k = scenario.k
     optimal_makespan = dist.optimal_makespan
@@ -449,6 +470,15 @@ def run_episode(
         error = plan.error
         if plan.error:
             ep.steps.append({"mapf_error": plan.error})
+    elif simkernel.covers(policy, execution, ranking, protocol, record_steps):
+        # The same reference loop as below, compiled (classical policies, no step records).
+        sim = simkernel.run_reference(ep, policy, ranking=ranking, max_steps=max_steps, lost_target=lost_target)
+        ep.paths, arrivals, finished_on, collisions = sim.paths, sim.arrivals, sim.finished_on, sim.collisions
+        ep.statuses["ok"] += sim.ranked
+        failed = sim.failed
+        makespan = max_steps if failed else sim.t
+        if not failed:
+            sum_of_costs = int(sum(a for a in arrivals if a is not None))
     else:
         step = _step_reference if execution == "reference" else _step_strict
         own_only = execution == "strict"
@@ -461,6 +491,8 @@ def run_episode(
             t += 1
             st.t = t
             agents = _finish(ep, agents, t, arrivals, finished_on, own_only)
+            if ranking == "once" and lost_target == "stand":
+                _drop_lost_targets(st, agents)
         failed = bool(agents)
         makespan = max_steps if failed else t
         if not failed:

@@ -23,7 +23,16 @@
     :func:`call_with_retries` (tenacity) retries timeouts, connection errors,
     HTTP 429 and 5xx up to ``max_retries`` times, waiting what ``Retry-After``
     (or ``retry-after-ms``) asks (at most 60 s), else an exponential backoff. Nothing is
-    retried twice over.
+    retried twice over. Until an endpoint has answered once, a refused
+    connection or an unknown host is not retried: it is a fatal
+    :class:`BackendError` (``kind="unreachable"``) naming the endpoint, so a
+    dead endpoint stops a run at once instead of turning into results.
+
+    Parameters an endpoint rejects with HTTP 400 are adapted once per endpoint
+    and model: ``max_tokens`` becomes ``max_completion_tokens``; a rejected
+    non-zero ``temperature`` (the paper's 1e-7) is sent as 0, and a rejected
+    ``temperature`` or ``seed`` is dropped. :attr:`Reply.adapted` says what was
+    changed, and the call record keeps it.
 
 ``llama-cpp``
     An in-process :class:`llama_cpp.Llama` on any GGUF file (default: the
@@ -68,7 +77,7 @@ class Request:
     messages: list[dict[str, Any]]
     temperature: float = 0.0
     seed: int | None = 0
-    max_tokens: int = 512
+    max_tokens: int | None = 512
     schema: dict[str, Any] | None = None
     structured: str = "json_object"
 
@@ -83,6 +92,8 @@ class Reply:
     model: str | None = None
     finish_reason: str | None = None
     retries: int = 0
+    #: Parameters changed because the endpoint rejected them: name -> value sent (None: dropped).
+    adapted: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -164,12 +175,22 @@ def is_retryable(exc: BaseException) -> bool:
     return False
 
 
+def is_unreachable(exc: BaseException) -> bool:
+    """A refused connection or an unknown host (not a timeout)."""
+    import openai
+
+    return isinstance(exc, openai.APIConnectionError) and not isinstance(exc, openai.APITimeoutError)
+
+
 def call_with_retries(fn: Any, *, max_retries: int, backoff: float = 1.0, max_backoff: float = 30.0,
-                      max_retry_after: float = MAX_RETRY_AFTER) -> tuple[Any, int, list[str]]:
+                      max_retry_after: float = MAX_RETRY_AFTER,
+                      retryable: Any = None) -> tuple[Any, int, list[str]]:
     """Call ``fn()``; retry retryable errors. Returns (result, retries, error notes).
 
+    ``retryable(exc)`` decides what is retried (default :func:`is_retryable`).
     On final failure raises :class:`BackendError` carrying the retry count.
     """
+    retry_test = retryable or is_retryable
     from tenacity import RetryCallState, Retrying, retry_if_exception, stop_after_attempt
 
     notes: list[str] = []
@@ -189,7 +210,7 @@ def call_with_retries(fn: Any, *, max_retries: int, backoff: float = 1.0, max_ba
 
     def note(exc: BaseException) -> bool:
         notes.append(_describe(exc))
-        return is_retryable(exc)
+        return bool(retry_test(exc))
 
     try:
         result = Retrying(
@@ -213,6 +234,9 @@ def call_with_retries(fn: Any, *, max_retries: int, backoff: float = 1.0, max_ba
 def _describe(exc: BaseException) -> str:
     status = getattr(exc, "status_code", None)
     text = " ".join(str(exc).split())[:300]
+    cause = exc.__cause__ or exc.__context__
+    if cause is not None and is_unreachable(exc):
+        text = f"{text} ({' '.join(str(cause).split())[:200]})"
     return f"{type(exc).__name__}" + (f" (HTTP {status})" if status else "") + (f": {text}" if text else "")
 
 
@@ -262,6 +286,8 @@ class OpenAIBackend(Backend):
         #: Parameters the endpoint rejected (newer OpenAI models refuse max_tokens / temperature),
         #: remembered per endpoint and model for the rest of the process.
         self._unsupported = _UNSUPPORTED.setdefault((self.base_url, self.model), set())
+        #: True once the endpoint has answered: from then on a connection error is retried.
+        self.reached = False
 
     def _adapt(self, cause: BaseException | None, kwargs: dict[str, Any]) -> bool:
         """After HTTP 400 "unsupported parameter": drop or rename it for this and later calls."""
@@ -273,6 +299,11 @@ class OpenAIBackend(Backend):
         if "max_tokens" in kwargs and "max_completion_tokens" in msg:
             self._unsupported.add("max_tokens")
             kwargs["max_completion_tokens"] = kwargs.pop("max_tokens")
+            return True
+        if kwargs.get("temperature") and "temperature" in msg and "temperature=0" not in self._unsupported \
+                and not ("unsupported" in msg or "not support" in msg):
+            self._unsupported.add("temperature=0")  # e.g. a minimum above 0 but not 1e-7: send 0
+            kwargs["temperature"] = 0.0
             return True
         for name in ("temperature", "seed"):
             if name in kwargs and name in msg and ("unsupported" in msg or "not support" in msg):
@@ -287,8 +318,9 @@ class OpenAIBackend(Backend):
     def complete(self, request: Request) -> Reply:
         kwargs: dict[str, Any] = {"model": self.model, "messages": request.messages}
         if "temperature" not in self._unsupported:
-            kwargs["temperature"] = request.temperature
-        kwargs["max_completion_tokens" if "max_tokens" in self._unsupported else "max_tokens"] = request.max_tokens
+            kwargs["temperature"] = 0.0 if "temperature=0" in self._unsupported else request.temperature
+        if request.max_tokens is not None:
+            kwargs["max_completion_tokens" if "max_tokens" in self._unsupported else "max_tokens"] = request.max_tokens
         if request.seed is not None and "seed" not in self._unsupported:
             kwargs["seed"] = request.seed
         fmt = self.response_format(request)
@@ -298,14 +330,21 @@ class OpenAIBackend(Backend):
         def call() -> Any:
             return self._client.chat.completions.create(**kwargs)
 
+        def retryable(exc: BaseException) -> bool:
+            return is_retryable(exc) and (self.reached or not is_unreachable(exc))
+
         retries = 0
-        for _ in range(4):  # at most one adaptation per parameter
+        for _ in range(5):  # at most one adaptation per parameter
             try:
-                resp, r, _ = call_with_retries(call, max_retries=self.max_retries, backoff=self.backoff)
+                resp, r, _ = call_with_retries(call, max_retries=self.max_retries, backoff=self.backoff,
+                                               retryable=retryable)
                 retries += r
                 break
             except BackendError as exc:
                 retries += exc.retries
+                if not self.reached and exc.__cause__ is not None and is_unreachable(exc.__cause__):
+                    raise BackendError(f"cannot reach the endpoint {self.base_url}: {exc}", retries=retries,
+                                       kind="unreachable", fatal=True, attempts=exc.attempts) from exc.__cause__
                 if not self._adapt(exc.__cause__, kwargs):
                     exc.retries = retries
                     raise
@@ -317,7 +356,16 @@ class OpenAIBackend(Backend):
             finish = choice.finish_reason
         except (AttributeError, IndexError, TypeError) as exc:
             raise BackendError(f"malformed response: {_describe(exc)}", retries=retries, kind="malformed") from exc
+        self.reached = True
         usage = getattr(resp, "usage", None)
+        adapted: dict[str, Any] = {}
+        if kwargs.get("temperature", request.temperature) != request.temperature:
+            adapted["temperature"] = kwargs["temperature"]
+        for name in ("temperature", "seed"):
+            if name not in kwargs and getattr(request, name) is not None:
+                adapted[name] = None
+        if "max_completion_tokens" in kwargs:
+            adapted["max_tokens"] = "sent as max_completion_tokens"
         return Reply(
             text=text,
             prompt_tokens=int(getattr(usage, "prompt_tokens", 0) or 0),
@@ -325,6 +373,7 @@ class OpenAIBackend(Backend):
             model=getattr(resp, "model", None),
             finish_reason=finish,
             retries=retries,
+            adapted=adapted,
         )
 
     def close(self) -> None:

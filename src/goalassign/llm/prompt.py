@@ -1,7 +1,9 @@
 """Prompts of LLM agents: the variables of one agent's view, rendered by a template.
 
-Templates are Jinja2 files (``templates/paper.j2``, ``templates/compact.j2``, or
-a file of your own passed as ``--template PATH``), rendered in a sandbox with
+Templates are Jinja2 files (``templates/paper.j2``: the paper's prompt;
+``templates/informed.j2``: ours, the paper's plus the rules it never stated;
+``templates/compact.j2``: short, for small models; or a file of your own passed
+as ``--template PATH``), rendered in a sandbox with
 ``trim_blocks``/``lstrip_blocks`` and strict undefined variables (a typo in a
 template is an error, not an empty string). Variants are options, not copies:
 every template sees the same variables and decides what to show with ``{% if %}``.
@@ -13,6 +15,7 @@ Variables (coordinates are ``(row, col)``, row 0 at the bottom, col 0 at the lef
 ``size``           grid side N
 ``n_agents``       agents still on the board (including this one)
 ``n_goals``        unclaimed goals
+``n_agents_total`` agents of the world; ``n_goals_total`` goals of the world
 ``t``              timestep (0 at the start)
 ``round``          1, or 2 in the second round of the two-round protocol
 ``ranking_mode``   ``"once"`` (rank at t=0 only) or ``"every-step"``
@@ -24,7 +27,9 @@ Variables (coordinates are ``(row, col)``, row 0 at the bottom, col 0 at the lef
 ``claimed_text``   letters of goals already claimed, or ``""``
 ``others``         other active agents: dicts ``number, row, col, pos, cell``
 ``others_text``    ``"agent 2 at (3, 5); ..."`` or ``"none"``
-``obstacles``      obstacle cells (the world's own), list of ``(r, c)``
+``obstacles``      obstacle cells (the world's own), list of ``(r, c)``;
+                   with ``reference_defects`` the reference code's fixed list
+                   (2, 2), (3, 3), (4, 1) instead, in every obstacle variable
 ``obstacles_text`` ``"(3, 3), (4, 4)"`` or ``"none"``
 ``obstacle_rows_text``
                    the same grouped by row: ``"3: 3, 7; 4: 4"`` (row: cols)
@@ -33,6 +38,9 @@ Variables (coordinates are ``(row, col)``, row 0 at the bottom, col 0 at the lef
 ``distance_table`` text table: agents (rows) x unclaimed goals, BFS steps
                    from current cells around obstacles, ``-`` = unreachable
 ``distance_rows``  the same as dicts ``agent, is_self, distances`` (letter -> int, None if unreachable)
+``full_distance_table``
+                   every agent (rows; finished ones ``∞``) x every goal (claimed
+                   ones marked ``*``), as the paper's prompt shows it
 ``others_mode``    ``"none"``, ``"previous"`` or ``"provisional"``
 ``declared``       other agents' declared targets (dicts ``agent, goal``) or ``[]``
 ``declared_text``  ``"agent 2 -> B; agent 3 -> none"`` or ``""``
@@ -43,6 +51,12 @@ Variables (coordinates are ``(row, col)``, row 0 at the bottom, col 0 at the lef
 ``last_choices``   this agent's last 5 assigned targets (letters; ``none`` if none)
 ``moves_text``     ``last_moves`` joined by ``", "`` (``"none yet"`` if empty)
 ``choices_text``   ``last_choices`` joined the same way
+``trail``          this agent's last 5 moves as ``"(r, c) -> (r, c)"``; ``trail_text``
+``selections``     its last 5 answers: dicts ``step, goal, explanation`` (first
+                   choice and its own explanation); ``selections_text``
+                   ``"step 0: goal B (B is closest to me); ..."``
+``reference_defects``
+                   the reference code's prompt defects are reproduced (see docs/semantics.md)
 ``image``          the labeled grid image is attached
 ``answer_format``  the JSON object to answer with, as text
 ``restricted``     restricted information: only this agent's own data is shown
@@ -65,7 +79,10 @@ from ..policies.base import AgentView
 from ..world import goal_label
 
 #: Templates shipped with the package (``--template NAME``).
-BUILTIN_TEMPLATES: tuple[str, ...] = ("paper", "compact")
+BUILTIN_TEMPLATES: tuple[str, ...] = ("paper", "informed", "compact")
+#: The obstacle list the reference code wrote into every prompt, whatever the world (a defect).
+REFERENCE_OBSTACLES: tuple[tuple[int, int], ...] = ((2, 2), (3, 3), (4, 1))
+INFINITY = "\u221e"
 #: How many past moves / choices the memory variant shows.
 MEMORY = 5
 
@@ -81,6 +98,7 @@ class PromptOptions:
     others: str = "previous"
     memory: bool = True
     ranking: str = "every-step"
+    reference_defects: bool = False
 
 
 @dataclass(frozen=True)
@@ -178,7 +196,7 @@ def prompt_variables(view: AgentView, opts: PromptOptions) -> dict[str, Any]:
             continue
         r, c = int(st.positions[i][0]), int(st.positions[i][1])
         others.append({"number": i + 1, "row": r, "col": c, "pos": _pos(r, c), "cell": _cell(r, c, n)})
-    obstacles = sc.obstacle_cells
+    obstacles = list(REFERENCE_OBSTACLES) if opts.reference_defects else sc.obstacle_cells
 
     # Distance table: current cells, around obstacles, other agents ignored.
     rows_agents = [me] if restricted else st.active_agents
@@ -209,6 +227,10 @@ def prompt_variables(view: AgentView, opts: PromptOptions) -> dict[str, Any]:
     declared_text = "; ".join(f"agent {d['agent']} -> {d['goal'] or 'none'}" for d in declared)
 
     moves = list(st.moves[me][-MEMORY:]) if st.moves and opts.memory else []
+    cells = st.trail[me][-(MEMORY + 1):] if st.trail and opts.memory else []
+    trail = [f"{_pos(*a)} -> {_pos(*b)}" for a, b in zip(cells, cells[1:], strict=False)]
+    selections = [{"step": t_, "goal": goal_label(g) if g >= 0 else "none", "explanation": e}
+                  for t_, g, e in (st.answers[me][-MEMORY:] if st.answers and opts.memory else [])]
     choices = [goal_label(g) if g >= 0 else "none" for g in (st.choices[me][-MEMORY:] if st.choices and opts.memory else [])]
 
     return {
@@ -216,6 +238,8 @@ def prompt_variables(view: AgentView, opts: PromptOptions) -> dict[str, Any]:
         "size": n,
         "n_agents": len(st.active_agents),
         "n_goals": len(remaining),
+        "n_agents_total": sc.k,
+        "n_goals_total": sc.k,
         "t": int(st.t),
         "round": 2 if st.provisional is not None else 1,
         "ranking_mode": opts.ranking,
@@ -237,6 +261,7 @@ def prompt_variables(view: AgentView, opts: PromptOptions) -> dict[str, Any]:
         "show_distances": bool(opts.distances),
         "distance_table": table,
         "distance_rows": distance_rows,
+        "full_distance_table": _full_table(st, me, restricted),
         "others_mode": opts.others,
         "declared": declared,
         "declared_text": declared_text,
@@ -246,10 +271,39 @@ def prompt_variables(view: AgentView, opts: PromptOptions) -> dict[str, Any]:
         "last_choices": choices,
         "moves_text": ", ".join(moves) or "none yet",
         "choices_text": ", ".join(choices) or "none yet",
+        "trail": trail,
+        "trail_text": ", ".join(trail) or "none yet",
+        "selections": selections,
+        "selections_text": "; ".join(
+            f"step {x['step']}: goal {x['goal']}" + (f" ({_one_line(x['explanation'])})" if x["explanation"] else "")
+            for x in selections) or "none yet",
+        "reference_defects": bool(opts.reference_defects),
         "image": bool(opts.image),
         "answer_format": ANSWER_FORMAT,
         "restricted": restricted,
     }
+
+
+def _one_line(text: Any, limit: int = 300) -> str:
+    t = " ".join(str(text).split())
+    return t if len(t) <= limit else t[: limit - 3] + "..."
+
+
+def _full_table(st: Any, me: int, restricted: bool) -> str:
+    """Every agent (finished ones all ``∞``) x every goal (claimed ones marked ``*``)."""
+    sc = st.scenario
+    unclaimed = set(st.remaining)
+    head = ["agent", *(goal_label(g) + ("" if g in unclaimed else "*") for g in range(sc.k))]
+    body = []
+    for i in ([me] if restricted else range(sc.k)):
+        label = f"{i + 1} (you)" if i == me else str(i + 1)
+        if not st.active[i]:
+            body.append([label] + [INFINITY] * sc.k)
+            continue
+        r, c = int(st.positions[i][0]), int(st.positions[i][1])
+        d = st.distances.fields[:, r, c].tolist()
+        body.append([label] + ["-" if v == UNREACHABLE else str(v) for v in d])
+    return _format_table(head, body)
 
 
 def _by_row(cells: list[tuple[int, int]]) -> str:
@@ -267,6 +321,10 @@ def _distance_table(rows: list[dict[str, Any]], letters: list[str]) -> str:
     for row in rows:
         label = f"{row['agent']} (you)" if row["is_self"] else str(row["agent"])
         body.append([label] + ["-" if row["distances"][lab] is None else str(row["distances"][lab]) for lab in letters])
+    return _format_table(head, body)
+
+
+def _format_table(head: list[str], body: list[list[str]]) -> str:
     widths = [max(len(r[i]) for r in [head, *body]) for i in range(len(head))]
     fmt = lambda r: " | ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True)))  # noqa: E731
     return "\n".join([fmt(head), "-+-".join("-" * w for w in widths), *(fmt(r) for r in body)])

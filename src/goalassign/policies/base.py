@@ -17,7 +17,9 @@ import numpy as np
 from ..distance import UNREACHABLE, Distances
 from ..world import Scenario
 
-RankStatus = Literal["ok", "repaired", "fallback"]
+RankStatus = Literal["ok", "repaired", "fallback", "truncated"]
+#: Every :data:`RankStatus`, in the order records and reports count them.
+RANK_STATUSES: tuple[str, ...] = RankStatus.__args__  # type: ignore[attr-defined]
 Information = Literal["full", "restricted"]
 
 
@@ -29,6 +31,10 @@ class EpisodeState:
     ``remaining`` lists the unclaimed goals in letter order; ``targets`` holds
     each active agent's target from the previous step (or -1), and
     ``provisional`` the round-1 choices of the two-round protocol (or None).
+    ``moves[i]`` are agent i's moves by name, ``trail[i]`` its cells so far
+    (start first), ``choices[i]`` its resolved targets per ranking step and
+    ``answers[i]`` its own answers per ranking step: ``(t, first choice or -1,
+    explanation or None)``.
     """
 
     scenario: Scenario
@@ -41,6 +47,8 @@ class EpisodeState:
     provisional: np.ndarray | None = None
     moves: list[list[str]] = field(default_factory=list)
     choices: list[list[int]] = field(default_factory=list)
+    trail: list[list[tuple[int, int]]] = field(default_factory=list)
+    answers: list[list[tuple[int, int, str | None]]] = field(default_factory=list)
 
     @property
     def active_agents(self) -> list[int]:

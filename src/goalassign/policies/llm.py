@@ -3,10 +3,14 @@
 Per agent and call: the prompt template (``paper``, ``compact`` or a file)
 rendered from the agent's view, optionally the labeled grid image, sent as one
 user message to the backend (``openai``: any OpenAI-compatible endpoint;
-``llama-cpp``: an embedded GGUF model). The answer is parsed into a complete
-ranking (``ok`` / ``repaired`` / ``fallback``, see :mod:`goalassign.llm.parse`);
-a failed request (after retries) gets the distance-order fallback. No answer
-or error stops a run, except a misconfiguration (unknown model, bad key).
+``llama-cpp``: an embedded GGUF model). The answer is parsed into a ranking
+(``ok`` / ``repaired`` / ``fallback`` / ``truncated``, see
+:mod:`goalassign.llm.parse`); no answer text stops a run. A request that fails
+for good (after retries) is never turned into a result: the step raises
+:class:`LLMRequestError` and the episode is an error, which a rerun retries. A
+misconfiguration (unknown model, bad key, an endpoint that cannot be reached
+at an episode's first call) raises :class:`~goalassign.errors.InputError`,
+which stops a run.
 
 The agents of one step ask in parallel (a thread pool of ``concurrency``
 workers; calls to an embedded model are serialised). Answers are cached
@@ -14,11 +18,14 @@ workers; calls to an embedded model are serialised). Answers are cached
 under ``Runtime.records_dir`` with images once under ``images/<sha256>.png``).
 
 Defaults: template ``paper``, distances shown, no image, others' targets from
-the previous step (their provisional choices under the two-round protocol), memory on, temperature 0, seed = the episode's seed,
-``max_tokens`` 1024 (openai) or 256 (llama-cpp), concurrency 4 (openai) or 1.
+the previous step (their provisional choices under the two-round protocol),
+memory on, seed = the episode's seed, the template's decoding
+(:mod:`goalassign.llm.decoding`: the paper's free text at temperature 1e-7
+with no token cap for ``paper``), concurrency 4 (openai) or 1.
 
 ``stats()``: ``calls`` (real model calls), ``cache_hits``, ``errors``,
-``retries``, ``prompt_tokens`` and ``completion_tokens`` (of every answer of
+``retries``, ``adapted`` (calls whose parameters the endpoint made us change),
+``prompt_tokens`` and ``completion_tokens`` (of every answer of
 the episode, cached or not, so a rerun reports the same numbers),
 ``cost_usd`` (their estimated price; absent for models without a price) and
 ``llm_seconds`` (wall time of the real calls).
@@ -45,11 +52,11 @@ from ..llm.backends import (
     BackendError,
     Reply,
     Request,
-    default_structured,
     make_backend,
     resolve_backend,
 )
 from ..llm.cache import Cache, cache_key
+from ..llm.decoding import resolve_decoding
 from ..llm.parse import parse_answer
 from ..llm.pricing import cost_usd, load_prices, price_of
 from ..llm.prompt import PromptOptions, answer_schema, build_prompt, load_template
@@ -59,6 +66,10 @@ from .base import AgentView, EpisodeContext, Policy, Ranking
 
 if TYPE_CHECKING:
     from ..spec import StrategySpec
+
+
+class LLMRequestError(RuntimeError):
+    """A model request failed for good: the episode is an error, not a result."""
 
 
 def _slug(text: str) -> str:
@@ -87,13 +98,15 @@ class LLMPolicy(Policy):
             others=spec.others or ("provisional" if spec.protocol == "two-round" else "previous"),
             memory=True if spec.memory is None else spec.memory,
             ranking=spec.resolved_ranking(),
+            reference_defects=bool(spec.reference_defects),
         )
         if self.options.image and local and not self.runtime.dry_run:
             raise InputError("--image needs a vision model behind --backend openai; "
                              "the llama-cpp backend is text-only")
-        self.temperature = 0.0 if spec.temperature is None else float(spec.temperature)
-        self.max_tokens = spec.max_tokens or (256 if local else 1024)
-        self.structured = spec.structured or ("json_object" if local else default_structured(spec.base_url))
+        self.decoding = resolve_decoding(spec, local=local)
+        self.temperature = self.decoding.temperature
+        self.max_tokens = self.decoding.max_tokens
+        self.structured = self.decoding.structured
         self.concurrency = spec.concurrency or (1 if local else 4)
         self._backoff = backoff
         self._backend = backend
@@ -126,7 +139,7 @@ class LLMPolicy(Policy):
         self._close_file()
         self._records = []
         self._images = {}
-        self.counters = {"calls": 0, "cache_hits": 0, "errors": 0, "retries": 0,
+        self.counters = {"calls": 0, "cache_hits": 0, "errors": 0, "retries": 0, "adapted": 0,
                          "prompt_tokens": 0, "completion_tokens": 0}
         self._seconds = 0.0
         rt = self.runtime
@@ -187,9 +200,16 @@ class LLMPolicy(Policy):
                 self._pool = ThreadPoolExecutor(max_workers=self.concurrency, thread_name_prefix="llm")
             results = list(self._pool.map(lambda v: self._ask(v, image), views))
         out = []
+        failed = []
         for ranking, record in results:  # agent order: records are deterministic
             self._note(record)
             out.append(ranking)
+            if record.get("error") is not None:
+                failed.append(record)
+        if failed:
+            first = failed[0]
+            raise LLMRequestError(f"{len(failed)} request(s) failed at t={first['step']} (agent {first['agent']}, "
+                                  f"{self.backend_name}): {first['error']}")
         return out
 
     def _seed(self) -> int:
@@ -198,6 +218,15 @@ class LLMPolicy(Policy):
         assert self.ctx is not None
         ss = np.random.SeedSequence([abs(int(self.ctx.seed)), int(self.ctx.trial), 7])
         return int(ss.generate_state(1)[0] % (2**31))
+
+    def _random_goal(self, view: AgentView) -> list[int]:
+        """The reference code's answer to a bad answer: one random unclaimed goal (seeded here)."""
+        assert self.ctx is not None
+        st = view.state
+        ss = np.random.SeedSequence([abs(int(self.ctx.seed)), int(self.ctx.trial), 11, view.index, int(st.t),
+                                     2 if st.provisional is not None else 1])
+        rng = np.random.default_rng(ss)
+        return [int(st.remaining[int(rng.integers(len(st.remaining)))])]
 
     def _image(self, view: AgentView) -> tuple[bytes, str]:
         """PNG and its sha256 of the current state (one per state, shared by the step's agents)."""
@@ -234,12 +263,13 @@ class LLMPolicy(Policy):
         if self.structured != "none":
             # grammar-constrained (llama.cpp turns json_object + schema into a grammar): bound the free text
             grammar = self.structured == "json_object" or self.backend_name == "llama-cpp"
-            budget = max(16, self.max_tokens - 24 - 4 * len(letters)) if grammar else None
+            budget = max(16, self.max_tokens - 24 - 4 * len(letters)) if grammar and self.max_tokens else None
             schema = answer_schema(letters, max_chars=budget, exact_items=grammar)
         seed = self._seed()
         params: dict[str, Any] = {"temperature": self.temperature, "seed": seed, "max_tokens": self.max_tokens,
                                   "structured": self.structured, "schema": schema}
         fallback = view.by_distance()
+        bad_answer = self._random_goal(view) if self.decoding.on_bad_answer == "random" else None
         record: dict[str, Any] = {
             "world": self.ctx.world_id if self.ctx else "",
             "trial": self.ctx.trial if self.ctx else 0,
@@ -276,6 +306,8 @@ class LLMPolicy(Policy):
         retries = 0
         latency = 0.0
         hit = self._cache.get(key) if self._cache is not None else None
+        if hit is not None and hit.get("finish_reason") == "length":
+            hit = None  # a truncated answer is never an answer to reuse
         if hit is not None:
             reply = Reply(text=str(hit.get("text", "")), prompt_tokens=int(hit.get("prompt_tokens", 0)),
                           completion_tokens=int(hit.get("completion_tokens", 0)), model=hit.get("model"),
@@ -291,15 +323,18 @@ class LLMPolicy(Policy):
                     raise InputError(f"LLM backend {self.backend_name}: {exc}") from None
                 error, retries = str(exc), exc.retries
             latency = time.perf_counter() - t0
-            if reply is not None and self._cache is not None:
+            if reply is not None and self._cache is not None and reply.finish_reason != "length":
                 self._cache.put(key, {"text": reply.text, "prompt_tokens": reply.prompt_tokens,
                                       "completion_tokens": reply.completion_tokens, "model": reply.model,
                                       "finish_reason": reply.finish_reason})
         if reply is not None:
-            ranking = parse_answer(reply.text, st.remaining, st.scenario.k, fallback)
-        else:
+            ranking = parse_answer(reply.text, st.remaining, st.scenario.k, fallback,
+                                   truncated=reply.finish_reason == "length", bad_answer=bad_answer)
+        else:  # never used: rank_many raises LLMRequestError for this step
             ranking = Ranking(list(fallback), "fallback",
                               {"reasoning": None, "explanation": None, "notes": ["request failed"]})
+        if reply is not None and reply.adapted:
+            record["adapted"] = dict(reply.adapted)
         record.update(
             response=None if reply is None else reply.text,
             response_model=None if reply is None else reply.model,
@@ -328,6 +363,8 @@ class LLMPolicy(Policy):
                 self.count("calls")
             if record["error"] is not None:
                 self.count("errors")
+            if record.get("adapted"):
+                self.count("adapted")
             self.count("retries", int(record["retries"]))
             self.count("prompt_tokens", int(record["prompt_tokens"]))
             self.count("completion_tokens", int(record["completion_tokens"]))
