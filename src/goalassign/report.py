@@ -282,13 +282,18 @@ def _notes(rows: list[dict[str, Any]], store: Any) -> list[str]:
     return notes
 
 
-def write_report(outdir: str | Path, *, n_boot: int = 10_000) -> dict[str, Any]:
-    """Write the report files into ``outdir``; returns their paths (keys md, html, csv, figures)."""
+def write_report(outdir: str | Path, *, n_boot: int = 10_000,
+                 extra_rows: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+    """Write the report files into ``outdir``; returns their paths (keys md, html, csv, figures).
+
+    ``extra_rows`` (rows with :func:`compute_table`'s keys, e.g. a human study's from
+    :func:`goalassign.study.scoring.study_rows`) are appended to the store's rows.
+    """
     from .experiment.store import Store
 
     out = Path(outdir)
     with Store(out, create=False) as store:
-        rows = compute_table(store, n_boot=n_boot)
+        rows = compute_table(store, n_boot=n_boot) + list(extra_rows or [])
         meta = _meta_lines(store)
         notes = _notes(rows, store)
         runs = store.runs()

@@ -29,9 +29,9 @@ def cli() -> None:
 
 
 def _register() -> None:
-    from . import core, experiment, llm, maps
+    from . import core, experiment, llm, maps, study
 
-    for module in (core, experiment, llm, maps):
+    for module in (core, experiment, llm, maps, study):
         for command in module.COMMANDS:
             cli.add_command(command)
 

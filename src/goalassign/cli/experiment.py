@@ -64,7 +64,9 @@ def _outdir(path: str) -> Path:
 @click.argument("outdir", type=click.Path(file_okay=False))
 @click.option("--boot", type=click.IntRange(100), default=10_000, show_default=True,
               help="Bootstrap resamples of the confidence intervals.")
-def report(outdir: str, boot: int) -> None:
+@click.option("--study", "study_dir", type=click.Path(file_okay=False), default=None,
+              help="A human study (goalassign study create) on the same worlds: add its Human rows.")
+def report(outdir: str, boot: int, study_dir: str | None) -> None:
     """Write report.md, report.html (self-contained), table.csv and PNG figures into OUTDIR.
 
     The table has, per strategy, the mean makespan on the column the paper
@@ -74,7 +76,19 @@ def report(outdir: str, boot: int) -> None:
     """
     from ..report import write_report
 
-    paths = write_report(_outdir(outdir), n_boot=boot)
+    # --- human studies (goalassign.study): OUTDIR may be a study folder, or --study adds its rows
+    if study_dir is None and (Path(outdir) / "study.sqlite").exists() and not (Path(outdir) / "results.sqlite").exists():
+        from ..study.report import write_study_report
+
+        paths = write_study_report(outdir, n_boot=boot)
+    else:
+        extra = None
+        if study_dir is not None:
+            from ..study.report import rows_for_store
+
+            extra = rows_for_store(study_dir, _outdir(outdir), n_boot=boot)
+        paths = write_report(_outdir(outdir), n_boot=boot, extra_rows=extra)
+    # --- end human studies
     for key in ("md", "html", "csv"):
         click.echo(str(paths[key]))
     for fig in paths.get("figures", []):

@@ -1,0 +1,122 @@
+"""Study files: which worlds, which mode, how many participants, which conditions.
+
+A study file is YAML (or JSON) validated by :class:`StudyConfig`::
+
+    title: Pilot, planners
+    mode: planner                       # or agent
+    worlds: {preset: paper, count: 10, seed: 0}     # or {dir: path/to/scenarios}
+    participants: 12
+    seed: 0                             # world orders and condition assignment
+    conditions:
+      - {name: distances, distances: true}
+      - {name: no-distances, distances: false}
+    practice: true
+    base_url: http://127.0.0.1:8765
+
+``goalassign study create`` accepts the same settings as flags. The worlds use
+the experiment files' :class:`~goalassign.experiment.config.Worlds` (same ids:
+generated worlds are ``w00000``, ``w00001``, ...; files are named by their
+stem), so a study and an experiment on the same worlds can be reported together.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from ..errors import InputError
+from ..experiment.config import Worlds
+from ..fileio import read_data
+
+#: Largest number of participants of one study.
+MAX_PARTICIPANTS = 10_000
+#: Largest number of worlds of one study (a participant sees each of them).
+MAX_WORLDS = 500
+#: Largest number of agents of a study world (the page lists one widget per agent / goal).
+MAX_AGENTS = 26
+
+
+class Condition(BaseModel):
+    """What a participant is shown: the same options as an LLM row (``distances``, ``others``)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,39}$",
+                      description="Short name (letters, digits, '-', '_', '.'), used in the report row.")
+    distances: bool = Field(True, description="Show the agent-goal distance table (as the LLM prompt does).")
+    others: Literal["none", "declared"] = Field(
+        "none", description="Agent mode: 'declared' also shows the first choices that the other agents "
+        "of the same world and team have already submitted (the human analogue of provisional choices); "
+        "'none' shows only their positions.")
+
+
+class StudyConfig(BaseModel):
+    """A whole study. Every field has a default except ``worlds``."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    title: str = Field("goalassign study", max_length=200, description="Shown to participants and in the report.")
+    mode: Literal["planner", "agent"] = Field(
+        "planner", description="planner: one participant assigns every agent a goal (the paper's human study); "
+        "agent: each participant plays one agent and ranks the goals, as an LLM agent does.")
+    worlds: Worlds = Field(description="{preset, count, seed} or {dir}: as in experiment files.")
+    participants: int = Field(2, ge=1, le=MAX_PARTICIPANTS, description="Number of participant links.")
+    seed: int = Field(0, ge=0, description="Seeds each participant's world order and the condition assignment.")
+    conditions: list[Condition] = Field(
+        default_factory=lambda: [Condition(name="distances")],
+        description="Conditions, assigned to participants in equal numbers (seeded order).")
+    team_size: int | None = Field(
+        None, ge=1, description="Agent mode: participants of one condition form teams of this size, and each "
+        "world's agents are dealt to a team's members in turn. Default: one team per condition.")
+    agents_per_participant: Literal["one", "all"] = Field(
+        "one", description="Agent mode: 'all' lets each participant play every agent of a world, "
+        "one after another (a team of one).")
+    practice: bool = Field(True, description="Start with a practice world that is not scored.")
+    shuffle_worlds: bool = Field(True, description="Seeded world order per participant (else file order).")
+    max_steps: int = Field(100, ge=1, le=100_000, description="Step limit of the reference simulation.")
+    base_url: str = Field("http://127.0.0.1:8765", description="Address written into participants.csv.")
+
+    @model_validator(mode="after")
+    def _check(self) -> StudyConfig:
+        names = [c.name for c in self.conditions]
+        if not names:
+            raise ValueError("conditions: give at least one")
+        if len(set(names)) != len(names):
+            raise ValueError("conditions: names must be distinct")
+        if self.mode == "planner" and any(c.others != "none" for c in self.conditions):
+            raise ValueError("conditions: 'others' applies to agent mode only")
+        return self
+
+    def condition(self, name: str) -> Condition:
+        return next(c for c in self.conditions if c.name == name)
+
+
+def _fmt(exc: ValidationError) -> str:
+    err = exc.errors()[0]
+    where = ".".join(str(x) for x in err.get("loc", ()))
+    msg = str(err.get("msg", "invalid value")).removeprefix("Value error, ")
+    if err.get("type") == "extra_forbidden":
+        msg = "unknown field"
+    return f"{where}: {msg}" if where else msg
+
+
+def parse_study(data: Any, source: str | Path | None = None) -> StudyConfig:
+    """Validate a mapping (raises :class:`InputError` naming the source and the field)."""
+    if not isinstance(data, dict):
+        raise InputError("a study file must be a mapping with at least 'worlds'", source)
+    try:
+        cfg = StudyConfig.model_validate(data)
+    except ValidationError as exc:
+        raise InputError(_fmt(exc), source) from None
+    w = cfg.worlds
+    if source is not None and w.dir is not None and not w.dir.is_absolute():
+        cfg = cfg.model_copy(update={"worlds": w.model_copy(update={"dir": Path(source).parent / w.dir})})
+    return cfg
+
+
+def load_study_file(path: str | Path) -> StudyConfig:
+    """Read and validate a study file (one-line :class:`InputError` on any problem)."""
+    p = Path(path)
+    return parse_study(read_data(p), p)

@@ -1,0 +1,212 @@
+"""``goalassign study create``: the study folder, its store, its images and its participant links.
+
+A study folder holds
+
+* ``study.sqlite``      the store (:mod:`goalassign.study.store`);
+* ``study.yaml``        the study file as validated (every default written out);
+* ``participants.csv``  participant, condition, token, url: the links to send out;
+* ``admin.txt``         the admin page's address (its token is separate from every participant's);
+* ``images/WORLD.png``  the paper-style image of each world (what an LLM agent sees at t=0).
+
+Counterbalancing: conditions are dealt to participants in equal numbers (a
+seeded shuffle), and each participant's world order is a seeded permutation;
+both are recorded in the store.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from ..errors import InputError
+from ..fileio import write_atomic
+from ..generate import PRESETS, GenerationError, generate_one
+from ..world import Scenario, load_scenario
+from .config import MAX_AGENTS, MAX_WORLDS, StudyConfig
+from .store import PRACTICE, STUDY_DB, StudyStore, new_token
+
+#: Index of the practice world in the generator's stream (beyond any study's worlds).
+PRACTICE_INDEX = 1_000_001
+
+
+@dataclass(frozen=True)
+class CreatedStudy:
+    folder: Path
+    participants_csv: Path
+    admin_url: str
+    participants: int
+    tasks: int
+    worlds: int
+
+
+def study_worlds(cfg: StudyConfig) -> list[Scenario]:
+    """The study's scored worlds, in order (ids as in experiment files)."""
+    w = cfg.worlds
+    out: list[Scenario] = []
+    if w.preset is not None:
+        gen = w.generator()
+        indices = list(range(w.count))
+        if w.subset is not None:
+            wanted = set(w.subset)
+            indices = [i for i in indices if f"w{i:05d}" in wanted]
+        if w.first is not None:
+            indices = indices[: w.first]
+        for i in indices:
+            try:
+                out.append(generate_one(gen, w.seed, i)[0])
+            except GenerationError as exc:
+                raise InputError(f"worlds: {exc}") from None
+    else:
+        assert w.dir is not None
+        if not w.dir.is_dir():
+            raise InputError("worlds.dir: no such folder", w.dir)
+        files = sorted(p for p in w.dir.iterdir() if p.suffix.lower() in (".yaml", ".yml", ".json"))
+        if not files:
+            raise InputError("worlds.dir: no .yaml/.yml/.json scenario files", w.dir)
+        for p in files:
+            sc = load_scenario(p)
+            out.append(Scenario(sc.size, sc.agents, sc.goals, sc.obstacles, p.stem, sc.meta))
+        if w.subset is not None:
+            out = [s for s in out if s.name in set(w.subset)]
+        if w.first is not None:
+            out = out[: w.first]
+    if not out:
+        raise InputError("worlds: the study has no worlds")
+    if len(out) > MAX_WORLDS:
+        raise InputError(f"worlds: {len(out)} worlds; a study shows at most {MAX_WORLDS} to each participant")
+    for sc in out:
+        if sc.k > MAX_AGENTS:
+            raise InputError(f"world {sc.name}: {sc.k} agents; a study world has at most {MAX_AGENTS}")
+    return out
+
+
+def practice_world(cfg: StudyConfig) -> Scenario:
+    """A small world from the study's distribution (3 agents), never scored."""
+    spec = cfg.worlds.generator() if cfg.worlds.preset is not None else PRESETS["paper"]
+    k = min(3, spec.agents[1])
+    spec = spec.model_copy(update={"agents": (k, k)})
+    sc, _ = generate_one(spec, cfg.seed, PRACTICE_INDEX)
+    return Scenario(sc.size, sc.agents, sc.goals, sc.obstacles, PRACTICE, {"practice": True})
+
+
+def _conditions(cfg: StudyConfig) -> list[str]:
+    names = [c.name for c in cfg.conditions]
+    dealt = [names[i % len(names)] for i in range(cfg.participants)]
+    rng = np.random.default_rng([cfg.seed, 7])
+    return [dealt[i] for i in rng.permutation(len(dealt))]
+
+
+def _order(cfg: StudyConfig, index: int, n: int) -> list[int]:
+    if not cfg.shuffle_worlds:
+        return list(range(n))
+    return [int(i) for i in np.random.default_rng([cfg.seed, 11, index]).permutation(n)]
+
+
+def create_study(cfg: StudyConfig, out: str | Path, *, force_base_url: str | None = None) -> CreatedStudy:
+    """Create the study folder ``out`` (refused if it already holds a study)."""
+    from ..render import render_state
+
+    folder = Path(out)
+    if (folder / STUDY_DB).exists():
+        raise InputError("already holds a study; choose a new --out", folder)
+    if force_base_url:
+        cfg = cfg.model_copy(update={"base_url": force_base_url})
+    worlds = study_worlds(cfg)
+    practice = practice_world(cfg) if cfg.practice else None
+    base = cfg.base_url.rstrip("/")
+
+    width = max(3, len(str(cfg.participants)))
+    pids = [f"P{i + 1:0{width}d}" for i in range(cfg.participants)]
+    conds = _conditions(cfg)
+    tokens = [new_token() for _ in pids]
+    orders = [_order(cfg, i, len(worlds)) for i in range(len(pids))]
+    teams = _teams(cfg, pids, conds)
+
+    # tasks: (participant, world, agent, team, practice), in each participant's order
+    tasks: dict[str, list[tuple[str, int | None, str, int]]] = {p: [] for p in pids}
+    for pid in pids:
+        if practice is not None:
+            tasks[pid].append((PRACTICE, 1 if cfg.mode == "agent" else None, pid, 1))
+    if cfg.mode == "planner":
+        for i, pid in enumerate(pids):
+            tasks[pid] += [(worlds[j].name, None, pid, 0) for j in orders[i]]
+    else:
+        plays: dict[tuple[str, str], list[int]] = {}  # (participant, world) -> agents
+        for members in teams.values():
+            for j, sc in enumerate(worlds):
+                for a in range(sc.k):
+                    # rotate the deal per world, so members play different agent numbers
+                    who = members[(a + j) % len(members)]
+                    plays.setdefault((who, sc.name), []).append(a + 1)
+        team_of = {m: t for t, ms in teams.items() for m in ms}
+        for i, pid in enumerate(pids):
+            for j in orders[i]:
+                for a in plays.get((pid, worlds[j].name), []):
+                    tasks[pid].append((worlds[j].name, a, team_of[pid], 0))
+
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "images").mkdir(exist_ok=True)
+    for sc in ([practice] if practice is not None else []) + worlds:
+        write_atomic(folder / "images" / f"{sc.name}.png", render_state(sc))
+
+    admin = new_token()
+    n_tasks = 0
+    store = StudyStore(folder, create=True)
+    try:
+        with store.transaction() as db:
+            db.executemany("INSERT INTO meta VALUES (?, ?)", [
+                ("config", cfg.model_dump_json()), ("admin_token", admin),
+                ("created", time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())),
+            ])
+            rows = []
+            if practice is not None:
+                rows.append((PRACTICE, -1, 1, practice.k, json.dumps(practice.to_dict())))
+            rows += [(sc.name, j, 0, sc.k, json.dumps(sc.to_dict())) for j, sc in enumerate(worlds)]
+            db.executemany("INSERT INTO worlds VALUES (?, ?, ?, ?, ?)", rows)
+            db.executemany(
+                "INSERT INTO participants (id, token, condition, team, world_order, source, position) "
+                "VALUES (?, ?, ?, ?, ?, 'link', ?)",
+                [(pid, tok, cond, _team_of(teams, pid), json.dumps([worlds[j].name for j in order]), i)
+                 for i, (pid, tok, cond, order) in enumerate(zip(pids, tokens, conds, orders, strict=True))])
+            for pid in pids:
+                db.executemany(
+                    "INSERT INTO tasks (participant, position, world, agent, team, practice) VALUES (?, ?, ?, ?, ?, ?)",
+                    [(pid, pos, w, a, team, pr) for pos, (w, a, team, pr) in enumerate(tasks[pid])])
+                n_tasks += len(tasks[pid])
+    finally:
+        store.close()
+
+    write_atomic(folder / "study.yaml", yaml.safe_dump(json.loads(cfg.model_dump_json()), sort_keys=False))
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["participant", "condition", "token", "url"])
+    for pid, cond, tok in zip(pids, conds, tokens, strict=True):
+        w.writerow([pid, cond, tok, f"{base}/p/{tok}"])
+    csv_path = write_atomic(folder / "participants.csv", buf.getvalue())
+    admin_url = f"{base}/admin/{admin}"
+    write_atomic(folder / "admin.txt", admin_url + "\n")
+    return CreatedStudy(folder, csv_path, admin_url, len(pids), n_tasks, len(worlds))
+
+
+def _teams(cfg: StudyConfig, pids: list[str], conds: list[str]) -> dict[str, list[str]]:
+    """Team name -> members (agent mode); in planner mode every participant is their own team."""
+    if cfg.mode == "planner" or cfg.agents_per_participant == "all":
+        return {pid: [pid] for pid in pids}
+    teams: dict[str, list[str]] = {}
+    for c in cfg.conditions:
+        members = [p for p, cond in zip(pids, conds, strict=True) if cond == c.name]
+        size = cfg.team_size or max(1, len(members))
+        for start in range(0, len(members), size):
+            teams[f"{c.name}-T{start // size + 1}"] = members[start:start + size]
+    return teams
+
+
+def _team_of(teams: dict[str, list[str]], pid: str) -> str:
+    return next(t for t, ms in teams.items() if pid in ms)

@@ -1,0 +1,102 @@
+"""Helpers of the study tests: create a study, run a real `goalassign study serve` on loopback."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+GOALASSIGN = [str(Path(sys.executable).with_name("goalassign"))]
+
+
+def goalassign(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
+    res = subprocess.run([*GOALASSIGN, *args], capture_output=True, text=True, timeout=300)
+    if check:
+        assert res.returncode == 0, res.stderr[-3000:]
+    return res
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def links(study: Path) -> list[dict[str, str]]:
+    with (study / "participants.csv").open() as fh:
+        return list(csv.DictReader(fh))
+
+
+class Server:
+    """A running `goalassign study serve` subprocess on 127.0.0.1."""
+
+    def __init__(self, study: Path) -> None:
+        self.study = study
+        self.port = free_port()
+        self.base = f"http://127.0.0.1:{self.port}"
+        self.proc = subprocess.Popen([*GOALASSIGN, "study", "serve", str(study), "--port", str(self.port)],
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                     start_new_session=True)
+        deadline = time.monotonic() + 60
+        while True:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"server exited: {self.proc.stdout.read() if self.proc.stdout else ''}")
+            try:
+                with urllib.request.urlopen(self.base + "/", timeout=2) as r:
+                    if r.status == 200:
+                        return
+            except OSError:
+                pass
+            if time.monotonic() > deadline:
+                self.stop()
+                raise RuntimeError("server did not start within 60 s")
+            time.sleep(0.1)
+
+    def kill9(self) -> None:
+        os.kill(self.proc.pid, signal.SIGKILL)
+        self.proc.wait(timeout=10)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=10)
+        if self.proc.stdout:
+            self.proc.stdout.close()
+
+    def request(self, method: str, path: str, body: Any = None, *, raw: bytes | None = None,
+                headers: dict[str, str] | None = None) -> tuple[int, Any]:
+        """(status, parsed JSON or bytes) of one request."""
+        data = raw if raw is not None else (None if body is None else json.dumps(body).encode())
+        req = urllib.request.Request(self.base + path, data=data, method=method, headers=headers or {})
+        if data is not None and not req.has_header("Content-type"):
+            req.add_header("Content-Type", "application/json")
+        try:
+            with urllib.request.urlopen(req, timeout=30) as r:
+                status, payload, ctype = r.status, r.read(), r.headers.get("content-type", "")
+        except urllib.error.HTTPError as exc:
+            status, payload, ctype = exc.code, exc.read(), exc.headers.get("content-type", "")
+        return status, json.loads(payload) if "json" in ctype else payload
+
+
+@contextmanager
+def serving(study: Path) -> Iterator[Server]:
+    server = Server(study)
+    try:
+        yield server
+    finally:
+        server.stop()
