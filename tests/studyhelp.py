@@ -20,7 +20,7 @@ from typing import Any
 GOALASSIGN = [str(Path(sys.executable).with_name("goalassign"))]
 
 
-def goalassign(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
+def cli(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
     res = subprocess.run([*GOALASSIGN, *args], capture_output=True, text=True, timeout=300)
     if check:
         assert res.returncode == 0, res.stderr[-3000:]

@@ -58,7 +58,9 @@
     seq = [];
     render();
     show("work");
-    $("typed").focus();
+    window.scrollTo(0, 0);
+    $("typed").focus({ preventScroll: true });
+    document.body.dataset.task = String(task.task);  // which task is on screen (for tests and styling)
   }
 
   const cell = (o) => "(" + o.row + ", " + o.col + ")";
