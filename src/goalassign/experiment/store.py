@@ -13,13 +13,29 @@ An episode and its calls are written in one transaction, so a finished episode
 is either entirely there or not at all. The database runs in WAL mode with
 ``synchronous=NORMAL``: a killed process (even ``kill -9``) loses at most the
 episodes that had not been committed. Only the driver process writes.
+
+Faults
+    The file carries SQLite's ``application_id`` (:data:`APPLICATION_ID`) and
+    ``user_version`` (:data:`SCHEMA_VERSION`). Any other SQLite file, a garbage or
+    damaged file is refused in one line (:class:`InputError`) and never written to;
+    stores made before the id existed are recognised by their tables.
+    ``report``/``replay``/``export`` open the store read-only (``mode=ro``).
+    A write that fails (disk full, read-only file system, locked) raises a one-line
+    :class:`StoreError`; the run is then recorded as ``failed``, never ``finished``,
+    and the same command resumes it. Each run stores its process id and host; a run
+    still ``running`` whose process is gone is marked ``interrupted`` when the store
+    is next opened for writing (and reported so by read-only opens).
+    URLs are masked (:func:`goalassign.redact.mask_text`) in everything stored.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
+import os
 import platform
+import socket
 import sqlite3
 import subprocess
 import sys
@@ -31,9 +47,20 @@ from typing import Any
 
 from ..db import connect
 from ..errors import InputError
+from ..fileio import write_error
+from ..redact import mask_data, mask_text
 
 STORE_NAME = "results.sqlite"
-SCHEMA_VERSION = 1
+#: ``PRAGMA user_version`` of stores this code writes (2: runs.pid and runs.host).
+SCHEMA_VERSION = 2
+#: ``PRAGMA application_id`` of a goalassign results store (the bytes "GoAs").
+APPLICATION_ID = int.from_bytes(b"GoAs", "big")
+#: Tables every goalassign store has (how a store from before APPLICATION_ID is recognised).
+STORE_TABLES = frozenset({"meta", "runs", "worlds", "strategies", "episodes", "calls"})
+
+
+class StoreError(InputError):
+    """The results store cannot be written (disk full, read-only, locked) or read (damaged)."""
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT);
@@ -42,7 +69,7 @@ CREATE TABLE IF NOT EXISTS runs (
     started TEXT NOT NULL, ended TEXT, status TEXT NOT NULL,
     package_version TEXT, git_commit TEXT, experiment_file TEXT, experiment_hash TEXT,
     experiment TEXT, python TEXT, platform TEXT, argv TEXT, executor TEXT, workers INTEGER,
-    full INTEGER, episodes_written INTEGER DEFAULT 0, notes TEXT
+    full INTEGER, episodes_written INTEGER DEFAULT 0, notes TEXT, pid INTEGER, host TEXT
 );
 CREATE TABLE IF NOT EXISTS worlds (
     world TEXT PRIMARY KEY, position INTEGER, agents INTEGER, size INTEGER,
@@ -103,7 +130,7 @@ def git_commit() -> str | None:
 
 
 def scenario_hash(data: dict[str, Any]) -> str:
-    core = {k: data[k] for k in ("size", "agents", "goals", "obstacles")}
+    core = {k: data[k] for k in ("size", "agents", "goals", "obstacles", "obstacle_rects") if k in data}
     blob = json.dumps(core, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
@@ -116,30 +143,130 @@ def _float(v: Any) -> float | None:
     return None if v is None else float(v)
 
 
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` exists on this host."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True  # exists, owned by someone else (or we cannot tell)
+    return True
+
+
+def _why(exc: sqlite3.Error) -> str:
+    """A short reason for an SQLite failure."""
+    msg = str(exc).lower()
+    if "full" in msg:
+        return "no space left on the device"
+    if "readonly" in msg or "read-only" in msg:
+        return "read-only file system or file"
+    if "locked" in msg or "busy" in msg:
+        return "locked by another process for too long"
+    if "not a database" in msg or "malformed" in msg or "corrupt" in msg:
+        return "the file is damaged or not an SQLite database"
+    if "unable to open" in msg:
+        return "cannot open the file (missing folder or no permission)"
+    return " ".join(str(exc).split())[:80] or type(exc).__name__
+
+
 class Store:
-    """A results store (``OUTDIR/results.sqlite``)."""
+    """A results store (``OUTDIR/results.sqlite``).
+
+    Every method raises :class:`StoreError` (one line) instead of an ``sqlite3`` error.
+    """
 
     def __init__(self, path: str | Path, *, create: bool = True, readonly: bool = False) -> None:
         p = Path(path)
         if p.is_dir() or p.suffix.lower() not in (".sqlite", ".db", ".sqlite3"):
             p = p / STORE_NAME  # an experiment folder (even one named like runs/v1.5)
         self.path = p
+        self.readonly = readonly
+        #: Why a write failed (then the run is recorded as failed), or None.
+        self.failed: str | None = None
         if not p.exists():
-            if not create:
+            if not create or readonly:
                 raise InputError("no results store here (run `goalassign run` first)", p.parent)
-            p.parent.mkdir(parents=True, exist_ok=True)
-        self.db = connect(p, readonly=readonly, check_same_thread=False)
+            try:
+                p.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise write_error(exc, p.parent) from None
+        elif not p.is_file():
+            raise StoreError("not a results store (not a regular file)", p)
+        try:
+            self.db = connect(p, readonly=readonly, check_same_thread=False, check=self._check_identity)
+        except sqlite3.Error as exc:
+            raise StoreError(f"cannot open the results store: {_why(exc)}", p) from None
         self.db.row_factory = sqlite3.Row
         if not readonly:
-            self.db.executescript(SCHEMA)
-            self.db.execute("INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
-        else:
-            tables = {r[0] for r in self.db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
-            if "episodes" not in tables:
-                raise InputError("not a goalassign results store", p)
+            try:
+                self._initialise()
+            except sqlite3.Error as exc:
+                self.db.close()
+                raise StoreError(f"cannot write the results store: {_why(exc)}", p) from None
+
+    def _check_identity(self, con: sqlite3.Connection) -> None:
+        """Refuse (before anything is written) a file that is not a goalassign store."""
+        try:
+            app = int(con.execute("PRAGMA application_id").fetchone()[0])
+            version = int(con.execute("PRAGMA user_version").fetchone()[0])
+            tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+        except sqlite3.DatabaseError as exc:
+            raise StoreError(f"not a goalassign results store ({_why(exc)}); goalassign leaves it as it is",
+                             self.path) from None
+        if app == APPLICATION_ID:
+            if version > SCHEMA_VERSION:
+                raise StoreError(f"results store of a newer goalassign (schema {version}, this one reads "
+                                 f"{SCHEMA_VERSION}); upgrade goalassign", self.path)
+            return
+        if app == 0 and tables >= STORE_TABLES:
+            return  # a store written before the application id existed
+        if app == 0 and not tables and not self.readonly:
+            return  # a new (or 0-byte) file: ours to initialise
+        what = "an empty database" if app == 0 and not tables else "another program's SQLite database"
+        raise StoreError(f"not a goalassign results store ({what}); goalassign leaves it as it is; "
+                         "use another out folder", self.path)
+
+    def _initialise(self) -> None:
+        self.db.executescript(SCHEMA)
+        cols = {r[1] for r in self.db.execute("PRAGMA table_info(runs)")}
+        for col, kind in (("pid", "INTEGER"), ("host", "TEXT")):
+            if col not in cols:  # a schema-1 store
+                self.db.execute(f"ALTER TABLE runs ADD COLUMN {col} {kind}")
+        self.db.execute("INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
+        self.db.execute("UPDATE meta SET value=? WHERE key='schema_version'", (str(SCHEMA_VERSION),))
+        self.db.execute(f"PRAGMA application_id={APPLICATION_ID}")
+        self.db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+        self._mark_interrupted()
+
+    def _mark_interrupted(self) -> None:
+        """Runs still 'running' whose process on this host is gone become 'interrupted'."""
+        host = socket.gethostname()
+        gone = [r[0] for r in self.db.execute("SELECT id, pid, host FROM runs WHERE status='running'")
+                if r[1] is not None and r[2] == host and int(r[1]) != os.getpid() and not _alive(int(r[1]))]
+        if gone:
+            self.db.executemany("UPDATE runs SET status='interrupted', episodes_written="
+                                "(SELECT COUNT(*) FROM episodes WHERE run_id=runs.id) WHERE id=?",
+                                [(i,) for i in gone])
+
+    def _fault(self, exc: sqlite3.Error, writing: bool = True) -> StoreError:
+        why = _why(exc)
+        if writing:
+            self.failed = why
+            return StoreError(f"cannot write the results store: {why}; finished episodes are kept, "
+                              "the same command resumes once this is fixed", self.path)
+        return StoreError(f"cannot read the results store: {why}", self.path)
+
+    def _query(self, sql: str, args: Any = ()) -> list[sqlite3.Row]:
+        """All rows of a read query (an SQLite error becomes a :class:`StoreError`)."""
+        try:
+            return self.db.execute(sql, args).fetchall()
+        except sqlite3.Error as exc:
+            raise self._fault(exc, writing=False) from None
 
     def close(self) -> None:
-        self.db.close()
+        with contextlib.suppress(sqlite3.Error):
+            self.db.close()
 
     def __enter__(self) -> Store:
         return self
@@ -149,14 +276,26 @@ class Store:
 
     @contextmanager
     def transaction(self) -> Iterator[sqlite3.Connection]:
-        self.db.execute("BEGIN IMMEDIATE")
+        """One write transaction; ``IntegrityError`` passes through, other SQLite errors become
+        a :class:`StoreError` (and mark the store as failed)."""
+        try:
+            self.db.execute("BEGIN IMMEDIATE")
+        except sqlite3.Error as exc:
+            raise self._fault(exc) from None
         try:
             yield self.db
-        except BaseException:
-            self.db.execute("ROLLBACK")
+        except BaseException as exc:
+            with contextlib.suppress(sqlite3.Error):
+                self.db.execute("ROLLBACK")
+            if isinstance(exc, sqlite3.Error) and not isinstance(exc, sqlite3.IntegrityError):
+                raise self._fault(exc) from None
             raise
-        else:
+        try:
             self.db.execute("COMMIT")
+        except sqlite3.Error as exc:
+            with contextlib.suppress(sqlite3.Error):
+                self.db.execute("ROLLBACK")
+            raise self._fault(exc) from None
 
     # ---------------------------------------------------------------- runs
     def start_run(self, *, experiment_file: str | None, experiment_hash: str, experiment_json: str,
@@ -166,28 +305,51 @@ class Store:
         with self.transaction() as db:
             cur = db.execute(
                 "INSERT INTO runs (started, status, package_version, git_commit, experiment_file, "
-                "experiment_hash, experiment, python, platform, argv, executor, workers, full, notes) "
-                "VALUES (?, 'running', ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                (_now(), __version__, git_commit(), experiment_file, experiment_hash, experiment_json,
-                 sys.version.split()[0], platform.platform(), json.dumps(argv), executor, workers,
-                 int(full), json.dumps(notes)),
+                "experiment_hash, experiment, python, platform, argv, executor, workers, full, notes, pid, host) "
+                "VALUES (?, 'running', ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (_now(), __version__, git_commit(), experiment_file, experiment_hash, mask_text(experiment_json),
+                 sys.version.split()[0], platform.platform(), json.dumps(mask_data(list(argv))), executor, workers,
+                 int(full), json.dumps(mask_data(list(notes))), os.getpid(), socket.gethostname()),
             )
             return int(cur.lastrowid or 0)
 
     def end_run(self, run_id: int, status: str) -> None:
-        """Close a run; its episode count is read from the store (exact even after an interrupt)."""
-        with self.transaction() as db:
-            db.execute("UPDATE runs SET ended=?, status=?, episodes_written="
-                       "(SELECT COUNT(*) FROM episodes WHERE run_id=?) WHERE id=?",
-                       (_now(), status, run_id, run_id))
+        """Close a run; its episode count is read from the store (exact even after an interrupt).
+
+        After a failed write the run is recorded as ``failed`` whatever ``status`` says, and a
+        second failure here is not raised again (the first one is what the user sees; a run
+        left ``running`` is marked ``interrupted`` by the next open).
+        """
+        failed = self.failed
+        try:
+            with self.transaction() as db:
+                db.execute("UPDATE runs SET ended=?, status=?, episodes_written="
+                           "(SELECT COUNT(*) FROM episodes WHERE run_id=?) WHERE id=?",
+                           (_now(), "failed" if failed else status, run_id, run_id))
+        except StoreError:
+            if failed is None:
+                raise
 
     def runs(self) -> list[dict[str, Any]]:
-        return [dict(r) for r in self.db.execute("SELECT * FROM runs ORDER BY id")]
+        """Every run; one still 'running' whose process on this host is gone reads 'interrupted'."""
+        out = [dict(r) for r in self._query("SELECT * FROM runs ORDER BY id")]
+        host = socket.gethostname()
+        for r in out:
+            pid = r.get("pid")
+            if r["status"] == "running" and pid is not None and r.get("host") == host \
+                    and int(pid) != os.getpid() and not _alive(int(pid)):
+                r["status"] = "interrupted"
+        return out
+
+    def stored(self, keys: Iterable[tuple[str, str, int]]) -> int:
+        """How many of the (world, strategy, trial) episodes are in the store now (by any run)."""
+        done = self.done_keys()
+        return sum(1 for k in keys if k in done)
 
     # ---------------------------------------------------------------- worlds
     def register_worlds(self, worlds: Iterable[tuple[str, dict[str, Any]]]) -> None:
         """Record the worlds; a known id with different contents is refused."""
-        known = {r["world"]: r["hash"] for r in self.db.execute("SELECT world, hash FROM worlds")}
+        known = {r["world"]: r["hash"] for r in self._query("SELECT world, hash FROM worlds")}
         new = []
         for pos, (wid, data) in enumerate(worlds):
             h = scenario_hash(data)
@@ -197,27 +359,29 @@ class Store:
                         f"world {wid!r} in this store is a different world (other preset, seed or file); "
                         "use a new out folder", self.path.parent)
                 continue
-            new.append((wid, pos, len(data["agents"]), int(data["size"]), h, json.dumps(data)))
+            new.append((wid, pos, len(data["agents"]), int(data["size"]), h, mask_text(json.dumps(data, default=str))))
         if new:
             with self.transaction() as db:
                 db.executemany("INSERT INTO worlds VALUES (?, ?, ?, ?, ?, ?)", new)
 
     def world(self, wid: str) -> dict[str, Any] | None:
-        row = self.db.execute("SELECT scenario FROM worlds WHERE world=?", (wid,)).fetchone()
-        return None if row is None else json.loads(row["scenario"])
+        rows = self._query("SELECT scenario FROM worlds WHERE world=?", (wid,))
+        return None if not rows else self._json(rows[0]["scenario"])
 
     def worlds(self) -> list[dict[str, Any]]:
-        return [dict(r) for r in self.db.execute(
+        return [dict(r) for r in self._query(
             "SELECT world, position, agents, size, hash FROM worlds ORDER BY position, world")]
 
     # ---------------------------------------------------------------- strategies
     def check_strategy(self, name: str, fingerprint: str, options: dict[str, Any]) -> None:
         """Raise :class:`InputError` if ``name`` has stored episodes made with other options."""
-        row = self.db.execute("SELECT fingerprint, options FROM strategies WHERE name=?", (name,)).fetchone()
+        rows = self._query("SELECT fingerprint, options FROM strategies WHERE name=?", (name,))
+        row = rows[0] if rows else None
         if row is not None and row["fingerprint"] != fingerprint:
-            n = self.db.execute("SELECT COUNT(*) FROM episodes WHERE strategy=?", (name,)).fetchone()[0]
+            n = self._query("SELECT COUNT(*) FROM episodes WHERE strategy=?", (name,))[0][0]
             if n:
-                old = json.loads(row["options"])
+                old = self._json(row["options"])
+                options = mask_data(options)
                 diff = sorted(k for k in set(old) | set(options) if old.get(k) != options.get(k))
                 raise InputError(
                     f"strategy {name!r} has other options ({', '.join(diff)}) than the {n} episodes already "
@@ -235,16 +399,17 @@ class Store:
                 "configured=excluded.configured, model_used=excluded.model_used, fallback=excluded.fallback, "
                 "note=excluded.note, position=excluded.position, world_limit=excluded.world_limit, "
                 "skipped=excluded.skipped",
-                (name, fingerprint, policy, json.dumps(options, sort_keys=True), json.dumps(configured, sort_keys=True),
-                 model_used, int(fallback), note, position, world_limit, int(skipped)),
+                (name, fingerprint, policy, json.dumps(mask_data(options), sort_keys=True),
+                 json.dumps(mask_data(configured), sort_keys=True), mask_text(model_used), int(fallback),
+                 mask_text(note), position, world_limit, int(skipped)),
             )
 
     def strategies(self) -> list[dict[str, Any]]:
         out = []
-        for r in self.db.execute("SELECT * FROM strategies ORDER BY position, name"):
+        for r in self._query("SELECT * FROM strategies ORDER BY position, name"):
             d = dict(r)
-            d["options"] = json.loads(d["options"])
-            d["configured"] = json.loads(d["configured"]) if d["configured"] else {}
+            d["options"] = self._json(d["options"])
+            d["configured"] = self._json(d["configured"]) if d["configured"] else {}
             out.append(d)
         return out
 
@@ -252,7 +417,7 @@ class Store:
     def done_keys(self) -> dict[tuple[str, str, int], int | None]:
         """(world, strategy, trial) -> seed of every finished episode."""
         return {(r[0], r[1], int(r[2])): r[3] for r in
-                self.db.execute("SELECT world, strategy, trial, seed FROM episodes")}
+                self._query("SELECT world, strategy, trial, seed FROM episodes")}
 
     def add_episode(self, result: dict[str, Any], *, trial: int, seed: int, run_id: int,
                     wall_s: float | None = None) -> bool:
@@ -268,24 +433,28 @@ class Store:
             "calls": _int(stats.get("calls")), "prompt_tokens": _int(stats.get("prompt_tokens")),
             "completion_tokens": _int(stats.get("completion_tokens")),
             "cost_usd": _float(stats.get("cost_usd")),
-            "error": result.get("error"), "wall_s": wall_s, "run_id": run_id, "finished_at": _now(),
+            "error": None if result.get("error") is None else mask_text(str(result["error"])), "wall_s": wall_s, "run_id": run_id, "finished_at": _now(),
             "initial_targets": result.get("initial_targets"), "arrivals": result.get("arrivals"),
             "finished_on": result.get("finished_on"), "paths": result.get("paths"),
             "steps": result.get("steps"), "stats": stats,
         }
-        values = [json.dumps(row[c]) if c in JSON_COLUMNS else row[c] for c in EPISODE_COLUMNS]
+        values = [mask_text(json.dumps(row[c], default=str)) if c in JSON_COLUMNS else row[c]
+                  for c in EPISODE_COLUMNS]
         calls = []
         for seq, rec in enumerate(result.get("calls") or []):
             usage = rec.get("usage") if isinstance(rec.get("usage"), dict) else {}
             cached = rec.get("cached", rec.get("cache_hit"))
+            prompt_tokens = _int(rec.get("prompt_tokens", usage.get("prompt_tokens")))
+            completion_tokens = _int(rec.get("completion_tokens", usage.get("completion_tokens")))
+            cost = _float(rec.get("cost_usd"))
+            if cost is None:
+                cost = self._call_cost(rec, prompt_tokens, completion_tokens)
             calls.append((
                 row["world"], row["strategy"], trial, seq, _int(rec.get("t", rec.get("step"))),
                 _int(rec.get("agent")), rec.get("model"), rec.get("status"),
                 None if cached is None else int(bool(cached)),
-                _int(rec.get("prompt_tokens", usage.get("prompt_tokens"))),
-                _int(rec.get("completion_tokens", usage.get("completion_tokens"))),
-                _float(rec.get("cost_usd")), _float(rec.get("latency_s", rec.get("latency"))),
-                json.dumps(rec, default=str),
+                prompt_tokens, completion_tokens, cost, _float(rec.get("latency_s", rec.get("latency"))),
+                mask_text(json.dumps(rec, default=str)),
             ))
         try:
             with self.transaction() as db:
@@ -315,18 +484,40 @@ class Store:
             sql += " WHERE " + " AND ".join(where)
         sql += " ORDER BY world, strategy, trial"
         out = []
-        for r in self.db.execute(sql, args):
+        for r in self._query(sql, args):
             d = dict(r)
             for c in JSON_COLUMNS:
                 if c in d and d[c] is not None:
-                    d[c] = json.loads(d[c])
+                    d[c] = self._json(d[c])
             d["failed"] = bool(d["failed"])
             out.append(d)
         return out
 
     def calls(self) -> list[dict[str, Any]]:
-        return [dict(r) for r in self.db.execute("SELECT * FROM calls ORDER BY world, strategy, trial, seq")]
+        return [dict(r) for r in self._query("SELECT * FROM calls ORDER BY world, strategy, trial, seq")]
 
     def count(self, table: str = "episodes") -> int:
         assert table in ("episodes", "calls", "worlds", "strategies", "runs")
-        return int(self.db.execute(f"SELECT COUNT(*) FROM {table}").fetchone()[0])
+        return int(self._query(f"SELECT COUNT(*) FROM {table}")[0][0])
+
+    # ---------------------------------------------------------------- helpers
+    def _json(self, text: str) -> Any:
+        try:
+            return json.loads(text)
+        except ValueError:
+            raise StoreError("the results store is damaged (a stored value is not JSON)", self.path) from None
+
+    def _call_cost(self, rec: dict[str, Any], prompt_tokens: int | None, completion_tokens: int | None) -> float | None:
+        """USD of one call from its model, backend and endpoint (llm/pricing.py), as the episode's cost."""
+        backend = rec.get("backend")
+        if not isinstance(backend, str) or prompt_tokens is None or completion_tokens is None:
+            return None
+        from ..llm.pricing import cost_usd, load_prices, price_of
+
+        if getattr(self, "_prices", None) is None:
+            self._prices = load_prices()
+        model = rec.get("model") if backend != "llama-cpp" else "local"
+        base_url = rec.get("base_url") if isinstance(rec.get("base_url"), str) else None
+        cost = cost_usd(prompt_tokens, completion_tokens,
+                        price_of(model if isinstance(model, str) else None, backend, base_url, self._prices))
+        return None if cost is None else round(cost, 9)
