@@ -28,7 +28,7 @@ def load_episode(outdir: str | Path, *, world: str, strategy: str, trial: int = 
     """The scenario and the stored episode (with paths and steps)."""
     from .experiment.store import Store
 
-    with Store(outdir, create=False) as store:
+    with Store(outdir, create=False, readonly=True) as store:
         data = store.world(world)
         if data is None:
             known = [w["world"] for w in store.worlds()[:5]]
@@ -36,8 +36,10 @@ def load_episode(outdir: str | Path, *, world: str, strategy: str, trial: int = 
         eps = [e for e in store.episodes(world=world, strategy=strategy, heavy=True) if e["trial"] == trial]
         if not eps:
             names = sorted({s["name"] for s in store.strategies()})
+            hint = [n for n in names if n.lower() == strategy.lower() and n != strategy]
             raise InputError(f"no episode of strategy {strategy!r} on {world} trial {trial} "
-                             f"(strategies: {', '.join(names)})", outdir)
+                             + (f"(names are case-sensitive: did you mean {hint[0]!r}?)" if hint else
+                                f"(strategies: {'; '.join(repr(n) for n in names)})"), outdir)
     return Scenario.from_dict(data, name=world), eps[0]
 
 

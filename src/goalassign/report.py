@@ -292,7 +292,7 @@ def write_report(outdir: str | Path, *, n_boot: int = 10_000,
     from .experiment.store import Store
 
     out = Path(outdir)
-    with Store(out, create=False) as store:
+    with Store(out, create=False, readonly=True) as store:
         rows = compute_table(store, n_boot=n_boot) + list(extra_rows or [])
         meta = _meta_lines(store)
         notes = _notes(rows, store)

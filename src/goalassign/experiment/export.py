@@ -74,7 +74,7 @@ def export_store(outdir: str | Path, dest: str | Path | None = None) -> list[Pat
     """Write episodes.csv, calls.csv, episodes.parquet, calls.parquet; returns their paths."""
     src = Path(outdir)
     to = Path(dest) if dest is not None else src
-    with Store(src, create=False) as store:
+    with Store(src, create=False, readonly=True) as store:
         episodes = episode_records(store)
         calls = store.calls()
     to.mkdir(parents=True, exist_ok=True)  # only once the store has been read
