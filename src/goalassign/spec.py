@@ -137,6 +137,10 @@ class StrategySpec(BaseModel):
     def options(self) -> dict[str, Any]:
         """Every option that affects results (name excluded, defaults resolved)."""
         data = self.model_dump(exclude={"name", "concurrency"}, exclude_none=True)
+        if "base_url" in data:  # credentials in the URL are not part of the identity, nor stored
+            from .redact import mask_url
+
+            data["base_url"] = mask_url(data["base_url"])
         data["ranking"] = self.resolved_ranking()
         data["execution"] = self.resolved_execution()
         if data["ranking"] == "once" and data["execution"] == "reference":
