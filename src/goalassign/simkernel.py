@@ -1,0 +1,377 @@
+"""The ``reference`` step simulation of the classical policies, compiled.
+
+Same rules as :mod:`goalassign.simulate` (``_step_reference``, ``_finish`` and
+the loop of ``run_episode``), over arrays instead of Python objects, with no
+Python per agent per step:
+
+* every step, active agents (index order) move to the free neighbour not
+  occupied at the start of the step that is nearest their target (ties up,
+  down, left, right; an unreachable neighbour counts as farther than any
+  real distance), even if farther; a cell already proposed by a
+  lower-numbered agent makes the agent stay and counts one collision;
+* then an agent standing on an unclaimed goal finishes and claims it;
+* rank ``once`` with ``lost_target="stand"``: an agent whose target was
+  claimed has no target any more and stands still;
+* ``every-step`` ranking, re-done at every step after t=0: greedy (the
+  nearest untaken remaining goal, ties by letter, unreachable last; this is
+  serial dictatorship over distance-order rankings) entirely in the kernel;
+  optimal and min-sum solve the active-agents x remaining-goals matrix with
+  their solver (one call per step, as :class:`~goalassign.policies.classical.SolverPolicy`
+  does), and the kernel resolves "own goal first, then by distance" rankings
+  by serial dictatorship.
+
+The t=0 ranking is the policy's own (``run_episode`` asks it before calling
+:func:`run_reference`), so rank-once strategies of every classical policy,
+random included, run here. Cells are flat indices ``row * N + col``.
+:func:`covers` says which strategies this module runs; everything else
+(and any run that records its steps) stays on the Python path.
+
+numba is imported on first use only; the kernels are cached on disk
+(``cache=True``) and :func:`warm_cache` compiles every variant once (the
+install script calls it).
+"""
+
+from __future__ import annotations
+
+import functools
+import weakref
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from .distance import Distances
+    from .policies.base import Policy
+    from .simulate import _Episode
+
+#: Policies whose ``every-step`` ranking the kernels compute (optimal/min-sum under full information).
+EVERY_STEP_POLICIES: tuple[str, ...] = ("greedy", "optimal", "min-sum")
+#: Policies whose ``once`` episodes the kernels step (ranked at t=0 by the policy itself).
+ONCE_POLICIES: tuple[str, ...] = ("greedy", "random", "optimal", "min-sum")
+
+#: Stands in for an unreachable distance in comparisons (as ``simulate._FAR``).
+_FAR = 1 << 62
+#: Steps of history kept per kernel call are bounded by this many cells (memory of the path buffer).
+_HISTORY_CELLS = 1 << 22
+
+
+def _classical_class(name: str) -> type | None:
+    from .policies import classical
+
+    return {
+        "greedy": classical.Greedy,
+        "random": classical.RandomPolicy,
+        "optimal": classical.OptimalPolicy,
+        "min-sum": classical.MinSumPolicy,
+    }.get(name)
+
+
+def covers(policy: Policy, execution: str, ranking: str, protocol: str, record_steps: bool) -> bool:
+    """Whether :func:`run_reference` runs this strategy (same results as the Python path).
+
+    Only the classical policies' own classes (not subclasses, which may rank
+    differently), the ``reference`` execution, the one-round protocol, and no
+    step records.
+    """
+    if execution != "reference" or protocol != "one-round" or record_steps:
+        return False
+    cls = _classical_class(policy.name)
+    if cls is None or type(policy) is not cls:
+        return False
+    if ranking == "once":
+        return policy.name in ONCE_POLICIES
+    if ranking != "every-step" or policy.name not in EVERY_STEP_POLICIES:
+        return False
+    # Optimal/min-sum read the team matrix, which restricted information forbids (the Python path raises).
+    return policy.name == "greedy" or policy.information == "full"
+
+
+# --- kernels (plain Python here; compiled by _kernels) -----------------------------------------
+
+
+def _neighbours(free: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+    """``(N*N, 4)`` flat neighbour cells in MOVES order (up, down, left, right), -1 where blocked."""
+    n = free.shape[0]
+    out = np.full((n * n, 4), -1, dtype=np.int32)
+    for r in range(n):
+        for c in range(n):
+            p = r * n + c
+            if r + 1 < n and free[r + 1, c]:
+                out[p, 0] = p + n
+            if r > 0 and free[r - 1, c]:
+                out[p, 1] = p - n
+            if c > 0 and free[r, c - 1]:
+                out[p, 2] = p - 1
+            if c + 1 < n and free[r, c + 1]:
+                out[p, 3] = p + 1
+    return out
+
+
+def _transpose(fields: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """``out[cell, goal] = fields[goal, cell]``, in 64 x 64 tiles (the cell-major copy of the fields)."""
+    n_goals, n_cells = fields.shape
+    for c0 in range(0, n_cells, 64):
+        c1 = min(n_cells, c0 + 64)
+        for g0 in range(0, n_goals, 64):
+            g1 = min(n_goals, g0 + 64)
+            for g in range(g0, g1):
+                for c in range(c0, c1):
+                    out[c, g] = fields[g, c]
+
+
+def _resolve(cellmajor: np.ndarray, pos: np.ndarray, act: np.ndarray, n_act: int, remaining: np.ndarray,
+             own: np.ndarray, targets: np.ndarray, taken: np.ndarray, stamp: int) -> None:  # pragma: no cover
+    """Serial dictatorship over "own goal first (if any), then by distance" rankings.
+
+    Agent ``act[j]`` takes ``own[j]`` if that is not taken yet, else the untaken
+    remaining goal nearest it (ties by goal index, unreachable last), else none
+    (-1). With ``own`` all -1 this is greedy's ranking and resolution.
+    ``cellmajor[cell]`` holds the distances from ``cell`` to every goal (one
+    contiguous row per agent: the fields ``(goals, cells)`` would cost a cache
+    miss per goal).
+    """
+    n_goals = remaining.shape[0]
+    for j in range(n_act):
+        i = act[j]
+        g = own[j]
+        if g >= 0 and taken[g] != stamp:
+            targets[i] = g
+            taken[g] = stamp
+            continue
+        p = pos[i]
+        best = -1
+        best_d = 0
+        for x in range(n_goals):
+            if not remaining[x] or taken[x] == stamp:
+                continue
+            d = np.int64(cellmajor[p, x])
+            if d < 0:
+                d = _FAR
+            if best < 0 or d < best_d:
+                best = x
+                best_d = d
+        targets[i] = best
+        if best >= 0:
+            taken[best] = stamp
+
+
+def _advance(nbr: np.ndarray, fields: np.ndarray, cellmajor: np.ndarray, goal_at: np.ndarray, pos: np.ndarray,
+             act: np.ndarray, n_act: int, remaining: np.ndarray, targets: np.ndarray, arrivals: np.ndarray,
+             finished_on: np.ndarray, t: int, t_stop: int, greedy: bool, stand: bool, occ: np.ndarray,
+             prop: np.ndarray, taken: np.ndarray, own: np.ndarray, hist: np.ndarray,
+             counts: np.ndarray) -> tuple[int, int]:  # pragma: no cover - compiled
+    """Run steps from ``t`` until ``t_stop`` or until no agent is active; returns ``(t, n_act)``.
+
+    ``act[:n_act]`` lists the active agents in index order (kept compact);
+    ``hist[s]`` gets every agent's cell after step ``t + s + 1``;
+    ``counts`` accumulates [collisions, rankings answered].
+    """
+    t0 = t
+    while n_act > 0 and t < t_stop:
+        stamp = t + 1  # unique per step: marks of earlier steps never match
+        if greedy and t > 0:
+            _resolve(cellmajor, pos, act, n_act, remaining, own, targets, taken, stamp)
+            counts[1] += n_act
+        for j in range(n_act):
+            occ[pos[act[j]]] = stamp  # cells occupied at the start of the step
+        for j in range(n_act):  # index order: on a same-cell proposal the lower-numbered agent moves
+            i = act[j]
+            g = targets[i]
+            best = -1
+            best_d = 0
+            if g >= 0:
+                p = pos[i]
+                for m in range(4):
+                    q = nbr[p, m]
+                    if q < 0 or occ[q] == stamp:
+                        continue
+                    d = np.int64(fields[g, q])
+                    if d < 0:
+                        d = _FAR
+                    if best < 0 or d < best_d:
+                        best = q
+                        best_d = d
+            if best >= 0 and prop[best] == stamp:
+                counts[0] += 1
+                best = -1
+            if best >= 0:
+                prop[best] = stamp
+                pos[i] = best
+        t += 1
+        hist[t - t0 - 1, :] = pos
+        kept = 0
+        for j in range(n_act):  # an agent on an unclaimed goal finishes and claims it
+            i = act[j]
+            g = goal_at[pos[i]]
+            if g >= 0 and remaining[g]:
+                remaining[g] = False
+                arrivals[i] = t
+                finished_on[i] = g
+            else:
+                act[kept] = i
+                kept += 1
+        n_act = kept
+        if stand:  # rank once: a target another agent claimed is lost
+            for j in range(n_act):
+                i = act[j]
+                if targets[i] >= 0 and not remaining[targets[i]]:
+                    targets[i] = -1
+    return t, n_act
+
+
+@functools.cache
+def _kernels() -> Any:
+    """The kernels compiled by numba (or loaded from its on-disk cache), on first use."""
+    import numba
+
+    jit = numba.njit(cache=True, nogil=True)
+    resolve = jit(_resolve)
+    glob = globals()
+    glob["_resolve"] = resolve  # _advance calls it: the compiled one must be what it finds
+    return jit(_neighbours), jit(_transpose), resolve, jit(_advance)
+
+
+# --- the driver ---------------------------------------------------------------------------------
+
+
+@dataclass
+class KernelRun:
+    """What :func:`run_reference` hands back to ``run_episode``."""
+
+    t: int
+    failed: bool
+    collisions: int
+    #: Rankings answered after t=0 (every-step re-ranking), for the episode's status counts.
+    ranked: int
+    arrivals: list[int | None]
+    finished_on: list[int | None]
+    paths: list[list[tuple[int, int]]]
+
+
+def first_targets(ep: _Episode, policy: Policy, protocol: str, record_steps: bool) -> np.ndarray | None:
+    """Greedy's t=0 targets (k,), -1 = none, computed in the kernel; None for any other strategy.
+
+    The same targets as ``ep.rank_and_resolve`` (greedy rankings, serial
+    dictatorship), counted as that many "ok" answers; only without step
+    records and with the one-round protocol (otherwise None: ask the policy).
+    """
+    if protocol != "one-round" or record_steps or policy.name != "greedy" or type(policy) is not _classical_class("greedy"):
+        return None
+    k, n_goals = ep.dist.matrix.shape
+    agents = np.flatnonzero(ep.state.active)
+    targets = np.full(k, -1, dtype=np.int64)
+    remaining = np.zeros(n_goals, dtype=np.bool_)
+    remaining[ep.state.remaining] = True
+    # At t=0 every agent is on its start cell, whose distances to the goals are its row of the matrix.
+    _kernels()[2](ep.dist.matrix, np.arange(k, dtype=np.int64), agents.astype(np.int64), agents.size, remaining,
+                  np.full(agents.size, -1, dtype=np.int64), targets, np.zeros(n_goals, dtype=np.int64), 1)
+    ep.statuses["ok"] += int(agents.size)
+    for i in agents.tolist():
+        ep.state.choices[i].append(int(targets[i]))
+    return targets
+
+
+def _cellmajor(dist: Distances) -> np.ndarray:
+    """``(N*N, goals)`` copy of ``dist.fields`` (distances from each cell to every goal), kept per world."""
+    out = _CELLMAJOR.get(dist)
+    if out is None:
+        g = dist.fields.shape[0]
+        fields = dist.fields.reshape(g, -1)
+        out = np.empty((fields.shape[1], g), dtype=fields.dtype)
+        _kernels()[1](fields, out)
+        _CELLMAJOR[dist] = out
+    return out
+
+
+_CELLMAJOR: weakref.WeakKeyDictionary[Distances, np.ndarray] = weakref.WeakKeyDictionary()
+
+
+def run_reference(ep: _Episode, policy: Policy, *, ranking: str, max_steps: int, lost_target: str) -> KernelRun:
+    """The reference step loop of ``run_episode`` for a strategy :func:`covers` accepts.
+
+    ``ep.state.targets`` holds the t=0 targets the policy's own ranking gave.
+    """
+    neighbours, _, resolve, advance = _kernels()
+    sc = ep.sc
+    n, k = sc.size, sc.k
+    every = ranking == "every-step"
+    fields = ep.dist.fields.reshape(sc.goals.shape[0], n * n)
+    cellmajor = _cellmajor(ep.dist) if every else fields[:0].T  # unread when ranking once
+    nbr = neighbours(np.ascontiguousarray(~sc.obstacles))
+    goal_at = np.full(n * n, -1, dtype=np.int64)
+    goal_at[sc.goals[:, 0] * n + sc.goals[:, 1]] = np.arange(sc.goals.shape[0])
+    start = (sc.agents[:, 0] * n + sc.agents[:, 1]).astype(np.int64)
+    pos = start.copy()
+    act = np.arange(k, dtype=np.int64)
+    remaining = np.ones(sc.goals.shape[0], dtype=np.bool_)
+    targets = np.asarray(ep.state.targets, dtype=np.int64).copy()
+    arrivals = np.full(k, -1, dtype=np.int64)
+    finished_on = np.full(k, -1, dtype=np.int64)
+    occ = np.zeros(n * n, dtype=np.int64)
+    prop = np.zeros(n * n, dtype=np.int64)
+    taken = np.zeros(sc.goals.shape[0], dtype=np.int64)
+    own = np.full(k, -1, dtype=np.int64)
+    counts = np.zeros(2, dtype=np.int64)
+
+    greedy = every and policy.name == "greedy"
+    solver = type(policy).solver if every and not greedy else None  # type: ignore[attr-defined]
+    stand = ranking == "once" and lost_target == "stand"
+    chunk = 1 if solver is not None else max(1, min(max_steps, _HISTORY_CELLS // max(k, 1)))
+    hist = np.empty((chunk, k), dtype=np.int64)
+    history = [start[None, :]]
+    t, n_act = 0, k
+    while n_act and t < max_steps:
+        if solver is not None and t > 0:
+            # Optimal / min-sum: every agent solves the same active x remaining problem and ranks
+            # its own goal first, then by distance (SolverPolicy.rank); resolved in the kernel.
+            agents = act[:n_act]
+            goals = np.flatnonzero(remaining)
+            # The team matrix (active agents x remaining goals), as EpisodeState.matrix() gives it.
+            goal_of = solver(np.ascontiguousarray(cellmajor[pos[agents][:, None], goals])).goal_of
+            own[:n_act] = np.where(goal_of >= 0, goals[np.maximum(goal_of, 0)], -1)
+            resolve(cellmajor, pos, act, n_act, remaining, own, targets, taken, t + 1)
+            own[:n_act] = -1
+            counts[1] += n_act
+        t_stop = min(max_steps, t + chunk)
+        t1, n_act = advance(nbr, fields, cellmajor, goal_at, pos, act, n_act, remaining, targets, arrivals, finished_on,
+                            t, t_stop, greedy, stand, occ, prop, taken, own, hist, counts)
+        history.append(hist[: t1 - t].copy())
+        t = t1
+
+    rows, cols = np.divmod(np.concatenate(history).T, n)  # (k, t + 1) each
+    arr = arrivals.tolist()
+    fin = finished_on.tolist()
+    paths = []
+    for i, a in enumerate(arr):
+        end = (t if a < 0 else a) + 1
+        paths.append(list(zip(rows[i, :end].tolist(), cols[i, :end].tolist(), strict=True)))
+    return KernelRun(
+        t=t,
+        failed=n_act > 0,
+        collisions=int(counts[0]),
+        ranked=int(counts[1]),
+        arrivals=[None if a < 0 else a for a in arr],
+        finished_on=[None if g < 0 else g for g in fin],
+        paths=paths,
+    )
+
+
+def warm_cache() -> None:
+    """Compile (or load) every numba kernel of the package once, for each field dtype.
+
+    Runs a few tiny worlds through BFS, the solvers and both simulation paths;
+    ``scripts/install.sh`` calls it so that no user call pays for compilation.
+    """
+    from . import StrategySpec, run_strategy
+    from .distance import Distances, distance_fields
+    from .world import Scenario
+
+    for size in (4, 12, 200):  # int8, int16 and int32 fields (free cells - 1 > 32767 at 200x200)
+        sc = Scenario.from_cells(size, [[0, 0], [0, 1], [1, 0]], [[size - 1, size - 1], [size - 1, 0], [0, size - 1]])
+        dist = Distances(sc)
+        distance_fields(sc.obstacles, sc.goals)
+        for policy, rank in (("greedy", "every-step"), ("greedy", "once"), ("optimal", "every-step"),
+                             ("min-sum", "once")):
+            run_strategy(sc, StrategySpec(policy=policy, ranking=rank, execution="reference"),  # type: ignore[arg-type]
+                         distances=dist)
