@@ -435,7 +435,9 @@ def run_episode(
     ep = _Episode(scenario, policy, dist, protocol, record_steps)
     st = ep.state
 
-    targets0 = ep.rank_and_resolve(st.active_agents)
+    targets0 = simkernel.first_targets(ep, policy, protocol, record_steps)  # greedy: compiled; else None
+    if targets0 is None:
+        targets0 = ep.rank_and_resolve(st.active_agents)
     st.targets = targets0.copy()
     initial = [int(g) for g in targets0]
     # None when some agent has no target or cannot reach it.
