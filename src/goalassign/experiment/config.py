@@ -48,8 +48,8 @@ class Worlds(BaseModel):
         None, description="Generator preset, one of goalassign.generate.PRESETS (paper: N=20, k in 2..6, "
         "15..30 obstacles; paper-large, dense, ...). Give this or 'dir'."
     )
-    count: int = Field(100, ge=1, le=1_000_000, description="Number of generated worlds (preset only).")
-    seed: int = Field(0, ge=0, description="World i is generated from (seed, i), the same on every machine.")
+    count: int = Field(100, ge=1, le=1_000_000, strict=True, description="Number of generated worlds (preset only).")
+    seed: int = Field(0, ge=0, strict=True, description="World i is generated from (seed, i), the same on every machine.")
     overrides: dict[str, Any] = Field(
         default_factory=dict,
         description="GeneratorSpec fields replacing the preset's, e.g. {agents: [2, 4], size: 16}.",
@@ -62,7 +62,7 @@ class Worlds(BaseModel):
         None, description="Only these world ids (generated worlds are named w00000, w00001, ...; "
         "files by their stem)."
     )
-    first: int | None = Field(None, ge=1, description="Only the first N worlds (after 'subset').")
+    first: int | None = Field(None, ge=1, strict=True, description="Only the first N worlds (after 'subset').")
 
     @field_validator("preset")
     @classmethod
@@ -113,7 +113,7 @@ class Fallback(BaseModel):
         "Default: the embedded llama-cpp model (SmolLM2-135M), compact template, no image.",
     )
     worlds: int | None = Field(
-        None, ge=1, description="Run the swapped strategy on only the first N worlds "
+        None, ge=1, strict=True, description="Run the swapped strategy on only the first N worlds "
         "(the embedded model takes seconds per call). Lifted by --full."
     )
     subset: list[str] | None = Field(
@@ -133,7 +133,7 @@ class StrategyEntry(BaseModel):
 
     spec: StrategySpec = Field(description="The strategy (every StrategySpec option, name required).")
     worlds: int | None = Field(
-        None, ge=1, description="Run this strategy on only the first N worlds. Lifted by --full."
+        None, ge=1, strict=True, description="Run this strategy on only the first N worlds. Lifted by --full."
     )
     fallback: Fallback | None = Field(
         None, description="LLM strategies: what to do when the model is unreachable "
@@ -179,10 +179,10 @@ class Experiment(BaseModel):
     description: str | None = Field(None, description="Free text shown at the top of the report.")
     worlds: Worlds = Field(description="The worlds: {preset, count, seed} or {dir}.")
     strategies: list[StrategyEntry] = Field(min_length=1, description="The rows of the table, in order.")
-    trials: int = Field(1, ge=1, le=10_000, description="Runs of every strategy on every world "
+    trials: int = Field(1, ge=1, le=10_000, strict=True, description="Runs of every strategy on every world "
                         "(trial t of a stochastic policy uses its own seed).")
     seed: int | None = Field(
-        None, ge=0, description="Seed of stochastic policies (random, and LLM sampling unless a strategy "
+        None, ge=0, strict=True, description="Seed of stochastic policies (random, and LLM sampling unless a strategy "
         "sets llm_seed): episode seeds derive from (seed, world index, trial); default: the worlds' seed."
     )
     execution: Literal["reference", "static", "strict", "mapf"] | None = Field(
@@ -192,10 +192,10 @@ class Experiment(BaseModel):
     out: Path = Field(Path("runs/experiment"), description="Results folder (store, report, exports); "
                       "relative paths are relative to the working directory.")
     llm_worlds: int | None = Field(
-        None, ge=1, description="Run every LLM strategy on only the first N worlds (a strategy's own "
+        None, ge=1, strict=True, description="Run every LLM strategy on only the first N worlds (a strategy's own "
         "'worlds' wins). Lifted by --full."
     )
-    llm_concurrency: int = Field(2, ge=1, le=64, description="LLM episodes run at once (threads); "
+    llm_concurrency: int = Field(2, ge=1, le=64, strict=True, description="LLM episodes run at once (threads); "
                                  "each LLM policy parallelises the agents of a step itself.")
     fallback: Fallback = Field(
         default_factory=Fallback, description="Default 'fallback' of LLM strategies whose model is unreachable."
@@ -261,7 +261,10 @@ def load_experiment(path: str | Path) -> Experiment:
 
 
 def experiment_hash(exp: Experiment) -> str:
-    blob = exp.model_dump_json()
+    """Hash of the experiment as validated, credentials in URLs masked (they do not change results)."""
+    from ..redact import mask_text
+
+    blob = mask_text(exp.model_dump_json())
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
