@@ -100,3 +100,20 @@ def serving(study: Path) -> Iterator[Server]:
         yield server
     finally:
         server.stop()
+
+
+def run_main(*args: str) -> tuple[int, str, str]:
+    """(exit code, stdout, stderr) of `goalassign ARGS` run in this process (faster than a subprocess)."""
+    import contextlib
+    import io
+
+    from goalassign.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    code = 0
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            main(list(args))
+        except SystemExit as exc:
+            code = int(exc.code or 0)
+    return code, out.getvalue(), err.getvalue()

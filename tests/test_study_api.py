@@ -16,7 +16,7 @@ import pytest
 
 from goalassign.study.config import parse_study
 from goalassign.study.create import create_study
-from studyhelp import Server, cli, links, serving
+from studyhelp import Server, links, run_main, serving
 
 
 @pytest.fixture(scope="module")
@@ -178,7 +178,7 @@ def test_200_concurrent_submissions(server: Server, study: Path) -> None:
 
 
 def test_export_has_no_tokens(server: Server, study: Path, tmp_path: Path) -> None:
-    cli("study", "export", str(study), "--out", str(tmp_path / "ex"))
+    assert run_main("study", "export", str(study), "--out", str(tmp_path / "ex"))[0] == 0
     text = (tmp_path / "ex" / "answers.csv").read_text() + (tmp_path / "ex" / "participants.csv").read_text()
     con = sqlite3.connect(study / "study.sqlite")
     try:

@@ -20,7 +20,7 @@ import pytest
 import goalassign as ga
 from goalassign.solvers import assignment_cost
 from goalassign.world import Scenario, goal_index
-from studyhelp import cli, links, serving
+from studyhelp import links, run_main, serving
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 
@@ -157,8 +157,8 @@ def _scenario(study: Path, wid: str) -> Scenario:
 
 def test_planner_study_by_click_and_keyboard(driver: Any, tmp_path: Path) -> None:
     study = tmp_path / "study"
-    cli("study", "create", "--preset", "paper", "--count", "3", "--seed", "5", "--participants", "2",
-               "--mode", "planner", "--title", "Browser test study", "--out", str(study))
+    assert run_main("study", "create", "--preset", "paper", "--count", "3", "--seed", "5", "--participants", "2",
+                    "--mode", "planner", "--title", "Browser test study", "--out", str(study))[0] == 0
     people = links(study)
     entered: dict[tuple[str, str], list[str]] = {}
     with serving(study) as server:
@@ -213,7 +213,7 @@ def test_planner_study_by_click_and_keyboard(driver: Any, tmp_path: Path) -> Non
         per_world.setdefault(wid, []).append(mk)
     expected = float(np.mean([np.mean(v) for v in per_world.values()]))
 
-    cli("report", str(study), "--boot", "200")
+    assert run_main("report", str(study), "--boot", "200")[0] == 0
     with (study / "table.csv").open() as fh:
         table = {r["strategy"]: r for r in csv.DictReader(fh)}
     assert {"Optimal", "Greedy", "Random", "Human (planner)"} <= set(table)
@@ -232,7 +232,7 @@ def test_agent_study_by_keyboard(driver: Any, tmp_path: Path) -> None:
                     "worlds: {preset: paper, count: 2, seed: 3, overrides: {agents: [2, 3]}}\n"
                     "conditions: [{name: dist, distances: true}]\n")
     study = tmp_path / "astudy"
-    cli("study", "create", str(spec), "--no-practice", "--out", str(study))
+    assert run_main("study", "create", str(spec), "--no-practice", "--out", str(study))[0] == 0
     person = links(study)[0]
     rankings: dict[tuple[str, int], list[str]] = {}
     with serving(study) as server:
@@ -269,7 +269,7 @@ def test_agent_study_by_keyboard(driver: Any, tmp_path: Path) -> None:
         sc = _scenario(study, wid)
         r = {a - 1: [goal_index(x) for x in rankings[(wid, a)]] for a in range(1, sc.k + 1)}
         makespans.append(run_episode(sc, Fixed(r), execution="reference", ranking="once").makespan)
-    cli("report", str(study), "--boot", "200")
+    assert run_main("report", str(study), "--boot", "200")[0] == 0
     with (study / "table.csv").open() as fh:
         table = {r["strategy"]: r for r in csv.DictReader(fh)}
     assert float(table["Human (agent, dist)"]["mean"]) == pytest.approx(float(np.mean(makespans)))
