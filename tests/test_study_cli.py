@@ -181,3 +181,38 @@ def test_create_from_file_and_refuse_overwrite(tmp_path: Path) -> None:
     bad.write_text("worlds: {preset: paper}\nparticipants: 0\n")
     code, _, err = run_main("study", "create", str(bad), "--out", str(tmp_path / "b"))
     assert code == 2 and "participants" in err
+
+
+def test_agent_team_sees_declared_choices_and_scores_once_complete(tmp_path: Path) -> None:
+    from starlette.testclient import TestClient
+
+    from goalassign.study.app import build_app
+    from goalassign.study.scoring import scored_episodes
+    from goalassign.study.store import StudyStore
+
+    spec = tmp_path / "s.yaml"
+    spec.write_text("mode: agent\nparticipants: 2\npractice: false\nshuffle_worlds: false\n"
+                    "worlds: {preset: paper, count: 1, seed: 4, overrides: {agents: [3, 3]}}\n"
+                    "conditions: [{name: b, distances: false, others: declared}]\n")
+    _ok("study", "create", str(spec), "--out", str(tmp_path / "st"))
+    people = links(tmp_path / "st")
+    with TestClient(build_app(tmp_path / "st")) as client:
+        answered: dict[int, list[str]] = {}
+        for _ in range(3):  # three agents, two participants: someone plays two of them
+            for p in people:
+                task = client.get(f"/api/{p['token']}/task").json()
+                if task.get("done"):
+                    continue
+                assert "distances" not in task
+                assert task["declared"] == {str(a): r[0] for a, r in answered.items() if a != task["agent"]}
+                ranking = sorted(task["letters"], reverse=bool(task["agent"] % 2))
+                assert client.post(f"/api/{p['token']}/answer", json={"task": task["task"], "ranking": ranking}).status_code == 200
+                answered[task["agent"]] = ranking
+        assert sorted(answered) == [1, 2, 3]
+    with StudyStore(tmp_path / "st") as st:
+        eps = scored_episodes(st)
+    assert len(eps) == 1 and eps[0].label == "Human (agent, b)" and len(eps[0].participants) == 2
+    # resolved by index: agent 1 gets its first choice, agent 2 its best remaining, agent 3 the last
+    first = answered[1][0]
+    second = next(g for g in answered[2] if g != first)
+    assert eps[0].assignment["1"] == first and eps[0].assignment["2"] == second
