@@ -33,7 +33,7 @@ COVERED = [
 
 
 def _spec(policy: str, ranking: str, lost: str | None, **kw: Any) -> StrategySpec:
-    return StrategySpec(policy=policy, ranking=ranking, execution="reference", lost_target=lost, **kw)  # type: ignore[arg-type]
+    return StrategySpec(policy=policy, ranking=ranking, execution="reference", lost_target=lost, **kw)
 
 
 def _same(sc: Scenario, spec: StrategySpec, dist: Distances, seed: int = 7) -> None:

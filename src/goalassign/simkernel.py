@@ -145,7 +145,7 @@ def _resolve(cellmajor: np.ndarray, pos: np.ndarray, act: np.ndarray, n_act: int
         for x in range(n_goals):
             if not remaining[x] or taken[x] == stamp:
                 continue
-            d = np.int64(cellmajor[p, x])
+            d = int(cellmajor[p, x])
             if d < 0:
                 d = _FAR
             if best < 0 or d < best_d:
@@ -186,7 +186,7 @@ def _advance(nbr: np.ndarray, fields: np.ndarray, cellmajor: np.ndarray, goal_at
                     q = nbr[p, m]
                     if q < 0 or occ[q] == stamp:
                         continue
-                    d = np.int64(fields[g, q])
+                    d = int(fields[g, q])
                     if d < 0:
                         d = _FAR
                     if best < 0 or d < best_d:
@@ -373,5 +373,5 @@ def warm_cache() -> None:
         distance_fields(sc.obstacles, sc.goals)
         for policy, rank in (("greedy", "every-step"), ("greedy", "once"), ("optimal", "every-step"),
                              ("min-sum", "once")):
-            run_strategy(sc, StrategySpec(policy=policy, ranking=rank, execution="reference"),  # type: ignore[arg-type]
+            run_strategy(sc, StrategySpec(policy=policy, ranking=rank, execution="reference"),
                          distances=dist)

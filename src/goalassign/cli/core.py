@@ -1,25 +1,21 @@
-"""Core commands: generate, solve, simulate, bench."""
+"""Core commands: generate, solve, simulate, bench.
+
+The library is imported inside the commands (numpy, pydantic, scipy and numba
+only when a command needs them), so ``goalassign --help`` starts at once.
+"""
 
 from __future__ import annotations
 
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
-from pydantic import ValidationError
 
-from .. import run_strategy
-from ..bench import format_table, run_bench, summarise, write_outputs
-from ..distance import Distances
 from ..errors import InputError
-from ..generate import PRESETS, GenerationError, GeneratorSpec, generate_one, get_preset
-from ..solvers import BRUTE_FORCE_MAX_K
-from ..solvers import solve as solve_matrix
-from ..spec import POLICY_NAMES
-from ..world import save_scenario
 from .options import (
+    LazyChoice,
     _first_error,
     _stack,
     build_runtime,
@@ -28,13 +24,35 @@ from .options import (
     load_inputs,
     map_options,
     parse_policies,
+    policy_names,
     run_options,
     runtime_options,
 )
 
+if TYPE_CHECKING:
+    from ..generate import GeneratorSpec
+    from ..world import Scenario
+
+
+def _preset_names() -> list[str]:
+    from ..generate import PRESETS
+
+    return sorted(PRESETS)
+
+
+def generate_one(spec: GeneratorSpec, seed: int, index: int) -> tuple[Scenario, int]:
+    """:func:`goalassign.generate.generate_one` (imported on first use)."""
+    from ..generate import generate_one as draw
+
+    return draw(spec, seed, index)
+
 
 def _generator(preset: str, size: int | None, agents: str | None, obstacles: str | None,
                density: float | None, keep_unreachable: bool) -> GeneratorSpec:
+    from pydantic import ValidationError
+
+    from ..generate import GeneratorSpec, get_preset
+
     base = get_preset(preset)
     if obstacles is not None and density is not None:
         raise InputError("--obstacles and --density both set the obstacles; give one of them")
@@ -81,7 +99,7 @@ def _range(text: str, opt: str) -> tuple[int, int]:
 
 
 generator_options = _stack(
-    click.option("--preset", type=click.Choice(sorted(PRESETS)), default="paper", show_default=True,
+    click.option("--preset", type=LazyChoice(_preset_names), default="paper", show_default=True,
                  help="World distribution (paper: N=20, k in 2..6, 15..30 obstacles)."),
     click.option("--size", type=click.IntRange(2), default=None, help="Override the grid side N."),
     click.option("--agents", "agents_range", default=None, help="Override k: N or LO..HI (inclusive)."),
@@ -106,6 +124,9 @@ def generate(preset: str, size: int | None, agents_range: str | None, obstacles:
     Worlds in which some agent cannot reach some goal are redrawn unless
     --keep-unreachable is given; the number redrawn is reported.
     """
+    from ..generate import GenerationError
+    from ..world import save_scenario
+
     spec = _generator(preset, size, agents_range, obstacles, density, keep_unreachable)
     folder = Path(out)
     _writable(folder)
@@ -141,6 +162,10 @@ def solve(files: tuple[str, ...], map_file: str | None, scen_file: str | None, n
     Prints the assignment (agent number -> goal letter), its makespan (the
     largest BFS distance, i.e. the bottleneck value) and its sum of costs.
     """
+    from ..distance import Distances
+    from ..solvers import BRUTE_FORCE_MAX_K
+    from ..solvers import solve as solve_matrix
+
     for name, sc in load_inputs(files, map_file, scen_file, n_agents):
         dist = Distances(sc)
         if solver == "brute-force" and sc.k > BRUTE_FORCE_MAX_K:
@@ -160,7 +185,7 @@ def solve(files: tuple[str, ...], map_file: str | None, scen_file: str | None, n
 @click.command()
 @click.argument("files", nargs=-1, type=click.Path(dir_okay=False))
 @map_options
-@click.option("--strategy", type=click.Choice(list(POLICY_NAMES)),
+@click.option("--strategy", type=LazyChoice(policy_names),
               required=True, help="Ranking policy of every agent.")
 @run_options
 @llm_options
@@ -179,6 +204,8 @@ def simulate(files: tuple[str, ...], map_file: str | None, scen_file: str | None
     add calls, cache_hits, retries, prompt_tokens, completion_tokens, cost_usd
     and the count of each answer status (status_ok / _repaired / _fallback).
     """
+    from .. import run_strategy
+
     runtime = build_runtime(opts)
     spec = build_spec(strategy, **opts)
     if runtime.dry_run:
@@ -237,6 +264,9 @@ def bench(preset: str, size: int | None, agents_range: str | None, obstacles: st
     the paper's number beside the column the paper used (marked *).
     """
     from tqdm import tqdm
+
+    from ..bench import format_table, run_bench, summarise, write_outputs
+    from ..generate import GenerationError, get_preset
 
     runtime = build_runtime(opts)
     specs = [build_spec(p, **opts) for p in parse_policies(strategies)]

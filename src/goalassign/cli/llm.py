@@ -8,8 +8,6 @@ from typing import Any
 
 import click
 
-from ..world import load_scenario
-
 
 @click.command()
 @click.argument("file", type=click.Path(dir_okay=False))
@@ -26,6 +24,7 @@ def render(file: str, out: str, size_px: int) -> None:
     the same bytes.
     """
     from ..render import render_state, write_png
+    from ..world import load_scenario
 
     sc = load_scenario(file)
     png = render_state(sc, size_px=size_px)

@@ -7,8 +7,6 @@ from pathlib import Path
 import click
 
 from ..errors import InputError
-from ..movingai import load_movingai
-from ..world import save_scenario
 
 
 @click.command()
@@ -27,6 +25,9 @@ def convert(map_file: str, scen_file: str, n_agents: int, out: str) -> None:
     width) (extra rows on top, extra columns on the right). Distances are
     recomputed by 4-connected BFS; the file's octile lengths are ignored.
     """
+    from ..movingai import load_movingai
+    from ..world import save_scenario
+
     sc = load_movingai(map_file, scen_file, n_agents)
     try:
         path = save_scenario(sc, Path(out))

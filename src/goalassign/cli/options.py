@@ -2,19 +2,52 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
-from pydantic import ValidationError
 
 from ..errors import InputError
-from ..runtime import Runtime
-from ..spec import LLM_FIELDS, POLICY_NAMES, StrategySpec
-from ..world import Scenario, load_scenario
+
+if TYPE_CHECKING:
+    from pydantic import ValidationError
+
+    from ..runtime import Runtime
+    from ..spec import StrategySpec
+    from ..world import Scenario
 
 F = Callable[..., Any]
+
+
+class LazyChoice(click.Choice):  # type: ignore[type-arg,unused-ignore]
+    """A :class:`click.Choice` whose choices come from ``load()``, called when first needed.
+
+    Lets an option offer names defined by a library module (policies, presets)
+    without importing that module when the CLI starts.
+    """
+
+    def __init__(self, load: Callable[[], Sequence[str]]) -> None:
+        self._load = load
+        self._choices: tuple[str, ...] | None = None
+        super().__init__((), case_sensitive=True)
+
+    @property  # type: ignore[override,unused-ignore]
+    def choices(self) -> tuple[str, ...]:
+        if self._choices is None:
+            self._choices = tuple(self._load())
+        return self._choices
+
+    @choices.setter
+    def choices(self, value: Sequence[str]) -> None:
+        self._choices = tuple(value) if value else None
+
+
+def policy_names() -> tuple[str, ...]:
+    """Every policy name (:data:`goalassign.spec.POLICY_NAMES`)."""
+    from ..spec import POLICY_NAMES
+
+    return tuple(POLICY_NAMES)
 
 
 def _stack(*decorators: Callable[[F], F]) -> Callable[[F], F]:
@@ -94,6 +127,8 @@ def build_runtime(opts: dict[str, Any]) -> Runtime:
     """Pop the :data:`runtime_options` from ``opts`` and build the :class:`Runtime`."""
     import os
 
+    from ..runtime import Runtime
+
     prices = opts.pop("prices", None)
     if prices:
         from ..llm.pricing import ENV, load_prices
@@ -112,6 +147,10 @@ def build_runtime(opts: dict[str, Any]) -> Runtime:
 
 def build_spec(policy: str, **opts: Any) -> StrategySpec:
     """A :class:`StrategySpec` from CLI options (unknown or None options are dropped)."""
+    from pydantic import ValidationError
+
+    from ..spec import LLM_FIELDS, StrategySpec
+
     fields = set(StrategySpec.model_fields)
     data: dict[str, Any] = {k: v for k, v in opts.items() if k in fields and v is not None}
     data["policy"] = policy
@@ -136,8 +175,8 @@ def parse_policies(text: str) -> list[str]:
     if not names:
         raise click.BadParameter("give at least one strategy")
     for n in names:
-        if n not in POLICY_NAMES:
-            raise click.BadParameter(f"unknown strategy {n!r}; choose from {', '.join(POLICY_NAMES)}")
+        if n not in policy_names():
+            raise click.BadParameter(f"unknown strategy {n!r}; choose from {', '.join(policy_names())}")
     if len(set(names)) != len(names):
         # Rows are summarised by strategy name: a repeated one would pool both runs into one row.
         raise click.BadParameter(f"a strategy is named twice in {text!r}")
@@ -157,6 +196,8 @@ map_options = _stack(
 def load_inputs(files: tuple[str, ...], map_file: str | None = None, scen_file: str | None = None,
                 n_agents: int | None = None) -> list[tuple[str, Scenario]]:
     """Scenarios from files and/or a MovingAI map+scen pair, each with its display name."""
+    from ..world import load_scenario
+
     out: list[tuple[str, Scenario]] = [(f, load_scenario(f)) for f in files]
     if map_file or scen_file:
         if not (map_file and scen_file and n_agents):

@@ -1,0 +1,51 @@
+"""The CLI starts without the heavy libraries: they are imported by the commands that use them."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+HEAVY = ("scipy", "numba", "matplotlib", "openai", "jinja2", "pyarrow", "pydantic", "numpy")
+
+
+def _modules(code: str) -> set[str]:
+    out = subprocess.run([sys.executable, "-c", f"{code}; import sys, json; print(json.dumps(sorted(sys.modules)))"],
+                         capture_output=True, text=True, check=True)
+    return set(json.loads(out.stdout.strip().splitlines()[-1]))
+
+
+def _heavy(modules: set[str]) -> set[str]:
+    return {m for m in modules if m.split(".")[0] in HEAVY}
+
+
+def test_importing_the_cli_imports_no_heavy_module() -> None:
+    mods = _modules("import goalassign.cli")
+    assert "goalassign.cli.core" in mods and "click" in mods  # every command is registered
+    assert not _heavy(mods)
+
+
+@pytest.mark.parametrize("args", [["--version"], ["--help"], ["simulate", "--help"], ["generate", "--help"]])
+def test_version_and_help_import_no_heavy_module(args: list[str]) -> None:
+    code = ("import contextlib, io; from goalassign.cli import cli\n"
+            "with contextlib.redirect_stdout(io.StringIO()) as buf:\n"
+            f"    cli.main(args={args!r}, prog_name='goalassign', standalone_mode=False)\n"
+            "assert buf.getvalue()")
+    heavy = _heavy(_modules(code))
+    if args[0].startswith("-"):
+        assert not heavy
+    else:  # a command's --help lists policy or preset names, defined next to their pydantic models
+        assert not {m for m in heavy if m.split(".")[0] not in ("pydantic", "numpy")}
+
+
+def test_package_reexports_are_lazy_and_complete() -> None:
+    assert not _heavy(_modules("import goalassign"))
+    import goalassign
+
+    for name in goalassign.__all__:
+        assert getattr(goalassign, name) is not None
+    import goalassign.generate  # the submodule of the same name leaves the function in place
+
+    assert callable(goalassign.generate) and goalassign.generate("paper", count=1, seed=0).scenarios
