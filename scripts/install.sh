@@ -42,4 +42,6 @@ if [ "$want_test" = 1 ] && ! { command -v chromium && command -v chromedriver; }
     echo "install.sh: chromium/chromedriver missing and not root; the browser tests will be skipped" >&2
   fi
 fi
+# Compile every numba kernel once into numba's on-disk cache, so that no first user call pays for it.
+.venv/bin/python -c "from goalassign.simkernel import warm_cache; warm_cache()"
 .venv/bin/goalassign --version
