@@ -35,6 +35,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..generate import GenerationError, generate_one
+from ..redact import mask_text
 from ..spec import StrategySpec
 from ..world import Scenario, load_scenario
 from .config import Experiment, Plan, experiment_hash, load_experiment, resolve_plan
@@ -213,6 +214,21 @@ class _Progress:
         self.bar = tqdm(total=total, desc="run", unit="ep", dynamic_ncols=True, smoothing=0.1,
                         disable=(not sys.stderr.isatty()) if enabled is None else not enabled)
         self.failed = self.calls = self.tokens = self.errors = 0
+        self.total, self.done = total, 0
+        #: Without a bar (output not a terminal), a plain progress line at least every LINE_EVERY seconds.
+        self.lines = bool(self.bar.disable) and enabled is not False and total > 0
+        self.t0 = self.last = time.perf_counter()
+
+    LINE_EVERY = 10.0
+
+    def tick(self, *, force: bool = False) -> None:
+        """Print the plain progress line if it is due (no-op with a bar)."""
+        now = time.perf_counter()
+        if self.lines and (force or now - self.last >= self.LINE_EVERY):
+            self.last = now
+            err = f", {self.errors} errors" if self.errors else ""
+            print(f"progress: {self.done}/{self.total} episodes, {self.calls} LLM calls, {self.failed} failed{err}, "
+                  f"{now - self.t0:.0f} s", file=sys.stderr, flush=True)
 
     def update(self, result: dict[str, Any] | None) -> None:
         if result is None:
@@ -227,8 +243,12 @@ class _Progress:
             post["err"] = self.errors
         self.bar.set_postfix(post, refresh=False)
         self.bar.update(1)
+        self.done += 1
+        self.tick()
 
     def close(self) -> None:
+        if self.done:
+            self.tick(force=True)
         self.bar.close()
 
 
@@ -297,6 +317,7 @@ def run_experiment(
         cpu_jobs: list[CpuJob] = []
         llm_jobs: list[tuple[WorldRef, StrategySpec, int, int]] = []
         planned = skipped = 0
+        planned_keys: list[tuple[str, str, int]] = []
         active = [ps for ps in plan.strategies if not ps.skipped]
         cpu = [ps for ps in active if not ps.is_llm]
         llm = [ps for ps in active if ps.is_llm]
@@ -312,6 +333,7 @@ def run_experiment(
                         continue
                     planned += 1
                     key = (w.wid, ps.name, trial)
+                    planned_keys.append(key)
                     if key in done:
                         if done[key] is not None and done[key] != seed:
                             raise InputError(
@@ -356,9 +378,12 @@ def run_experiment(
         finally:
             store.end_run(run_id, summary.status)
         summary.seconds = time.perf_counter() - t_start
+        stored = store.stored(planned_keys)  # read back: a concurrent run may have written some
+        by_others = stored - summary.skipped - summary.written
         say(f"{summary.status}: {summary.written} episodes written in {summary.seconds:.1f}s "
-            f"({summary.skipped + summary.written} of {summary.planned} stored)"
-            + (f", {len(summary.errors)} errors (first: {summary.errors[0]})" if summary.errors else ""))
+            f"({stored} of {summary.planned} stored" + (f", {by_others} by another run meanwhile)" if by_others > 0
+                                                        else ")")
+            + (f", {len(summary.errors)} errors (first: {mask_text(summary.errors[0])})" if summary.errors else ""))
         if summary.interrupted:
             say("interrupted: finished episodes are kept; run the same command again to resume")
     finally:
@@ -368,6 +393,7 @@ def run_experiment(
 
         paths = write_report(outdir)
         say(f"report: {paths['md']} and {paths['html']}")
+        print(paths["text"], flush=True)
     return summary
 
 
@@ -520,6 +546,7 @@ def _drive(store: Store, run_id: int, cpu_jobs: list[CpuJob],
             try:
                 msg = results.get(timeout=0.25)
             except queue.Empty:
+                bar.tick()
                 continue
             _handle(msg)
         if interrupted.is_set():

@@ -55,6 +55,9 @@ STORE_NAME = "results.sqlite"
 SCHEMA_VERSION = 2
 #: ``PRAGMA application_id`` of a goalassign results store (the bytes "GoAs").
 APPLICATION_ID = int.from_bytes(b"GoAs", "big")
+#: Bytes set aside (a hidden file beside the store) while a run writes, freed when the disk fills
+#: up so that the run can still be recorded as failed.
+RESERVE_BYTES = 256 * 1024
 #: Tables every goalassign store has (how a store from before APPLICATION_ID is recognised).
 STORE_TABLES = frozenset({"meta", "runs", "worlds", "strategies", "episodes", "calls"})
 
@@ -154,6 +157,13 @@ def _alive(pid: int) -> bool:
     return True
 
 
+def _read_only_fs(path: Path) -> bool:
+    try:
+        return bool(os.statvfs(path.parent).f_flag & os.ST_RDONLY)
+    except (OSError, AttributeError):
+        return False
+
+
 def _why(exc: sqlite3.Error) -> str:
     """A short reason for an SQLite failure."""
     msg = str(exc).lower()
@@ -211,9 +221,14 @@ class Store:
             app = int(con.execute("PRAGMA application_id").fetchone()[0])
             version = int(con.execute("PRAGMA user_version").fetchone()[0])
             tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
-        except sqlite3.DatabaseError as exc:
-            raise StoreError(f"not a goalassign results store ({_why(exc)}); goalassign leaves it as it is",
-                             self.path) from None
+        except sqlite3.Error as exc:
+            why = _why(exc)
+            if "damaged" in why:
+                raise StoreError(f"not a goalassign results store ({why}); goalassign leaves it as it is",
+                                 self.path) from None
+            if not self.readonly and _read_only_fs(self.path):
+                why = "read-only file system"
+            raise StoreError(f"cannot open the results store: {why}", self.path) from None
         if app == APPLICATION_ID:
             if version > SCHEMA_VERSION:
                 raise StoreError(f"results store of a newer goalassign (schema {version}, this one reads "
@@ -249,10 +264,16 @@ class Store:
                                 "(SELECT COUNT(*) FROM episodes WHERE run_id=runs.id) WHERE id=?",
                                 [(i,) for i in gone])
 
+    @property
+    def _reserve(self) -> Path:
+        return self.path.with_name(f".{self.path.name}.reserve")
+
     def _fault(self, exc: sqlite3.Error, writing: bool = True) -> StoreError:
         why = _why(exc)
         if writing:
             self.failed = why
+            with contextlib.suppress(OSError):
+                self._reserve.unlink(missing_ok=True)  # room for end_run's one-row update
             return StoreError(f"cannot write the results store: {why}; finished episodes are kept, "
                               "the same command resumes once this is fixed", self.path)
         return StoreError(f"cannot read the results store: {why}", self.path)
@@ -302,6 +323,8 @@ class Store:
                   argv: list[str], executor: str, workers: int, full: bool, notes: list[str]) -> int:
         from .. import __version__
 
+        with contextlib.suppress(OSError):
+            self._reserve.write_bytes(bytes(RESERVE_BYTES))
         with self.transaction() as db:
             cur = db.execute(
                 "INSERT INTO runs (started, status, package_version, git_commit, experiment_file, "
@@ -329,6 +352,9 @@ class Store:
         except StoreError:
             if failed is None:
                 raise
+        finally:
+            with contextlib.suppress(OSError):
+                self._reserve.unlink(missing_ok=True)
 
     def runs(self) -> list[dict[str, Any]]:
         """Every run; one still 'running' whose process on this host is gone reads 'interrupted'."""
