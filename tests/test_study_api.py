@@ -56,6 +56,11 @@ def test_unknown_tokens_are_404(server: Server, study: Path) -> None:
     admin = (study / "admin.txt").read_text().strip().rsplit("/", 1)[1]
     status, data = server.request("GET", f"/api/admin/{admin}/progress")
     assert status == 200 and len(data["participants"]) == 200
+    status, page = server.request("GET", f"/admin/{admin}")
+    assert status == 200 and b'<table id="progress">' in page and b"<th>P200</th>" in page
+    # the admin token is not a participant token, nor the other way round
+    assert server.request("GET", f"/api/{admin}/task")[0] == 404
+    assert server.request("GET", f"/admin/{links(study)[0]['token']}")[0] == 404
 
 
 def test_conditions_counterbalanced(study: Path, server: Server) -> None:
@@ -187,7 +192,7 @@ def test_export_has_no_tokens(server: Server, study: Path, tmp_path: Path) -> No
         con.close()
     for p in links(study):
         assert p["token"] not in text and p["token"] not in stored
-    rows = list(csv.DictReader((tmp_path / "ex" / "answers.csv").open()))
+    rows = list(csv.DictReader((tmp_path / "ex" / "answers.csv").read_text().splitlines()))
     # P001 and P002 answered the practice world earlier, so their concurrent answers were scored worlds
     assert sorted(r["participant"] for r in rows) == ["P001", "P002"]
     for r in rows:

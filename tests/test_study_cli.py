@@ -143,7 +143,7 @@ def test_import_and_report_beside_an_experiment(tmp_path: Path) -> None:
     assert "Human (planner): 2 participant(s), mean decision time 12.5 s per task" in md
 
     _ok("study", "export", str(study), "--out", str(tmp_path / "ex"))
-    exported = list(csv.DictReader((tmp_path / "ex" / "answers.csv").open()))
+    exported = list(csv.DictReader((tmp_path / "ex" / "answers.csv").read_text().splitlines()))
     assert len(exported) == 6 and {r["source"] for r in exported} == {"import"}
 
 

@@ -48,7 +48,7 @@ def _conditions(values: tuple[str, ...]) -> list[dict[str, Any]]:
               help="Seed of the generated worlds, the world orders and the condition assignment. [default: 0]")
 @click.option("--participants", type=click.IntRange(1), default=None, help="Participant links. [default: 2]")
 @click.option("--mode", type=click.Choice(["planner", "agent"]), default=None, help="[default: planner]")
-@click.option("--condition", "conditions", multiple=True, metavar="NAME[:OPTS]",
+@click.option("--condition", "--conditions", "conditions", multiple=True, metavar="NAME[:OPTS]",
               help="A condition, e.g. dist:distances or blind:no-distances,declared (repeatable). "
                    "[default: one condition showing distances]")
 @click.option("--all-agents", is_flag=True, default=None,

@@ -70,7 +70,8 @@ def write_study_report(folder: str | Path, *, n_boot: int = 10_000) -> dict[str,
         worlds = store.worlds()
         human = study_rows(store, n_boot=n_boot)
         n_people = len(store.participants())
-    rows = baseline_rows(worlds, n_boot=n_boot, seed=cfg.seed) + human
+    paper = cfg.worlds.preset == "paper" and not cfg.worlds.overrides
+    rows = baseline_rows(worlds, n_boot=n_boot, seed=cfg.worlds.seed, paper=paper) + human
     figs = {FIG_BY_AGENTS: fig_gap_by_agents(rows), FIG_DISTRIBUTION: fig_gap_distribution(rows)}
     for name, data in figs.items():
         write_atomic(out / name, data)

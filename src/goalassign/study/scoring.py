@@ -193,9 +193,14 @@ def study_rows(store: StudyStore, *, n_boot: int = 10_000, worlds: set[str] | No
     return rows
 
 
-def baseline_rows(worlds: dict[str, Scenario], *, n_boot: int = 10_000, seed: int = 0) -> list[dict[str, Any]]:
-    """Optimal (static), Greedy (every step, reference simulation) and Random (static) on ``worlds``."""
+def baseline_rows(worlds: dict[str, Scenario], *, n_boot: int = 10_000, seed: int = 0,
+                  paper: bool = False) -> list[dict[str, Any]]:
+    """Optimal (static), Greedy (every step, reference simulation) and Random (static) on ``worlds``.
+
+    ``paper``: the worlds are the paper's distribution, so the rows carry the paper's Table I values.
+    """
     from .. import run_strategy
+    from ..bench import PAPER, paper_key
     from ..experiment.runner import episode_seed
     from ..spec import StrategySpec
 
@@ -211,5 +216,9 @@ def baseline_rows(worlds: dict[str, Scenario], *, n_boot: int = 10_000, seed: in
             value = res.static_makespan if column == "static" and res.static_makespan is not None else res.makespan
             eps.append({"world": w, "agents": sc.k, "optimal": res.optimal_makespan, "failed": res.failed,
                         "value": value})
-        rows.append(_row(name, column, eps, n_boot, policy=policy))
+        row = _row(name, column, eps, n_boot, policy=policy)
+        key = paper_key(spec)
+        if paper and key:
+            row["paper"], row["paper_row"] = PAPER[key][1], key
+        rows.append(row)
     return rows
