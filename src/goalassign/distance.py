@@ -186,7 +186,9 @@ def distance_fields(obstacles: np.ndarray, sources: np.ndarray, dtype: Any = np.
     if not m:
         return out
     bfs_block = _kernels()[0]
-    threads = min(os.cpu_count() or 1, m // _SOURCES_PER_THREAD)
+    threads = m // _SOURCES_PER_THREAD
+    if threads > 1:
+        threads = min(os.cpu_count() or 1, threads)
     if threads > 1:
         # The kernel releases the GIL: split the sources into contiguous blocks, one per thread.
         # (Threads rather than numba.prange: safe to call from several threads at once and after fork.)

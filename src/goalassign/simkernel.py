@@ -52,8 +52,6 @@ ONCE_POLICIES: tuple[str, ...] = ("greedy", "random", "optimal", "min-sum")
 
 #: Stands in for an unreachable distance in comparisons (as ``simulate._FAR``).
 _FAR = 1 << 62
-#: Steps of history kept per kernel call are bounded by this many cells (memory of the path buffer).
-_HISTORY_CELLS = 1 << 22
 
 
 def _classical_class(name: str) -> type | None:
@@ -220,16 +218,61 @@ def _advance(nbr: np.ndarray, fields: np.ndarray, cellmajor: np.ndarray, goal_at
     return t, n_act
 
 
+def _run(nbr: np.ndarray, fields: np.ndarray, cellmajor: np.ndarray, goal_at: np.ndarray, start: np.ndarray,
+         targets: np.ndarray, max_steps: int, greedy: bool,
+         stand: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, int, int, int]:  # pragma: no cover
+    """A whole episode (fixed targets, or greedy re-ranking) in one call: one dispatch, not one per step.
+
+    Returns ``(history, arrivals, finished_on, t, agents left, collisions, rankings)``;
+    ``history[s]`` is every agent's cell after step ``s`` (row 0: the start), in a
+    buffer doubled as needed (memory grows with the steps actually run).
+    """
+    k = start.shape[0]
+    n_cells = nbr.shape[0]
+    n_goals = fields.shape[0]
+    pos = start.copy()
+    act = np.arange(k)
+    remaining = np.ones(n_goals, dtype=np.bool_)
+    arrivals = np.full(k, -1, dtype=np.int64)
+    finished_on = np.full(k, -1, dtype=np.int64)
+    occ = np.zeros(n_cells, dtype=np.int64)
+    prop = np.zeros(n_cells, dtype=np.int64)
+    taken = np.zeros(n_goals, dtype=np.int64)
+    own = np.full(k, -1, dtype=np.int64)
+    counts = np.zeros(2, dtype=np.int64)
+    chunk = max(1, min(max_steps, 64))
+    hist = np.empty((chunk, k), dtype=np.int64)
+    history = np.empty((chunk + 1, k), dtype=np.int32)
+    history[0] = start
+    t = 0
+    n_act = k
+    while n_act > 0 and t < max_steps:
+        t1, n_act = _advance(nbr, fields, cellmajor, goal_at, pos, act, n_act, remaining, targets, arrivals,
+                             finished_on, t, min(max_steps, t + chunk), greedy, stand, occ, prop, taken, own, hist,
+                             counts)
+        if t1 + 1 > history.shape[0]:
+            grown = np.empty((max(2 * history.shape[0], t1 + 1), k), dtype=np.int32)
+            grown[: t + 1] = history[: t + 1]
+            history = grown
+        history[t + 1: t1 + 1] = hist[: t1 - t]
+        t = t1
+    return history[: t + 1], arrivals, finished_on, t, n_act, counts[0], counts[1]
+
+
 @functools.cache
 def _kernels() -> Any:
-    """The kernels compiled by numba (or loaded from its on-disk cache), on first use."""
+    """The kernels compiled by numba (or loaded from its on-disk cache), on first use.
+
+    A kernel that calls another finds it as a module global at compile time, so each
+    compiled callee replaces its plain-Python original in this module first.
+    """
     import numba
 
     jit = numba.njit(cache=True, nogil=True)
-    resolve = jit(_resolve)
     glob = globals()
-    glob["_resolve"] = resolve  # _advance calls it: the compiled one must be what it finds
-    return jit(_neighbours), jit(_transpose), resolve, jit(_advance)
+    for name in ("_resolve", "_advance"):
+        glob[name] = jit(glob[name])
+    return jit(_neighbours), jit(_transpose), glob["_resolve"], glob["_advance"], jit(_run)
 
 
 # --- the driver ---------------------------------------------------------------------------------
@@ -250,41 +293,70 @@ class KernelRun:
 
 
 def first_targets(ep: _Episode, policy: Policy, protocol: str, record_steps: bool) -> np.ndarray | None:
-    """Greedy's t=0 targets (k,), -1 = none, computed in the kernel; None for any other strategy.
+    """The t=0 targets (k,), -1 = none, of greedy, optimal and min-sum, resolved in the kernel.
 
-    The same targets as ``ep.rank_and_resolve`` (greedy rankings, serial
-    dictatorship), counted as that many "ok" answers; only without step
-    records and with the one-round protocol (otherwise None: ask the policy).
+    The same targets as ``ep.rank_and_resolve`` (the policy's rankings, serial
+    dictatorship), counted as that many "ok" answers. Optimal and min-sum solve
+    the team matrix (at t=0 the agent-goal matrix) once, as their policy does,
+    and rank their own goal first, then by distance. None for any other policy,
+    under restricted information (optimal/min-sum), with step records or the
+    two-round protocol: then the policy is asked.
     """
-    if protocol != "one-round" or record_steps or policy.name != "greedy" or type(policy) is not _classical_class("greedy"):
+    if protocol != "one-round" or record_steps or type(policy) is not _classical_class(policy.name):
         return None
-    k, n_goals = ep.dist.matrix.shape
+    matrix = ep.dist.matrix
+    k, n_goals = matrix.shape
     agents = np.flatnonzero(ep.state.active)
+    own = np.full(agents.size, -1, dtype=np.int64)
+    if policy.name in ("optimal", "min-sum") and policy.information == "full":
+        goal_of = type(policy).solver(ep.state.matrix()).goal_of  # type: ignore[attr-defined]
+        goals = np.asarray(ep.state.remaining, dtype=np.int64)
+        own = np.where(goal_of >= 0, goals[np.maximum(goal_of, 0)], -1).astype(np.int64)
+    elif policy.name != "greedy":
+        return None
     targets = np.full(k, -1, dtype=np.int64)
     remaining = np.zeros(n_goals, dtype=np.bool_)
     remaining[ep.state.remaining] = True
     # At t=0 every agent is on its start cell, whose distances to the goals are its row of the matrix.
-    _kernels()[2](ep.dist.matrix, np.arange(k, dtype=np.int64), agents.astype(np.int64), agents.size, remaining,
-                  np.full(agents.size, -1, dtype=np.int64), targets, np.zeros(n_goals, dtype=np.int64), 1)
+    _kernels()[2](matrix, np.arange(k, dtype=np.int64), agents.astype(np.int64), agents.size, remaining, own,
+                  targets, np.zeros(n_goals, dtype=np.int64), 1)
     ep.statuses["ok"] += int(agents.size)
     for i in agents.tolist():
         ep.state.choices[i].append(int(targets[i]))
     return targets
 
 
-def _cellmajor(dist: Distances) -> np.ndarray:
-    """``(N*N, goals)`` copy of ``dist.fields`` (distances from each cell to every goal), kept per world."""
-    out = _CELLMAJOR.get(dist)
-    if out is None:
-        g = dist.fields.shape[0]
-        fields = dist.fields.reshape(g, -1)
-        out = np.empty((fields.shape[1], g), dtype=fields.dtype)
-        _kernels()[1](fields, out)
-        _CELLMAJOR[dist] = out
-    return out
+class _Board:
+    """Per-world arrays of the kernels, shared by every episode on one :class:`Distances`."""
+
+    def __init__(self, dist: Distances) -> None:
+        sc = dist.scenario
+        n, g = sc.size, sc.goals.shape[0]
+        self.fields = dist.fields.reshape(g, n * n)
+        self.nbr: np.ndarray = _kernels()[0](np.ascontiguousarray(~sc.obstacles))
+        self.goal_at = np.full(n * n, -1, dtype=np.int64)
+        self.goal_at[sc.goals[:, 0] * n + sc.goals[:, 1]] = np.arange(g)
+        self.start = (sc.agents[:, 0] * n + sc.agents[:, 1]).astype(np.int64)
+        self._cellmajor: np.ndarray | None = None
+
+    @property
+    def cellmajor(self) -> np.ndarray:
+        """``(N*N, goals)``: the distances from each cell to every goal (a transposed copy, made once)."""
+        if self._cellmajor is None:
+            out = np.empty(self.fields.shape[::-1], dtype=self.fields.dtype)
+            _kernels()[1](self.fields, out)
+            self._cellmajor = out
+        return self._cellmajor
 
 
-_CELLMAJOR: weakref.WeakKeyDictionary[Distances, np.ndarray] = weakref.WeakKeyDictionary()
+_BOARDS: weakref.WeakKeyDictionary[Distances, _Board] = weakref.WeakKeyDictionary()
+
+
+def _board(dist: Distances) -> _Board:
+    board = _BOARDS.get(dist)
+    if board is None:
+        board = _BOARDS[dist] = _Board(dist)
+    return board
 
 
 def run_reference(ep: _Episode, policy: Policy, *, ranking: str, max_steps: int, lost_target: str) -> KernelRun:
@@ -292,54 +364,23 @@ def run_reference(ep: _Episode, policy: Policy, *, ranking: str, max_steps: int,
 
     ``ep.state.targets`` holds the t=0 targets the policy's own ranking gave.
     """
-    neighbours, _, resolve, advance = _kernels()
-    sc = ep.sc
-    n, k = sc.size, sc.k
+    _, _, resolve, advance, run = _kernels()
+    board = _board(ep.dist)
+    n = ep.sc.size
     every = ranking == "every-step"
-    fields = ep.dist.fields.reshape(sc.goals.shape[0], n * n)
-    cellmajor = _cellmajor(ep.dist) if every else fields[:0].T  # unread when ranking once
-    nbr = neighbours(np.ascontiguousarray(~sc.obstacles))
-    goal_at = np.full(n * n, -1, dtype=np.int64)
-    goal_at[sc.goals[:, 0] * n + sc.goals[:, 1]] = np.arange(sc.goals.shape[0])
-    start = (sc.agents[:, 0] * n + sc.agents[:, 1]).astype(np.int64)
-    pos = start.copy()
-    act = np.arange(k, dtype=np.int64)
-    remaining = np.ones(sc.goals.shape[0], dtype=np.bool_)
+    fields = board.fields
+    cellmajor = board.cellmajor if every else fields[:0].T  # unread when ranking once
     targets = np.asarray(ep.state.targets, dtype=np.int64).copy()
-    arrivals = np.full(k, -1, dtype=np.int64)
-    finished_on = np.full(k, -1, dtype=np.int64)
-    occ = np.zeros(n * n, dtype=np.int64)
-    prop = np.zeros(n * n, dtype=np.int64)
-    taken = np.zeros(sc.goals.shape[0], dtype=np.int64)
-    own = np.full(k, -1, dtype=np.int64)
-    counts = np.zeros(2, dtype=np.int64)
-
     greedy = every and policy.name == "greedy"
-    solver = type(policy).solver if every and not greedy else None  # type: ignore[attr-defined]
     stand = ranking == "once" and lost_target == "stand"
-    chunk = 1 if solver is not None else max(1, min(max_steps, _HISTORY_CELLS // max(k, 1)))
-    hist = np.empty((chunk, k), dtype=np.int64)
-    history = [start[None, :]]
-    t, n_act = 0, k
-    while n_act and t < max_steps:
-        if solver is not None and t > 0:
-            # Optimal / min-sum: every agent solves the same active x remaining problem and ranks
-            # its own goal first, then by distance (SolverPolicy.rank); resolved in the kernel.
-            agents = act[:n_act]
-            goals = np.flatnonzero(remaining)
-            # The team matrix (active agents x remaining goals), as EpisodeState.matrix() gives it.
-            goal_of = solver(np.ascontiguousarray(cellmajor[pos[agents][:, None], goals])).goal_of
-            own[:n_act] = np.where(goal_of >= 0, goals[np.maximum(goal_of, 0)], -1)
-            resolve(cellmajor, pos, act, n_act, remaining, own, targets, taken, t + 1)
-            own[:n_act] = -1
-            counts[1] += n_act
-        t_stop = min(max_steps, t + chunk)
-        t1, n_act = advance(nbr, fields, cellmajor, goal_at, pos, act, n_act, remaining, targets, arrivals, finished_on,
-                            t, t_stop, greedy, stand, occ, prop, taken, own, hist, counts)
-        history.append(hist[: t1 - t].copy())
-        t = t1
+    if not every or greedy:
+        history, arrivals, finished_on, t, n_act, collisions, ranked = run(
+            board.nbr, fields, cellmajor, board.goal_at, board.start, targets, max_steps, greedy, stand)
+    else:
+        history, arrivals, finished_on, t, n_act, collisions, ranked = _run_solver(
+            board, type(policy).solver, cellmajor, targets, max_steps, resolve, advance)  # type: ignore[attr-defined]
 
-    rows, cols = np.divmod(np.concatenate(history).T, n)  # (k, t + 1) each
+    rows, cols = np.divmod(history.T, n)  # (k, t + 1) each
     arr = arrivals.tolist()
     fin = finished_on.tolist()
     paths = []
@@ -349,12 +390,52 @@ def run_reference(ep: _Episode, policy: Policy, *, ranking: str, max_steps: int,
     return KernelRun(
         t=t,
         failed=n_act > 0,
-        collisions=int(counts[0]),
-        ranked=int(counts[1]),
+        collisions=int(collisions),
+        ranked=int(ranked),
         arrivals=[None if a < 0 else a for a in arr],
         finished_on=[None if g < 0 else g for g in fin],
         paths=paths,
     )
+
+
+def _run_solver(board: _Board, solver: Any, cellmajor: np.ndarray, targets: np.ndarray, max_steps: int,
+                resolve: Any, advance: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, int, int, int]:
+    """Optimal / min-sum ranked every step: one solver call per step, the rest compiled.
+
+    Every agent solves the same active-agents x remaining-goals problem and ranks
+    its own goal first, then by distance (``SolverPolicy.rank``); the kernel
+    resolves those rankings by serial dictatorship and steps.
+    """
+    k = board.start.shape[0]
+    n_goals = board.fields.shape[0]
+    pos = board.start.copy()
+    act = np.arange(k, dtype=np.int64)
+    remaining = np.ones(n_goals, dtype=np.bool_)
+    arrivals = np.full(k, -1, dtype=np.int64)
+    finished_on = np.full(k, -1, dtype=np.int64)
+    occ = np.zeros(board.nbr.shape[0], dtype=np.int64)
+    prop = np.zeros(board.nbr.shape[0], dtype=np.int64)
+    taken = np.zeros(n_goals, dtype=np.int64)
+    own = np.full(k, -1, dtype=np.int64)
+    counts = np.zeros(2, dtype=np.int64)
+    hist = np.empty((1, k), dtype=np.int64)
+    history = [board.start[None, :]]
+    t, n_act = 0, k
+    while n_act and t < max_steps:
+        if t > 0:
+            agents = act[:n_act]
+            goals = np.flatnonzero(remaining)
+            # The team matrix (active agents x remaining goals), as EpisodeState.matrix() gives it.
+            goal_of = solver(np.ascontiguousarray(cellmajor[pos[agents][:, None], goals])).goal_of
+            own[:n_act] = np.where(goal_of >= 0, goals[np.maximum(goal_of, 0)], -1)
+            resolve(cellmajor, pos, act, n_act, remaining, own, targets, taken, t + 1)
+            own[:n_act] = -1
+            counts[1] += n_act
+        t1, n_act = advance(board.nbr, board.fields, cellmajor, board.goal_at, pos, act, n_act, remaining, targets,
+                            arrivals, finished_on, t, t + 1, False, False, occ, prop, taken, own, hist, counts)
+        history.append(hist[: t1 - t].copy())
+        t = t1
+    return np.concatenate(history), arrivals, finished_on, t, n_act, int(counts[0]), int(counts[1])
 
 
 def warm_cache() -> None:
