@@ -99,8 +99,9 @@ def test_bad_bodies_are_400_and_store_nothing(server: Server, study: Path) -> No
         status, data = server.request("POST", f"/api/{token}/answer", body)
         assert status == 400, body
         assert isinstance(data["error"], str) and "\n" not in data["error"] and data["error"]
-    status, data = server.request("POST", f"/api/{token}/answer", raw=b"{not json")
-    assert status == 400 and "JSON" in data["error"]
+    for raw in (b"{not json", b"[" * 8000, b"\xff\xfe{}", b""):
+        status, data = server.request("POST", f"/api/{token}/answer", raw=raw)
+        assert status == 400 and "JSON" in data["error"], raw[:10]
     assert _answers(study) == before
     # the answer is still accepted afterwards
     assert server.request("POST", f"/api/{token}/answer", {"task": task["task"], "assignment": good})[0] == 200

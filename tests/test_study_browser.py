@@ -36,7 +36,6 @@ def driver(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
     found = _binaries()
     if found is None:
         pytest.skip("chromium and chromedriver are not installed (apt-get install chromium chromium-driver)")
-    pytest.importorskip("selenium")
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
 
@@ -195,6 +194,11 @@ def test_planner_study_by_click_and_keyboard(driver: Any, tmp_path: Path) -> Non
                 if not task["practice"]:
                     entered[(person["participant"], task["world"])] = answer
                 previous = task["task"]
+                if n == 0 and len(entered) == 1:  # reload mid-study: the page resumes at the next task
+                    _wait(driver, lambda d, t=task, tok=token: _peek(server, tok).get("task") != t["task"])
+                    driver.get(url)
+                    assert "Welcome back" in _visible(driver, "intro-resume").text
+                    driver.find_element("id", "start").click()
             # a reload after the end still shows the end (resume)
             driver.get(url)
             _visible(driver, "done")

@@ -133,7 +133,9 @@ def build_app(folder: str | Path) -> Any:
         if p is None:
             return err(404, "unknown token")
         length = request.headers.get("content-length")
-        if length is not None and (not length.isdigit() or int(length) > MAX_BODY):
+        if length is not None and not length.isdigit():
+            return err(400, "bad Content-Length")
+        if length is not None and int(length) > MAX_BODY:
             return err(413, f"request body over {MAX_BODY} bytes")
         chunks: list[bytes] = []
         size = 0
@@ -147,7 +149,7 @@ def build_app(folder: str | Path) -> Any:
             return err(400, "request body incomplete")
         try:
             body = json.loads(b"".join(chunks).decode("utf-8"))
-        except (UnicodeDecodeError, ValueError):
+        except (UnicodeDecodeError, ValueError, RecursionError):
             return err(400, "the body must be JSON")
         if isinstance(body, dict) and type(body.get("task")) is int:
             t = state.store.task(body["task"]) if 0 <= body["task"] < 2**62 else None
