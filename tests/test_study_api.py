@@ -158,14 +158,14 @@ def test_200_concurrent_submissions(server: Server, study: Path) -> None:
     bodies = {tok: {"task": t["task"], "assignment": _full(t)} for tok, t in tasks.items()}
     # every answer twice, all at once: exactly one of each pair is stored
     jobs = [tok for tok in bodies for _ in range(2)]
-    barrier = threading.Barrier(50)
+    barrier = threading.Barrier(200)  # 200 requests in flight at once
 
     def post(tok: str) -> int:
         with contextlib.suppress(threading.BrokenBarrierError):
             barrier.wait(timeout=5)
         return server.request("POST", f"/api/{tok}/answer", bodies[tok])[0]
 
-    with ThreadPoolExecutor(max_workers=50) as pool:
+    with ThreadPoolExecutor(max_workers=200) as pool:
         statuses = list(pool.map(post, jobs))
     by_token: dict[str, list[int]] = {}
     for tok, st in zip(jobs, statuses, strict=True):
