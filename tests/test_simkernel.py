@@ -108,3 +108,19 @@ def test_what_is_not_covered_stays_on_the_python_path() -> None:
     assert simkernel.covers(policy, "reference", "every-step", "one-round", False)
     r = run_strategy(sc, StrategySpec(policy="greedy", information="restricted"), distances=Distances(sc))
     assert r.makespan == run_strategy(sc, StrategySpec(policy="greedy")).makespan
+
+
+def test_kernel_t0_targets_under_every_execution(monkeypatch: pytest.MonkeyPatch) -> None:
+    # simkernel.first_targets replaces the policy's t=0 ranking for greedy/optimal/min-sum whatever
+    # the execution; ENABLED=False is the Python path without step records.
+    for sc in generate("paper-large", 30, seed=4).scenarios:
+        dist = Distances(sc)
+        for policy in ("greedy", "optimal", "min-sum"):
+            for execution in ("static", "strict", "reference"):
+                spec = StrategySpec(policy=policy, execution=execution)
+                fast = run_strategy(sc, spec, distances=dist)
+                monkeypatch.setattr(simkernel, "ENABLED", False)
+                plain = run_strategy(sc, spec, distances=dist)
+                monkeypatch.setattr(simkernel, "ENABLED", True)
+                assert fast.to_json(paths=True) == plain.to_json(paths=True), (sc.name, policy, execution)
+                assert fast.paths == plain.paths

@@ -34,6 +34,7 @@ install script calls it).
 from __future__ import annotations
 
 import functools
+import os
 import weakref
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -45,6 +46,9 @@ if TYPE_CHECKING:
     from .policies.base import Policy
     from .simulate import _Episode
 
+#: Whether the kernels run at all (False: every strategy takes the Python path; for comparisons).
+#: The environment variable ``GOALASSIGN_SIMKERNEL=0`` turns them off in a new process.
+ENABLED: bool = os.environ.get("GOALASSIGN_SIMKERNEL", "1") != "0"
 #: Policies whose ``every-step`` ranking the kernels compute (optimal/min-sum under full information).
 EVERY_STEP_POLICIES: tuple[str, ...] = ("greedy", "optimal", "min-sum")
 #: Policies whose ``once`` episodes the kernels step (ranked at t=0 by the policy itself).
@@ -72,7 +76,7 @@ def covers(policy: Policy, execution: str, ranking: str, protocol: str, record_s
     differently), the ``reference`` execution, the one-round protocol, and no
     step records.
     """
-    if execution != "reference" or protocol != "one-round" or record_steps:
+    if not ENABLED or execution != "reference" or protocol != "one-round" or record_steps:
         return False
     cls = _classical_class(policy.name)
     if cls is None or type(policy) is not cls:
@@ -302,7 +306,7 @@ def first_targets(ep: _Episode, policy: Policy, protocol: str, record_steps: boo
     under restricted information (optimal/min-sum), with step records or the
     two-round protocol: then the policy is asked.
     """
-    if protocol != "one-round" or record_steps or type(policy) is not _classical_class(policy.name):
+    if not ENABLED or protocol != "one-round" or record_steps or type(policy) is not _classical_class(policy.name):
         return None
     matrix = ep.dist.matrix
     k, n_goals = matrix.shape
