@@ -155,6 +155,22 @@ def test_store_has_application_id_and_readers_do_not_write(good_store: Path, tmp
     assert not wal.exists() or wal.stat().st_size == 0
 
 
+def test_meta_of_any_yaml_type_is_stored(tmp_path: Path) -> None:
+    worlds = tmp_path / "worlds"
+    worlds.mkdir()
+    (worlds / "dated.yaml").write_text("size: 6\nagents: [[0, 0], [5, 5]]\ngoals: [[0, 5], [5, 0]]\n"
+                                       "meta: {when: 2020-01-01, tags: [a, 1], 7: seven}\n")
+    exp = tmp_path / "exp.yaml"
+    exp.write_text("worlds: {dir: worlds}\nstrategies: [{name: greedy, policy: greedy}]\n")
+    done = cli("run", exp, "--out", tmp_path / "out", "--no-report", "--workers", "1")
+    assert done.returncode == 0, done.stderr
+    import json
+
+    (scenario,) = rows(tmp_path / "out" / "results.sqlite", "SELECT scenario FROM worlds")[0]
+    assert json.loads(str(scenario))["meta"] == {"when": "2020-01-01", "tags": ["a", 1], "7": "seven"}
+    assert rows(tmp_path / "out" / "results.sqlite", "SELECT status FROM runs") == [("finished",)]
+
+
 # ------------------------------------------------------------------ runs: killed, concurrent
 
 
@@ -237,6 +253,7 @@ def test_disk_full_run_is_failed_then_resumes(tmpfs: Path, tmp_path: Path) -> No
     assert status == "failed" and written == stored and 0 < stored < 1200
     # generate, report and export on the full disk: one line each.
     one_line_error(cli("generate", "--preset", "paper", "--count", "300", "--out", tmpfs / "worlds"))
+    assert not list((tmpfs / "worlds").glob("*.yaml"))  # no partial set of worlds left behind
     one_line_error(cli("report", out))
     one_line_error(cli("export", out))
     # With room again the same command resumes: every episode once, the first run still 'failed'.

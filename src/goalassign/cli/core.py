@@ -143,8 +143,18 @@ def generate(preset: str, size: int | None, agents_range: str | None, obstacles:
             rejected += rej
             worlds.append(sc)
             bar.update()
-    for sc in worlds:  # every world is drawn before any file is written: nothing half-written
-        save_scenario(sc, folder / f"{sc.name}.{fmt}")
+    new: list[Path] = []
+    try:
+        for sc in worlds:  # every world is drawn before any file is written: nothing half-written
+            path = folder / f"{sc.name}.{fmt}"
+            fresh = not path.exists()
+            save_scenario(sc, path)
+            if fresh:
+                new.append(path)
+    except InputError as exc:  # a full disk: remove the files this command added, not a partial set
+        for path in new:
+            path.unlink(missing_ok=True)
+        raise InputError(f"{exc}; the {len(new)} new files written before were removed") from None
     click.echo(f"wrote {count} worlds to {folder} (seed {seed}, preset {preset}); "
                f"{rejected} draws rejected as unreachable", err=True)
 
