@@ -30,7 +30,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from ..errors import InputError
-from ..fileio import read_data
+from ..fileio import clip, read_data
 from ..generate import PRESETS, GeneratorSpec
 from ..llm.backends import DEFAULT_API_KEY_ENV, public_url, resolve_backend
 from ..spec import LLM_FIELDS, StrategySpec
@@ -237,7 +237,8 @@ def _fmt_error(exc: ValidationError) -> str:
         msg = "unknown field"
     elif err.get("type") == "literal_error":
         msg = msg.replace("Input should be", "should be")
-    return f"{where}: {msg}" if where else msg
+    msg = clip(msg, 200)  # a validator may quote the value (an unknown preset of 8 MB)
+    return f"{clip(where, 80)}: {msg}" if where else msg
 
 
 def parse_experiment(data: Any, source: str | Path | None = None) -> Experiment:
