@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictInt, model_validator
 
 from .world import MAX_AGENTS, MAX_SIZE, Scenario
 
@@ -30,11 +30,11 @@ class GeneratorSpec(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    size: int = Field(20, ge=2, le=MAX_SIZE, description="Grid side N.")
-    agents: tuple[int, int] = Field(
+    size: int = Field(20, ge=2, le=MAX_SIZE, strict=True, description="Grid side N.")
+    agents: tuple[StrictInt, StrictInt] = Field(
         (2, 6), description="Number of agents k, drawn uniformly from this inclusive range."
     )
-    obstacles: tuple[int, int] | None = Field(
+    obstacles: tuple[StrictInt, StrictInt] | None = Field(
         (15, 30), description="Obstacle count, drawn uniformly from this inclusive range."
     )
     density: float | None = Field(
@@ -46,9 +46,9 @@ class GeneratorSpec(BaseModel):
         "'warehouse': structured maps with agents and goals on free cells.",
     )
     require_reachable: bool = Field(
-        True, description="Reject (and redraw) worlds in which some agent cannot reach some goal."
+        True, strict=True, description="Reject (and redraw) worlds in which some agent cannot reach some goal."
     )
-    max_attempts: int = Field(1000, ge=1, description="Redraws allowed per world before giving up.")
+    max_attempts: int = Field(1000, ge=1, strict=True, description="Redraws allowed per world before giving up.")
 
     @model_validator(mode="after")
     def _check(self) -> GeneratorSpec:
