@@ -261,3 +261,37 @@ def test_fuzz_bad_files_are_data_or_one_line(tmp_path_factory: pytest.TempPathFa
     except ScenarioError as exc:
         msg = str(exc)
         assert "\n" not in msg and len(msg) < 300 + len(str(p)), msg
+
+
+# ------------------------------------------------------------------ other inputs that were silently accepted
+
+
+def test_generator_overrides_are_strict(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    p = tmp_path / "exp.yaml"
+    p.write_text("worlds: {preset: paper, count: 2, overrides: {agents: [true, 3]}}\n"
+                 "strategies: [{name: g, policy: greedy}]\n")
+    code, err = cli(["run", str(p), "--out", str(tmp_path / "o")], capsys)
+    assert code == 2 and "overrides.agents" in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_obstacles_with_density_is_an_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code, err = cli(["generate", "--obstacles", "5", "--density", "0.2", "--count", "1", "--out", str(tmp_path)],
+                    capsys)
+    assert code == 2 and "--obstacles and --density" in err
+    assert not list(tmp_path.iterdir())
+
+
+def test_layout_worlds_keep_their_layout() -> None:
+    from goalassign.generate import PRESETS, generate_one
+
+    sc, _ = generate_one(PRESETS["maze-32"], 0, 0)
+    assert sc.meta["layout"] == "maze" and sc.meta["seed"] == 0 and sc.meta["index"] == 0
+
+
+def test_bench_refuses_two_strategies_with_one_name() -> None:
+    from goalassign.bench import summarise
+    from goalassign.spec import StrategySpec
+
+    specs = [StrategySpec(policy="greedy", name="same"), StrategySpec(policy="random", name="same")]
+    with pytest.raises(InputError, match="named 'same'"):
+        summarise([], specs)
