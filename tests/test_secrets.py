@@ -117,9 +117,11 @@ strategies:
      base_url_env: GA_PLAIN_URL, ranking: once, image: false, concurrency: 1}}
   - {{name: in-url, policy: llm, backend: openai, model: fake-model-2, api_key_env: GA_SECRET_KEY,
      base_url_env: GA_SECRET_URL, ranking: once, image: false, concurrency: 1}}
+  - {{name: in-file, policy: llm, backend: openai, model: fake-model-3, api_key_env: GA_SECRET_KEY,
+     base_url: "{{url}}", ranking: once, image: false, concurrency: 1}}
 llm_concurrency: 1
 out: {out}
-""")
+""".replace("{url}", server.url(URL_PASSWORD, URL_QUERY_KEY)))
     env = dict(os.environ, GA_SECRET_KEY=KEY, GA_PLAIN_URL=server.loopback.url,
                GA_SECRET_URL=server.url(URL_PASSWORD, URL_QUERY_KEY),
                NO_PROXY="127.0.0.1,localhost", no_proxy="127.0.0.1,localhost")
@@ -148,6 +150,8 @@ out: {out}
 
     # Other credentials for the same endpoint: the same strategy (no "other options" refusal), and
     # every answer comes from the cache, so the server sees no new request.
+    exp.write_text(exp.read_text().replace(server.url(URL_PASSWORD, URL_QUERY_KEY),
+                                           server.url(URL_PASSWORD + "y", URL_QUERY_KEY + "y")))
     other = run_cli("run", str(exp), "--workers", "1", "--no-report",
                     env=dict(env, GA_SECRET_KEY=KEY + "-other",
                              GA_SECRET_URL=server.url(URL_PASSWORD + "x", URL_QUERY_KEY + "x")))
