@@ -77,6 +77,10 @@ def _big_world(k: int, size: int, density: float = 0.2, seed: int = 0) -> Any:
     return Scenario.from_cells(size, rc[:k].tolist(), rc[k:].tolist(), np.argwhere(obstacles).tolist())
 
 
+def _arrays(sc: Any) -> tuple[Any, Any, Any]:
+    return sc.obstacles, sc.goals, sc.agents
+
+
 def _best(fn: Any, repeats: int) -> float:
     fn()
     best = float("inf")
@@ -172,12 +176,18 @@ def measure(name: str, folder: Path) -> dict[str, Any]:
         baseline()
         out["seconds"] = time.perf_counter() - t
     elif name == "solve":
-        from goalassign.distance import Distances
+        import goalassign.distance as gd
         from goalassign.solvers import optimal
         from goalassign.world import load_scenario
 
         path = folder / "scale-256.json"
-        out["seconds"] = _best(lambda: optimal(Distances(load_scenario(path)).matrix), 2)
+        if hasattr(gd, "goal_rows"):  # what `goalassign solve` does now: BFS rows, no fields
+            out["seconds"] = _best(lambda: optimal(gd.goal_rows(*_arrays(load_scenario(path)))), 2)
+            sc = load_scenario(path)
+            out["load_seconds"] = _best(lambda: load_scenario(path), 2)
+            out["rows_seconds"] = _best(lambda: gd.goal_rows(*_arrays(sc)), 2)
+        else:
+            out["seconds"] = _best(lambda: optimal(gd.Distances(load_scenario(path)).matrix), 2)
     elif name in ("greedy", "optimal-every-step"):
         from goalassign import StrategySpec, run_strategy
         from goalassign.distance import Distances

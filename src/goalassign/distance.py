@@ -131,14 +131,57 @@ def _longest_bound(template: np.ndarray, n_cols: int) -> int:  # pragma: no cove
     return bound
 
 
+def _bfs_rows(template: np.ndarray, sources: np.ndarray, lo: int, hi: int, width: int, agent_at: np.ndarray,
+              out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """``out[i, s]``: BFS distance from padded source ``sources[s]`` to agent ``i`` (-1: none), for lo <= s < hi.
+
+    ``agent_at[p]`` is the agent standing on padded cell ``p`` (-1: none). Each
+    BFS stops as soon as every agent is reached: no field is written.
+    """
+    dist = np.empty(template.shape[0], dtype=np.int32)
+    queue = np.empty(template.shape[0], dtype=np.int32)
+    n_agents = out.shape[0]
+    for s in range(lo, hi):
+        row = out[:, s]
+        row[:] = -1
+        p0 = sources[s]
+        if template[p0] != _UNSEEN:
+            continue
+        dist[:] = template
+        dist[p0] = 0
+        found = 0
+        if agent_at[p0] >= 0:
+            row[agent_at[p0]] = 0
+            found += 1
+        queue[0] = p0
+        head = 0
+        tail = 1
+        d = 0
+        while head < tail and found < n_agents:
+            d += 1
+            end = tail
+            while head < end:
+                p = queue[head]
+                head += 1
+                for q in (p + width, p - width, p - 1, p + 1):
+                    if dist[q] == _UNSEEN:
+                        dist[q] = d
+                        queue[tail] = q
+                        tail += 1
+                        a = agent_at[q]
+                        if a >= 0:
+                            row[a] = d
+                            found += 1
+
+
 @functools.cache
-def _kernels() -> tuple[Any, Any]:
-    """:func:`_bfs_block` and :func:`_longest_bound` compiled by numba (or loaded from its
-    on-disk cache), on first use."""
+def _kernels() -> tuple[Any, Any, Any]:
+    """:func:`_bfs_block`, :func:`_longest_bound` and :func:`_bfs_rows` compiled by numba (or
+    loaded from its on-disk cache), on first use."""
     import numba
 
     jit = numba.njit(cache=True, nogil=True)
-    return jit(_bfs_block), jit(_longest_bound)
+    return jit(_bfs_block), jit(_longest_bound), jit(_bfs_rows)
 
 
 def _template(blocked: np.ndarray) -> np.ndarray:
@@ -204,6 +247,42 @@ def distance_fields(obstacles: np.ndarray, sources: np.ndarray, dtype: Any = np.
 def distance_field(obstacles: np.ndarray, source: tuple[int, int]) -> np.ndarray:
     """BFS distance from one cell (see :func:`distance_fields`)."""
     return distance_fields(obstacles, np.asarray([source]))[0]
+
+
+def goal_rows(obstacles: np.ndarray, goals: np.ndarray, agents: np.ndarray) -> np.ndarray:
+    """The agent-goal matrix ``(k_agents, k_goals)`` int32 straight from BFS, without distance fields.
+
+    Equals ``agent_goal_matrix(distance_fields(obstacles, goals), agents)``; each
+    BFS stops once it has reached every agent and writes k numbers instead of a
+    field of N*N, so memory is O(k^2 + N^2) (what ``solve`` needs, not the
+    simulation).
+    """
+    blocked = np.asarray(obstacles, dtype=bool)
+    n_rows, n_cols = blocked.shape
+    width = n_cols + 2
+    template = _template(blocked)
+    g = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
+    a = np.asarray(agents, dtype=np.int64).reshape(-1, 2)
+    sources = np.ascontiguousarray((g[:, 0] + 1) * width + g[:, 1] + 1)
+    agent_at = np.full(template.shape[0], -1, dtype=np.int64)
+    agent_at[(a[:, 0] + 1) * width + a[:, 1] + 1] = np.arange(a.shape[0])
+    if np.unique(agent_at[agent_at >= 0]).size != a.shape[0]:  # two agents on one cell: use the fields
+        return agent_goal_matrix(distance_fields(blocked, g), a)
+    out = np.empty((a.shape[0], g.shape[0]), dtype=np.int32)
+    m = g.shape[0]
+    if m:
+        bfs_rows = _kernels()[2]
+        threads = m // _SOURCES_PER_THREAD
+        if threads > 1:
+            threads = min(os.cpu_count() or 1, threads)
+        bounds = np.linspace(0, m, max(threads, 1) + 1).astype(int).tolist()
+        if threads > 1:  # each thread fills the columns of its block of goals
+            with ThreadPoolExecutor(threads) as pool:
+                list(pool.map(lambda ab: bfs_rows(template, sources, ab[0], ab[1], width, agent_at, out),
+                              zip(bounds[:-1], bounds[1:], strict=True)))
+        else:
+            bfs_rows(template, sources, 0, m, width, agent_at, out)
+    return out
 
 
 def agent_goal_matrix(fields: np.ndarray, agents: np.ndarray) -> np.ndarray:

@@ -172,15 +172,15 @@ def solve(files: tuple[str, ...], map_file: str | None, scen_file: str | None, n
     Prints the assignment (agent number -> goal letter), its makespan (the
     largest BFS distance, i.e. the bottleneck value) and its sum of costs.
     """
-    from ..distance import Distances
+    from ..distance import goal_rows
     from ..solvers import BRUTE_FORCE_MAX_K
     from ..solvers import solve as solve_matrix
 
     for name, sc in load_inputs(files, map_file, scen_file, n_agents):
-        dist = Distances(sc)
         if solver == "brute-force" and sc.k > BRUTE_FORCE_MAX_K:
             raise InputError(f"brute-force is limited to {BRUTE_FORCE_MAX_K} agents, the scenario has {sc.k}", name)
-        a = solve_matrix(dist.matrix, solver)
+        # Only the agent-goal matrix is needed: BFS rows, no N x N field per goal.
+        a = solve_matrix(goal_rows(sc.obstacles, sc.goals, sc.agents), solver)
         rec: dict[str, Any] = {"file": name, "solver": solver, "agents": sc.k, "assignment": a.as_dict(),
                "makespan": a.makespan, "sum_of_costs": a.sum_of_costs, "feasible": a.feasible}
         if as_json:
