@@ -37,8 +37,8 @@ import yaml
 
 from .errors import InputError
 
-#: Largest YAML or JSON file read (bytes): about 1,300,000 obstacle cells, 10 s and 600 MB to load as
-#: YAML (a 4 MB file: 3 s and 150 MB as YAML, 1.5 s as JSON). Larger worlds: raise MAX_FILE_MB_ENV.
+#: Largest YAML or JSON file read (bytes): a world of 1,200,000 obstacle cells, which loads in
+#: 14 s (YAML) or 5 s (JSON) and 570 MB on the 2-core development machine. Larger: MAX_FILE_MB_ENV.
 MAX_DATA_BYTES = 16 * 1024 * 1024
 #: Largest other text file read (MovingAI maps and scenarios, prompt templates).
 MAX_TEXT_BYTES = 64 * 1024 * 1024
