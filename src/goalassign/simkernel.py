@@ -36,6 +36,7 @@ from __future__ import annotations
 import functools
 import os
 import weakref
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -110,11 +111,11 @@ def _neighbours(free: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
     return out
 
 
-def _transpose(fields: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
-    """``out[cell, goal] = fields[goal, cell]``, in 64 x 64 tiles (the cell-major copy of the fields)."""
-    n_goals, n_cells = fields.shape
-    for c0 in range(0, n_cells, 64):
-        c1 = min(n_cells, c0 + 64)
+def _transpose(fields: np.ndarray, out: np.ndarray, lo: int, hi: int) -> None:  # pragma: no cover - compiled
+    """``out[cell, goal] = fields[goal, cell]`` for lo <= cell < hi, in 64 x 64 tiles (the cell-major copy)."""
+    n_goals = fields.shape[0]
+    for c0 in range(lo, hi, 64):
+        c1 = min(hi, c0 + 64)
         for g0 in range(0, n_goals, 64):
             g1 = min(n_goals, g0 + 64)
             for g in range(g0, g1):
@@ -348,7 +349,15 @@ class _Board:
         """``(N*N, goals)``: the distances from each cell to every goal (a transposed copy, made once)."""
         if self._cellmajor is None:
             out = np.empty(self.fields.shape[::-1], dtype=self.fields.dtype)
-            _kernels()[1](self.fields, out)
+            transpose = _kernels()[1]
+            threads = min(os.cpu_count() or 1, max(1, self.fields.size // (1 << 22)))
+            if threads > 1:  # the kernel releases the GIL: one block of cells per thread
+                bounds = np.linspace(0, out.shape[0], threads + 1).astype(int).tolist()
+                with ThreadPoolExecutor(threads) as pool:
+                    list(pool.map(lambda ab: transpose(self.fields, out, ab[0], ab[1]),
+                                  zip(bounds[:-1], bounds[1:], strict=True)))
+            else:
+                transpose(self.fields, out, 0, out.shape[0])
             self._cellmajor = out
         return self._cellmajor
 
@@ -449,13 +458,14 @@ def warm_cache() -> None:
     ``scripts/install.sh`` calls it so that no user call pays for compilation.
     """
     from . import StrategySpec, run_strategy
-    from .distance import Distances, distance_fields
+    from .distance import Distances, distance_fields, goal_rows
     from .world import Scenario
 
     for size in (4, 12, 200):  # int8, int16 and int32 fields (free cells - 1 > 32767 at 200x200)
         sc = Scenario.from_cells(size, [[0, 0], [0, 1], [1, 0]], [[size - 1, size - 1], [size - 1, 0], [0, size - 1]])
         dist = Distances(sc)
         distance_fields(sc.obstacles, sc.goals)
+        goal_rows(sc.obstacles, sc.goals, sc.agents)
         for policy, rank in (("greedy", "every-step"), ("greedy", "once"), ("optimal", "every-step"),
                              ("min-sum", "once")):
             run_strategy(sc, StrategySpec(policy=policy, ranking=rank, execution="reference"),
