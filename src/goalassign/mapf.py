@@ -42,11 +42,12 @@ from typing import Any
 import numpy as np
 
 from .distance import UNREACHABLE, Distances
+from .vocab import MAPF_SOLVERS, MapfSolver, check
 from .world import Scenario, goal_label
 
 Cell = tuple[int, int]
 
-MAPF_SOLVERS: tuple[str, ...] = ("lacam", "pibt", "cbs", "prioritized")
+__all__ = ["DEFAULT_TIME_LIMIT", "MAPF_SOLVERS", "MapfPlan", "check_plan", "from_pymapf", "plan_paths", "to_pymapf"]
 #: Default wall-clock budget of one MAPF solve, in seconds.
 DEFAULT_TIME_LIMIT = 60.0
 #: At most this many problems are listed by :func:`check_plan`.
@@ -69,7 +70,7 @@ class MapfPlan:
     sum_of_costs: int | None
     expanded: int = 0
     error: str | None = None
-    solver: str = "lacam"
+    solver: MapfSolver = "lacam"
     runtime: float = 0.0
     problems: list[str] = field(default_factory=list)
 
@@ -250,7 +251,7 @@ class _Timeout(Exception):
     pass
 
 
-def _failed(scenario: Scenario, solver: str, error: str, max_steps: int, runtime: float = 0.0,
+def _failed(scenario: Scenario, solver: MapfSolver, error: str, max_steps: int, runtime: float = 0.0,
             expanded: int = 0, problems: list[str] | None = None) -> MapfPlan:
     starts = [[(int(r), int(c))] for r, c in scenario.agents]
     return MapfPlan(True, max_steps, starts, [None] * scenario.k, None, expanded, error, solver, runtime,
@@ -262,7 +263,7 @@ def plan_paths(
     targets: Sequence[int],
     dist: Distances | None = None,
     *,
-    solver: str = "lacam",
+    solver: MapfSolver = "lacam",
     max_steps: int = 100,
     time_limit: float = DEFAULT_TIME_LIMIT,
     seed: int = 0,
@@ -273,8 +274,7 @@ def plan_paths(
     solver that finds nothing (or times out), an invalid plan or one longer
     than ``max_steps`` all give ``failed=True`` with ``error`` set.
     """
-    if solver not in MAPF_SOLVERS:
-        raise ValueError(f"unknown MAPF solver {solver!r}; choose from {', '.join(MAPF_SOLVERS)}")
+    check(solver, MAPF_SOLVERS, "MAPF solver")
     import pymapf
 
     k, n = scenario.k, scenario.size

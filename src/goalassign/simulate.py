@@ -33,25 +33,32 @@ from __future__ import annotations
 
 import weakref
 from dataclasses import asdict, dataclass, field
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
 from . import simkernel
 from .distance import UNREACHABLE, Distances
-from .policies.base import RANK_STATUSES, AgentView, EpisodeContext, EpisodeState, Policy, Ranking
+from .policies.base import AgentView, EpisodeContext, EpisodeState, Policy, Ranking
 from .protocol import serial_dictatorship
 from .solvers import assignment_cost
+from .vocab import (
+    EXECUTIONS,
+    LOST_TARGETS,
+    PROTOCOLS,
+    RANK_STATUSES,
+    RANKINGS,
+    Execution,
+    LostTarget,
+    MapfSolver,
+    ProtocolMode,
+    RankingMode,
+    check,
+)
 from .world import MOVE_NAMES, MOVES, Scenario, goal_label
 
-Execution = Literal["reference", "static", "strict", "mapf"]
-RankingMode = Literal["once", "every-step"]
-ProtocolMode = Literal["one-round", "two-round"]
-LostTarget = Literal["stand", "walk"]
-
-EXECUTIONS: tuple[str, ...] = ("reference", "static", "strict", "mapf")
-RANKINGS: tuple[str, ...] = ("once", "every-step")
-PROTOCOLS: tuple[str, ...] = ("one-round", "two-round")
+__all__ = ["EXECUTIONS", "PROTOCOLS", "RANKINGS", "EpisodeResult", "Execution", "LostTarget", "ProtocolMode",
+           "RankingMode", "run_episode"]
 
 
 @dataclass
@@ -414,20 +421,16 @@ def run_episode(
     trial: int = 0,
     distances: Distances | None = None,
     record_steps: bool = False,
-    mapf_solver: str = "lacam",
+    mapf_solver: MapfSolver = "lacam",
     lost_target: LostTarget = "stand",
 ) -> EpisodeResult:
     """Run one strategy (a policy plus execution options) on one scenario."""
-    if execution not in EXECUTIONS:
-        raise ValueError(f"unknown execution {execution!r}; choose from {', '.join(EXECUTIONS)}")
-    if ranking not in RANKINGS:
-        raise ValueError(f"unknown ranking {ranking!r}; choose from {', '.join(RANKINGS)}")
-    if protocol not in PROTOCOLS:
-        raise ValueError(f"unknown protocol {protocol!r}; choose from {', '.join(PROTOCOLS)}")
+    check(execution, EXECUTIONS, "execution")
+    check(ranking, RANKINGS, "ranking")
+    check(protocol, PROTOCOLS, "protocol")
     if max_steps < 1:
         raise ValueError("max_steps must be >= 1")
-    if lost_target not in ("stand", "walk"):
-        raise ValueError(f"unknown lost_target {lost_target!r}; choose stand or walk")
+    check(lost_target, LOST_TARGETS, "lost_target")
     dist = distances if distances is not None else Distances(scenario)
     k = scenario.k
     optimal_makespan = dist.optimal_makespan

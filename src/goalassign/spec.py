@@ -10,14 +10,27 @@ from __future__ import annotations
 
 import hashlib
 import json
-from typing import Any, Literal
+from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-PolicyName = Literal[
-    "optimal", "min-sum", "greedy", "random", "llm", "auction", "cbaa", "bottleneck"
-]
-POLICY_NAMES: tuple[str, ...] = PolicyName.__args__  # type: ignore[attr-defined]
+from .vocab import (
+    POLICY_NAMES,
+    Backend,
+    Execution,
+    Information,
+    LostTarget,
+    MapfSolver,
+    OnBadAnswer,
+    Others,
+    PolicyName,
+    ProtocolMode,
+    RankingMode,
+    Structured,
+    policy_defaults,
+)
+
+__all__ = ["LLM_FIELDS", "POLICY_NAMES", "PolicyName", "StrategySpec"]
 
 LLM_FIELDS = (
     "backend", "base_url", "model", "api_key_env", "template", "distances", "image", "others",
@@ -37,33 +50,33 @@ class StrategySpec(BaseModel):
         "'greedy' (BFS distance), 'random' (seeded permutation), 'llm' (a language model), "
         "'auction' / 'cbaa' / 'bottleneck' (decentralized algorithms, restricted information)."
     )
-    ranking: Literal["once", "every-step"] | None = Field(
+    ranking: RankingMode | None = Field(
         None, description="Rank at t=0 only, or re-rank every timestep (default: per policy; greedy every step)."
     )
-    execution: Literal["reference", "static", "strict", "mapf"] | None = Field(
+    execution: Execution | None = Field(
         None,
         description="How targets become a makespan: 'reference' step simulation, 'static' max BFS distance, "
         "'strict' conflict-free stepping, 'mapf' conflict-free paths from a MAPF solver "
         "(default: static for optimal/min-sum/random/auction/cbaa/bottleneck, reference otherwise).",
     )
-    protocol: Literal["one-round", "two-round"] = Field(
+    protocol: ProtocolMode = Field(
         "one-round", description="Two-round: round-1 rankings are broadcast as provisional choices first."
     )
-    information: Literal["full", "restricted"] = Field(
+    information: Information = Field(
         "full", description="Restricted: an agent knows only its own position and distance row plus broadcasts."
     )
     max_steps: int = Field(100, ge=1, le=100_000, description="Step limit; not finishing is a failure.")
-    lost_target: Literal["stand", "walk"] | None = Field(
+    lost_target: LostTarget | None = Field(
         None,
         description="Rank once, reference execution: an agent whose target another agent claimed first "
         "'stand's still for the rest of the run (the reference code, default) or 'walk's on toward the "
         "claimed cell and may finish on another goal (goalassign before 0.2).",
     )
-    mapf_solver: Literal["lacam", "pibt", "cbs", "prioritized"] = Field(
+    mapf_solver: MapfSolver = Field(
         "lacam", description="MAPF solver used by execution 'mapf'."
     )
     # --- LLM options (policy 'llm' only) ---
-    backend: Literal["openai", "llama-cpp"] | None = Field(
+    backend: Backend | None = Field(
         None, description="'openai': any OpenAI-compatible endpoint; 'llama-cpp': embedded GGUF model (default)."
     )
     base_url: str | None = Field(None, description="Endpoint of the openai backend, e.g. http://127.0.0.1:8080/v1.")
@@ -79,13 +92,13 @@ class StrategySpec(BaseModel):
         None, description="Reproduce the reference code's prompt defects: its fixed obstacle list "
         "(2,2), (3,3), (4,1) instead of the world's, and curly quotes in the answer example (default off)."
     )
-    on_bad_answer: Literal["distance", "random"] | None = Field(
+    on_bad_answer: OnBadAnswer | None = Field(
         None, description="An answer with nothing usable becomes the distance order ('distance', default) or, "
         "as in the reference code, one seeded random unclaimed goal ('random')."
     )
     distances: bool | None = Field(None, description="Show the agent-goal distance table in the prompt.")
     image: bool | None = Field(None, description="Attach the labeled grid image.")
-    others: Literal["none", "previous", "provisional"] | None = Field(
+    others: Others | None = Field(
         None, description="Others' declared targets shown: none, previous step's, or round-1 provisional choices."
     )
     memory: bool | None = Field(None, description="Show the agent's last moves and choices.")
@@ -93,7 +106,7 @@ class StrategySpec(BaseModel):
         None, ge=0.0, le=2.0, description="Sampling temperature (default: 1e-7 with template 'paper', else 0)."
     )
     llm_seed: int | None = Field(None, description="Sampling seed passed to the model.")
-    structured: Literal["json_schema", "json_object", "none"] | None = Field(
+    structured: Structured | None = Field(
         None, description="Structured output: 'none' (free text, JSON read from the fenced block; default with "
         "template 'paper'), 'json_schema' (OpenAI) or 'json_object' with a schema (llama.cpp servers)."
     )
@@ -124,15 +137,13 @@ class StrategySpec(BaseModel):
     def display_name(self) -> str:
         return self.name or self.policy
 
-    def resolved_ranking(self) -> str:
-        from .policies import policy_class
+    def resolved_ranking(self) -> RankingMode:
+        """The ranking, or the policy's default (:data:`goalassign.vocab.POLICY_DEFAULTS`)."""
+        return self.ranking or policy_defaults(self.policy).ranking
 
-        return self.ranking or policy_class(self.policy).default_ranking
-
-    def resolved_execution(self) -> str:
-        from .policies import policy_class
-
-        return self.execution or policy_class(self.policy).default_execution
+    def resolved_execution(self) -> Execution:
+        """The execution, or the policy's default (:data:`goalassign.vocab.POLICY_DEFAULTS`)."""
+        return self.execution or policy_defaults(self.policy).execution
 
     def options(self) -> dict[str, Any]:
         """Every option that affects results (name excluded, defaults resolved)."""
@@ -149,7 +160,7 @@ class StrategySpec(BaseModel):
             data.pop("lost_target", None)  # no effect: not part of the identity
         return data
 
-    def resolved_lost_target(self) -> str:
+    def resolved_lost_target(self) -> LostTarget:
         return self.lost_target or "stand"
 
     def fingerprint(self) -> str:

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, get_args
 
 import click
 
+from .. import vocab
 from ..errors import InputError
 
 if TYPE_CHECKING:
@@ -44,10 +45,13 @@ class LazyChoice(click.Choice):  # type: ignore[type-arg,unused-ignore]
 
 
 def policy_names() -> tuple[str, ...]:
-    """Every policy name (:data:`goalassign.spec.POLICY_NAMES`)."""
-    from ..spec import POLICY_NAMES
+    """Every policy name (:data:`goalassign.vocab.PolicyName`)."""
+    return get_args(vocab.PolicyName)
 
-    return tuple(POLICY_NAMES)
+
+def _choice(literal: Any) -> click.Choice:  # type: ignore[type-arg,unused-ignore]
+    """A click choice of a :mod:`goalassign.vocab` ``Literal``'s values."""
+    return click.Choice(get_args(literal))
 
 
 def _stack(*decorators: Callable[[F], F]) -> Callable[[F], F]:
@@ -61,24 +65,24 @@ def _stack(*decorators: Callable[[F], F]) -> Callable[[F], F]:
 
 #: Options of how a strategy runs (all policies).
 run_options = _stack(
-    click.option("--ranking", type=click.Choice(["once", "every-step"]), default=None,
+    click.option("--ranking", type=_choice(vocab.RankingMode), default=None,
                  help="Rank at t=0 only, or re-rank every timestep. [default: per policy; greedy and llm every-step]"),
-    click.option("--execution", type=click.Choice(["reference", "static", "strict", "mapf"]), default=None,
+    click.option("--execution", type=_choice(vocab.Execution), default=None,
                  help="reference: the paper's step simulation; static: max BFS distance of the t=0 assignment; "
                       "strict: conflict-free stepping; mapf: conflict-free paths from a MAPF solver."),
-    click.option("--protocol", type=click.Choice(["one-round", "two-round"]), default="one-round", show_default=True,
+    click.option("--protocol", type=_choice(vocab.ProtocolMode), default="one-round", show_default=True,
                  help="two-round: round-1 rankings are broadcast as provisional choices, then agents rank again."),
-    click.option("--information", type=click.Choice(["full", "restricted"]), default="full", show_default=True,
+    click.option("--information", type=_choice(vocab.Information), default="full", show_default=True,
                  help="restricted: each agent knows only its own position and distances plus what others broadcast."),
     click.option("--max-steps", type=click.IntRange(1, 100_000), default=100, show_default=True,
                  help="Step limit of simulated executions; not finishing is a failure counted as this many steps."),
-    click.option("--mapf-solver", type=click.Choice(["lacam", "pibt", "cbs", "prioritized"]), default="lacam",
+    click.option("--mapf-solver", type=_choice(vocab.MapfSolver), default="lacam",
                  show_default=True, help="Solver of --execution mapf."),
 )
 
 #: Options of LLM strategies (ignored unless the policy is llm).
 llm_options = _stack(
-    click.option("--backend", type=click.Choice(["openai", "llama-cpp"]), default=None,
+    click.option("--backend", type=_choice(vocab.Backend), default=None,
                  help="openai: any OpenAI-compatible endpoint (--base-url); llama-cpp: embedded GGUF model. "
                       "[default: llama-cpp with SmolLM2-135M, or openai when --base-url is given]"),
     click.option("--base-url", default=None, help="OpenAI-compatible endpoint, e.g. http://127.0.0.1:8080/v1."),
@@ -91,13 +95,13 @@ llm_options = _stack(
     click.option("--template", default=None, help="Prompt template: paper, compact, or a Jinja2 file (variables: docs/llm.md). [default: paper]"),
     click.option("--distances/--no-distances", default=None, help="Show the agent-goal distance table. [default: on]"),
     click.option("--image/--no-image", default=None, help="Attach the labeled grid image. [default: off]"),
-    click.option("--others", type=click.Choice(["none", "previous", "provisional"]), default=None,
+    click.option("--others", type=_choice(vocab.Others), default=None,
                  help="Others' declared targets in the prompt: none, the previous step's, or the round-1 choices "
                       "of --protocol two-round. [default: previous; provisional with two-round]"),
     click.option("--memory/--no-memory", default=None, help="Show the agent's last 5 moves and choices. [default: on]"),
     click.option("--temperature", type=float, default=None, help="Sampling temperature. [default: 0]"),
     click.option("--llm-seed", type=int, default=None, help="Sampling seed passed to the model. [default: derived from the episode seed]"),
-    click.option("--structured", type=click.Choice(["json_schema", "json_object", "none"]), default=None,
+    click.option("--structured", type=_choice(vocab.Structured), default=None,
                  help="Structured output: OpenAI json_schema, json_object with a schema (llama.cpp servers), or none."),
     click.option("--max-tokens", type=int, default=None,
                  help="Completion token cap. [default: 1024 openai, 256 llama-cpp]"),

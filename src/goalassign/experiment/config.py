@@ -34,6 +34,7 @@ from ..fileio import clip, read_data
 from ..generate import PRESETS, GeneratorSpec
 from ..llm.backends import DEFAULT_API_KEY_ENV, public_url, resolve_backend
 from ..spec import LLM_FIELDS, StrategySpec
+from ..vocab import Execution
 
 #: Model the embedded llama-cpp backend runs when a strategy names none.
 EMBEDDED_MODEL = "SmolLM2-135M-Instruct (llama-cpp)"
@@ -185,7 +186,7 @@ class Experiment(BaseModel):
         None, ge=0, strict=True, description="Seed of stochastic policies (random, and LLM sampling unless a strategy "
         "sets llm_seed): episode seeds derive from (seed, world index, trial); default: the worlds' seed."
     )
-    execution: Literal["reference", "static", "strict", "mapf"] | None = Field(
+    execution: Execution | None = Field(
         None, description="Execution model of strategies that do not name one "
         "(default: each policy's own: static for optimal/min-sum/random, reference otherwise)."
     )

@@ -29,7 +29,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
@@ -37,11 +37,12 @@ from ..errors import InputError
 from ..generate import GenerationError, generate_one
 from ..redact import mask_text
 from ..spec import StrategySpec
+from ..vocab import ExecutorName
 from ..world import Scenario, load_scenario
 from .config import Experiment, Plan, experiment_hash, load_experiment, resolve_plan
 from .store import Store
 
-Executor = Literal["process", "ray", "inline"]
+Executor = ExecutorName  # where episodes run (goalassign.vocab.EXECUTORS)
 
 
 @dataclass

@@ -10,17 +10,16 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar
 
 import numpy as np
 
 from ..distance import UNREACHABLE, Distances
+from ..vocab import RANK_STATUSES, Execution, Information, RankingMode, RankStatus
 from ..world import Scenario
 
-RankStatus = Literal["ok", "repaired", "fallback", "truncated"]
-#: Every :data:`RankStatus`, in the order records and reports count them.
-RANK_STATUSES: tuple[str, ...] = RankStatus.__args__  # type: ignore[attr-defined]
-Information = Literal["full", "restricted"]
+__all__ = ["RANK_STATUSES", "AgentView", "EpisodeContext", "EpisodeState", "Information", "Policy", "RankStatus",
+           "Ranking"]
 
 
 @dataclass
@@ -142,10 +141,11 @@ class Policy:
     """Base class of ranking policies. Subclasses implement :meth:`rank`."""
 
     name: ClassVar[str] = "policy"
-    #: Ranking used when the strategy does not say (``once`` or ``every-step``).
-    default_ranking: ClassVar[str] = "once"
-    #: Execution used when the strategy does not say.
-    default_execution: ClassVar[str] = "reference"
+    #: Ranking used when the strategy does not say (``once`` or ``every-step``). A strategy's
+    #: default comes from :data:`goalassign.vocab.POLICY_DEFAULTS`, which a test keeps equal to this.
+    default_ranking: ClassVar[RankingMode] = "once"
+    #: Execution used when the strategy does not say (see :data:`goalassign.vocab.POLICY_DEFAULTS`).
+    default_execution: ClassVar[Execution] = "reference"
 
     def __init__(self, information: Information = "full") -> None:
         self.information: Information = information
