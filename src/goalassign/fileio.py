@@ -28,7 +28,7 @@ import os
 import re
 import stat
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Any
@@ -184,25 +184,21 @@ _JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"', re.DOTALL)
 _NOT_BRACKET = re.compile(r"[^\[\]{}]+")
 
 
-def _json_depth(text: str) -> int:
-    """Deepest bracket nesting of JSON text (strings skipped), without parsing it."""
+def _json_scan(text: str) -> tuple[int, int]:
+    """(deepest bracket nesting, longest run of digits) of JSON text outside its strings, at C speed."""
     import numpy as np
 
-    brackets = _NOT_BRACKET.sub("", _JSON_STRING.sub("", text)).encode("ascii")
+    bare = _JSON_STRING.sub('""', text)
+    digits = max((len(m) for m in _DIGITS.findall(bare)), default=0)
+    brackets = _NOT_BRACKET.sub("", bare).encode("ascii")
     if not brackets:
-        return 0
+        return 0, digits
     b = np.frombuffer(brackets, dtype=np.uint8)
     step = (b == ord("[")).astype(np.int32) + (b == ord("{")) - (b == ord("]")) - (b == ord("}"))
-    return int(np.cumsum(step, dtype=np.int32).max())
+    return int(np.cumsum(step, dtype=np.int32).max()), digits
 
 
-def _json_number(kind: type[int] | type[float]) -> Callable[[str], Any]:
-    def parse(s: str) -> Any:
-        if len(s) > MAX_NUMBER_CHARS:
-            raise _Problem(f"a number of {len(s)} characters (the limit is {MAX_NUMBER_CHARS})")
-        return kind(s)
-
-    return parse
+_DIGITS = re.compile("[0-9]{" + str(MAX_NUMBER_CHARS + 1) + ",}")
 
 
 def _json_pairs(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
@@ -217,11 +213,12 @@ def _json_pairs(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
 
 
 def _load_json(text: str) -> Any:
-    depth = _json_depth(text)
+    depth, digits = _json_scan(text)
     if depth > MAX_DEPTH:
         raise _Problem(f"nested {depth} levels deep (the limit is {MAX_DEPTH})")
-    return json.loads(text, object_pairs_hook=_json_pairs, parse_int=_json_number(int),
-                      parse_float=_json_number(float))
+    if digits > MAX_NUMBER_CHARS:
+        raise _Problem(f"a number of {digits} or more characters (the limit is {MAX_NUMBER_CHARS})")
+    return json.loads(text, object_pairs_hook=_json_pairs)
 
 
 # ------------------------------------------------------------------------------ YAML
@@ -259,14 +256,19 @@ def _build(loader: Any) -> Any:
     """Python objects from the loader's event stream: one document, within the limits."""
     anchors: dict[str, tuple[Any, int]] = {}
     stack: list[_Frame] = []
+    top: _Frame | None = None  # stack[-1]
     alias_nodes = 0
     documents = 0
     result: Any = None
+    get = loader.get_event
+    plain_int = _PLAIN_INT.match
+    scalar_event, alias_event = yaml.ScalarEvent, yaml.AliasEvent
+    starts = (yaml.SequenceStartEvent, yaml.MappingStartEvent)
+    ends = (yaml.SequenceEndEvent, yaml.MappingEndEvent)
 
     def add(value: Any, nodes: int, line: int | None) -> None:
         nonlocal result
-        if stack:
-            top = stack[-1]
+        if top is not None:
             if top.is_map and not len(top.items) % 2:
                 top.key_lines.append(line or 0)
             top.items.append(value)
@@ -274,28 +276,40 @@ def _build(loader: Any) -> Any:
         else:
             result = value
 
-    while loader.check_event():
-        ev = loader.get_event()
-        line = ev.start_mark.line if ev.start_mark is not None else None
-        if isinstance(ev, yaml.ScalarEvent):
+    while True:
+        ev = get()
+        kind = type(ev)
+        if kind is scalar_event:
+            value = ev.value
+            # The bulk of a big world: a plain decimal integer inside a list.
+            if (top is not None and not top.is_map and ev.tag is None and ev.anchor is None and ev.implicit[0]
+                    and len(value) <= MAX_NUMBER_CHARS and plain_int(value)):
+                top.items.append(int(value))
+                top.nodes += 1
+                continue
+            line = ev.start_mark.line if ev.start_mark is not None else None
             value = _scalar(loader, ev, line)
             if ev.anchor is not None:
                 anchors[ev.anchor] = (value, 1)
             add(value, 1, line)
-        elif isinstance(ev, yaml.SequenceStartEvent | yaml.MappingStartEvent):
-            is_map = isinstance(ev, yaml.MappingStartEvent)
+        elif kind in starts:
+            line = ev.start_mark.line if ev.start_mark is not None else None
+            is_map = kind is yaml.MappingStartEvent
             if ev.tag not in (None, "!", _MAP_TAG if is_map else _SEQ_TAG):
                 raise _Problem(f"unsupported YAML tag {short(ev.tag)}", line)
             if len(stack) >= MAX_DEPTH:
                 raise _Problem(f"nested deeper than {MAX_DEPTH} levels", line)
-            stack.append(_Frame(is_map, ev.anchor, line or 0))
-        elif isinstance(ev, yaml.SequenceEndEvent | yaml.MappingEndEvent):
+            top = _Frame(is_map, ev.anchor, line or 0)
+            stack.append(top)
+        elif kind in ends:
             frame = stack.pop()
+            top = stack[-1] if stack else None
             value = _mapping(frame) if frame.is_map else frame.items
             if frame.anchor is not None:
                 anchors[frame.anchor] = (value, frame.nodes)
             add(value, frame.nodes, frame.line)
-        elif isinstance(ev, yaml.AliasEvent):
+        elif kind is alias_event:
+            line = ev.start_mark.line if ev.start_mark is not None else None
             if ev.anchor not in anchors:
                 raise _Problem(f"undefined (or recursive) alias {short('*' + str(ev.anchor))}", line)
             value, nodes = anchors[ev.anchor]
@@ -303,11 +317,12 @@ def _build(loader: Any) -> Any:
             if alias_nodes > MAX_ALIAS_NODES:
                 raise _Problem(f"aliases expand to over {MAX_ALIAS_NODES} nodes (an alias bomb?)", line)
             add(value, nodes, line)
-        elif isinstance(ev, yaml.DocumentStartEvent):
+        elif kind is yaml.DocumentStartEvent:
             documents += 1
             if documents > 1:
-                raise _Problem("expected one YAML document, found more", line)
-    return result
+                raise _Problem("expected one YAML document, found more", ev.start_mark.line)
+        elif kind is yaml.StreamEndEvent or ev is None:
+            return result
 
 
 _MERGE = object()

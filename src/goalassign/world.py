@@ -23,6 +23,7 @@ error, not "no obstacles"; ``true`` is not the integer 1); a problem raises
 
 from __future__ import annotations
 
+import itertools
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -145,30 +146,33 @@ class Scenario:
             raise ScenarioError(f"{len(a)} agents but {len(g)} goals: the counts must match", source)
         if len(a) > MAX_AGENTS:
             raise ScenarioError(f"{len(a)} agents exceeds the limit of {MAX_AGENTS}", source)
-        seen: dict[tuple[int, int], str] = {}
-        for kind, cells in (("agent", a), ("goal", g), ("obstacle", o)):
-            for i, (r, c) in enumerate(cells):
-                what = f"{kind} {goal_label(i) if kind == 'goal' else i + 1}"
-                if (r, c) in seen:
-                    raise ScenarioError(f"cell [{r}, {c}] is used twice ({seen[(r, c)]} and {what})", source)
-                seen[(r, c)] = what
+        groups = (("agent", a), ("goal", g), ("obstacle", o))
+        lin = np.concatenate([a[:, 0] * size + a[:, 1], g[:, 0] * size + g[:, 1], o[:, 0] * size + o[:, 1]])
+        lin.sort()
+        if (lin[1:] == lin[:-1]).any():  # find the first repeat, in file order, for the message
+            seen: dict[tuple[int, int], str] = {}
+            for kind, cells in groups:
+                for i, (r, c) in enumerate(cells.tolist()):
+                    what = f"{kind} {goal_label(i) if kind == 'goal' else i + 1}"
+                    if (r, c) in seen:
+                        raise ScenarioError(f"cell [{r}, {c}] is used twice ({seen[(r, c)]} and {what})", source)
+                    seen[(r, c)] = what
         mask = np.zeros((size, size), dtype=bool)
         for r0, c0, r1, c1 in rects:
             mask[r0 : r1 + 1, c0 : c1 + 1] = True
         if rects:
-            for kind, cells in (("agent", a), ("goal", g), ("obstacle", o)):
-                for i, (r, c) in enumerate(cells):
-                    if mask[r, c]:
-                        what = f"{kind} {goal_label(i) if kind == 'goal' else i + 1}"
-                        raise ScenarioError(f"cell [{r}, {c}] of {what} is inside an obstacle_rects rectangle",
-                                            source)
-        if o:
-            arr = np.asarray(o, dtype=np.int64)
-            mask[arr[:, 0], arr[:, 1]] = True
+            for kind, cells in groups:
+                inside = np.flatnonzero(mask[cells[:, 0], cells[:, 1]])
+                if len(inside):
+                    i = int(inside[0])
+                    r, c = cells[i].tolist()
+                    what = f"{kind} {goal_label(i) if kind == 'goal' else i + 1}"
+                    raise ScenarioError(f"cell [{r}, {c}] of {what} is inside an obstacle_rects rectangle", source)
+        mask[o[:, 0], o[:, 1]] = True
         return cls(
             size=size,
-            agents=np.asarray(a, dtype=np.int64).reshape(-1, 2),
-            goals=np.asarray(g, dtype=np.int64).reshape(-1, 2),
+            agents=a,
+            goals=g,
             obstacles=mask,
             name=name,
             meta=plain_meta(meta or {}),
@@ -268,11 +272,15 @@ def plain_meta(meta: dict[Any, Any]) -> dict[str, Any]:
     return out
 
 
-def _cells(value: Any, key: str, size: int, source: str | Path | None) -> list[tuple[int, int]]:
+def _cells(value: Any, key: str, size: int, source: str | Path | None) -> np.ndarray:
+    """``value`` as a ``(n, 2)`` int64 array of in-grid cells; the first bad cell raises."""
     if value is None:
-        return []
+        return np.zeros((0, 2), dtype=np.int64)
     if not isinstance(value, list | tuple | np.ndarray):
         raise ScenarioError(f"'{key}' must be a list of [row, col] cells, got {type(value).__name__}", source)
+    fast = _cells_fast(value, size)
+    if fast is not None:
+        return fast
     out: list[tuple[int, int]] = []
     for i, cell in enumerate(value):
         if not isinstance(cell, list | tuple | np.ndarray) or len(cell) != 2:
@@ -286,7 +294,36 @@ def _cells(value: Any, key: str, size: int, source: str | Path | None) -> list[t
         if not (0 <= r < size and 0 <= c < size):
             raise ScenarioError(f"{key}[{i}] = [{r}, {c}] is outside the {size}x{size} grid", source)
         out.append((r, c))
-    return out
+    return np.asarray(out, dtype=np.int64).reshape(-1, 2)
+
+
+def _cells_fast(value: Any, size: int) -> np.ndarray | None:
+    """The cells as an array when all are valid (checked in C-speed passes), else None.
+
+    None sends the caller to the cell-by-cell loop, which finds the first bad cell and
+    says what is wrong with it; the result is the same either way.
+    """
+    if isinstance(value, np.ndarray):
+        if value.ndim != 2 or value.shape[1] != 2 or value.dtype.kind not in "iu":
+            return None
+        arr = value.astype(np.int64)
+    else:
+        try:
+            if not set(map(type, value)) <= {list, tuple} or set(map(len, value)) - {2}:
+                return None
+            if set(map(type, itertools.chain.from_iterable(value))) - {int}:
+                return None  # bools, floats, strings, numpy scalars: the slow path judges them
+        except TypeError:
+            return None
+        if not value:
+            return np.zeros((0, 2), dtype=np.int64)
+        try:
+            arr = np.array(value, dtype=np.int64)
+        except OverflowError:
+            return None
+    if arr.size and not ((arr >= 0).all() and (arr < size).all()):
+        return None
+    return arr.reshape(-1, 2)
 
 
 def _rects(value: Any, size: int, source: str | Path | None) -> tuple[tuple[int, int, int, int], ...]:
