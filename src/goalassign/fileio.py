@@ -38,7 +38,7 @@ import yaml
 from .errors import InputError
 
 #: Largest YAML or JSON file read (bytes): a world of 1,200,000 obstacle cells, which loads in
-#: 14 s (YAML) or 5 s (JSON) and 570 MB on the 2-core development machine. Larger: MAX_FILE_MB_ENV.
+#: 6-11 s (YAML) or 2-4 s (JSON) and 290 MB on the shared 2-core development machine. Larger: MAX_FILE_MB_ENV.
 MAX_DATA_BYTES = 16 * 1024 * 1024
 #: Largest other text file read (MovingAI maps and scenarios, prompt templates).
 MAX_TEXT_BYTES = 64 * 1024 * 1024
