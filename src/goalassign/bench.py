@@ -3,8 +3,8 @@
 Each strategy is run with the ``reference`` step simulation (unless it names
 another execution), and every episode also records the *static* makespan of
 the assignment resolved at t=0. The paper scored Optimal and Random statically
-and Greedy / LLM agents by simulation; :data:`PAPER` says which column each of
-its rows used.
+and Greedy / LLM agents by simulation; :mod:`goalassign.scoring` decides which
+column each strategy is scored on (the same rule as the experiment report).
 """
 
 from __future__ import annotations
@@ -25,47 +25,13 @@ from .errors import InputError
 from .fileio import atomic_path, write_atomic
 from .generate import GeneratorSpec, generate_one
 from .runtime import Runtime
+from .scoring import PAPER, paper_column, paper_key, scored_value, scoring
 from .spec import StrategySpec
 from .stats import t_ci
 from .world import Scenario
 
-#: The paper's Table I: strategy key -> (column it was scored on, mean makespan over 100 worlds).
-PAPER: dict[str, tuple[str, float]] = {
-    "optimal": ("static", 13.93),
-    "llm-every-step-distances": ("reference", 15.12),
-    "llm-once-distances": ("reference", 15.50),
-    "llm-every-step-no-distances": ("reference", 17.67),
-    "greedy": ("reference", 17.93),
-    "random": ("static", 20.54),
-    "llava-every-step": ("reference", 27.98),
-}
-
-
-def paper_key(spec: StrategySpec) -> str | None:
-    """Which paper row a strategy corresponds to, if any (only the paper's own settings qualify)."""
-    if spec.max_steps != 100 or spec.information != "full" or spec.execution not in (None, "reference", "static"):
-        return None
-    if spec.policy in ("optimal", "greedy", "random") and spec.protocol == "one-round":
-        default = {"optimal": "once", "greedy": "every-step", "random": "once"}[spec.policy]
-        return spec.policy if spec.resolved_ranking() == default else None
-    if spec.policy == "llm":
-        model = (spec.model or "").lower()
-        if "llava" in model:
-            return "llava-every-step" if spec.resolved_ranking() == "every-step" else None
-        dist = "distances" if spec.distances is not False else "no-distances"
-        key = f"llm-{spec.resolved_ranking()}-{dist}"
-        return key if key in PAPER else None
-    return None
-
-
-def paper_column(spec: StrategySpec) -> str:
-    """The column the paper would have scored this strategy on."""
-    key = paper_key(spec)
-    if key is not None:
-        return PAPER[key][0]
-    # Assignment methods (exact, random, and the decentralized protocols) are scored statically, like Optimal.
-    static = ("optimal", "min-sum", "random", "auction", "cbaa", "bottleneck")
-    return "static" if spec.policy in static else "executed"
+__all__ = ["PAPER", "StrategySummary", "episode_row", "format_table", "paper_column", "paper_key", "run_bench",
+           "summarise", "write_outputs"]
 
 
 def episode_row(result: Any, trial: int = 0) -> dict[str, Any]:
@@ -254,11 +220,11 @@ def summarise(
     for spec in specs:
         name = spec.display_name
         mine = [r for r in rows if r["strategy"] == name]
-        column = paper_column(spec)
-        key = paper_key(spec)
-        static_vals = [r["static_makespan"] if r["static_makespan"] is not None else r["makespan"] for r in mine]
-        exec_vals = [r["makespan"] for r in mine]
-        scored = static_vals if column == "static" else exec_vals
+        scored_on = scoring(spec)
+        column = scored_on.column
+        static_vals = [scored_value(r, "static") for r in mine]
+        exec_vals = [scored_value(r, "executed") for r in mine]
+        scored = [scored_on.value(r) for r in mine]
         gaps = [s - r["optimal_makespan"] for s, r in zip(scored, mine, strict=True) if r["optimal_makespan"] is not None]
         per_k: dict[int, list[float]] = {}
         for s, r in zip(scored, mine, strict=True):
@@ -275,7 +241,7 @@ def summarise(
             StrategySummary(
                 name=name,
                 column=column,
-                paper=PAPER[key][1] if key and paper_worlds else None,
+                paper=scored_on.paper if paper_worlds else None,
                 static=sci.as_dict(),
                 executed=eci.as_dict(),
                 gap=gci.as_dict(),

@@ -9,7 +9,7 @@
 * ``fig-gap-distribution.png``  the distribution of makespan gaps per strategy.
 
 Each strategy is scored on the column the paper used for it
-(:func:`goalassign.bench.paper_column`: static for Optimal / Random / min-sum,
+(:func:`goalassign.scoring.scoring`: static for Optimal / Random / min-sum,
 the executed makespan otherwise). Trials of a world are averaged first; the
 mean and its 95% percentile-bootstrap CI are over worlds. The gap to Optimal is
 paired: on every world, the strategy's makespan minus that world's optimal
@@ -29,8 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from .bench import PAPER, paper_key
 from .fileio import write_atomic
+from .scoring import PAPER, scored_value, scoring
 from .spec import StrategySpec
 from .stats import bootstrap_ci
 
@@ -50,13 +50,6 @@ def _spec(row: dict[str, Any]) -> StrategySpec:
     return StrategySpec.model_validate({**opts, "name": row["name"]})
 
 
-def scored_value(ep: dict[str, Any], column: str) -> float:
-    """An episode's makespan on ``column`` ('static': the t=0 assignment's max distance)."""
-    if column == "static" and ep.get("static_makespan") is not None:
-        return float(ep["static_makespan"])
-    return float(ep["makespan"])
-
-
 def compute_table(store: Any, n_boot: int = 10_000) -> list[dict[str, Any]]:
     """One dict per strategy (store order) with the numbers of the report's table."""
     episodes = store.episodes()
@@ -73,10 +66,8 @@ def compute_table(store: Any, n_boot: int = 10_000) -> list[dict[str, Any]]:
             configured = StrategySpec.model_validate({**srow["configured"], "name": name}) if srow["configured"] else spec
         except ValueError:
             configured = spec
-        key = paper_key(configured)
-        if key and PAPER[key][0] == "static" and spec.resolved_execution() != "static":
-            key = None  # e.g. Optimal walked by the simulation: not the paper's (static) row
-        column = PAPER[key][0] if key else ("static" if spec.resolved_execution() == "static" else "executed")
+        scored_on = scoring(spec, configured)  # the same rule as goalassign bench
+        key, column = scored_on.paper_row, scored_on.column
         per_world: dict[str, list[tuple[float, float]]] = {}
         agents: dict[str, int] = {}
         for ep in mine:
