@@ -147,7 +147,10 @@ def _float(v: Any) -> float | None:
 
 
 def _alive(pid: int) -> bool:
-    """Whether process ``pid`` exists on this host."""
+    """Whether process ``pid`` exists on this host (always assumed on Windows, where
+    ``os.kill(pid, 0)`` would terminate it)."""
+    if os.name == "nt":
+        return True
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
