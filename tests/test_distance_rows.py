@@ -25,8 +25,11 @@ def test_goal_rows_equal_the_matrix_of_the_fields() -> None:
         agents = np.stack(np.divmod(cells[:k], n), axis=1)
         goals = rng.integers(0, n, size=(int(rng.integers(1, 90)), 2))  # goals may sit on obstacles
         rows = goal_rows(obstacles, goals, agents)
+        full = agent_goal_matrix(distance_fields(obstacles, goals), agents)
         assert rows.dtype == np.int32 and rows.shape == (k, len(goals))
-        assert np.array_equal(rows, agent_goal_matrix(distance_fields(obstacles, goals), agents))
+        assert np.array_equal(rows, full)
+        limit = int(rng.integers(0, 2 * n))  # BFS stopped at that depth: farther pairs are unreachable
+        assert np.array_equal(goal_rows(obstacles, goals, agents, limit), np.where(full > limit, UNREACHABLE, full))
     # Two agents on one cell (not a valid scenario, but the function is plain arrays): still equal.
     obstacles = np.zeros((5, 5), dtype=bool)
     agents = np.array([[0, 0], [0, 0], [4, 4]])

@@ -132,13 +132,15 @@ def _longest_bound(template: np.ndarray, n_cols: int) -> int:  # pragma: no cove
 
 
 def _bfs_rows(template: np.ndarray, sources: np.ndarray, lo: int, hi: int, width: int, agent_at: np.ndarray,
-              out: np.ndarray) -> None:  # pragma: no cover - compiled
-    """``out[i, s]``: BFS distance from padded source ``sources[s]`` to agent ``i`` (-1: none), for lo <= s < hi.
+              limit: int, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """``out[i, s]``: BFS distance from padded source ``sources[s]`` to agent ``i``, for lo <= s < hi.
 
-    ``agent_at[p]`` is the agent standing on padded cell ``p`` (-1: none). Each
-    BFS stops as soon as every agent is reached: no field is written.
+    -1 where agent ``i`` is unreachable or farther than ``limit``. ``agent_at[p]``
+    is the agent standing on padded cell ``p`` (-1: none). Each BFS stops as soon
+    as every agent is reached or at depth ``limit``: no field is written, and
+    only the cells visited are reset afterwards.
     """
-    dist = np.empty(template.shape[0], dtype=np.int32)
+    dist = template.copy()
     queue = np.empty(template.shape[0], dtype=np.int32)
     n_agents = out.shape[0]
     for s in range(lo, hi):
@@ -147,7 +149,6 @@ def _bfs_rows(template: np.ndarray, sources: np.ndarray, lo: int, hi: int, width
         p0 = sources[s]
         if template[p0] != _UNSEEN:
             continue
-        dist[:] = template
         dist[p0] = 0
         found = 0
         if agent_at[p0] >= 0:
@@ -157,7 +158,7 @@ def _bfs_rows(template: np.ndarray, sources: np.ndarray, lo: int, hi: int, width
         head = 0
         tail = 1
         d = 0
-        while head < tail and found < n_agents:
+        while head < tail and found < n_agents and d < limit:
             d += 1
             end = tail
             while head < end:
@@ -172,16 +173,51 @@ def _bfs_rows(template: np.ndarray, sources: np.ndarray, lo: int, hi: int, width
                         if a >= 0:
                             row[a] = d
                             found += 1
+        for x in range(tail):
+            dist[queue[x]] = _UNSEEN
+
+
+def _nearest(template: np.ndarray, width: int, sources: np.ndarray,
+             targets: np.ndarray) -> int:  # pragma: no cover - compiled
+    """Largest distance from a ``targets`` cell to its nearest ``sources`` cell (padded flat cells),
+    or -1 when some target reaches no source. One BFS from all sources at once."""
+    dist = template.copy()
+    queue = np.empty(template.shape[0], dtype=np.int32)
+    tail = 0
+    for p in sources:
+        if dist[p] == _UNSEEN:
+            dist[p] = 0
+            queue[tail] = p
+            tail += 1
+    head = 0
+    d = 0
+    while head < tail:
+        d += 1
+        end = tail
+        while head < end:
+            p = queue[head]
+            head += 1
+            for q in (p + width, p - width, p - 1, p + 1):
+                if dist[q] == _UNSEEN:
+                    dist[q] = d
+                    queue[tail] = q
+                    tail += 1
+    worst = 0
+    for p in targets:
+        if dist[p] < 0:
+            return -1
+        worst = max(worst, dist[p])
+    return worst
 
 
 @functools.cache
-def _kernels() -> tuple[Any, Any, Any]:
-    """:func:`_bfs_block`, :func:`_longest_bound` and :func:`_bfs_rows` compiled by numba (or
-    loaded from its on-disk cache), on first use."""
+def _kernels() -> tuple[Any, Any, Any, Any]:
+    """:func:`_bfs_block`, :func:`_longest_bound`, :func:`_bfs_rows` and :func:`_nearest` compiled by
+    numba (or loaded from its on-disk cache), on first use."""
     import numba
 
     jit = numba.njit(cache=True, nogil=True)
-    return jit(_bfs_block), jit(_longest_bound), jit(_bfs_rows)
+    return jit(_bfs_block), jit(_longest_bound), jit(_bfs_rows), jit(_nearest)
 
 
 def _template(blocked: np.ndarray) -> np.ndarray:
@@ -249,13 +285,14 @@ def distance_field(obstacles: np.ndarray, source: tuple[int, int]) -> np.ndarray
     return distance_fields(obstacles, np.asarray([source]))[0]
 
 
-def goal_rows(obstacles: np.ndarray, goals: np.ndarray, agents: np.ndarray) -> np.ndarray:
+def goal_rows(obstacles: np.ndarray, goals: np.ndarray, agents: np.ndarray, limit: int | None = None) -> np.ndarray:
     """The agent-goal matrix ``(k_agents, k_goals)`` int32 straight from BFS, without distance fields.
 
-    Equals ``agent_goal_matrix(distance_fields(obstacles, goals), agents)``; each
-    BFS stops once it has reached every agent and writes k numbers instead of a
-    field of N*N, so memory is O(k^2 + N^2) (what ``solve`` needs, not the
-    simulation).
+    Equals ``agent_goal_matrix(distance_fields(obstacles, goals), agents)``, except
+    that with ``limit`` every distance above it is :data:`UNREACHABLE` too (each
+    BFS stops at that depth). Each BFS also stops once it has reached every agent,
+    and writes k numbers instead of a field of N*N: memory is O(k^2 + N^2) (what
+    ``solve`` needs, not the simulation).
     """
     blocked = np.asarray(obstacles, dtype=bool)
     n_rows, n_cols = blocked.shape
@@ -267,7 +304,9 @@ def goal_rows(obstacles: np.ndarray, goals: np.ndarray, agents: np.ndarray) -> n
     agent_at = np.full(template.shape[0], -1, dtype=np.int64)
     agent_at[(a[:, 0] + 1) * width + a[:, 1] + 1] = np.arange(a.shape[0])
     if np.unique(agent_at[agent_at >= 0]).size != a.shape[0]:  # two agents on one cell: use the fields
-        return agent_goal_matrix(distance_fields(blocked, g), a)
+        dense = agent_goal_matrix(distance_fields(blocked, g), a)
+        return dense if limit is None else np.where(dense > limit, UNREACHABLE, dense).astype(np.int32)
+    depth = np.iinfo(np.int32).max if limit is None else int(limit)
     out = np.empty((a.shape[0], g.shape[0]), dtype=np.int32)
     m = g.shape[0]
     if m:
@@ -278,11 +317,33 @@ def goal_rows(obstacles: np.ndarray, goals: np.ndarray, agents: np.ndarray) -> n
         bounds = np.linspace(0, m, max(threads, 1) + 1).astype(int).tolist()
         if threads > 1:  # each thread fills the columns of its block of goals
             with ThreadPoolExecutor(threads) as pool:
-                list(pool.map(lambda ab: bfs_rows(template, sources, ab[0], ab[1], width, agent_at, out),
+                list(pool.map(lambda ab: bfs_rows(template, sources, ab[0], ab[1], width, agent_at, depth, out),
                               zip(bounds[:-1], bounds[1:], strict=True)))
         else:
-            bfs_rows(template, sources, 0, m, width, agent_at, out)
+            bfs_rows(template, sources, 0, m, width, agent_at, depth, out)
     return out
+
+
+def bottleneck_lower_bound(obstacles: np.ndarray, goals: np.ndarray, agents: np.ndarray) -> int | None:
+    """A lower bound on the bottleneck (Optimal) value, from two multi-source BFS (no fields).
+
+    Every agent needs some goal and every goal some agent, so the value is at least
+    the largest distance from an agent to its nearest goal and from a goal to its
+    nearest agent. None when some agent reaches no goal or some goal no agent
+    (no complete assignment).
+    """
+    blocked = np.asarray(obstacles, dtype=bool)
+    width = blocked.shape[1] + 2
+    template = _template(blocked)
+    g = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
+    a = np.asarray(agents, dtype=np.int64).reshape(-1, 2)
+    gp = np.ascontiguousarray((g[:, 0] + 1) * width + g[:, 1] + 1)
+    ap = np.ascontiguousarray((a[:, 0] + 1) * width + a[:, 1] + 1)
+    nearest = _kernels()[3]
+    to_goal, to_agent = nearest(template, width, gp, ap), nearest(template, width, ap, gp)
+    if to_goal < 0 or to_agent < 0:
+        return None
+    return max(int(to_goal), int(to_agent))
 
 
 def agent_goal_matrix(fields: np.ndarray, agents: np.ndarray) -> np.ndarray:

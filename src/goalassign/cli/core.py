@@ -31,6 +31,7 @@ from .options import (
 
 if TYPE_CHECKING:
     from ..generate import GeneratorSpec
+    from ..solvers import Assignment
     from ..world import Scenario
 
 
@@ -73,6 +74,33 @@ def _generator(preset: str, size: int | None, agents: str | None, obstacles: str
         return GeneratorSpec.model_validate({**base.model_dump(), **upd})
     except ValidationError as exc:
         raise InputError(_first_error(exc)) from None
+
+
+def optimal_by_threshold(sc: Scenario) -> Assignment:
+    """``optimal`` of the scenario's agent-goal matrix, with BFS only as deep as the answer needs.
+
+    The bottleneck value ``b`` and the min-sum tie-break among assignments of
+    largest distance ``b`` use only distances <= ``b``, so a matrix in which every
+    distance above some limit ``L >= b`` is marked unreachable gives the same
+    assignment. Starting from a lower bound (two multi-source BFS), ``L`` grows
+    until that matrix has a complete assignment; each BFS stops at depth ``L``.
+    At k=10,000 on 512x512 the bottleneck is about 18 while full BFS rows reach
+    every cell: most of the work of the full matrix is never needed.
+    """
+    from ..distance import bottleneck_lower_bound, goal_rows
+    from ..solvers import optimal
+
+    arrays = (sc.obstacles, sc.goals, sc.agents)
+    lb = bottleneck_lower_bound(*arrays)
+    longest = int((~sc.obstacles).sum()) - 1  # no BFS distance exceeds this
+    if lb is None:
+        return optimal(goal_rows(*arrays))  # some agent or goal is walled off: the full matrix says so
+    limit = lb + lb // 4 + 1
+    while True:
+        a = optimal(goal_rows(*arrays, limit=limit))
+        if a.feasible or limit >= longest:
+            return a
+        limit = min(longest, 2 * limit)
 
 
 def _writable(folder: Path) -> None:
@@ -179,8 +207,10 @@ def solve(files: tuple[str, ...], map_file: str | None, scen_file: str | None, n
     for name, sc in load_inputs(files, map_file, scen_file, n_agents):
         if solver == "brute-force" and sc.k > BRUTE_FORCE_MAX_K:
             raise InputError(f"brute-force is limited to {BRUTE_FORCE_MAX_K} agents, the scenario has {sc.k}", name)
-        # Only the agent-goal matrix is needed: BFS rows, no N x N field per goal.
-        a = solve_matrix(goal_rows(sc.obstacles, sc.goals, sc.agents), solver)
+        if solver == "optimal":
+            a = optimal_by_threshold(sc)
+        else:  # only the agent-goal matrix is needed: BFS rows, no N x N field per goal
+            a = solve_matrix(goal_rows(sc.obstacles, sc.goals, sc.agents), solver)
         rec: dict[str, Any] = {"file": name, "solver": solver, "agents": sc.k, "assignment": a.as_dict(),
                "makespan": a.makespan, "sum_of_costs": a.sum_of_costs, "feasible": a.feasible}
         if as_json:
