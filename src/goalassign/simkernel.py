@@ -458,14 +458,15 @@ def warm_cache() -> None:
     ``scripts/install.sh`` calls it so that no user call pays for compilation.
     """
     from . import StrategySpec, run_strategy
-    from .distance import Distances, distance_fields, goal_rows
+    from .distance import Distances, bottleneck_lower_bound, distance_fields, goal_rows
     from .world import Scenario
 
     for size in (4, 12, 200):  # int8, int16 and int32 fields (free cells - 1 > 32767 at 200x200)
         sc = Scenario.from_cells(size, [[0, 0], [0, 1], [1, 0]], [[size - 1, size - 1], [size - 1, 0], [0, size - 1]])
         dist = Distances(sc)
         distance_fields(sc.obstacles, sc.goals)
-        goal_rows(sc.obstacles, sc.goals, sc.agents)
+        goal_rows(sc.obstacles, sc.goals, sc.agents, limit=size)
+        bottleneck_lower_bound(sc.obstacles, sc.goals, sc.agents)
         for policy, rank in (("greedy", "every-step"), ("greedy", "once"), ("optimal", "every-step"),
                              ("min-sum", "once")):
             run_strategy(sc, StrategySpec(policy=policy, ranking=rank, execution="reference"),
