@@ -27,8 +27,9 @@ Figures (the ratio column compares within this run only; the machine is noisy):
   ranked every step, kernel against the Python step loop
   (``GOALASSIGN_SIMKERNEL=0``), and ``goalassign simulate`` end to end;
 * ``goalassign bench --worlds 10000`` (optimal, min-sum, random, greedy);
-* k=10,000 greedy (reference, every step) on 200x200 with 20% obstacles:
-  time and peak memory (``ru_maxrss``).
+* k=10,000 greedy (reference, every step) on 200x200 with 20% obstacles, and
+  k=10,000 ``solve`` (optimal, the BFS-depth threshold search) on 512x512 with
+  20% obstacles: time and peak memory (``ru_maxrss``).
 
 Prints a table and writes ``speed.json`` beside this file.
 """
@@ -204,6 +205,14 @@ def measure(name: str, folder: Path) -> dict[str, Any]:
             best = min(best, time.perf_counter() - t)
         out["seconds"] = best
         out.update(makespan=res.makespan, collisions=res.collisions, failed=res.failed)
+    elif name == "k10000-solve":
+        from goalassign.cli.core import optimal_by_threshold
+
+        sc = _big_world(10_000, 512)
+        t = time.perf_counter()
+        a = optimal_by_threshold(sc)
+        out["seconds"] = time.perf_counter() - t
+        out.update(makespan=a.makespan, sum_of_costs=a.sum_of_costs, feasible=a.feasible)
     elif name == "k10000":
         from goalassign import StrategySpec, run_strategy
         from goalassign.distance import Distances
@@ -313,6 +322,7 @@ def main() -> None:
         add(f"goalassign bench --worlds {worlds}", **{v: _wall(bench, src, 1, warm=False) for v, src in versions})
         if not args.quick:
             add("k=10,000 greedy, 200x200", after=_sub("k10000", folder, None))
+            add("k=10,000 solve (optimal), 512x512", after=_sub("k10000-solve", folder, None))
     load.append(os.getloadavg()[0])
 
     machine = {
