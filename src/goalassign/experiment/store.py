@@ -250,7 +250,11 @@ class Store:
         cols = {r[1] for r in self.db.execute("PRAGMA table_info(runs)")}
         for col, kind in (("pid", "INTEGER"), ("host", "TEXT")):
             if col not in cols:  # a schema-1 store
-                self.db.execute(f"ALTER TABLE runs ADD COLUMN {col} {kind}")
+                try:
+                    self.db.execute(f"ALTER TABLE runs ADD COLUMN {col} {kind}")
+                except sqlite3.OperationalError as exc:
+                    if "duplicate column" not in str(exc):  # another run added it just now
+                        raise
         self.db.execute("INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
         self.db.execute("UPDATE meta SET value=? WHERE key='schema_version'", (str(SCHEMA_VERSION),))
         self.db.execute(f"PRAGMA application_id={APPLICATION_ID}")
@@ -377,20 +381,27 @@ class Store:
 
     # ---------------------------------------------------------------- worlds
     def register_worlds(self, worlds: Iterable[tuple[str, dict[str, Any]]]) -> None:
-        """Record the worlds; a known id with different contents is refused."""
+        """Record the worlds; a known id with different contents is refused.
+
+        The check and the insert are one transaction, so two runs starting together on
+        one store both succeed (the second finds the first one's worlds).
+        """
+        items = [(wid, pos, data, scenario_hash(data)) for pos, (wid, data) in enumerate(worlds)]
         known = {r["world"]: r["hash"] for r in self._query("SELECT world, hash FROM worlds")}
-        new = []
-        for pos, (wid, data) in enumerate(worlds):
-            h = scenario_hash(data)
-            if wid in known:
-                if known[wid] != h:
-                    raise InputError(
-                        f"world {wid!r} in this store is a different world (other preset, seed or file); "
-                        "use a new out folder", self.path.parent)
-                continue
-            new.append((wid, pos, len(data["agents"]), int(data["size"]), h, mask_text(json.dumps(data, default=str))))
-        if new:
-            with self.transaction() as db:
+        rows = {wid: (wid, pos, len(data["agents"]), int(data["size"]), h, mask_text(json.dumps(data, default=str)))
+                for wid, pos, data, h in items if wid not in known}  # prepared outside the write lock
+        with self.transaction() as db:
+            known = {r[0]: r[1] for r in db.execute("SELECT world, hash FROM worlds")}
+            new = []
+            for wid, _pos, _data, h in items:
+                if wid in known:
+                    if known[wid] != h:
+                        raise InputError(
+                            f"world {wid!r} in this store is a different world (other preset, seed or file); "
+                            "use a new out folder", self.path.parent)
+                    continue
+                new.append(rows[wid])
+            if new:
                 db.executemany("INSERT INTO worlds VALUES (?, ?, ?, ?, ?, ?)", new)
 
     def world(self, wid: str) -> dict[str, Any] | None:
