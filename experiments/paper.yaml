@@ -1,7 +1,9 @@
 # The paper's Table I on 100 seeded 'paper' worlds (N=20, k in 2..6, 15..30 obstacles),
 # plus rows of our own. Run:   goalassign run experiments/paper.yaml   (writes runs/paper/report.html)
 #
-# LLM rows: GPT-4.1 through the openai backend when OPENAI_API_KEY is set. Without a key they
+# LLM rows: GPT-4.1 through the openai backend when OPENAI_API_KEY is set, with the paper's prompt
+# (template 'paper': the reference prompt's facts and asks) and its decoding (temperature 1e-7, free
+# text with the JSON in a fenced block, no token cap; see docs/semantics.md). Without a key they
 # fall back to the embedded SmolLM2-135M (llama-cpp, compact prompt, no image); it takes seconds
 # per call on 2 cores (an every-step episode makes k x makespan calls, up to ~90 with 6 agents), so
 # the fallback rows run on two small worlds only (`fallback.subset`: w00009 with 3 agents, w00011
@@ -33,7 +35,6 @@ strategies:
     ranking: every-step
     distances: true
     image: true
-    temperature: 0
   - name: GPT-4.1 once, distances
     policy: llm
     backend: openai
@@ -41,7 +42,6 @@ strategies:
     ranking: once
     distances: true
     image: true
-    temperature: 0
   - name: GPT-4.1 every step, no distances
     policy: llm
     backend: openai
@@ -49,7 +49,6 @@ strategies:
     ranking: every-step
     distances: false
     image: true
-    temperature: 0
   - {name: Greedy, policy: greedy, ranking: every-step}
   - {name: Random, policy: random}
   - name: LLaVA every step
@@ -60,9 +59,19 @@ strategies:
     ranking: every-step
     distances: true
     image: true
-    temperature: 0
+    on_bad_answer: random      # the reference: one (here seeded) random unclaimed goal on a bad answer
     fallback: {action: skip}
   # --- ours
+  - name: GPT-4.1 every step, distances, informed prompt
+    policy: llm
+    backend: openai
+    model: gpt-4.1
+    template: informed         # + the priority rule, the mechanics and a tie-break; structured output
+    ranking: every-step
+    distances: true
+    image: true
+    fallback: {action: skip}   # a stand-in would run the same compact prompt as the rows above
+    notes: "ours: the paper's prompt plus what its model was never told (docs/semantics.md)"
   - {name: Min-sum (Hungarian), policy: min-sum}
   - {name: "Optimal, simulated", policy: optimal, execution: reference,
      notes: "the optimal assignment walked by the paper's step simulation (collisions can delay it)"}

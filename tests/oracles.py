@@ -2,7 +2,8 @@
 
 An oracle reads the prompt exactly as a careful model would: it finds the
 distance table in the prompt's text (the line that starts with ``agent |``, not
-the indented worked example), its own row (``(you)``) and the free goals (the
+the indented worked example), its own row (``(you)``, or the row of "You are
+agent N") and the free goals (the
 columns not marked ``*``), and answers
 
 * ``greedy``: the free goals by its own distance, ties by letter, unreachable
@@ -49,8 +50,11 @@ def read_table(text: str) -> tuple[int, list[str], list[int], dict[int, list[int
         if "(you)" in label:
             me = agent
         rows[agent] = cells
-    if me is None:
-        raise ValueError("no (you) row in the distance table")
+    if me is None:  # a table without the (you) mark (template compact): the prompt says who we are
+        who = re.search(r"You are agent (\d+)", text)
+        if who is None:
+            raise ValueError("no (you) row in the distance table and no 'You are agent N'")
+        me = int(who.group(1))
     free = [i for i, c in enumerate(cols) if not c.endswith("*")]
     letters = [cols[i] for i in free]
 

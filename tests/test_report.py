@@ -105,7 +105,7 @@ def test_report_files(small_store: Path) -> None:
     with paths["csv"].open() as fh:
         table = list(csv.DictReader(fh))
     assert [r["strategy"] for r in table] == ["Optimal", "Greedy"]
-    assert float(table[1]["gap"]) == pytest.approx(5 / 3)
+    assert table[1]["gap"] == "1.6667"  # rounded to 4 decimals, not 1.6666666666666667
     for fig in paths["figures"]:
         assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     page = paths["html"].read_text()

@@ -40,7 +40,13 @@ def load_episode(outdir: str | Path, *, world: str, strategy: str, trial: int = 
             raise InputError(f"no episode of strategy {strategy!r} on {world} trial {trial} "
                              + (f"(names are case-sensitive: did you mean {hint[0]!r}?)" if hint else
                                 f"(strategies: {'; '.join(repr(n) for n in names)})"), outdir)
-    return Scenario.from_dict(data, name=world), eps[0]
+        row = next((s for s in store.strategies() if s["name"] == strategy), None)
+    ep = dict(eps[0])
+    if row is not None and row.get("fallback"):  # the title says when another model stood in
+        from .report import row_label
+
+        ep["strategy"] = row_label(strategy, stand_in=row.get("model_used"), worlds=0, all_worlds=0)
+    return Scenario.from_dict(data, name=world), ep
 
 
 def frames(sc: Scenario, ep: dict[str, Any]) -> list[dict[str, Any]]:

@@ -38,7 +38,7 @@ FIG_BY_AGENTS = "fig-gap-by-agents.png"
 FIG_DISTRIBUTION = "fig-gap-distribution.png"
 
 TABLE_FIELDS = (
-    "strategy", "column", "mean", "ci_low", "ci_high", "gap", "gap_low", "gap_high", "optimal_pct",
+    "strategy", "name", "column", "mean", "ci_low", "ci_high", "gap", "gap_low", "gap_high", "optimal_pct",
     "optimal_same_worlds", "failures", "collisions", "calls", "tokens", "cost_usd", "paper", "paper_row",
     "model", "worlds", "episodes",
 )
@@ -48,6 +48,20 @@ def _spec(row: dict[str, Any]) -> StrategySpec:
     # Only the keys StrategySpec knows: stores written before f69cc3b kept template_sha in options.
     opts = {k: v for k, v in row["options"].items() if k in StrategySpec.model_fields}
     return StrategySpec.model_validate({**opts, "name": row["name"]})
+
+
+def row_label(name: str, *, stand_in: str | None, worlds: int, all_worlds: int) -> str:
+    """A row's name as every output shows it: a stand-in model and a partial world count say so.
+
+    ``stand_in`` is the model that actually ran in place of the one the row names
+    (None if none did); e.g. "SmolLM2-135M-Instruct, stand-in for GPT-4.1 every step (2 worlds)".
+    """
+    label = name
+    if stand_in:
+        label = f"{stand_in.split(' (')[0]}, stand-in for {name}"
+    if 0 < worlds < all_worlds:
+        label += f" ({worlds} world{'' if worlds == 1 else 's'})"
+    return label
 
 
 def compute_table(store: Any, n_boot: int = 10_000) -> list[dict[str, Any]]:
@@ -76,6 +90,7 @@ def compute_table(store: Any, n_boot: int = 10_000) -> list[dict[str, Any]]:
                 (scored_value(ep, column), float(opt) if opt is not None else math.nan))
             agents[ep["world"]] = int(ep["agents"])
         worlds = sorted(per_world)
+        failed_worlds = {ep["world"] for ep in mine if ep["failed"]}
         values = np.array([np.mean([v for v, _ in per_world[w]]) for w in worlds], dtype=float)
         opts = np.array([np.mean([o for _, o in per_world[w]]) for w in worlds], dtype=float)
         gaps = values - opts
@@ -101,7 +116,7 @@ def compute_table(store: Any, n_boot: int = 10_000) -> list[dict[str, Any]]:
         pt, ct = total("prompt_tokens"), total("completion_tokens")
         tokens = None if pt is None and ct is None else (pt or 0) + (ct or 0)
         rows.append({
-            "strategy": name,
+            "strategy": name, "name": name,
             "column": column,
             "mean": mean_ci.mean, "ci_low": mean_ci.low, "ci_high": mean_ci.high,
             "gap": gap_ci.mean, "gap_low": gap_ci.low, "gap_high": gap_ci.high,
@@ -116,12 +131,25 @@ def compute_table(store: Any, n_boot: int = 10_000) -> list[dict[str, Any]]:
             "note": srow.get("note") or "", "skipped": bool(srow.get("skipped")),
             "fallback": bool(srow.get("fallback")), "policy": srow.get("policy"),
             "gaps": [float(g) for g in gaps[ok]],
+            "gap_failed": [w in failed_worlds for w, good in zip(worlds, ok, strict=True) if good],
             "gap_by_agents": {k: float(np.mean(v)) for k, v in sorted(by_k.items())},
         })
+    all_worlds = max((r["worlds"] for r in rows), default=0)
+    for r in rows:
+        r["partial"] = 0 < r["worlds"] < all_worlds
+        r["strategy"] = row_label(r["name"], stand_in=r["model"] if r["fallback"] else None,
+                                  worlds=r["worlds"], all_worlds=all_worlds)
     return rows
 
 
 # ----------------------------------------------------------------------- formatting
+
+
+def _csv_value(x: Any) -> Any:
+    """table.csv cells: floats rounded to 4 decimals (NaN and None empty)."""
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return ""
+    return round(x, 4) if isinstance(x, float) else x
 
 
 def _num(x: float | None, digits: int = 2) -> str:
@@ -148,13 +176,30 @@ HEADERS = ("Strategy", "Mean makespan [95% CI]", "Gap to Optimal [95% CI]", "Opt
 
 def table_cells(r: dict[str, Any]) -> list[str]:
     col = " (static)" if r["column"] == "static" else ""
+    n = f" (n={r['worlds']})" if r.get("partial") else ""  # a mean over fewer worlds never stands bare
     return [
-        r["strategy"], _ci(r["mean"], r["ci_low"], r["ci_high"]) + col,
+        r["strategy"], _ci(r["mean"], r["ci_low"], r["ci_high"]) + col + n,
         _ci(r["gap"], r["gap_low"], r["gap_high"]), _num(r["optimal_pct"], 0), str(r["failures"]),
         str(r["collisions"]), _int(r["calls"]), _int(r["tokens"]),
         "-" if r["cost_usd"] is None else f"{r['cost_usd']:.4f}",
         _num(r["paper"]), r["model"], str(r["worlds"]),
     ]
+
+
+TEXT_HEADERS = ("Strategy", "Mean makespan [95% CI]", "Gap to Optimal", "Failures", "Paper", "Model used")
+
+
+def text_table(rows: list[dict[str, Any]]) -> str:
+    """The table as plain aligned text (what ``goalassign run`` prints at its end)."""
+    body = []
+    for r in rows:
+        c = table_cells(r)
+        body.append([c[0], c[1], _num(r["gap"]), c[4], c[9], c[10]])
+    widths = [max(len(x[i]) for x in [list(TEXT_HEADERS), *body]) for i in range(len(TEXT_HEADERS))]
+    lines = ["  ".join(h.ljust(w) for h, w in zip(TEXT_HEADERS, widths, strict=True)).rstrip()]
+    lines.append("  ".join("-" * w for w in widths))
+    lines += ["  ".join(x.ljust(w) for x, w in zip(row, widths, strict=True)).rstrip() for row in body]
+    return "\n".join(lines)
 
 
 # ----------------------------------------------------------------------- figures
@@ -181,8 +226,7 @@ def fig_gap_by_agents(rows: list[dict[str, Any]]) -> bytes:
     for j, r in enumerate(shown):
         xs = [i + (j - (n - 1) / 2) * width for i in range(len(ks))]
         ys = [r["gap_by_agents"].get(k, np.nan) for k in ks]
-        label = r["strategy"] + (f" ({r['worlds']} worlds)" if r["worlds"] != max(x["worlds"] for x in rows) else "")
-        ax.bar(xs, ys, width=width, label=label, color=cmap[j])
+        ax.bar(xs, ys, width=width, label=r["strategy"], color=cmap[j])
     ax.set_xticks(range(len(ks)), [str(k) for k in ks])
     ax.set_xlabel("number of agents")
     ax.set_ylabel("mean steps above Optimal")
@@ -206,9 +250,14 @@ def fig_gap_distribution(rows: list[dict[str, Any]]) -> bytes:
     fig = Figure(figsize=(9, 0.9 + 0.5 * max(1, len(shown))), dpi=110)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
+    # Step-limit failures (counted as the limit) would stretch the axis and squash every box: they
+    # are left out of the boxes and counted at the right edge instead.
+    kept = [[g for g, f in zip(r["gaps"], r.get("gap_failed") or [False] * len(r["gaps"]), strict=True) if not f]
+            for r in shown]
+    n_failed = [len(r["gaps"]) - len(k) for r, k in zip(shown, kept, strict=True)]
     if shown:
-        data = [r["gaps"] for r in shown][::-1]
-        labels = [f"{r['strategy']} (n={len(r['gaps'])})" for r in shown][::-1]
+        data = [k or [math.nan] for k in kept][::-1]
+        labels = [f"{r['strategy']} (n={len(k)})" for r, k in zip(shown, kept, strict=True)][::-1]
         bp = ax.boxplot(data, orientation="horizontal", patch_artist=True, showmeans=True,
                         medianprops={"color": "black"},
                         meanprops={"marker": "D", "markerfacecolor": "white", "markeredgecolor": "black",
@@ -217,7 +266,14 @@ def fig_gap_distribution(rows: list[dict[str, Any]]) -> bytes:
         for patch, colour in zip(bp["boxes"], _colours(len(shown))[::-1], strict=True):
             patch.set_facecolor(colour)
             patch.set_alpha(0.75)
-    ax.set_xlabel("makespan minus Optimal (steps, per world)")
+    if any(n_failed):
+        right = max((max(k) for k in kept if k), default=0.0) + 1.0
+        ax.set_xlim(right=right + 0.25 * max(1.0, right))
+        for y, n in zip(range(len(shown), 0, -1), n_failed, strict=True):
+            if n:
+                ax.annotate(f"+{n} failed", (1.0, y), xycoords=("axes fraction", "data"), xytext=(-4, 0),
+                            textcoords="offset points", ha="right", va="center", fontsize=8, color="#b00")
+    ax.set_xlabel("makespan minus Optimal (steps, per world; step-limit failures counted at the right)")
     ax.set_title("Distribution of the gap to Optimal (box: quartiles, diamond: mean)")
     ax.grid(axis="x", alpha=0.3)
     fig.tight_layout()
@@ -268,8 +324,8 @@ def _notes(rows: list[dict[str, Any]], store: Any) -> list[str]:
         if parts:
             notes.append(f"{r['strategy']}: " + "; ".join(parts))
     if any(r["fallback"] and r["paper_row"] for r in rows):
-        notes.append("Rows marked with a fallback model ran another model than the paper's GPT-4.1 / LLaVA: "
-                     "their paper value is shown for reference only.")
+        notes.append("Rows named 'stand-in for ...' ran another model than the one they name (see Model used): "
+                     "they test the pipeline, not that model, and their paper value is shown for reference only.")
     return notes
 
 
@@ -308,7 +364,7 @@ def write_report(outdir: str | Path, *, n_boot: int = 10_000,
     w = csv.DictWriter(buf, fieldnames=list(TABLE_FIELDS), extrasaction="ignore", lineterminator="\n")
     w.writeheader()
     for r in shown:
-        w.writerow({k: ("" if r[k] is None else r[k]) for k in TABLE_FIELDS})
+        w.writerow({k: _csv_value(r.get(k)) for k in TABLE_FIELDS})
     _atomic_write(out / "table.csv", buf.getvalue().encode())
 
     legend = ("Mean makespan over worlds on the column the paper scored the strategy on "
@@ -341,7 +397,7 @@ def write_report(outdir: str | Path, *, n_boot: int = 10_000,
     trs = []
     for r in shown:
         cells = "".join(f"<td>{e(c)}</td>" for c in table_cells(r))
-        trs.append(f'<tr data-strategy="{e(r["strategy"])}">{cells}</tr>')
+        trs.append(f'<tr data-strategy="{e(r.get("name") or r["strategy"])}">{cells}</tr>')
     imgs = "".join(
         f'<figure><img alt="{e(alt)}" src="data:image/png;base64,{base64.b64encode(figs[name]).decode()}">'
         f"<figcaption>{e(alt)}</figcaption></figure>"
@@ -369,6 +425,7 @@ tr:nth-child(even) td{{background:#fafafa}} figure{{margin:1.5em 0}} img{{max-wi
 """
     _atomic_write(out / "report.html", page.encode())
     return {"md": out / "report.md", "html": out / "report.html", "csv": out / "table.csv",
+            "text": text_table(shown),
             "figures": fig_paths, "rows": rows}
 
 

@@ -27,6 +27,7 @@ Variables (coordinates are ``(row, col)``, row 0 at the bottom, col 0 at the lef
 ``claimed_text``   letters of goals already claimed, or ``""``
 ``others``         other active agents: dicts ``number, row, col, pos, cell``
 ``others_text``    ``"agent 2 at (3, 5); ..."`` or ``"none"``
+``agents_text``    every active agent, this one included: ``"1 at (3, 1); 2 at (3, 5)"``
 ``obstacles``      obstacle cells (the world's own), list of ``(r, c)``;
                    with ``reference_defects`` the reference code's fixed list
                    (2, 2), (3, 3), (4, 1) instead, in every obstacle variable
@@ -38,6 +39,9 @@ Variables (coordinates are ``(row, col)``, row 0 at the bottom, col 0 at the lef
 ``distance_table`` text table: agents (rows) x unclaimed goals, BFS steps
                    from current cells around obstacles, ``-`` = unreachable
 ``distance_rows``  the same as dicts ``agent, is_self, distances`` (letter -> int, None if unreachable)
+``team_distance_table``
+                   ``distance_table`` without the ``(you)`` mark: the same text for
+                   every agent of a step (a shared prompt prefix)
 ``full_distance_table``
                    every agent (rows; finished ones ``∞``) x every goal (claimed
                    ones marked ``*``), as the paper's prompt shows it
@@ -253,6 +257,8 @@ def prompt_variables(view: AgentView, opts: PromptOptions) -> dict[str, Any]:
         "goals_text": "; ".join(f"{g['letter']} at {g['pos']}" for g in goals),
         "claimed_text": ", ".join(claimed),
         "others": [] if restricted else others,
+        "agents_text": "; ".join(
+            f"{i + 1} at {_pos(int(st.positions[i][0]), int(st.positions[i][1]))}" for i in st.active_agents),
         "others_text": "none" if restricted or not others else "; ".join(f"agent {o['number']} at {o['pos']}" for o in others),
         "obstacles": obstacles,
         "obstacles_text": ", ".join(_pos(r, c) for r, c in obstacles) or "none",
@@ -262,6 +268,8 @@ def prompt_variables(view: AgentView, opts: PromptOptions) -> dict[str, Any]:
         "distance_table": table,
         "distance_rows": distance_rows,
         "full_distance_table": _full_table(st, me, restricted),
+        "team_distance_table": _distance_table(
+            [{**row, "is_self": False} for row in distance_rows], letters) if not restricted else table,
         "others_mode": opts.others,
         "declared": declared,
         "declared_text": declared_text,
