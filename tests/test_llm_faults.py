@@ -430,3 +430,20 @@ def test_unsupported_parameters_are_adapted(server: ScriptedServer, tmp_path: Pa
     assert "max_tokens" in bodies[0] and "max_completion_tokens" in bodies[1] and "temperature" in bodies[1]
     assert "temperature" not in bodies[2]
     assert all("max_tokens" not in b and "temperature" not in b for b in bodies[3:])  # remembered
+
+
+def test_simulate_with_a_failing_endpoint_prints_one_line(server: ScriptedServer, tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    from goalassign.world import save_scenario
+
+    server.scripts = {1: [("status", 500)], 2: [("status", 500)]}
+    f = save_scenario(world(), tmp_path / "w.yaml")
+    res = subprocess.run([sys.executable, "-c", "from goalassign.cli import main; main()", "simulate", str(f),
+                          "--strategy", "llm", "--base-url", server.url, "--model", "m", "--max-retries", "0",
+                          "--no-cache", "--json"], capture_output=True, text=True, timeout=60,
+                         env={**__import__("os").environ, "NO_PROXY": "127.0.0.1"})
+    assert res.returncode == 1 and res.stdout == ""
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "500" in lines[0]

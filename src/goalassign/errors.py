@@ -1,4 +1,4 @@
-"""Exceptions for bad input: one-line messages that the CLI turns into exit code 2."""
+"""Exceptions with one-line messages: bad input (exit code 2 in the CLI) and failed model requests (exit 1)."""
 
 from __future__ import annotations
 
@@ -12,3 +12,13 @@ class InputError(ValueError):
         self.problem = " ".join(str(problem).split())
         self.source = None if source is None else str(source)
         super().__init__(f"{self.source}: {self.problem}" if self.source else self.problem)
+
+
+class RequestFailed(RuntimeError):
+    """A model request failed for good (after its retries): an episode error, never a result.
+
+    The CLI prints ``str(err)`` as one ``error:`` line and exits 1.
+    """
+
+    def __init__(self, message: str) -> None:
+        super().__init__(" ".join(str(message).split()))

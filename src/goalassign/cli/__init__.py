@@ -12,7 +12,7 @@ import sys
 import click
 
 from .. import __version__
-from ..errors import InputError
+from ..errors import InputError, RequestFailed
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
@@ -57,6 +57,9 @@ def main(argv: list[str] | None = None) -> None:
     except InputError as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(2)
+    except RequestFailed as exc:  # a model endpoint failed for good: no result was made
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(1)
     except KeyboardInterrupt:
         click.echo("interrupted", err=True)
         sys.exit(130)

@@ -45,7 +45,7 @@ from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, RequestFailed
 from ..llm.backends import (
     DEFAULT_MODEL,
     Backend,
@@ -68,7 +68,7 @@ if TYPE_CHECKING:
     from ..spec import StrategySpec
 
 
-class LLMRequestError(RuntimeError):
+class LLMRequestError(RequestFailed):
     """A model request failed for good: the episode is an error, not a result."""
 
 
