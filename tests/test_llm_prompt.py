@@ -208,3 +208,17 @@ def test_template_errors(tmp_path: Path) -> None:
     typo.write_text("{{ agnet }}")
     with pytest.raises(InputError, match="agnet"):
         build_prompt(AgentView(0, mid_state()), load_template(str(typo)), PromptOptions())
+
+
+def test_cli_flags_reach_the_prompt(tmp_path: Path) -> None:
+    from click.testing import CliRunner
+
+    from goalassign.cli import cli
+    from goalassign.world import save_scenario
+
+    f = save_scenario(scenario(), tmp_path / "g.yaml")
+    res = CliRunner().invoke(cli, ["simulate", str(f), "--strategy", "llm", "--dry-run", "--reference-defects"])
+    assert res.exit_code == 0, res.output
+    assert "- Obstacles: (2, 2), (3, 3), (4, 1)." in res.output and "\u201cranking\u201d" in res.output
+    res = CliRunner().invoke(cli, ["simulate", str(f), "--strategy", "llm", "--dry-run", "--template", "informed"])
+    assert res.exit_code == 0 and "Lower numbers have priority" in res.output
