@@ -1,6 +1,6 @@
 """LLM agents: each agent asks a language model to rank the unclaimed goals.
 
-Per agent and call: the prompt template (``paper``, ``compact`` or a file)
+Per agent and call: the prompt template (``paper``, ``informed``, ``compact`` or a file)
 rendered from the agent's view, optionally the labeled grid image, sent as one
 user message to the backend (``openai``: any OpenAI-compatible endpoint;
 ``llama-cpp``: an embedded GGUF model). The answer is parsed into a ranking
