@@ -24,36 +24,15 @@ from .distance import Distances
 from .errors import InputError
 from .fileio import atomic_path, write_atomic
 from .generate import GeneratorSpec, generate_one
+from .records import EpisodeRecord
 from .runtime import Runtime
 from .scoring import PAPER, paper_column, paper_key, scored_value, scoring
 from .spec import StrategySpec
 from .stats import t_ci
 from .world import Scenario
 
-__all__ = ["PAPER", "StrategySummary", "episode_row", "format_table", "paper_column", "paper_key", "run_bench",
+__all__ = ["PAPER", "StrategySummary", "format_table", "paper_column", "paper_key", "run_bench",
            "summarise", "write_outputs"]
-
-
-def episode_row(result: Any, trial: int = 0) -> dict[str, Any]:
-    """Flat record of an :class:`~goalassign.simulate.EpisodeResult` (CSV/SQLite friendly)."""
-    row = {
-        "world": result.world,
-        "strategy": result.strategy,
-        "trial": trial,
-        "agents": result.k,
-        "execution": result.execution,
-        "ranking": result.ranking,
-        "makespan": result.makespan,
-        "static_makespan": result.static_makespan,
-        "optimal_makespan": result.optimal_makespan,
-        "failed": result.failed,
-        "collisions": result.collisions,
-        "sum_of_costs": result.sum_of_costs,
-    }
-    for key, value in result.stats.items():
-        if isinstance(value, int | float | str | bool) or value is None:
-            row[key] = value
-    return row
 
 
 def _bench_execution(spec: StrategySpec) -> StrategySpec:
@@ -64,7 +43,8 @@ def _bench_execution(spec: StrategySpec) -> StrategySpec:
 
 def run_world(scenario: Scenario, specs: Sequence[StrategySpec], seed: int, trial: int = 0,
               runtime: Runtime | None = None) -> list[dict[str, Any]]:
-    """All strategies on one world (distances computed once); ``runtime``: LLM cache/records."""
+    """All strategies on one world (distances computed once), one :meth:`EpisodeRecord.to_row` each;
+    ``runtime``: LLM cache/records."""
     from . import run_strategy
 
     dist = Distances(scenario)
@@ -72,7 +52,7 @@ def run_world(scenario: Scenario, specs: Sequence[StrategySpec], seed: int, tria
     for spec in specs:
         res = run_strategy(scenario, _bench_execution(spec), seed=seed, trial=trial, distances=dist,
                            runtime=runtime)
-        rows.append(episode_row(res, trial))
+        rows.append(EpisodeRecord.from_result(res, trial=trial, seed=seed).to_row())
     return rows
 
 

@@ -41,6 +41,7 @@ from . import simkernel
 from .distance import UNREACHABLE, Distances
 from .policies.base import AgentView, EpisodeContext, EpisodeState, Policy, Ranking
 from .protocol import serial_dictatorship
+from .records import EpisodeRecord, StepRecord
 from .solvers import assignment_cost
 from .vocab import (
     EXECUTIONS,
@@ -55,7 +56,7 @@ from .vocab import (
     RankingMode,
     check,
 )
-from .world import MOVE_NAMES, MOVES, Scenario, goal_label
+from .world import MOVE_NAMES, MOVES, Scenario
 
 __all__ = ["EXECUTIONS", "PROTOCOLS", "RANKINGS", "EpisodeResult", "Execution", "LostTarget", "ProtocolMode",
            "RankingMode", "run_episode"]
@@ -66,7 +67,8 @@ class EpisodeResult:
     """Everything one run of one strategy on one world produced.
 
     Agents and goals are 0-based indices here; :meth:`to_json` gives the
-    public form (agent numbers from "1", goal letters).
+    public form (agent numbers from "1", goal letters), and
+    :class:`goalassign.records.EpisodeRecord` the stored one.
     """
 
     world: str
@@ -84,43 +86,27 @@ class EpisodeResult:
     optimal_makespan: int | None
     paths: list[list[tuple[int, int]]]
     sum_of_costs: int | None = None
-    steps: list[dict[str, Any]] = field(default_factory=list)
+    #: One record per ranking step (with ``record_steps``), 0-based; :attr:`steps` labels them.
+    step_records: list[StepRecord] = field(default_factory=list)
     stats: dict[str, Any] = field(default_factory=dict)
     #: Per-call records of LLM policies (``Policy.records()``), empty for classical policies.
     calls: list[dict[str, Any]] = field(default_factory=list)
     error: str | None = None
 
-    def to_json(self, *, paths: bool = False, steps: bool = False) -> dict[str, Any]:
-        def lab(g: int | None) -> str | None:
-            return None if g is None or g < 0 else goal_label(g)
+    @property
+    def steps(self) -> list[dict[str, Any]]:
+        """The step records in their labelled form (:meth:`goalassign.records.StepRecord.to_row`)."""
+        return [s.to_row() for s in self.step_records]
 
-        out: dict[str, Any] = {
-            "world": self.world,
-            "strategy": self.strategy,
-            "execution": self.execution,
-            "ranking": self.ranking,
-            "agents": self.k,
-            "makespan": self.makespan,
-            "failed": self.failed,
-            "collisions": self.collisions,
-            "static_makespan": self.static_makespan,
-            "optimal_makespan": self.optimal_makespan,
-            "sum_of_costs": self.sum_of_costs,
-            "assignment": {str(i + 1): lab(g) for i, g in enumerate(self.initial_targets)},
-            "finished_on": {str(i + 1): lab(g) for i, g in enumerate(self.finished_on)},
-            "arrivals": {str(i + 1): a for i, a in enumerate(self.arrivals)},
-        }
-        out.update(self.stats)
-        if self.error:
-            out["error"] = self.error
-        if paths:
-            out["paths"] = {str(i + 1): [list(c) for c in p] for i, p in enumerate(self.paths)}
-        if steps:
-            out["steps"] = self.steps
-        return out
+    def to_json(self, *, paths: bool = False, steps: bool = False) -> dict[str, Any]:
+        """The public JSON (:meth:`goalassign.records.EpisodeRecord.to_json`)."""
+        return EpisodeRecord.from_result(self).to_json(paths=paths, steps=steps)
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """Every field as plain data; steps in their labelled form."""
+        out = asdict(self)
+        return {("steps" if k == "step_records" else k): (self.steps if k == "step_records" else v)
+                for k, v in out.items()}
 
 
 class _Grid:
@@ -199,7 +185,7 @@ class _Episode:
         self.goal_at: dict[tuple[int, int], int] = {
             (int(r), int(c)): g for g, (r, c) in enumerate(scenario.goals.tolist())
         }
-        self.steps: list[dict[str, Any]] = []
+        self.steps: list[StepRecord] = []
         self.statuses: dict[str, int] = dict.fromkeys(RANK_STATUSES, 0)
         grid = _GRIDS.get(distances)
         if grid is None:
@@ -253,22 +239,17 @@ class _Episode:
             ans = answers[i]
             st.answers[i].append((int(st.t), int(ans.goals[0]) if ans.goals else -1, ans.info.get("explanation")))
         if self.record_steps:
-            entry: dict[str, Any] = {
-                "t": st.t,
-                "positions": {str(i + 1): list(map(int, st.positions[i])) for i in agents},
-                "rankings": {str(i + 1): [goal_label(g) for g in answers[i].goals] for i in agents},
-                "targets": {str(i + 1): (goal_label(g) if g >= 0 else None) for i, g in zip(agents, resolved, strict=True)},
-                "status": {str(i + 1): answers[i].status for i in agents},
-            }
-            notes = {str(i + 1): answers[i].info.get("reasoning") for i in agents if answers[i].info.get("reasoning")}
-            if notes:
-                entry["reasoning"] = notes
-            if provisional is not None:
-                entry["provisional"] = {
-                    str(i + 1): goal_label(int(provisional[i])) if provisional[i] >= 0 else None for i in agents
-                }
-                entry["round1"] = {str(i + 1): [goal_label(g) for g in round1[i].goals] for i in agents}
-            self.steps.append(entry)
+            self.steps.append(StepRecord(
+                t=int(st.t),
+                agents=tuple(agents),
+                positions=tuple((int(st.positions[i][0]), int(st.positions[i][1])) for i in agents),
+                rankings=tuple(tuple(int(g) for g in answers[i].goals) for i in agents),
+                targets=tuple(int(g) for g in resolved),
+                status=tuple(str(answers[i].status) for i in agents),
+                reasoning=tuple(answers[i].info.get("reasoning") or None for i in agents),
+                provisional=None if provisional is None else tuple(int(provisional[i]) for i in agents),
+                round1=None if provisional is None else tuple(tuple(int(g) for g in round1[i].goals) for i in agents),
+            ))
         return targets
 
 
@@ -472,9 +453,7 @@ def run_episode(
         finished_on = [g if a is not None else None for g, a in zip(initial, arrivals, strict=True)]
         sum_of_costs = plan.sum_of_costs
         policy.count("mapf_expanded", plan.expanded)
-        error = plan.error
-        if plan.error:
-            ep.steps.append({"mapf_error": plan.error})
+        error = plan.error  # in the result's error, not in its steps
     elif simkernel.covers(policy, execution, ranking, protocol, record_steps):
         # The same reference loop as below, compiled (classical policies, no step records).
         sim = simkernel.run_reference(ep, policy, ranking=ranking, max_steps=max_steps, lost_target=lost_target)
@@ -521,7 +500,7 @@ def run_episode(
         optimal_makespan=optimal_makespan,
         paths=ep.paths,
         sum_of_costs=sum_of_costs,
-        steps=ep.steps,
+        step_records=ep.steps,
         stats=stats,
         calls=policy.records(),
         error=error,

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import json
 import os
 import queue
 import signal
@@ -35,6 +34,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..generate import GenerationError, generate_one
+from ..records import EpisodeDone, EpisodeFailed, EpisodeRecord, TaskFailed, TaskOutcome
 from ..redact import mask_text
 from ..spec import StrategySpec
 from ..vocab import ExecutorName
@@ -128,33 +128,15 @@ def build_worlds(exp: Experiment) -> list[WorldRef]:
     return refs
 
 
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, np.floating):
-        return float(o)
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, tuple | set):
-        return list(o)
-    return str(o)
-
-
-def _plain(result: Any) -> dict[str, Any]:
-    """An EpisodeResult as JSON-able plain data (safe to pickle across processes)."""
-    out: dict[str, Any] = json.loads(json.dumps(result.to_dict(), default=_json_default))
-    return out
-
-
 # ----------------------------------------------------------------- task bodies (run in workers)
 
 CpuJob = tuple[dict[str, Any], int, list[tuple[str, int, int]], list[str], bool]
 
 
-def run_cpu_task(job: CpuJob) -> list[dict[str, Any]]:
+def run_cpu_task(job: CpuJob) -> list[TaskOutcome]:
     """All pending classical strategies on one world: ``(scenario, index, [(strategy, trial, seed)], specs, steps)``.
 
-    Returns one message per episode: ``{"name", "trial", "seed", "result"|("world", "error"), "wall_s"}``.
+    Returns one :data:`~goalassign.records.TaskOutcome` per episode (done, or failed with its error).
     """
     from .. import run_strategy
     from ..distance import Distances
@@ -163,16 +145,16 @@ def run_cpu_task(job: CpuJob) -> list[dict[str, Any]]:
     sc = Scenario.from_dict(data, name=data.get("name", ""))
     specs = {s.display_name: s for s in (StrategySpec.model_validate_json(j) for j in spec_json)}
     dist = Distances(sc)
-    out = []
+    out: list[TaskOutcome] = []
     for name, trial, seed in todo:
         t0 = time.perf_counter()
         try:
             res = run_strategy(sc, specs[name], seed=seed, trial=trial, distances=dist, record_steps=record_steps)
-            out.append({"name": name, "trial": trial, "seed": seed, "result": _plain(res),
-                        "wall_s": time.perf_counter() - t0})
+            out.append(EpisodeDone(EpisodeRecord.from_result(res, trial=trial, seed=seed,
+                                                             wall_s=time.perf_counter() - t0)))
         except Exception as exc:  # reported by the driver; the episode stays pending
-            out.append({"name": name, "trial": trial, "seed": seed, "world": sc.name,
-                        "error": f"{type(exc).__name__}: {exc}", "wall_s": time.perf_counter() - t0})
+            out.append(EpisodeFailed(name, trial, seed, sc.name, f"{type(exc).__name__}: {exc}",
+                                     wall_s=time.perf_counter() - t0))
     return out
 
 
@@ -231,12 +213,12 @@ class _Progress:
             print(f"progress: {self.done}/{self.total} episodes, {self.calls} LLM calls, {self.failed} failed{err}, "
                   f"{now - self.t0:.0f} s", file=sys.stderr, flush=True)
 
-    def update(self, result: dict[str, Any] | None) -> None:
+    def update(self, result: EpisodeRecord | None) -> None:
         if result is None:
             self.errors += 1
         else:
-            stats = result.get("stats") or {}
-            self.failed += int(bool(result.get("failed")))
+            stats = result.stats
+            self.failed += int(result.failed)
             self.calls += int(stats.get("calls") or 0)
             self.tokens += int(stats.get("prompt_tokens") or 0) + int(stats.get("completion_tokens") or 0)
         post = {"fail": self.failed, "calls": self.calls, "tok": self.tokens}
@@ -402,7 +384,7 @@ def _drive(store: Store, run_id: int, cpu_jobs: list[CpuJob],
            llm_jobs: list[tuple[WorldRef, StrategySpec, int, int]], exp: Experiment, outdir: Path,
            workers: int, executor: Executor, ray_address: str | None, total: int,
            progress: bool | None, summary: RunSummary) -> None:
-    results: queue.Queue[dict[str, Any]] = queue.Queue()
+    results: queue.Queue[TaskOutcome] = queue.Queue()
     stop = threading.Event()
     remaining = total
     bar = _Progress(total, progress)
@@ -423,10 +405,10 @@ def _drive(store: Store, run_id: int, cpu_jobs: list[CpuJob],
                     return
                 exc = fut.exception()
                 if exc is not None:
-                    results.put({"task_error": f"{type(exc).__name__}: {exc}", "n": n})
+                    results.put(TaskFailed(f"{type(exc).__name__}: {exc}", n))
                     return
-                for msg in fut.result():
-                    results.put(msg)
+                for outcome in fut.result():
+                    results.put(outcome)
 
             for job in cpu_jobs:
                 fut = pool.submit(run_cpu_task, job)
@@ -465,46 +447,47 @@ def _drive(store: Store, run_id: int, cpu_jobs: list[CpuJob],
                     return
                 sc = Scenario.from_dict(w.data, name=w.wid)
                 t0 = time.perf_counter()
+                outcome: TaskOutcome
                 try:
                     res = run_strategy(sc, spec, seed=seed, trial=trial, record_steps=exp.record_steps != "none",
                                        runtime=runtime)
-                    msg = {"name": spec.display_name, "trial": trial, "seed": seed, "result": _plain(res)}
+                    outcome = EpisodeDone(EpisodeRecord.from_result(res, trial=trial, seed=seed,
+                                                                    wall_s=time.perf_counter() - t0))
                 except InputError as exc:  # misconfiguration (bad key, unknown model): stops the run
-                    msg = {"name": spec.display_name, "trial": trial, "seed": seed, "world": w.wid,
-                           "error": str(exc), "fatal": str(exc)}
+                    outcome = EpisodeFailed(spec.display_name, trial, seed, w.wid, str(exc), fatal=True,
+                                            wall_s=time.perf_counter() - t0)
                 except Exception as exc:
-                    msg = {"name": spec.display_name, "trial": trial, "seed": seed, "world": w.wid,
-                           "error": f"{type(exc).__name__}: {exc}"}
-                msg["wall_s"] = time.perf_counter() - t0
+                    outcome = EpisodeFailed(spec.display_name, trial, seed, w.wid, f"{type(exc).__name__}: {exc}",
+                                            wall_s=time.perf_counter() - t0)
                 if not stop.is_set():
-                    results.put(msg)
+                    results.put(outcome)
 
         n_threads = min(exp.llm_concurrency, len(llm_jobs))
         for _ in range(n_threads):
             threading.Thread(target=_llm_worker, daemon=True, name="goalassign-llm").start()
 
-    def _handle(msg: dict[str, Any]) -> None:
+    def _handle(outcome: TaskOutcome) -> None:
         nonlocal remaining
-        if "task_error" in msg:
+        if isinstance(outcome, TaskFailed):
             # A whole CPU task died (a worker crashed): its episodes stay pending.
-            summary.errors.append(msg["task_error"])
-            remaining -= int(msg.get("n", 0))
-            for _ in range(int(msg.get("n", 0))):
+            summary.errors.append(outcome.error)
+            remaining -= outcome.episodes
+            for _ in range(outcome.episodes):
                 bar.update(None)
             return
         remaining -= 1
-        if "fatal" in msg:
-            summary.errors.append(msg["fatal"])
-            raise InputError(f"strategy {msg['name']!r}: {msg['fatal']}")
-        if "error" in msg:
-            summary.errors.append(f"{msg.get('world', '?')}/{msg['name']}: {msg['error']}")
+        if isinstance(outcome, EpisodeFailed):
+            if outcome.fatal:
+                summary.errors.append(outcome.error)
+                raise InputError(f"strategy {outcome.name!r}: {outcome.error}")
+            summary.errors.append(f"{outcome.world}/{outcome.name}: {outcome.error}")
             bar.update(None)
             return
-        res = msg["result"]
-        if store.add_episode(res, trial=msg["trial"], seed=msg["seed"], run_id=run_id, wall_s=msg.get("wall_s")):
+        rec = outcome.record
+        if store.add_episode(rec, run_id=run_id):
             summary.written += 1
-            summary.per_strategy[res["strategy"]] = summary.per_strategy.get(res["strategy"], 0) + 1
-        bar.update(res)
+            summary.per_strategy[rec.strategy] = summary.per_strategy.get(rec.strategy, 0) + 1
+        bar.update(rec)
 
     cleaned = False
 
@@ -521,11 +504,11 @@ def _drive(store: Store, run_id: int, cpu_jobs: list[CpuJob],
         _cleanup()
         while True:
             try:
-                msg = results.get_nowait()
+                outcome = results.get_nowait()
             except queue.Empty:
                 break
-            if "result" in msg:
-                _handle(msg)
+            if isinstance(outcome, EpisodeDone):
+                _handle(outcome)
 
     # Ctrl-C sets a flag that the loop checks between episodes, so an interrupt never lands inside
     # a store write; a second Ctrl-C raises KeyboardInterrupt at once.
@@ -541,15 +524,15 @@ def _drive(store: Store, run_id: int, cpu_jobs: list[CpuJob],
     try:
         while remaining > 0 and not interrupted.is_set():
             if inline_jobs:
-                for msg in run_cpu_task(inline_jobs.pop(0)):
-                    _handle(msg)
+                for outcome in run_cpu_task(inline_jobs.pop(0)):
+                    _handle(outcome)
                 continue
             try:
-                msg = results.get(timeout=0.25)
+                outcome = results.get(timeout=0.25)
             except queue.Empty:
                 bar.tick()
                 continue
-            _handle(msg)
+            _handle(outcome)
         if interrupted.is_set():
             raise KeyboardInterrupt
     except KeyboardInterrupt:
@@ -566,7 +549,7 @@ def _drive(store: Store, run_id: int, cpu_jobs: list[CpuJob],
 
 
 def _start_ray_tasks(cpu_jobs: list[CpuJob], workers: int, address: str | None,
-                     results: queue.Queue[dict[str, Any]], stop: threading.Event,
+                     results: queue.Queue[TaskOutcome], stop: threading.Event,
                      cleanup: list[Callable[[], None]]) -> None:
     try:
         import ray
@@ -588,10 +571,10 @@ def _start_ray_tasks(cpu_jobs: list[CpuJob], workers: int, address: str | None,
             ready, pending = ray.wait(pending, num_returns=1, timeout=0.5)
             for ref in ready:
                 try:
-                    for msg in ray.get(ref):
-                        results.put(msg)
+                    for outcome in ray.get(ref):
+                        results.put(outcome)
                 except Exception as exc:
-                    results.put({"task_error": f"{type(exc).__name__}: {exc}", "n": sizes[ref]})
+                    results.put(TaskFailed(f"{type(exc).__name__}: {exc}", sizes[ref]))
 
     thread = threading.Thread(target=_collect, daemon=True, name="goalassign-ray")
     thread.start()

@@ -31,6 +31,7 @@ Faults
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import json
 import os
@@ -40,7 +41,7 @@ import sqlite3
 import subprocess
 import sys
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -48,6 +49,7 @@ from typing import Any
 from ..db import connect
 from ..errors import InputError
 from ..fileio import write_error
+from ..records import CALL_COLUMNS, EpisodeRecord
 from ..redact import mask_data, mask_text
 
 STORE_NAME = "results.sqlite"
@@ -459,51 +461,42 @@ class Store:
         return {(r[0], r[1], int(r[2])): r[3] for r in
                 self._query("SELECT world, strategy, trial, seed FROM episodes")}
 
-    def add_episode(self, result: dict[str, Any], *, trial: int, seed: int, run_id: int,
-                    wall_s: float | None = None) -> bool:
-        """Commit one finished episode and its LLM calls atomically; False if it was already there."""
-        stats = dict(result.get("stats") or {})
+    def add_episode(self, episode: EpisodeRecord | Mapping[str, Any], *, run_id: int, trial: int = 0,
+                    seed: int | None = None, wall_s: float | None = None) -> bool:
+        """Commit one finished episode and its LLM calls atomically; False if it was already there.
+
+        ``episode`` is an :class:`~goalassign.records.EpisodeRecord` (which carries its trial, seed
+        and wall time) or :meth:`EpisodeResult.to_dict`'s form, with ``trial``, ``seed``, ``wall_s``.
+        """
+        rec = episode if isinstance(episode, EpisodeRecord) else EpisodeRecord.from_dict(
+            episode, trial=trial, seed=seed, wall_s=wall_s)
+        flat = rec.to_row()
         row = {
-            "world": result["world"], "strategy": result["strategy"], "trial": trial, "seed": seed,
-            "agents": result["k"], "execution": result["execution"], "ranking": result["ranking"],
-            "makespan": result["makespan"], "failed": int(bool(result["failed"])),
-            "collisions": result["collisions"], "static_makespan": _int(result.get("static_makespan")),
-            "optimal_makespan": _int(result.get("optimal_makespan")),
-            "sum_of_costs": _int(result.get("sum_of_costs")),
-            "calls": _int(stats.get("calls")), "prompt_tokens": _int(stats.get("prompt_tokens")),
-            "completion_tokens": _int(stats.get("completion_tokens")),
-            "cost_usd": _float(stats.get("cost_usd")),
-            "error": None if result.get("error") is None else mask_text(str(result["error"])), "wall_s": wall_s, "run_id": run_id, "finished_at": _now(),
-            "initial_targets": result.get("initial_targets"), "arrivals": result.get("arrivals"),
-            "finished_on": result.get("finished_on"), "paths": result.get("paths"),
-            "steps": result.get("steps"), "stats": stats,
+            **{c: flat[c] for c in EPISODE_COLUMNS if c in flat},
+            "seed": rec.seed, "failed": int(rec.failed),
+            "calls": _int(flat.get("calls")), "prompt_tokens": _int(flat.get("prompt_tokens")),
+            "completion_tokens": _int(flat.get("completion_tokens")), "cost_usd": _float(flat.get("cost_usd")),
+            "error": None if rec.error is None else mask_text(rec.error), "wall_s": rec.wall_s, "run_id": run_id,
+            "finished_at": _now(), "initial_targets": rec.initial_targets, "arrivals": rec.arrivals,
+            "finished_on": rec.finished_on, "paths": rec.paths, "steps": [s.to_row() for s in rec.steps],
+            "stats": rec.stats,
         }
         values = [mask_text(json.dumps(row[c], default=str)) if c in JSON_COLUMNS else row[c]
                   for c in EPISODE_COLUMNS]
         calls = []
-        for seq, rec in enumerate(result.get("calls") or []):
-            usage = rec.get("usage") if isinstance(rec.get("usage"), dict) else {}
-            cached = rec.get("cached", rec.get("cache_hit"))
-            prompt_tokens = _int(rec.get("prompt_tokens", usage.get("prompt_tokens")))
-            completion_tokens = _int(rec.get("completion_tokens", usage.get("completion_tokens")))
-            cost = _float(rec.get("cost_usd"))
-            if cost is None:
-                cost = self._call_cost(rec, prompt_tokens, completion_tokens)
-            calls.append((
-                row["world"], row["strategy"], trial, seq, _int(rec.get("t", rec.get("step"))),
-                _int(rec.get("agent")), rec.get("model"), rec.get("status"),
-                None if cached is None else int(bool(cached)),
-                prompt_tokens, completion_tokens, cost, _float(rec.get("latency_s", rec.get("latency"))),
-                mask_text(json.dumps(rec, default=str)),
-            ))
+        for call in rec.calls:
+            if call.cost_usd is None:
+                call = dataclasses.replace(call, cost_usd=self._call_cost(
+                    dict(call.record), call.prompt_tokens, call.completion_tokens))
+            crow = call.to_row()
+            crow["record"] = mask_text(crow["record"])
+            calls.append(tuple(crow[c] for c in CALL_COLUMNS))
         try:
             with self.transaction() as db:
                 db.execute(f"INSERT INTO episodes ({', '.join(EPISODE_COLUMNS)}) VALUES "
                            f"({', '.join('?' * len(EPISODE_COLUMNS))})", values)
-                db.executemany(
-                    "INSERT INTO calls (world, strategy, trial, seq, t, agent, model, status, cached, "
-                    "prompt_tokens, completion_tokens, cost_usd, latency_s, record) "
-                    "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", calls)
+                db.executemany(f"INSERT INTO calls ({', '.join(CALL_COLUMNS)}) "
+                               f"VALUES ({', '.join('?' * len(CALL_COLUMNS))})", calls)
         except sqlite3.IntegrityError:
             return False
         return True
