@@ -24,7 +24,7 @@ def test_every_policy_has_defaults_equal_to_its_class() -> None:
         cls = policy_class(name)
         d = vocab.policy_defaults(name)
         assert (cls.default_ranking, cls.default_execution) == (d.ranking, d.execution), name
-        spec = StrategySpec(policy=name)  # type: ignore[arg-type]
+        spec = StrategySpec(policy=name)
         assert (spec.resolved_ranking(), spec.resolved_execution()) == (d.ranking, d.execution)
         # Static scoring is exactly the policies whose default execution is static.
         assert d.static_scoring == (d.execution == "static")

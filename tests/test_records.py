@@ -1,0 +1,118 @@
+"""Records: 0-based steps labelled only for display, one to_row per record, typed worker outcomes."""
+
+from __future__ import annotations
+
+import csv
+import json
+import pickle
+import sqlite3
+from pathlib import Path
+
+import numpy as np
+
+from goalassign import StrategySpec, generate, run_strategy
+from goalassign.bench import run_bench, write_outputs
+from goalassign.experiment import Store
+from goalassign.experiment.runner import run_cpu_task
+from goalassign.records import CallRecord, EpisodeDone, EpisodeFailed, EpisodeRecord, StepRecord
+from goalassign.world import Scenario
+
+
+def _two_round() -> Scenario:
+    return Scenario.from_cells(5, [[0, 0], [0, 4]], [[0, 2], [4, 4]])
+
+
+def test_step_records_are_zero_based_and_labelled_only_by_to_row() -> None:
+    res = run_strategy(_two_round(), StrategySpec(policy="greedy", protocol="two-round"), record_steps=True)
+    first = res.step_records[0]
+    assert first.t == 0 and first.agents == (0, 1)
+    assert first.positions == ((0, 0), (0, 4))
+    assert first.targets == (0, 1) and first.provisional == (0, 1)
+    assert all(set(r) == {0, 1} for r in first.rankings)
+    row = first.to_row()
+    assert row["positions"] == {"1": [0, 0], "2": [0, 4]}
+    assert row["targets"] == {"1": "A", "2": "B"} and row["provisional"] == {"1": "A", "2": "B"}
+    assert list(row) == ["t", "positions", "rankings", "targets", "status", "provisional", "round1"]
+    # The labelled form reads back to the same record, every step.
+    assert [StepRecord.from_row(s.to_row()) for s in res.step_records] == res.step_records
+    assert res.steps == [s.to_row() for s in res.step_records]
+
+
+def test_step_row_with_reasoning_and_no_target() -> None:
+    step = StepRecord(t=3, agents=(2, 0), positions=((1, 1), (0, 0)), rankings=((27,), ()),
+                      targets=(27, -1), status=("repaired", "fallback"), reasoning=("near", None))
+    row = step.to_row()
+    assert row == {"t": 3, "positions": {"3": [1, 1], "1": [0, 0]}, "rankings": {"3": ["AB"], "1": []},
+                   "targets": {"3": "AB", "1": None}, "status": {"3": "repaired", "1": "fallback"},
+                   "reasoning": {"3": "near"}}
+    assert StepRecord.from_row(row) == step
+    assert json.loads(json.dumps(row)) == row
+
+
+def test_episode_record_is_plain_and_matches_every_output(tmp_path: Path) -> None:
+    sc = generate("paper", 1, seed=2).scenarios[0]
+    spec = StrategySpec(policy="greedy")
+    res = run_strategy(sc, spec, record_steps=True)
+    rec = EpisodeRecord.from_result(res, trial=1, seed=7, wall_s=0.5)
+    assert pickle.loads(pickle.dumps(rec)) == rec  # crosses process and Ray boundaries as is
+    assert not any(isinstance(v, np.generic) for v in rec.to_row().values())
+    assert rec.to_json(paths=True, steps=True) == res.to_json(paths=True, steps=True)
+    assert rec.to_row()["status_ok"] == res.stats["status_ok"] and rec.to_row()["trial"] == 1
+    # bench's episodes.csv is exactly the records' rows
+    rows = run_bench([spec], scenarios=[sc], workers=1)
+    assert rows == [EpisodeRecord.from_result(run_strategy(sc, spec), trial=0).to_row()]  # greedy: no seed used
+    write_outputs(tmp_path / "b", rows, [])
+    with (tmp_path / "b" / "episodes.csv").open() as fh:
+        header = next(csv.reader(fh))
+    assert header[:12] == ["world", "strategy", "trial", "agents", "execution", "ranking", "makespan",
+                           "static_makespan", "optimal_makespan", "failed", "collisions", "sum_of_costs"]
+    # The store keeps what the record holds, and its steps read back to the same step records.
+    with Store(tmp_path / "s") as store:
+        store.register_worlds([(sc.name, sc.to_dict())])
+        run = store.start_run(experiment_file=None, experiment_hash="x", experiment_json="{}", argv=[],
+                              executor="inline", workers=1, full=False, notes=[])
+        assert store.add_episode(rec, run_id=run)
+        assert not store.add_episode(rec, run_id=run)  # already there
+        store.end_run(run, "finished")
+        (ep,) = store.episodes(heavy=True)
+    assert (ep["trial"], ep["seed"], ep["wall_s"], ep["makespan"]) == (1, 7, 0.5, res.makespan)
+    assert ep["initial_targets"] == res.initial_targets and ep["arrivals"] == res.arrivals
+    assert tuple(StepRecord.from_row(s) for s in ep["steps"]) == rec.steps
+
+
+def test_call_records_read_the_policy_keys_and_number_agents_from_one(tmp_path: Path) -> None:
+    rec = {"agent": 2, "step": 4, "model": "gpt-4.1", "status": "ok", "cache_hit": True, "prompt_tokens": 100,
+           "completion_tokens": np.int64(20), "latency_s": 0.25, "backend": "openai",
+           "messages": [{"role": "user", "content": "rank"}]}
+    call = CallRecord.from_policy(rec, world="w1", strategy="LLM", trial=0, seq=3)
+    assert (call.agent, call.step, call.cached, call.completion_tokens) == (1, 4, True, 20)
+    row = call.to_row()
+    assert (row["agent"], row["t"], row["cached"], row["seq"]) == (2, 4, 1, 3)
+    assert json.loads(row["record"])["completion_tokens"] == 20
+    # Through the store: the calls row, and its cost from the price table (no cost_usd in the record).
+    sc = Scenario.from_cells(4, [[0, 0]], [[3, 3]])
+    base = EpisodeRecord.from_result(run_strategy(sc, "greedy"), trial=0, seed=0)
+    ep = EpisodeRecord(**{**base.__dict__, "calls": (call,)})
+    with Store(tmp_path / "s") as store:
+        store.register_worlds([(sc.name, sc.to_dict())])
+        run = store.start_run(experiment_file=None, experiment_hash="x", experiment_json="{}", argv=[],
+                              executor="inline", workers=1, full=False, notes=[])
+        assert store.add_episode(ep, run_id=run)
+        store.end_run(run, "finished")
+    con = sqlite3.connect(tmp_path / "s" / "results.sqlite")
+    t, agent, cached, cost = con.execute("SELECT t, agent, cached, cost_usd FROM calls").fetchone()
+    con.close()
+    assert (t, agent, cached) == (4, 2, 1) and cost is not None and cost > 0
+
+
+def test_workers_return_typed_outcomes() -> None:
+    sc = generate("paper", 1, seed=5).scenarios[0]
+    specs = [StrategySpec(name="G", policy="greedy").model_dump_json()]
+    data = dict(sc.to_dict(), name="w0")
+    outcomes = run_cpu_task((data, 0, [("G", 0, 11), ("missing", 0, 12)], specs, False))
+    done, failed = outcomes
+    assert isinstance(done, EpisodeDone) and done.record.seed == 11 and done.record.world == "w0"
+    assert done.record.wall_s is not None and done.record.makespan == run_strategy(sc, "greedy").makespan
+    assert isinstance(failed, EpisodeFailed) and not failed.fatal
+    assert (failed.name, failed.seed, failed.world) == ("missing", 12, "w0") and "KeyError" in failed.error
+    assert pickle.loads(pickle.dumps(outcomes)) == outcomes
