@@ -25,6 +25,7 @@ from .vocab import (
     Others,
     PolicyName,
     ProtocolMode,
+    RankingMethod,
     RankingMode,
     Structured,
     policy_defaults,
@@ -35,7 +36,7 @@ __all__ = ["LLM_FIELDS", "POLICY_NAMES", "PolicyName", "StrategySpec"]
 LLM_FIELDS = (
     "backend", "base_url", "model", "api_key_env", "template", "distances", "image", "others",
     "memory", "temperature", "llm_seed", "structured", "max_tokens", "timeout", "max_retries",
-    "concurrency", "model_path", "n_ctx", "on_bad_answer", "reference_defects",
+    "concurrency", "model_path", "n_ctx", "on_bad_answer", "reference_defects", "ranking_method",
 )
 
 
@@ -117,6 +118,11 @@ class StrategySpec(BaseModel):
     timeout: float | None = Field(None, gt=0, description="Seconds per request before retrying.")
     max_retries: int | None = Field(None, ge=0, description="Retries for timeouts, 429 and 5xx.")
     concurrency: int | None = Field(None, ge=1, description="Requests in flight at once.")
+    ranking_method: RankingMethod | None = Field(
+        None, description="'generate': the model writes its ranking (default); 'logprobs': one call per agent "
+        "and step whose prompt ends in 'your first choice is goal', ranking the free letters by their "
+        "next-token probability (absent letters last, ties by distance; goalassign.llm.logprobs)."
+    )
 
     @model_validator(mode="after")
     def _llm_only(self) -> StrategySpec:
@@ -126,6 +132,11 @@ class StrategySpec(BaseModel):
             used = [f for f in LLM_FIELDS if getattr(self, f) is not None]
             if used:
                 raise ValueError(f"option(s) {', '.join(used)} apply only to policy 'llm'")
+        if self.ranking_method == "logprobs":
+            used = [f for f in ("structured", "max_tokens") if getattr(self, f) is not None]
+            if used:
+                raise ValueError(f"option(s) {', '.join(used)} do not apply to ranking_method 'logprobs' "
+                                 "(it reads one next-token distribution)")
         if self.policy in ("optimal", "min-sum") and self.information != "full":
             raise ValueError(
                 f"policy {self.policy!r} solves the whole team's problem and needs information 'full' "
@@ -152,6 +163,8 @@ class StrategySpec(BaseModel):
             from .redact import mask_url
 
             data["base_url"] = mask_url(data["base_url"])
+        if data.get("ranking_method") == "generate":
+            del data["ranking_method"]  # the default: the same strategy as leaving it out
         data["ranking"] = self.resolved_ranking()
         data["execution"] = self.resolved_execution()
         if data["ranking"] == "once" and data["execution"] == "reference":
@@ -175,5 +188,9 @@ class StrategySpec(BaseModel):
             data["template_sha"] = load_template(self.template).sha
             local = resolve_backend(self.backend, self.base_url) == "llama-cpp"
             data["decoding"] = resolve_decoding(self, local=local).to_dict()
+            if self.ranking_method == "logprobs":
+                from .llm.logprobs import suffix_template
+
+                data["logprobs_sha"] = suffix_template().sha
         blob = json.dumps(data, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(blob.encode()).hexdigest()[:16]

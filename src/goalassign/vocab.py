@@ -52,6 +52,9 @@ RankStatus = Literal["ok", "repaired", "fallback", "truncated"]
 ExecutorName = Literal["process", "ray", "inline"]
 #: The column a strategy is scored on: the static makespan, or the executed one.
 Column = Literal["static", "executed"]
+#: How an LLM agent's ranking is obtained: a generated answer, or the next-token probabilities of
+#: the goal letters after "your first choice is goal" (:mod:`goalassign.llm.logprobs`).
+RankingMethod = Literal["generate", "logprobs"]
 
 POLICY_NAMES: tuple[str, ...] = get_args(PolicyName)
 RANKINGS: tuple[str, ...] = get_args(RankingMode)
@@ -68,6 +71,7 @@ OTHERS: tuple[str, ...] = get_args(Others)
 #: Every :data:`RankStatus`, in the order records and reports count them.
 RANK_STATUSES: tuple[str, ...] = get_args(RankStatus)
 EXECUTORS: tuple[str, ...] = get_args(ExecutorName)
+RANKING_METHODS: tuple[str, ...] = get_args(RankingMethod)
 
 
 @dataclass(frozen=True)

@@ -123,6 +123,9 @@ llm_options = _stack(
     click.option("--timeout", type=float, default=None, help="Seconds per request before it is retried. [default: 120]"),
     click.option("--max-retries", type=int, default=None, help="Retries on timeouts, HTTP 429 (honouring Retry-After) and 5xx. [default: 3]"),
     click.option("--concurrency", type=click.IntRange(1, 256), default=None, help="LLM requests in flight at once (the agents of a step ask in parallel). [default: 4 openai, 1 llama-cpp]"),
+    click.option("--ranking-method", type=_choice(vocab.RankingMethod), default=None,
+                 help="generate: the model writes its ranking; logprobs: rank the free letters by the next-token "
+                      "probability after 'your first choice is goal' (one token per call). [default: generate]"),
 )
 
 

@@ -248,6 +248,10 @@ class LLMPolicy(Policy):
         return hit
 
     def _ask(self, view: AgentView, image: tuple[bytes, str] | None) -> tuple[Ranking, dict[str, Any]]:
+        if self.spec.ranking_method == "logprobs":  # next-token probabilities of the letters, not an answer
+            from ..llm.logprobs import ask_logprobs
+
+            return ask_logprobs(self, view, image)
         st = view.state
         text = build_prompt(view, self.template, self.options)
         if image is not None:
