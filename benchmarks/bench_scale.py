@@ -8,6 +8,14 @@ counts). Prints a table, writes ``scale.json`` and plots how cost grows with k t
 
     python benchmarks/bench_scale.py                 # k = 10, 100, 1000; 2 worlds each
     python benchmarks/bench_scale.py --ks 10,100 --worlds 1
+    python benchmarks/bench_scale.py --solve-curve   # `goalassign solve` up to k=10,000 on 512x512
+
+``--solve-curve`` times ``goalassign solve`` (the whole command, in a fresh
+process) and its peak memory for k = 100 ... 10,000 on 512x512 with 20% random
+obstacles (agents and goals on the largest connected component), beside scipy's
+csgraph BFS + one ``linear_sum_assignment`` where that baseline's dense
+k x N^2 float64 distances fit in 4 GiB; writes ``solve_scale.json`` and
+``solve_scale.png`` (time and peak memory against k, log axes).
 """
 
 from __future__ import annotations
@@ -177,6 +185,98 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
     plt.close(fig)
 
 
+_SOLVE_CHILD = """
+import resource, sys, time
+from goalassign.cli import main
+t = time.perf_counter()
+try:
+    main(["solve", sys.argv[1], "--json"])
+except SystemExit as exc:
+    assert not exc.code, exc.code
+print(time.perf_counter() - t, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, file=sys.stderr)
+"""
+
+_BASELINE_CHILD = """
+import resource, sys, time
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import shortest_path
+from goalassign.world import load_scenario
+sc = load_scenario(sys.argv[1])
+t = time.perf_counter()
+n = sc.size
+free = ~sc.obstacles
+idx = np.arange(n * n).reshape(n, n)
+v, h = free[:-1, :] & free[1:, :], free[:, :-1] & free[:, 1:]
+a = np.concatenate([idx[:-1, :][v], idx[:, :-1][h]])
+b = np.concatenate([idx[1:, :][v], idx[:, 1:][h]])
+graph = coo_matrix((np.ones(a.size), (a, b)), shape=(n * n, n * n)).tocsr()
+d = shortest_path(graph, directed=False, unweighted=True, indices=sc.goals[:, 0] * n + sc.goals[:, 1])
+m = d[:, sc.agents[:, 0] * n + sc.agents[:, 1]].T
+linear_sum_assignment(np.where(np.isinf(m), 1e9, m))
+print(time.perf_counter() - t, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, file=sys.stderr)
+"""
+
+
+def _child(code: str, path: Path) -> tuple[float, float, float]:
+    """(wall seconds of the process, seconds it reports, its peak RSS in MiB)."""
+    import subprocess
+    import sys
+
+    t = time.perf_counter()
+    res = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, check=True)
+    wall = time.perf_counter() - t
+    inner, rss = (float(x) for x in res.stderr.strip().splitlines()[-1].split())
+    return wall, inner, rss
+
+
+def solve_curve(ks: list[int], size: int, density: float, seed: int, out: Path) -> list[dict[str, Any]]:
+    """``goalassign solve`` (optimal) time and peak memory against k, beside the scipy baseline."""
+    import sys
+    import tempfile
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_speed import _big_world
+    from goalassign.world import save_scenario
+
+    rows: list[dict[str, Any]] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in ks:
+            path = save_scenario(_big_world(k, size, density, seed), Path(tmp) / f"k{k}.json")
+            wall, inner, rss = _child(_SOLVE_CHILD, path)
+            row: dict[str, Any] = {"k": k, "solve_wall_s": wall, "solve_s": inner, "solve_peak_mib": rss}
+            if k * size * size * 8 <= 4 * 2**30:
+                b_wall, b_inner, b_rss = _child(_BASELINE_CHILD, path)
+                row.update(baseline_s=b_inner, baseline_peak_mib=b_rss)
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    plot_solve(rows, out / "solve_scale.png", size)
+    return rows
+
+
+def plot_solve(rows: list[dict[str, Any]], path: Path, size: int) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.2))
+    for ax, (ours, base, label) in zip(axes, (("solve_wall_s", "baseline_s", "seconds"),
+                                              ("solve_peak_mib", "baseline_peak_mib", "peak memory (MiB)")),
+                                       strict=True):
+        ax.plot([r["k"] for r in rows], [r[ours] for r in rows], marker="o", label="goalassign solve (optimal)")
+        have = [r for r in rows if base in r]
+        ax.plot([r["k"] for r in have], [r[base] for r in have], marker="s",
+                label="scipy csgraph BFS + linear_sum_assignment")
+        ax.set(xscale="log", yscale="log", xlabel="agents k", ylabel=label,
+               title=f"{label} vs k ({size}x{size}, 20% obstacles)")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ks", default="10,100,1000", help="comma-separated numbers of agents")
@@ -187,7 +287,19 @@ def main() -> None:
     ap.add_argument("--protocols-up-to", type=int, default=1000, help="run the decentralized protocols up to this k")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent)
+    ap.add_argument("--solve-curve", action="store_true",
+                    help="only `goalassign solve` against k (up to 10,000, 512x512) with its peak memory")
     args = ap.parse_args()
+    if args.solve_curve:
+        ks = [int(x) for x in args.ks.split(",")] if args.ks != "10,100,1000" else [100, 1000, 3000, 10000]
+        size = args.size if args.size != 256 else 512
+        machine = {"nproc": os.cpu_count(), "cpu": cpu_model(), "python": platform.python_version(),
+                   "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "load_1min": os.getloadavg()[0]}
+        rows = solve_curve(ks, size, args.density, args.seed, args.out)
+        (args.out / "solve_scale.json").write_text(json.dumps({"machine": machine, "size": size, "rows": rows},
+                                                              indent=1) + "\n")
+        print(f"wrote {args.out / 'solve_scale.json'} and {args.out / 'solve_scale.png'}")
+        return
     ks = [int(x) for x in args.ks.split(",") if x.strip()]
     machine = {"nproc": os.cpu_count(), "cpu": cpu_model(), "python": platform.python_version(),
                "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
