@@ -90,8 +90,8 @@ def run_strategy(scenario: Scenario, spec: StrategySpec | str, *, seed: int = 0,
         return run_episode(
             scenario,
             policy,
-            execution=spec.resolved_execution(),  # type: ignore[arg-type]
-            ranking=spec.resolved_ranking(),  # type: ignore[arg-type]
+            execution=spec.resolved_execution(),  # type: ignore[arg-type,unused-ignore]
+            ranking=spec.resolved_ranking(),  # type: ignore[arg-type,unused-ignore]
             protocol=spec.protocol,
             max_steps=spec.max_steps,
             seed=seed,
@@ -100,7 +100,7 @@ def run_strategy(scenario: Scenario, spec: StrategySpec | str, *, seed: int = 0,
             distances=distances,
             record_steps=record_steps,
             mapf_solver=spec.mapf_solver,
-            lost_target=spec.resolved_lost_target(),  # type: ignore[arg-type]
+            lost_target=spec.resolved_lost_target(),  # type: ignore[arg-type,unused-ignore]
         )
     finally:
         policy.close()
