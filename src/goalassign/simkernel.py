@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import functools
 import os
+import threading
 import weakref
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -264,20 +265,26 @@ def _run(nbr: np.ndarray, fields: np.ndarray, cellmajor: np.ndarray, goal_at: np
     return history[: t + 1], arrivals, finished_on, t, n_act, counts[0], counts[1]
 
 
+_KERNELS_LOCK = threading.Lock()
+
+
 @functools.cache
 def _kernels() -> Any:
     """The kernels compiled by numba (or loaded from its on-disk cache), on first use.
 
     A kernel that calls another finds it as a module global at compile time, so each
-    compiled callee replaces its plain-Python original in this module first.
+    compiled callee replaces its plain-Python original in this module first (once,
+    under a lock: episodes may start on several threads).
     """
     import numba
 
-    jit = numba.njit(cache=True, nogil=True)
-    glob = globals()
-    for name in ("_resolve", "_advance"):
-        glob[name] = jit(glob[name])
-    return jit(_neighbours), jit(_transpose), glob["_resolve"], glob["_advance"], jit(_run)
+    with _KERNELS_LOCK:
+        jit = numba.njit(cache=True, nogil=True)
+        glob = globals()
+        for name in ("_resolve", "_advance"):
+            if not isinstance(glob[name], numba.core.registry.CPUDispatcher):
+                glob[name] = jit(glob[name])
+        return jit(_neighbours), jit(_transpose), glob["_resolve"], glob["_advance"], jit(_run)
 
 
 # --- the driver ---------------------------------------------------------------------------------
