@@ -77,14 +77,17 @@ def test_distance_order_logprobs_reproduce_greedy(server: LogprobServer, worlds:
 
 def test_the_request_asks_for_one_token_and_its_alternatives(server: LogprobServer, worlds: Any) -> None:
     w, d = worlds[0]
+    before = len(server.bodies)
     res = ga.run_strategy(w, _spec(server, ranking="once", template="compact"), distances=d,
                           runtime=Runtime(use_cache=False))
-    body = server.bodies[-1]
-    assert body["logprobs"] is True and body["top_logprobs"] == 20 and body["max_tokens"] == 1
-    assert body["temperature"] == 0 and "response_format" not in body
-    text = body["messages"][0]["content"]
-    assert text.endswith(f"Agent {w.k}, your first choice is goal")
-    assert "answer with the letter of one goal only" in text
+    bodies = server.bodies[before:]
+    assert len(bodies) == w.k
+    for body in bodies:
+        assert body["logprobs"] is True and body["top_logprobs"] == 20 and body["max_tokens"] == 1
+        assert body["temperature"] == 0 and "response_format" not in body
+        assert "answer with the letter of one goal only" in body["messages"][0]["content"]
+    ends = sorted(b["messages"][0]["content"].rsplit("\n", 1)[-1] for b in bodies)
+    assert ends == sorted(f"Agent {i}, your first choice is goal" for i in range(1, w.k + 1))
     call = res.calls[-1]
     assert call["ranking_method"] == "logprobs" and call["status"] == "ok"
     # the two letters the server named carry their log-probabilities, the others are absent

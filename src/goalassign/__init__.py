@@ -101,6 +101,8 @@ def run_strategy(scenario: Scenario, spec: StrategySpec | str, *, seed: int = 0,
             record_steps=record_steps,
             mapf_solver=spec.mapf_solver,
             lost_target=spec.resolved_lost_target(),  # type: ignore[arg-type,unused-ignore]
+            view_radius=spec.view_radius,
+            goals_known=bool(spec.goals_known),
         )
     finally:
         policy.close()

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import weakref
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -57,6 +57,9 @@ from .vocab import (
     check,
 )
 from .world import MOVE_NAMES, MOVES, Scenario
+
+if TYPE_CHECKING:
+    from .views import Beliefs
 
 __all__ = ["EXECUTIONS", "PROTOCOLS", "RANKINGS", "EpisodeResult", "Execution", "LostTarget", "ProtocolMode",
            "RankingMode", "run_episode"]
@@ -192,6 +195,8 @@ class _Episode:
             grid = _GRIDS[distances] = _Grid(distances)
         self.field = grid.field
         self.neighbours = grid.neighbours
+        #: Per-agent belief maps under partial observability (``view_radius``; :mod:`goalassign.views`).
+        self.beliefs: Beliefs | None = None
 
     def move(self, i: int, cell: tuple[int, int], m: int) -> None:
         """Agent ``i`` steps to the neighbour ``cell`` (move ``m``)."""
@@ -205,7 +210,9 @@ class _Episode:
         self.paths[i].append(self.cells[i])
 
     def _ask(self, agents: list[int]) -> dict[int, Ranking]:
-        views = [AgentView(i, self.state, self.policy.information) for i in agents]
+        bel = self.beliefs
+        views = [AgentView(i, self.state if bel is None else bel.state_for(i, self.state), self.policy.information)
+                 for i in agents]
         answers = self.policy.rank_many(views)
         out: dict[int, Ranking] = {}
         remaining = set(self.state.remaining)
@@ -314,8 +321,10 @@ def _step_reference(ep: _Episode, agents: list[int]) -> int:
         g = targets[i]
         best: tuple[int, int] | None = None
         best_d = best_m = 0
-        if g >= 0:
-            f = ep.field(g)
+        f = ep.field(g) if g >= 0 else None
+        if ep.beliefs is not None:  # partial observability: the agent's own belief field (or exploration)
+            f = ep.beliefs.field(i, g, ep.cells[i])
+        if f is not None:
             # The free neighbour nearest the target, even if farther than the current cell;
             # strict < keeps the first in MOVES order (up, down, left, right) on ties.
             for m, cell in ep.neighbours(ep.cells[i]):
@@ -347,9 +356,11 @@ def _step_strict(ep: _Episode, agents: list[int]) -> int:
     for i in agents:
         g = targets[i]
         want[i] = cur[i]
-        if g < 0:
+        f = ep.field(g) if g >= 0 else None
+        if ep.beliefs is not None:  # partial observability: the agent's own belief field (or exploration)
+            f = ep.beliefs.field(i, g, cur[i])
+        if f is None:
             continue
-        f = ep.field(g)
         d0 = f[cur[i][0]][cur[i][1]]
         if d0 <= 0:
             continue
@@ -404,8 +415,13 @@ def run_episode(
     record_steps: bool = False,
     mapf_solver: MapfSolver = "lacam",
     lost_target: LostTarget = "stand",
+    view_radius: int | None = None,
+    goals_known: bool = False,
 ) -> EpisodeResult:
-    """Run one strategy (a policy plus execution options) on one scenario."""
+    """Run one strategy (a policy plus execution options) on one scenario.
+
+    ``view_radius``: partial observability (:mod:`goalassign.views`); None is full information.
+    """
     check(execution, EXECUTIONS, "execution")
     check(ranking, RANKINGS, "ranking")
     check(protocol, PROTOCOLS, "protocol")
@@ -418,8 +434,13 @@ def run_episode(
     policy.start(EpisodeContext(scenario, dist, seed, scenario.name, trial))
     ep = _Episode(scenario, policy, dist, protocol, record_steps)
     st = ep.state
+    if view_radius is not None:  # per-agent beliefs; the compiled kernel never runs them
+        from .views import Beliefs
 
-    targets0 = simkernel.first_targets(ep, policy, protocol, record_steps)  # greedy: compiled; else None
+        ep.beliefs = Beliefs(scenario, view_radius, goals_known)
+
+    # greedy: compiled; else None
+    targets0 = simkernel.first_targets(ep, policy, protocol, record_steps) if ep.beliefs is None else None
     if targets0 is None:
         targets0 = ep.rank_and_resolve(st.active_agents)
     st.targets = targets0.copy()
@@ -454,7 +475,7 @@ def run_episode(
         sum_of_costs = plan.sum_of_costs
         policy.count("mapf_expanded", plan.expanded)
         error = plan.error  # in the result's error, not in its steps
-    elif simkernel.covers(policy, execution, ranking, protocol, record_steps):
+    elif ep.beliefs is None and simkernel.covers(policy, execution, ranking, protocol, record_steps):
         # The same reference loop as below, compiled (classical policies, no step records).
         sim = simkernel.run_reference(ep, policy, ranking=ranking, max_steps=max_steps, lost_target=lost_target)
         ep.paths, arrivals, finished_on, collisions = sim.paths, sim.arrivals, sim.finished_on, sim.collisions

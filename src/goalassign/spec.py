@@ -40,6 +40,10 @@ LLM_FIELDS = (
 )
 
 
+#: Policies that rank from a partial view (``view_radius``).
+VIEW_POLICIES = ("greedy", "llm")
+
+
 class StrategySpec(BaseModel):
     """A strategy: a ranking policy with its protocol, execution and (for LLMs) model options."""
 
@@ -75,6 +79,16 @@ class StrategySpec(BaseModel):
     )
     mapf_solver: MapfSolver = Field(
         "lacam", description="MAPF solver used by execution 'mapf'."
+    )
+    view_radius: int | None = Field(
+        None, ge=1, le=100_000,
+        description="Partial observability (greedy and llm): each agent sees the cells within this Chebyshev "
+        "distance (obstacles, agents, goals), assumes unseen cells free, and ranks and walks on its own belief "
+        "map (goalassign.views). Default: full information.",
+    )
+    goals_known: bool | None = Field(
+        None, description="With view_radius: every goal's cell is known from the start (default: a goal is "
+        "known once seen)."
     )
     # --- LLM options (policy 'llm' only) ---
     backend: Backend | None = Field(
@@ -137,6 +151,14 @@ class StrategySpec(BaseModel):
             if used:
                 raise ValueError(f"option(s) {', '.join(used)} do not apply to ranking_method 'logprobs' "
                                  "(it reads one next-token distribution)")
+        if self.goals_known is not None and self.view_radius is None:
+            raise ValueError("goals_known applies only with view_radius")
+        if self.view_radius is not None:
+            if self.policy not in VIEW_POLICIES:
+                raise ValueError(f"view_radius applies to policies {' and '.join(VIEW_POLICIES)} (the exact "
+                                 "solvers and the decentralized protocols stay the full-information reference)")
+            if self.image:
+                raise ValueError("image does not apply with view_radius (the image shows the whole grid)")
         if self.policy in ("optimal", "min-sum") and self.information != "full":
             raise ValueError(
                 f"policy {self.policy!r} solves the whole team's problem and needs information 'full' "
@@ -163,6 +185,8 @@ class StrategySpec(BaseModel):
             from .redact import mask_url
 
             data["base_url"] = mask_url(data["base_url"])
+        if self.view_radius is not None:
+            data["goals_known"] = bool(self.goals_known)
         if data.get("ranking_method") == "generate":
             del data["ranking_method"]  # the default: the same strategy as leaving it out
         data["ranking"] = self.resolved_ranking()

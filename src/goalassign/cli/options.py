@@ -78,6 +78,11 @@ run_options = _stack(
                  help="Step limit of simulated executions; not finishing is a failure counted as this many steps."),
     click.option("--mapf-solver", type=_choice(vocab.MapfSolver), default="lacam",
                  show_default=True, help="Solver of --execution mapf."),
+    click.option("--view-radius", type=click.IntRange(1, 100_000), default=None,
+                 help="Partial observability (greedy, llm): each agent sees the cells within this Chebyshev "
+                      "distance and ranks and walks on its own belief map. [default: full information]"),
+    click.option("--goals-known/--goals-seen", default=None,
+                 help="With --view-radius: every goal known from the start, or only once seen. [default: seen]"),
     click.option("--lost-target", type=_choice(vocab.LostTarget), default=None,
                  help="Rank once, reference execution: an agent whose target another agent claimed first stands "
                       "still (the reference code) or walks on toward it. [default: stand]"),

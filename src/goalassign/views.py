@@ -1,0 +1,172 @@
+"""Partial observability: each agent's belief map, its own distances, and what it sees.
+
+With ``view_radius: R`` an agent sees the cells within Chebyshev distance R of
+its cell: their obstacles, the other agents on them and the goals on them.
+Outside what it has seen it assumes free cells and no agents. A goal is known
+once it has been seen, or from the start with ``goals_known``. Its distances
+are BFS steps on its own belief map (the obstacles it has seen so far), updated
+as it moves: every time it is asked to rank and every time it moves.
+
+:class:`Beliefs` holds this for every agent of one episode and gives:
+
+* :meth:`Beliefs.state_for`: the agent's own copy of the episode state, which
+  is what a policy ranks from (greedy, LLM): the world with only the obstacles
+  it has seen, the free goals it knows (``remaining``), the other agents in
+  sight (``active``), and belief distance fields (goals it does not know are
+  unreachable there, so no table shows them). The LLM prompt is rendered from
+  it, so it shows only what the agent sees;
+* :meth:`Beliefs.field`: the belief distance field an agent walks down toward
+  its target. An agent without a target (it knows no free goal, or every goal
+  it knows was taken this step) walks toward the nearest cell it has not seen
+  yet; once it has seen every cell it can reach, it stands.
+
+The moves themselves obey the reference rules (real obstacles, cells occupied
+at the start of the step blocked, collisions by index, finishing on any free
+goal). With R >= N - 1 an agent sees the whole grid from anywhere: every belief
+equals the truth and every result equals full information's.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import replace
+
+import numpy as np
+
+from .distance import UNREACHABLE, Distances, distance_fields, field_dtype
+from .policies.base import EpisodeState
+from .world import MOVES, Scenario
+
+__all__ = ["Beliefs"]
+
+
+class Beliefs:
+    """Belief maps of every agent of one episode (see the module docstring)."""
+
+    def __init__(self, scenario: Scenario, radius: int, goals_known: bool = False) -> None:
+        if radius < 1:
+            raise ValueError("view_radius must be >= 1")
+        n, k = scenario.size, scenario.k
+        self.sc = scenario
+        self.radius = int(radius)
+        self.goals_known = bool(goals_known)
+        self.seen = np.zeros((k, n, n), dtype=bool)
+        self.walls = np.zeros((k, n, n), dtype=bool)
+        self.known: list[set[int]] = [set(range(k)) if goals_known else set() for _ in range(k)]
+        self._at: list[tuple[int, int] | None] = [None] * k
+        self._fields: list[np.ndarray | None] = [None] * k  # raw belief fields, every goal
+        self._lists: list[dict[int, list[list[int]]]] = [{} for _ in range(k)]
+        self._explore: list[list[list[int]] | None | bool] = [False] * k  # False: not computed
+        self._views: list[tuple[frozenset[int], Scenario, Distances] | None] = [None] * k
+        self._goal_cells = [(int(r), int(c)) for r, c in scenario.goals.tolist()]
+
+    # ------------------------------------------------------------------ observing
+
+    def window(self, cell: tuple[int, int]) -> tuple[slice, slice]:
+        r, c = cell
+        n, d = self.sc.size, self.radius
+        return slice(max(0, r - d), min(n, r + d + 1)), slice(max(0, c - d), min(n, c + d + 1))
+
+    def sees(self, i: int, cell: tuple[int, int], other: tuple[int, int]) -> bool:
+        """Whether an agent at ``cell`` sees ``other`` (Chebyshev distance <= R)."""
+        return max(abs(cell[0] - other[0]), abs(cell[1] - other[1])) <= self.radius
+
+    def observe(self, i: int, cell: tuple[int, int]) -> None:
+        """Agent ``i`` looks around from ``cell``: cells seen, obstacles and goals on them learnt."""
+        if self._at[i] == cell:
+            return
+        self._at[i] = cell
+        rows, cols = self.window(cell)
+        new = ~self.seen[i, rows, cols]
+        if not new.any():
+            return
+        self.seen[i, rows, cols] = True
+        self._explore[i] = False
+        if (self.sc.obstacles[rows, cols] & new).any():
+            self.walls[i, rows, cols] = self.sc.obstacles[rows, cols]
+            self._fields[i] = None
+            self._lists[i] = {}
+            self._views[i] = None
+        if not self.goals_known:
+            for g, (r, c) in enumerate(self._goal_cells):
+                if g not in self.known[i] and rows.start <= r < rows.stop and cols.start <= c < cols.stop:
+                    self.known[i].add(g)
+
+    # ------------------------------------------------------------------ distances
+
+    def fields(self, i: int) -> np.ndarray:
+        """Agent ``i``'s BFS fields of every goal on its belief map."""
+        f = self._fields[i]
+        if f is None:
+            f = self._fields[i] = distance_fields(self.walls[i], self.sc.goals, field_dtype(self.sc.obstacles))
+        return f
+
+    def field(self, i: int, goal: int, cell: tuple[int, int]) -> list[list[int]] | None:
+        """The field agent ``i`` at ``cell`` walks down: its target's (``goal`` >= 0), else exploration's.
+
+        None: nothing to walk toward (no target and nothing unseen within reach).
+        """
+        self.observe(i, cell)
+        if goal >= 0:
+            lists = self._lists[i]
+            out = lists.get(goal)
+            if out is None:
+                out = lists[goal] = self.fields(i)[goal].tolist()
+            return out
+        return self._exploration(i)
+
+    def _exploration(self, i: int) -> list[list[int]] | None:
+        """Distance to the nearest unseen cell on agent ``i``'s belief map (None if none is reachable)."""
+        cached = self._explore[i]
+        if cached is not False:
+            return cached  # type: ignore[return-value]
+        n = self.sc.size
+        walls = self.walls[i].tolist()
+        unseen = np.argwhere(~self.seen[i])
+        out: list[list[int]] | None = None
+        if unseen.size:
+            dist = [[UNREACHABLE] * n for _ in range(n)]
+            queue: deque[tuple[int, int]] = deque()
+            for r, c in unseen.tolist():
+                dist[r][c] = 0
+                queue.append((r, c))
+            while queue:
+                r, c = queue.popleft()
+                d = dist[r][c] + 1
+                for dr, dc in MOVES:
+                    rr, cc = r + dr, c + dc
+                    if 0 <= rr < n and 0 <= cc < n and not walls[rr][cc] and dist[rr][cc] == UNREACHABLE:
+                        dist[rr][cc] = d
+                        queue.append((rr, cc))
+            at = self._at[i]
+            if at is not None and dist[at[0]][at[1]] != UNREACHABLE:
+                out = dist
+        self._explore[i] = out
+        return out
+
+    # ------------------------------------------------------------------ what a policy ranks from
+
+    def state_for(self, i: int, state: EpisodeState) -> EpisodeState:
+        """Agent ``i``'s own view of ``state`` (see the module docstring)."""
+        me = (int(state.positions[i][0]), int(state.positions[i][1]))
+        self.observe(i, me)
+        known = frozenset(self.known[i])
+        hit = self._views[i]
+        if hit is None or hit[0] != known:
+            sc = replace(self.sc, obstacles=self.walls[i].copy())
+            d = Distances.__new__(Distances)
+            d.scenario = sc
+            fields = self.fields(i).copy()
+            unknown = [g for g in range(self.sc.k) if g not in known]
+            if unknown:
+                fields[unknown] = UNREACHABLE
+            d.fields = fields
+            d.matrix = np.ascontiguousarray(fields[:, sc.agents[:, 0], sc.agents[:, 1]].T).astype(np.int32)
+            hit = self._views[i] = (known, sc, d)
+        _, sc, d = hit
+        active = state.active.copy()
+        for j in np.flatnonzero(active).tolist():
+            if j != i and not self.sees(i, me, (int(state.positions[j][0]), int(state.positions[j][1]))):
+                active[j] = False
+        return replace(state, scenario=sc, distances=d, active=active,
+                       remaining=[g for g in state.remaining if g in known])
