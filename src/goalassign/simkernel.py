@@ -20,11 +20,12 @@ Python per agent per step:
   does), and the kernel resolves "own goal first, then by distance" rankings
   by serial dictatorship.
 
-The t=0 ranking is the policy's own (``run_episode`` asks it before calling
-:func:`run_reference`), so rank-once strategies of every classical policy,
-random included, run here. Cells are flat indices ``row * N + col``.
-:func:`covers` says which strategies this module runs; everything else
-(and any run that records its steps) stays on the Python path.
+The t=0 targets come before :func:`run_reference`: from :func:`first_targets`
+for greedy, optimal and min-sum (their rankings, resolved in the kernel, under
+any execution), from the policy itself otherwise; so rank-once strategies of
+every classical policy, random included, run here. Cells are flat indices
+``row * N + col``. :func:`covers` says which strategies this module runs;
+everything else (and any run that records its steps) stays on the Python path.
 
 numba is imported on first use only; the kernels are cached on disk
 (``cache=True``) and :func:`warm_cache` compiles every variant once (the
