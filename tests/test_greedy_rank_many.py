@@ -40,8 +40,9 @@ def test_rank_many_equals_rank(seed: int) -> None:
 def test_episodes_identical(monkeypatch: pytest.MonkeyPatch) -> None:
     spec = GeneratorSpec(size=40, agents=(80, 80), obstacles=None, density=0.2)
     sc, _ = generate_one(spec, 1, 0)
-    vec = run_episode(sc, Greedy(), max_steps=300)
+    # record_steps keeps both runs on the Python step loop (the compiled kernel would bypass rank_many)
+    vec = run_episode(sc, Greedy(), max_steps=300, record_steps=True)
     monkeypatch.setattr(Greedy, "VECTOR_MIN", 10**12)
-    ref = run_episode(sc, Greedy(), max_steps=300)
+    ref = run_episode(sc, Greedy(), max_steps=300, record_steps=True)
     assert (vec.makespan, vec.paths, vec.finished_on, vec.collisions) == (
         ref.makespan, ref.paths, ref.finished_on, ref.collisions)

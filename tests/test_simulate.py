@@ -88,10 +88,16 @@ def test_blocked_agents_finish_on_each_others_goals() -> None:
 def test_goal_stealing_in_the_open() -> None:
     # 4x4, no obstacles. Agent 1 targets A at (0,3); its path crosses B at (0,2), agent 2's target.
     sc = Scenario.from_cells(4, [[0, 0], [3, 0]], [[0, 3], [0, 2]])
+    # Rank once, the reference rule (lost_target="stand"): once agent 1 claims B, agent 2 has no target
+    # and stands still for the rest of the run.
     r = run_episode(sc, Fixed([[A, B], [B, A]]), ranking="once")
     assert r.paths[0] == [(0, 0), (0, 1), (0, 2)] and r.finished_on[0] == B and r.arrivals[0] == 2
     assert r.failed and r.makespan == 100 and r.finished_on[1] is None
-    # Agent 2 reaches the claimed B, then oscillates (it moves even when every neighbour is farther).
+    assert r.paths[1][:3] == [(3, 0), (2, 0), (1, 0)] and set(r.paths[1][2:]) == {(1, 0)} and len(r.paths[1]) == 101
+    # lost_target="walk" (goalassign 0.1): agent 2 reaches the claimed B, then oscillates (it moves even
+    # when every neighbour is farther).
+    r = run_episode(sc, Fixed([[A, B], [B, A]]), ranking="once", lost_target="walk")
+    assert r.failed and r.makespan == 100 and r.finished_on[1] is None
     assert r.paths[1][:6] == [(3, 0), (2, 0), (1, 0), (0, 0), (0, 1), (0, 2)]
     assert len(r.paths[1]) == 101 and set(r.paths[1][5:]) == {(0, 2), (1, 2)}
     every = run_episode(sc, Fixed([[A, B], [B, A]]), ranking="every-step")
@@ -160,7 +166,8 @@ def _bfs(sc: Scenario, goal: tuple[int, int]) -> dict[tuple[int, int], int]:
     return dist
 
 
-def plain_greedy(sc: Scenario, every_step: bool = True, max_steps: int = 100) -> tuple[int, int]:
+def plain_greedy(sc: Scenario, every_step: bool = True, max_steps: int = 100,
+                 lost_target: str = "stand") -> tuple[int, int]:
     far = 10**9
     goals = [tuple(g) for g in sc.goals.tolist()]
     obstacles = {tuple(c) for c in sc.obstacle_cells}
@@ -204,6 +211,10 @@ def plain_greedy(sc: Scenario, every_step: bool = True, max_steps: int = 100) ->
             if g is not None:
                 active.discard(i)
                 unclaimed.discard(g)
+        if not every_step and lost_target == "stand":  # rank once: a claimed target is lost for good
+            for i in active:
+                if target[i] not in unclaimed:
+                    target[i] = -1
     return (max_steps if active else t), collisions
 
 
@@ -212,10 +223,10 @@ def test_reference_matches_plain_reimplementation(preset: str) -> None:
     worlds = generate(preset, 120, seed=17).scenarios
     for sc in worlds:
         d = Distances(sc)
-        for every in (True, False):
-            r = run_strategy(sc, StrategySpec(policy="greedy", ranking="every-step" if every else "once"),
-                             distances=d)
-            assert (r.makespan, r.collisions) == plain_greedy(sc, every), (sc.to_dict(), every)
+        for every, lost in ((True, "stand"), (False, "stand"), (False, "walk")):
+            spec = StrategySpec(policy="greedy", ranking="every-step" if every else "once", lost_target=lost)
+            r = run_strategy(sc, spec, distances=d)
+            assert (r.makespan, r.collisions) == plain_greedy(sc, every, lost_target=lost), (sc.to_dict(), every)
 
 
 def test_reference_is_deterministic_and_paths_are_legal() -> None:
