@@ -103,6 +103,8 @@ def run_strategy(scenario: Scenario, spec: StrategySpec | str, *, seed: int = 0,
             lost_target=spec.resolved_lost_target(),  # type: ignore[arg-type,unused-ignore]
             view_radius=spec.view_radius,
             goals_known=bool(spec.goals_known),
+            rounds=spec.resolved_negotiation()[0],
+            message_tokens=spec.resolved_negotiation()[1],
         )
     finally:
         policy.close()

@@ -197,6 +197,8 @@ class _Episode:
         self.neighbours = grid.neighbours
         #: Per-agent belief maps under partial observability (``view_radius``; :mod:`goalassign.views`).
         self.beliefs: Beliefs | None = None
+        #: (rounds, message_tokens) of protocol ``negotiate`` (:mod:`goalassign.negotiation`).
+        self.negotiation = (1, 64)
 
     def move(self, i: int, cell: tuple[int, int], m: int) -> None:
         """Agent ``i`` steps to the neighbour ``cell`` (move ``m``)."""
@@ -227,6 +229,10 @@ class _Episode:
     def rank_and_resolve(self, agents: list[int]) -> np.ndarray:
         """One protocol round (or two) for the active ``agents``; returns targets (k,), -1 = none."""
         st = self.state
+        if self.protocol == "negotiate":  # R rounds of broadcast messages first
+            from .negotiation import negotiate
+
+            negotiate(self, agents, *self.negotiation)
         answers = self._ask(agents)
         provisional: np.ndarray | None = None
         if self.protocol == "two-round":
@@ -417,10 +423,13 @@ def run_episode(
     lost_target: LostTarget = "stand",
     view_radius: int | None = None,
     goals_known: bool = False,
+    rounds: int = 1,
+    message_tokens: int = 64,
 ) -> EpisodeResult:
     """Run one strategy (a policy plus execution options) on one scenario.
 
     ``view_radius``: partial observability (:mod:`goalassign.views`); None is full information.
+    ``rounds``, ``message_tokens``: protocol ``negotiate`` (:mod:`goalassign.negotiation`).
     """
     check(execution, EXECUTIONS, "execution")
     check(ranking, RANKINGS, "ranking")
@@ -438,6 +447,7 @@ def run_episode(
         from .views import Beliefs
 
         ep.beliefs = Beliefs(scenario, view_radius, goals_known)
+    ep.negotiation = (int(rounds), int(message_tokens))
 
     # greedy: compiled; else None
     targets0 = simkernel.first_targets(ep, policy, protocol, record_steps) if ep.beliefs is None else None

@@ -67,6 +67,14 @@ class StrategySpec(BaseModel):
     protocol: ProtocolMode = Field(
         "one-round", description="Two-round: round-1 rankings are broadcast as provisional choices first."
     )
+    rounds: int | None = Field(
+        None, ge=1, le=100, description="Protocol 'negotiate': rounds of messages before each ranking step "
+        "(default 1)."
+    )
+    message_tokens: int | None = Field(
+        None, ge=1, le=4096, description="Protocol 'negotiate': token cap of one message (default 64; a "
+        "classical agent's declaration is one token)."
+    )
     information: Information = Field(
         "full", description="Restricted: an agent knows only its own position and distance row plus broadcasts."
     )
@@ -151,6 +159,10 @@ class StrategySpec(BaseModel):
             if used:
                 raise ValueError(f"option(s) {', '.join(used)} do not apply to ranking_method 'logprobs' "
                                  "(it reads one next-token distribution)")
+        if self.protocol != "negotiate":
+            used = [f for f in ("rounds", "message_tokens") if getattr(self, f) is not None]
+            if used:
+                raise ValueError(f"option(s) {', '.join(used)} apply only to protocol 'negotiate'")
         if self.goals_known is not None and self.view_radius is None:
             raise ValueError("goals_known applies only with view_radius")
         if self.view_radius is not None:
@@ -187,6 +199,8 @@ class StrategySpec(BaseModel):
             data["base_url"] = mask_url(data["base_url"])
         if self.view_radius is not None:
             data["goals_known"] = bool(self.goals_known)
+        if self.protocol == "negotiate":
+            data["rounds"], data["message_tokens"] = self.resolved_negotiation()
         if data.get("ranking_method") == "generate":
             del data["ranking_method"]  # the default: the same strategy as leaving it out
         data["ranking"] = self.resolved_ranking()
@@ -196,6 +210,10 @@ class StrategySpec(BaseModel):
         else:
             data.pop("lost_target", None)  # no effect: not part of the identity
         return data
+
+    def resolved_negotiation(self) -> tuple[int, int]:
+        """(rounds, message_tokens) of protocol 'negotiate', defaults resolved (1, 64)."""
+        return self.rounds or 1, self.message_tokens or 64
 
     def resolved_lost_target(self) -> LostTarget:
         return self.lost_target or "stand"
@@ -212,6 +230,10 @@ class StrategySpec(BaseModel):
             data["template_sha"] = load_template(self.template).sha
             local = resolve_backend(self.backend, self.base_url) == "llama-cpp"
             data["decoding"] = resolve_decoding(self, local=local).to_dict()
+            if self.protocol == "negotiate":
+                from .negotiation import template
+
+                data["negotiate_sha"] = [template(n).sha for n in ("negotiate-message.j2", "negotiate-exchange.j2")]
             if self.ranking_method == "logprobs":
                 from .llm.logprobs import suffix_template
 

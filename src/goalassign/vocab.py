@@ -28,8 +28,9 @@ PolicyName = Literal["optimal", "min-sum", "greedy", "random", "llm", "auction",
 RankingMode = Literal["once", "every-step"]
 #: How targets become a makespan (:mod:`goalassign.simulate`).
 Execution = Literal["reference", "static", "strict", "mapf"]
-#: One round of serial dictatorship, or two with provisional choices broadcast first.
-ProtocolMode = Literal["one-round", "two-round"]
+#: One round of serial dictatorship, or two with provisional choices broadcast first, or R rounds
+#: of broadcast messages before the ranking (:mod:`goalassign.negotiation`).
+ProtocolMode = Literal["one-round", "two-round", "negotiate"]
 #: What an agent observes: everything, or its own row plus broadcasts.
 Information = Literal["full", "restricted"]
 #: Rank once, reference execution: what an agent whose target was claimed does.

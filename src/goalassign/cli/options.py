@@ -71,13 +71,18 @@ run_options = _stack(
                  help="reference: the paper's step simulation; static: max BFS distance of the t=0 assignment; "
                       "strict: conflict-free stepping; mapf: conflict-free paths from a MAPF solver."),
     click.option("--protocol", type=_choice(vocab.ProtocolMode), default="one-round", show_default=True,
-                 help="two-round: round-1 rankings are broadcast as provisional choices, then agents rank again."),
+                 help="two-round: round-1 rankings are broadcast as provisional choices, then agents rank again; "
+                      "negotiate: --rounds rounds of broadcast messages before each ranking step."),
     click.option("--information", type=_choice(vocab.Information), default="full", show_default=True,
                  help="restricted: each agent knows only its own position and distances plus what others broadcast."),
     click.option("--max-steps", type=click.IntRange(1, 100_000), default=100, show_default=True,
                  help="Step limit of simulated executions; not finishing is a failure counted as this many steps."),
     click.option("--mapf-solver", type=_choice(vocab.MapfSolver), default="lacam",
                  show_default=True, help="Solver of --execution mapf."),
+    click.option("--rounds", type=click.IntRange(1, 100), default=None,
+                 help="--protocol negotiate: rounds of broadcast messages before each ranking step. [default: 1]"),
+    click.option("--message-tokens", type=click.IntRange(1, 4096), default=None,
+                 help="--protocol negotiate: token cap of one LLM message. [default: 64]"),
     click.option("--view-radius", type=click.IntRange(1, 100_000), default=None,
                  help="Partial observability (greedy, llm): each agent sees the cells within this Chebyshev "
                       "distance and ranks and walks on its own belief map. [default: full information]"),

@@ -66,12 +66,13 @@ def suffix_template() -> PromptTemplate:
     return PromptTemplate(SUFFIX_FILE, text)
 
 
-def logprob_prompt(view: AgentView, template: PromptTemplate, opts: Any) -> str:
-    """The agent's prompt with the first-choice lines appended; it ends in "your first choice is goal"."""
+def logprob_prompt(view: AgentView, template: PromptTemplate, opts: Any, exchange: str = "") -> str:
+    """The agent's prompt (then ``exchange``: protocol negotiate's messages) with the first-choice lines
+    appended; it ends in "your first choice is goal"."""
     from .prompt import prompt_variables
 
     body = build_prompt(view, template, opts)
-    return body + suffix_template().render(prompt_variables(view, opts)).rstrip()
+    return body + exchange + suffix_template().render(prompt_variables(view, opts)).rstrip()
 
 
 def letter_scores(top: list[tuple[str, float]], letters: list[str]) -> dict[str, float]:
@@ -234,7 +235,12 @@ def ask_logprobs(policy: LLMPolicy, view: AgentView, image: tuple[bytes, str] | 
     from ..policies.base import Ranking
 
     st = view.state
-    text = logprob_prompt(view, policy.template, policy.options)
+    exchange = ""
+    if policy.spec.protocol == "negotiate":
+        from ..negotiation import exchange_section
+
+        exchange = exchange_section(policy, view)
+    text = logprob_prompt(view, policy.template, policy.options, exchange)
     if image is not None:
         url = "data:image/png;base64," + base64.b64encode(image[0]).decode("ascii")
         content: Any = [{"type": "text", "text": text}, {"type": "image_url", "image_url": {"url": url}}]

@@ -254,6 +254,10 @@ class LLMPolicy(Policy):
             return ask_logprobs(self, view, image)
         st = view.state
         text = build_prompt(view, self.template, self.options)
+        if self.spec.protocol == "negotiate":  # the step's messages, after the prompt
+            from ..negotiation import exchange_section
+
+            text += exchange_section(self, view)
         if image is not None:
             url = "data:image/png;base64," + base64.b64encode(image[0]).decode("ascii")
             content: Any = [{"type": "text", "text": text}, {"type": "image_url", "image_url": {"url": url}}]

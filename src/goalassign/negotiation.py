@@ -1,0 +1,196 @@
+"""Protocol ``negotiate``: R rounds of broadcast messages before each ranking step.
+
+Before every ranking step, ``rounds`` rounds run. In each, every active agent
+writes one message, and the round's messages are broadcast to all agents in
+agent order. The ranking then follows as in the one-round protocol (serial
+dictatorship), and an LLM agent's ranking prompt shows the whole exchange of
+the step (``templates/negotiate-exchange.j2``, appended to its prompt).
+
+LLM agents
+    Each message is one model call: ``templates/negotiate-message.j2`` (the
+    world, the agent's own view, the earlier rounds' messages) at the
+    strategy's temperature and seed, free text, capped at ``message_tokens``
+    (default 64), folded onto one line. Message calls are cached, recorded
+    (``"kind": "message"``) and counted in ``calls`` and the token counts like
+    ranking calls.
+Classical agents (declare-then-rank)
+    Each agent broadcasts its current first choice (``"goal B"``, one token),
+    from the same ranking it would give; the ranking itself is unchanged, so
+    the assignment is the one-round protocol's and only the message budget
+    differs. This is the counterpart that makes budgets comparable.
+
+Every episode counts ``messages`` (one per agent and round) and
+``message_tokens`` (the messages' completion tokens; 1 per declaration) on
+the same footing as the auction's and CBAA's message counts.
+"""
+
+from __future__ import annotations
+
+import time
+import weakref
+from dataclasses import dataclass
+from functools import lru_cache
+from importlib import resources
+from typing import TYPE_CHECKING, Any
+
+from .policies.base import AgentView, Policy
+from .world import goal_label
+
+if TYPE_CHECKING:
+    from .llm.prompt import PromptTemplate
+    from .policies.llm import LLMPolicy
+    from .simulate import _Episode
+
+__all__ = ["Message", "current_exchange", "exchange_section", "negotiate"]
+
+
+@dataclass(frozen=True)
+class Message:
+    """One broadcast message: timestep, round (1-based), agent (0-based), one line of text, its tokens."""
+
+    t: int
+    round: int
+    agent: int
+    text: str
+    tokens: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"round": self.round, "agent": self.agent + 1, "text": self.text}
+
+
+#: The exchange of the current ranking step, per policy (what its ranking prompts show).
+_EXCHANGES: weakref.WeakKeyDictionary[Policy, list[Message]] = weakref.WeakKeyDictionary()
+
+
+def current_exchange(policy: Policy) -> list[Message]:
+    """The messages of the policy's current ranking step (empty outside protocol negotiate)."""
+    return _EXCHANGES.get(policy, [])
+
+
+@lru_cache(maxsize=4)
+def template(name: str) -> PromptTemplate:
+    from .llm.prompt import PromptTemplate
+
+    text = resources.files("goalassign.llm").joinpath("templates", name).read_text("utf-8")
+    return PromptTemplate(name, text)
+
+
+def exchange_text(exchange: list[Message]) -> str:
+    return "\n".join(f"round {m.round}, agent {m.agent + 1}: {m.text}" for m in exchange)
+
+
+def _variables(policy: LLMPolicy, view: AgentView, exchange: list[Message]) -> dict[str, Any]:
+    from .llm.prompt import prompt_variables
+
+    out = prompt_variables(view, policy.options)
+    out.update(exchange=[m.to_dict() for m in exchange], exchange_text=exchange_text(exchange))
+    return out
+
+
+def exchange_section(policy: LLMPolicy, view: AgentView) -> str:
+    """The exchange as appended to a ranking prompt ("" when there is none)."""
+    exchange = current_exchange(policy)
+    if not exchange:
+        return ""
+    return template("negotiate-exchange.j2").render(_variables(policy, view, exchange))
+
+
+def _one_line(text: str) -> str:
+    return " ".join(text.split())
+
+
+def negotiate(ep: _Episode, agents: list[int], rounds: int, message_tokens: int) -> list[Message]:
+    """Run the rounds of one ranking step for the active ``agents``; returns the exchange."""
+    from .policies.llm import LLMPolicy
+
+    policy = ep.policy
+    st = ep.state
+    exchange: list[Message] = []
+    _EXCHANGES[policy] = exchange
+    for r in range(1, rounds + 1):
+        bel = ep.beliefs
+        views = [AgentView(i, st if bel is None else bel.state_for(i, st), policy.information) for i in agents]
+        if isinstance(policy, LLMPolicy):
+            said = _llm_messages(policy, views, list(exchange), r, rounds, message_tokens)
+        else:
+            said = [(f"goal {goal_label(a.goals[0])}" if a.goals else "no goal", 1) for a in policy.rank_many(views)]
+        for i, (text, tokens) in zip(agents, said, strict=True):
+            exchange.append(Message(int(st.t), r, i, text, tokens))
+        policy.count("messages", len(agents))
+        policy.count("message_tokens", sum(n for _, n in said))
+    return exchange
+
+
+def _llm_messages(policy: LLMPolicy, views: list[AgentView], exchange: list[Message], r: int, rounds: int,
+                  cap: int) -> list[tuple[str, int]]:
+    """One message per agent from the model (in agent order)."""
+    out = []
+    for view in views:
+        text, tokens = _llm_message(policy, view, exchange, r, rounds, cap)
+        out.append((text, tokens))
+    return out
+
+
+def _llm_message(policy: LLMPolicy, view: AgentView, exchange: list[Message], r: int, rounds: int,
+                 cap: int) -> tuple[str, int]:
+    from .errors import InputError
+    from .llm.backends import BackendError, Reply, Request
+    from .llm.cache import cache_key
+    from .policies.llm import LLMRequestError
+
+    variables = _variables(policy, view, exchange)
+    variables.update(negotiation_round=r, rounds=rounds, message_tokens=cap)
+    prompt = template("negotiate-message.j2").render(variables)
+    messages = [{"role": "user", "content": prompt}]
+    seed = policy._seed()
+    params = {"kind": "message", "temperature": policy.temperature, "seed": seed, "max_tokens": cap}
+    ctx = policy.ctx
+    record: dict[str, Any] = {
+        "kind": "message", "world": ctx.world_id if ctx else "", "trial": ctx.trial if ctx else 0,
+        "strategy": policy.spec.display_name, "fingerprint": policy.fingerprint, "agent": view.index + 1,
+        "step": int(view.state.t), "round": r, "backend": policy.backend_name, "parameters": dict(params),
+        "messages": messages,
+    }
+    if policy.runtime.dry_run:
+        text = f"goal {goal_label(view.by_distance()[0])}" if view.remaining else "no goal"
+        record.update(dry_run=True, response=text, status="message", cache_hit=False, retries=0, prompt_tokens=0,
+                      completion_tokens=0, latency_s=0.0, error=None)
+        policy._note(record)
+        return text, 0
+    backend = policy.backend
+    ident = backend.identity()
+    record["identity"] = ident
+    key = cache_key(ident, params, messages)
+    cache = policy._cache
+    hit = cache.get(key) if cache is not None else None
+    reply: Reply | None = None
+    error = None
+    retries = 0
+    t0 = time.perf_counter()
+    if hit is not None:
+        reply = Reply(text=str(hit.get("text", "")), prompt_tokens=int(hit.get("prompt_tokens", 0)),
+                      completion_tokens=int(hit.get("completion_tokens", 0)), model=hit.get("model"),
+                      finish_reason=hit.get("finish_reason"))
+    else:
+        try:
+            reply = backend.complete(Request(messages, policy.temperature, seed, cap, None, "none"))
+            retries = reply.retries
+        except BackendError as exc:
+            if exc.fatal:
+                raise InputError(f"LLM backend {policy.backend_name}: {exc}") from None
+            error, retries = str(exc), exc.retries
+        if reply is not None and cache is not None:
+            cache.put(key, {"text": reply.text, "prompt_tokens": reply.prompt_tokens,
+                            "completion_tokens": reply.completion_tokens, "model": reply.model,
+                            "finish_reason": reply.finish_reason})
+    latency = time.perf_counter() - t0 if hit is None else 0.0
+    text = _one_line(reply.text) if reply is not None else ""
+    record.update(response=None if reply is None else text, status="message",
+                  cache_hit=hit is not None, retries=retries, error=error, cache_key=key,
+                  prompt_tokens=0 if reply is None else reply.prompt_tokens,
+                  completion_tokens=0 if reply is None else reply.completion_tokens, latency_s=round(latency, 4))
+    policy._note(record)
+    if error is not None:
+        raise LLMRequestError(f"message request failed at t={record['step']} (agent {record['agent']}, "
+                              f"round {r}): {error}")
+    return text, 0 if reply is None else int(reply.completion_tokens)

@@ -1,0 +1,158 @@
+"""Protocol ``negotiate`` (goalassign.negotiation): rounds of broadcast messages before each ranking.
+
+A scripted negotiator (an OpenAI-compatible server on 127.0.0.1) writes, for
+every message request, a line naming its agent, step, round and Greedy first
+choice, and checks every prompt against what it has written: a message prompt
+of round r must show exactly the messages of rounds < r of that step, and a
+ranking prompt the whole exchange, in round and agent order. It answers
+rankings in Greedy's order, so the run must also equal Greedy world by world.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import threading
+from collections.abc import Iterator
+from http.server import BaseHTTPRequestHandler
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+import goalassign as ga
+from fakeopenai import Loopback, completion, send
+from goalassign.cli import main
+from goalassign.runtime import Runtime
+from oracles import greedy_order, read_table
+
+_STEP = re.compile(r"Negotiation at t=(\d+), round (\d+) of (\d+)")
+_EXCHANGE = re.compile(r"Messages the agents exchanged at t=(\d+) before this ranking:\n((?:round .*\n?)*)")
+_SO_FAR = re.compile(r"Messages so far:\n((?:round .*\n?)*)")
+
+
+class Negotiator:
+    """Writes one line per message request and checks that prompts carry the exchange exactly."""
+
+    def __init__(self) -> None:
+        self.said: dict[tuple[int, int, int], str] = {}  # (t, round, agent) -> text
+        self.problems: list[str] = []
+        self.rankings = 0
+        self.lock = threading.Lock()
+        srv = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *args: Any) -> None:
+                pass
+
+            def do_POST(self) -> None:
+                body = json.loads(self.rfile.read(int(self.headers.get("Content-Length", 0))))
+                text = body["messages"][0]["content"]
+                me, letters, mine, _ = read_table(text)
+                order = greedy_order(letters, mine)
+                m = _STEP.search(text)
+                with srv.lock:
+                    if m is not None:  # a message request
+                        t, r = int(m.group(1)), int(m.group(2))
+                        srv.check(t, r, _SO_FAR.search(text), text)
+                        line = f"agent {me} at t={t} round {r}: I take {order[0] if order else 'nothing'}"
+                        srv.said[(t, r, me)] = line
+                        send(self, 200, completion(line + "\n\n", body.get("model"), 30, 12))
+                        return
+                    e = _EXCHANGE.search(text)
+                    if e is None:
+                        srv.problems.append("ranking prompt without the exchange")
+                    else:
+                        srv.check(int(e.group(1)), None, e, text)
+                    srv.rankings += 1
+                answer = json.dumps({"reasoning": "r", "explanation": "e", "ranking": order})
+                send(self, 200, completion(answer, body.get("model"), 50, 20))
+
+        self.loopback = Loopback(Handler)
+        self.url = self.loopback.url
+
+    def check(self, t: int, before_round: int | None, found: re.Match[str] | None, text: str) -> None:
+        want = [f"round {r}, agent {a}: {line}" for (t_, r, a), line in sorted(self.said.items())
+                if t_ == t and (before_round is None or r < before_round)]
+        got = [] if found is None else [ln for ln in found.group(found.lastindex or 0).splitlines() if ln.strip()]
+        if got != want:
+            self.problems.append(f"t={t} round {before_round}: {got} != {want}")
+
+    def reset(self) -> None:
+        with self.lock:
+            self.said.clear()
+
+    def close(self) -> None:
+        self.loopback.close()
+
+
+@pytest.fixture(scope="module")
+def negotiator() -> Iterator[Negotiator]:
+    s = Negotiator()
+    yield s
+    s.close()
+
+
+@pytest.fixture(autouse=True)
+def _no_proxy(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("NO_PROXY", "127.0.0.1,localhost")
+
+
+def outcome(res: ga.EpisodeResult) -> tuple[Any, ...]:
+    return res.makespan, res.failed, res.collisions, res.arrivals, res.finished_on, res.initial_targets
+
+
+@pytest.mark.parametrize(("rounds", "ranking", "template"), [(1, "every-step", "compact"), (3, "once", "paper"),
+                                                             (2, "every-step", "paper")])
+def test_scripted_negotiator_sees_every_message_in_the_next_prompt(negotiator: Negotiator, rounds: int,
+                                                                   ranking: str, template: str) -> None:
+    worlds = ga.generate("paper", count=8, seed=13).scenarios
+    spec = ga.StrategySpec(policy="llm", base_url=negotiator.url, model="negotiator", protocol="negotiate",
+                           rounds=rounds, template=template, ranking=ranking, max_retries=0)  # type: ignore[arg-type]
+    for w in worlds:
+        negotiator.reset()
+        before = negotiator.rankings
+        res = ga.run_strategy(w, spec, runtime=Runtime(use_cache=False))
+        assert negotiator.problems == []
+        assert outcome(res) == outcome(ga.run_strategy(w, ga.StrategySpec(policy="greedy", ranking=ranking)))  # type: ignore[arg-type]
+        ranked = negotiator.rankings - before
+        assert res.stats["messages"] == rounds * ranked == len(negotiator.said)
+        assert res.stats["message_tokens"] == 12 * res.stats["messages"]
+        assert res.stats["calls"] == ranked + res.stats["messages"]
+        kinds = [c.get("kind") for c in res.calls]
+        assert kinds.count("message") == res.stats["messages"]
+
+
+def test_classical_declare_then_rank_counts_messages_and_keeps_the_assignment() -> None:
+    for w in ga.generate("paper", count=30, seed=4).scenarios:
+        for rounds in (1, 2):
+            spec = ga.StrategySpec(policy="greedy", protocol="negotiate", rounds=rounds)
+            got = ga.run_strategy(w, spec, record_steps=True)
+            want = ga.run_strategy(w, "greedy", record_steps=True)
+            assert outcome(got) == outcome(want)
+            active = sum(len(s.agents) for s in want.step_records)  # agents asked over the episode
+            assert got.stats["messages"] == got.stats["message_tokens"] == rounds * active
+
+
+def run_main(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
+    with pytest.raises(SystemExit) as info:
+        main(args)
+    out, err = capsys.readouterr()
+    code = info.value.code
+    return (code if isinstance(code, int) else 0), out, err
+
+
+def test_cli_counts_messages_and_validates(world_file: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = run_main(["simulate", str(world_file), "--strategy", "greedy", "--protocol", "negotiate",
+                             "--rounds", "2", "--json"], capsys)
+    assert code == 0 and json.loads(out)["messages"] > 0
+    code, _, err = run_main(["simulate", str(world_file), "--strategy", "greedy", "--rounds", "2"], capsys)
+    assert code == 2 and err.strip().splitlines() == [
+        "error: option(s) rounds apply only to protocol 'negotiate'"]
+
+
+def test_defaults_keep_todays_fingerprints() -> None:
+    assert "rounds" not in ga.StrategySpec(policy="greedy").options()
+    a = ga.StrategySpec(policy="greedy", protocol="negotiate")
+    assert a.fingerprint() == ga.StrategySpec(policy="greedy", protocol="negotiate", rounds=1,
+                                              message_tokens=64).fingerprint()
