@@ -125,13 +125,15 @@ def test_scripted_negotiator_sees_every_message_in_the_next_prompt(negotiator: N
 
 def test_classical_declare_then_rank_counts_messages_and_keeps_the_assignment() -> None:
     for w in ga.generate("paper", count=30, seed=4).scenarios:
-        for rounds in (1, 2):
-            spec = ga.StrategySpec(policy="greedy", protocol="negotiate", rounds=rounds)
-            got = ga.run_strategy(w, spec, record_steps=True)
-            want = ga.run_strategy(w, "greedy", record_steps=True)
-            assert outcome(got) == outcome(want)
+        for policy, rounds in (("greedy", 1), ("greedy", 2), ("random", 2), ("optimal", 1), ("auction", 1)):
+            spec = ga.StrategySpec(policy=policy, protocol="negotiate", rounds=rounds, execution="reference")  # type: ignore[arg-type]
+            got = ga.run_strategy(w, spec, seed=3, record_steps=True)
+            want = ga.run_strategy(w, ga.StrategySpec(policy=policy, execution="reference"), seed=3,  # type: ignore[arg-type]
+                                   record_steps=True)
+            assert outcome(got) == outcome(want), (w.name, policy)
             active = sum(len(s.agents) for s in want.step_records)  # agents asked over the episode
-            assert got.stats["messages"] == got.stats["message_tokens"] == rounds * active
+            assert got.stats["messages"] - want.stats.get("messages", 0) == rounds * active
+            assert got.stats["message_tokens"] == rounds * active
 
 
 def run_main(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:

@@ -15,8 +15,9 @@ LLM agents
     ranking calls.
 Classical agents (declare-then-rank)
     Each agent broadcasts its current first choice (``"goal B"``, one token),
-    from the same ranking it would give; the ranking itself is unchanged, so
-    the assignment is the one-round protocol's and only the message budget
+    from the ranking it would give now (asked of a copy of the policy, so a
+    random policy's stream is not advanced); the ranking itself is unchanged,
+    so the assignment is the one-round protocol's and only the message budget
     differs. This is the counterpart that makes budgets comparable.
 
 Every episode counts ``messages`` (one per agent and round) and
@@ -26,6 +27,7 @@ the same footing as the auction's and CBAA's message counts.
 
 from __future__ import annotations
 
+import copy
 import time
 import weakref
 from dataclasses import dataclass
@@ -113,12 +115,21 @@ def negotiate(ep: _Episode, agents: list[int], rounds: int, message_tokens: int)
         if isinstance(policy, LLMPolicy):
             said = _llm_messages(policy, views, list(exchange), r, rounds, message_tokens)
         else:
-            said = [(f"goal {goal_label(a.goals[0])}" if a.goals else "no goal", 1) for a in policy.rank_many(views)]
+            said = [(f"goal {goal_label(a.goals[0])}" if a.goals else "no goal", 1)
+                    for a in _probe(policy).rank_many(views)]
         for i, (text, tokens) in zip(agents, said, strict=True):
             exchange.append(Message(int(st.t), r, i, text, tokens))
         policy.count("messages", len(agents))
         policy.count("message_tokens", sum(n for _, n in said))
     return exchange
+
+
+def _probe(policy: Policy) -> Policy:
+    """A copy of a classical policy to ask for declarations: the policy's own state (a random stream,
+    counters) is left as it was, so the ranking that follows is the one-round protocol's."""
+    clone = copy.copy(policy)
+    clone.__dict__ = {k: (v if k == "ctx" else copy.deepcopy(v)) for k, v in policy.__dict__.items()}
+    return clone
 
 
 def _llm_messages(policy: LLMPolicy, views: list[AgentView], exchange: list[Message], r: int, rounds: int,
