@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -22,6 +21,7 @@ import numpy as np
 
 from .distance import Distances
 from .errors import InputError
+from .experiment.executors import Done, Executor, InlineExecutor, Lost, ProcessExecutor, drive
 from .fileio import atomic_path, write_atomic
 from .generate import GeneratorSpec, generate_one
 from .records import EpisodeRecord
@@ -113,7 +113,8 @@ def run_bench(
 
     Worlds come from ``generator`` (``worlds`` of them, seed ``seed``) or from
     ``scenarios``. CPU-bound work is spread over ``workers`` processes
-    (default: the machine's cores); LLM strategies run in-process.
+    (default: the machine's cores) by the experiment runner's executors
+    (:mod:`goalassign.experiment.executors`); LLM strategies run in-process.
     ``runtime`` says where LLM strategies cache and record (see :class:`Runtime`).
     """
     unique_names(specs)
@@ -138,20 +139,25 @@ def run_bench(
         fn = _generated_chunk
     if runtime is not None:
         fn = partial(fn, runtime=runtime)
+    # LLM strategies run in-process: they share this process's cache and records.
     in_process = workers == 1 or any(s.policy == "llm" for s in specs) or len(jobs) == 1
-    out: list[dict[str, Any]] = []
-    if in_process:
-        for job, b in zip(jobs, batches, strict=True):
-            out.extend(fn(job))
-            if progress:
-                progress(len(b))
-        return out
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        for rows, b in zip(pool.map(fn, jobs), batches, strict=True):
-            out.extend(rows)
-            if progress:
-                progress(len(b))
-    return out
+    ex: Executor = InlineExecutor() if in_process else ProcessExecutor(workers)
+    got: dict[int, list[dict[str, Any]]] = {}
+
+    def _handle(item: Done | Lost) -> None:
+        if isinstance(item, Lost):
+            raise item.error  # e.g. a GenerationError in a worker: the caller's one-line error
+        got[item.tag] = item.value
+        if progress:
+            progress(len(batches[item.tag]))
+
+    try:
+        for i, job in enumerate(jobs):
+            ex.submit(fn, job, i)
+        drive([ex], _handle, until=lambda: len(got) == len(jobs))
+    finally:
+        ex.stop()
+    return [row for i in range(len(jobs)) for row in got[i]]
 
 
 @dataclass

@@ -3,13 +3,17 @@
 The driver process alone writes the store. Work goes out as:
 
 * CPU-bound strategies: one task per (world, trial) running every pending
-  classical strategy on that world (distances computed once), in a
-  ``ProcessPoolExecutor`` (``executor="process"``), as Ray tasks
-  (``executor="ray"``) or inline (``workers=1``). Tasks get the scenario as a
-  plain dict and rebuild it.
-* LLM strategies: one episode per job, ``llm_concurrency`` of them at once in
-  daemon threads of the driver (each LLM policy parallelises the agents of a
-  step itself), sharing one call cache.
+  classical strategy on that world (distances computed once), in a process
+  pool (``executor="process"``), as Ray tasks (``executor="ray"``) or inline
+  (``workers=1``). Tasks get the scenario as a plain dict and rebuild it.
+* LLM strategies: one episode per task, ``llm_concurrency`` of them at once,
+  in daemon threads of the driver or, with ``executor="ray"``, as Ray tasks
+  that reserve no CPU (each LLM policy parallelises the agents of a step
+  itself); all share one call cache (SQLite, safe across processes).
+
+Both go through :mod:`goalassign.experiment.executors` (``submit / poll / stop``)
+and one driver loop (:func:`~goalassign.experiment.executors.drive`); workers
+hand back :data:`~goalassign.records.TaskOutcome` values.
 
 Finished episodes are committed one by one; a re-run skips them. Ctrl-C stops
 cleanly: running CPU tasks are abandoned, finished ones are kept.
@@ -17,10 +21,6 @@ cleanly: running CPU tasks are abandoned, finished ones are kept.
 
 from __future__ import annotations
 
-import contextlib
-import functools
-import os
-import queue
 import signal
 import sys
 import threading
@@ -36,10 +36,22 @@ from ..errors import InputError
 from ..generate import GenerationError, generate_one
 from ..records import EpisodeDone, EpisodeFailed, EpisodeRecord, TaskFailed, TaskOutcome
 from ..redact import mask_text
+from ..runtime import Runtime
 from ..spec import StrategySpec
 from ..vocab import ExecutorName
 from ..world import Scenario, load_scenario
 from .config import Experiment, Plan, experiment_hash, load_experiment, resolve_plan
+from .executors import (
+    Done,
+    InlineExecutor,
+    Lost,
+    ProcessExecutor,
+    RayExecutor,
+    ThreadExecutor,
+    drain,
+    drive,
+)
+from .executors import Executor as TaskExecutor
 from .store import Store
 
 Executor = ExecutorName  # where episodes run (goalassign.vocab.EXECUTORS)
@@ -158,33 +170,28 @@ def run_cpu_task(job: CpuJob) -> list[TaskOutcome]:
     return out
 
 
-def _worker_init() -> None:
-    """Pool workers: Ctrl-C is the driver's business, and a worker dies with its driver.
+#: One LLM episode: ``(scenario dict, world id, strategy JSON, trial, seed, record steps, runtime)``.
+LlmJob = tuple[dict[str, Any], str, str, int, int, bool, Runtime]
 
-    A driver killed with ``kill -9`` cannot shut its pool down, and its workers would
-    wait on their task queue forever: on Linux the kernel kills them
-    (``PR_SET_PDEATHSIG``); elsewhere a watchdog thread notices the new parent.
-    """
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    parent = os.getppid()
-    if sys.platform.startswith("linux"):
-        try:
-            import ctypes
 
-            libc = ctypes.CDLL(None, use_errno=True)
-            libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
-        except (OSError, AttributeError):
-            pass
-    if os.getppid() != parent:  # the driver died before prctl took effect
-        os._exit(1)
+def run_llm_task(job: LlmJob) -> list[TaskOutcome]:
+    """One LLM episode (in a driver thread or a Ray task): its outcome, ``fatal`` for a
+    misconfiguration (bad key, unknown model) that stops the run."""
+    from .. import run_strategy
 
-    def _watch() -> None:
-        while True:
-            time.sleep(1.0)
-            if os.getppid() != parent:
-                os._exit(1)
-
-    threading.Thread(target=_watch, daemon=True, name="goalassign-parent-watch").start()
+    data, wid, spec_json, trial, seed, record_steps, runtime = job
+    spec = StrategySpec.model_validate_json(spec_json)
+    sc = Scenario.from_dict(data, name=wid)
+    t0 = time.perf_counter()
+    try:
+        res = run_strategy(sc, spec, seed=seed, trial=trial, record_steps=record_steps, runtime=runtime)
+        return [EpisodeDone(EpisodeRecord.from_result(res, trial=trial, seed=seed, wall_s=time.perf_counter() - t0))]
+    except InputError as exc:
+        return [EpisodeFailed(spec.display_name, trial, seed, wid, str(exc), fatal=True,
+                              wall_s=time.perf_counter() - t0)]
+    except Exception as exc:
+        return [EpisodeFailed(spec.display_name, trial, seed, wid, f"{type(exc).__name__}: {exc}",
+                              wall_s=time.perf_counter() - t0)]
 
 
 # ----------------------------------------------------------------- driver
@@ -384,92 +391,34 @@ def _drive(store: Store, run_id: int, cpu_jobs: list[CpuJob],
            llm_jobs: list[tuple[WorldRef, StrategySpec, int, int]], exp: Experiment, outdir: Path,
            workers: int, executor: Executor, ray_address: str | None, total: int,
            progress: bool | None, summary: RunSummary) -> None:
-    results: queue.Queue[TaskOutcome] = queue.Queue()
-    stop = threading.Event()
     remaining = total
     bar = _Progress(total, progress)
-    cleanup: list[Callable[[], None]] = []
-    inline_jobs: list[CpuJob] = []
+    executors: list[TaskExecutor] = []
 
-    # --- CPU work
-    if cpu_jobs:
-        if executor == "inline":
-            inline_jobs = list(cpu_jobs)
-        elif executor == "process":
-            from concurrent.futures import ProcessPoolExecutor
+    def _make(kind: str, *, llm: bool) -> TaskExecutor:
+        if kind == "ray":  # LLM episodes wait on a server: no CPU reserved, llm_concurrency at once
+            return RayExecutor(workers, ray_address, cpus=0.0 if llm else 1.0,
+                               limit=exp.llm_concurrency if llm else None)
+        if llm:
+            return ThreadExecutor(exp.llm_concurrency)
+        if kind == "inline":
+            return InlineExecutor()
+        if kind == "process":
+            return ProcessExecutor(workers)
+        raise InputError(f"unknown executor {kind!r}")
 
-            pool = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init)
-
-            def _done(fut: Any, *, n: int) -> None:
-                if fut.cancelled():
-                    return
-                exc = fut.exception()
-                if exc is not None:
-                    results.put(TaskFailed(f"{type(exc).__name__}: {exc}", n))
-                    return
-                for outcome in fut.result():
-                    results.put(outcome)
-
-            for job in cpu_jobs:
-                fut = pool.submit(run_cpu_task, job)
-                fut.add_done_callback(functools.partial(_done, n=len(job[2])))
-
-            def _stop_pool() -> None:
-                procs = list(getattr(pool, "_processes", {}).values())
-                pool.shutdown(wait=False, cancel_futures=True)
-                for p in procs:
-                    if p.is_alive():
-                        p.terminate()
-
-            cleanup.append(_stop_pool)
-        elif executor == "ray":
-            _start_ray_tasks(cpu_jobs, workers, ray_address, results, stop, cleanup)
+    def _handle(item: Done | Lost) -> None:
+        nonlocal remaining
+        if isinstance(item, Lost):  # a whole task died (a worker crashed): its episodes stay pending
+            outcomes: list[TaskOutcome] = [TaskFailed(item.message, int(item.tag))]
         else:
-            raise InputError(f"unknown executor {executor!r}")
+            outcomes = item.value
+        for outcome in outcomes:
+            _outcome(outcome)
 
-    # --- LLM work (threads of this process)
-    if llm_jobs:
-        from ..runtime import Runtime
-
-        cache = exp.llm_cache if exp.llm_cache is not None else outdir / "llm-cache.sqlite"
-        runtime = Runtime(cache_path=Path(cache), records_dir=outdir / "llm-records")
-        jobs_q: queue.Queue[tuple[WorldRef, StrategySpec, int, int]] = queue.Queue()
-        for j in llm_jobs:
-            jobs_q.put(j)
-
-        def _llm_worker() -> None:
-            from .. import run_strategy
-
-            while not stop.is_set():
-                try:
-                    w, spec, trial, seed = jobs_q.get_nowait()
-                except queue.Empty:
-                    return
-                sc = Scenario.from_dict(w.data, name=w.wid)
-                t0 = time.perf_counter()
-                outcome: TaskOutcome
-                try:
-                    res = run_strategy(sc, spec, seed=seed, trial=trial, record_steps=exp.record_steps != "none",
-                                       runtime=runtime)
-                    outcome = EpisodeDone(EpisodeRecord.from_result(res, trial=trial, seed=seed,
-                                                                    wall_s=time.perf_counter() - t0))
-                except InputError as exc:  # misconfiguration (bad key, unknown model): stops the run
-                    outcome = EpisodeFailed(spec.display_name, trial, seed, w.wid, str(exc), fatal=True,
-                                            wall_s=time.perf_counter() - t0)
-                except Exception as exc:
-                    outcome = EpisodeFailed(spec.display_name, trial, seed, w.wid, f"{type(exc).__name__}: {exc}",
-                                            wall_s=time.perf_counter() - t0)
-                if not stop.is_set():
-                    results.put(outcome)
-
-        n_threads = min(exp.llm_concurrency, len(llm_jobs))
-        for _ in range(n_threads):
-            threading.Thread(target=_llm_worker, daemon=True, name="goalassign-llm").start()
-
-    def _handle(outcome: TaskOutcome) -> None:
+    def _outcome(outcome: TaskOutcome) -> None:
         nonlocal remaining
         if isinstance(outcome, TaskFailed):
-            # A whole CPU task died (a worker crashed): its episodes stay pending.
             summary.errors.append(outcome.error)
             remaining -= outcome.episodes
             for _ in range(outcome.episodes):
@@ -489,28 +438,20 @@ def _drive(store: Store, run_id: int, cpu_jobs: list[CpuJob],
             summary.per_strategy[rec.strategy] = summary.per_strategy.get(rec.strategy, 0) + 1
         bar.update(rec)
 
-    cleaned = False
-
-    def _cleanup() -> None:
-        nonlocal cleaned
-        if not cleaned:
-            cleaned = True
-            stop.set()
-            for fn in cleanup:
-                fn()
+    def _stop() -> None:
+        for ex in executors:
+            ex.stop()
 
     def _keep_finished() -> None:
         """Stop the workers and commit the episodes that finished before the stop."""
-        _cleanup()
-        while True:
-            try:
-                outcome = results.get_nowait()
-            except queue.Empty:
-                break
-            if isinstance(outcome, EpisodeDone):
-                _handle(outcome)
+        _stop()
+        for item in drain(executors):
+            if isinstance(item, Done):
+                for outcome in item.value:
+                    if isinstance(outcome, EpisodeDone):
+                        _outcome(outcome)
 
-    # Ctrl-C sets a flag that the loop checks between episodes, so an interrupt never lands inside
+    # Ctrl-C sets a flag that the loop checks between tasks, so an interrupt never lands inside
     # a store write; a second Ctrl-C raises KeyboardInterrupt at once.
     interrupted = threading.Event()
     previous: Any = None
@@ -522,17 +463,20 @@ def _drive(store: Store, run_id: int, cpu_jobs: list[CpuJob],
 
         previous = signal.signal(signal.SIGINT, _on_sigint)
     try:
-        while remaining > 0 and not interrupted.is_set():
-            if inline_jobs:
-                for outcome in run_cpu_task(inline_jobs.pop(0)):
-                    _handle(outcome)
-                continue
-            try:
-                outcome = results.get(timeout=0.25)
-            except queue.Empty:
-                bar.tick()
-                continue
-            _handle(outcome)
+        if cpu_jobs:
+            cpu = _make(executor, llm=False)
+            executors.append(cpu)
+            for job in cpu_jobs:
+                cpu.submit(run_cpu_task, job, len(job[2]))  # tag: the episodes a lost task leaves pending
+        if llm_jobs:
+            cache = exp.llm_cache if exp.llm_cache is not None else outdir / "llm-cache.sqlite"
+            runtime = Runtime(cache_path=Path(cache), records_dir=outdir / "llm-records")
+            llm = _make(executor, llm=True)
+            executors.append(llm)
+            steps = exp.record_steps != "none"
+            for w, spec, trial, seed in llm_jobs:
+                llm.submit(run_llm_task, (w.data, w.wid, spec.model_dump_json(), trial, seed, steps, runtime), 1)
+        drive(executors, _handle, until=lambda: remaining <= 0 or interrupted.is_set(), idle=bar.tick)
         if interrupted.is_set():
             raise KeyboardInterrupt
     except KeyboardInterrupt:
@@ -542,47 +486,7 @@ def _drive(store: Store, run_id: int, cpu_jobs: list[CpuJob],
         _keep_finished()
         raise
     finally:
-        _cleanup()
+        _stop()
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
         bar.close()
-
-
-def _start_ray_tasks(cpu_jobs: list[CpuJob], workers: int, address: str | None,
-                     results: queue.Queue[TaskOutcome], stop: threading.Event,
-                     cleanup: list[Callable[[], None]]) -> None:
-    try:
-        import ray
-    except ImportError:
-        raise InputError("--executor ray needs Ray: pip install 'goalassign[ray]'") from None
-    if not ray.is_initialized():
-        address = address or os.environ.get("RAY_ADDRESS") or None
-        if address:
-            ray.init(address=address, log_to_driver=False)
-        else:
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-    remote = ray.remote(num_cpus=1)(run_cpu_task)
-    refs = [remote.remote(job) for job in cpu_jobs]
-    sizes = {ref: len(job[2]) for ref, job in zip(refs, cpu_jobs, strict=True)}
-
-    def _collect() -> None:
-        pending = list(refs)
-        while pending and not stop.is_set():
-            ready, pending = ray.wait(pending, num_returns=1, timeout=0.5)
-            for ref in ready:
-                try:
-                    for outcome in ray.get(ref):
-                        results.put(outcome)
-                except Exception as exc:
-                    results.put(TaskFailed(f"{type(exc).__name__}: {exc}", sizes[ref]))
-
-    thread = threading.Thread(target=_collect, daemon=True, name="goalassign-ray")
-    thread.start()
-
-    def _cancel() -> None:
-        stop.set()
-        for ref in refs:
-            with contextlib.suppress(Exception):
-                ray.cancel(ref, force=True)
-
-    cleanup.append(_cancel)
