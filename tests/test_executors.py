@@ -107,10 +107,9 @@ def test_ray_executor_returns_values_and_errors(local_ray: Any) -> None:
 def test_llm_episodes_run_as_ray_tasks(tmp_path: Path, local_ray: Any) -> None:
     sys.path.insert(0, str(Path(__file__).parent))
     pytest.importorskip("goalassign.policies.llm")
-    from test_experiment_llm import FakeOpenAI
-
     from goalassign.experiment import run_experiment
     from goalassign.experiment.config import Experiment
+    from test_experiment_llm import FakeOpenAI
 
     srv = FakeOpenAI()
     try:

@@ -15,7 +15,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ..distance import UNREACHABLE, Distances
-from ..vocab import RANK_STATUSES, Execution, Information, RankingMode, RankStatus
+from ..vocab import RANK_STATUSES, Information, RankStatus
 from ..world import Scenario
 
 __all__ = ["RANK_STATUSES", "AgentView", "EpisodeContext", "EpisodeState", "Information", "Policy", "RankStatus",
@@ -143,9 +143,9 @@ class Policy:
     name: ClassVar[str] = "policy"
     #: Ranking used when the strategy does not say (``once`` or ``every-step``). A strategy's
     #: default comes from :data:`goalassign.vocab.POLICY_DEFAULTS`, which a test keeps equal to this.
-    default_ranking: ClassVar[RankingMode] = "once"
+    default_ranking: ClassVar[str] = "once"
     #: Execution used when the strategy does not say (see :data:`goalassign.vocab.POLICY_DEFAULTS`).
-    default_execution: ClassVar[Execution] = "reference"
+    default_execution: ClassVar[str] = "reference"
 
     def __init__(self, information: Information = "full") -> None:
         self.information: Information = information
