@@ -11,8 +11,9 @@ LLM agents
     world, the agent's own view, the earlier rounds' messages) at the
     strategy's temperature and seed, free text, capped at ``message_tokens``
     (default 64), folded onto one line. Message calls are cached, recorded
-    (``"kind": "message"``) and counted in ``calls`` and the token counts like
-    ranking calls.
+    (``"kind": "message"``, status ``message``) and counted in ``calls`` and the
+    token counts like ranking calls. The agents of a round ask one after
+    another (in agent order), not in parallel.
 Classical agents (declare-then-rank)
     Each agent broadcasts its current first choice (``"goal B"``, one token),
     from the ranking it would give now (asked of a copy of the policy, so a
@@ -171,6 +172,7 @@ def _llm_message(policy: LLMPolicy, view: AgentView, exchange: list[Message], r:
     backend = policy.backend
     ident = backend.identity()
     record["identity"] = ident
+    record["model"] = ident.get("model")
     key = cache_key(ident, params, messages)
     cache = policy._cache
     hit = cache.get(key) if cache is not None else None
