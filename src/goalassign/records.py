@@ -62,6 +62,25 @@ def _json_default(o: Any) -> Any:
     return str(o)
 
 
+_SCALARS = (int, float, str, bool, type(None))
+
+
+def _plain_dict(d: Mapping[str, Any]) -> dict[str, Any]:
+    """``d`` as plain data; a copy when it already is (the usual case: counters), else :func:`plain`."""
+    if all(type(v) in _SCALARS for v in d.values()) and all(type(k) is str for k in d):
+        return dict(d)
+    out: dict[str, Any] = plain(dict(d))
+    return out
+
+
+def _cells(path: Sequence[Sequence[Any]]) -> tuple[Cell, ...]:
+    """A path as a tuple of ``(row, col)`` int pairs (as is when it already is one, checked on its first cell:
+    a path comes from one source)."""
+    if path and type(path[0]) is tuple and type(path[0][0]) is int and type(path[0][1]) is int:
+        return tuple(path)  # type: ignore[arg-type]
+    return tuple((int(c[0]), int(c[1])) for c in path)
+
+
 def _label(g: int | None) -> str | None:
     return None if g is None or g < 0 else goal_label(g)
 
@@ -290,11 +309,11 @@ class EpisodeRecord:
             optimal_makespan=_int(optimal_makespan), sum_of_costs=_int(sum_of_costs),
             initial_targets=tuple(int(g) for g in initial_targets),
             arrivals=tuple(_int(a) for a in arrivals), finished_on=tuple(_int(g) for g in finished_on),
-            paths=tuple(tuple((int(c[0]), int(c[1])) for c in p) for p in paths),
+            paths=tuple(_cells(p) for p in paths),
             steps=steps,
             calls=tuple(CallRecord.from_policy(rec, world=world, strategy=strategy, trial=int(trial), seq=seq)
                         for seq, rec in enumerate(calls)),
-            stats=plain(dict(stats)), error=None if error is None else str(error),
+            stats=_plain_dict(stats), error=None if error is None else str(error),
             wall_s=None if wall_s is None else float(wall_s),
         )
 
