@@ -26,13 +26,13 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from .vocab import policy_defaults
+from .vocab import Column, policy_defaults
 
 if TYPE_CHECKING:
     from .spec import StrategySpec
 
 #: The paper's Table I: strategy key -> (column it was scored on, mean makespan over 100 worlds).
-PAPER: dict[str, tuple[str, float]] = {
+PAPER: dict[str, tuple[Column, float]] = {
     "optimal": ("static", 13.93),
     "llm-every-step-distances": ("reference", 15.12),
     "llm-once-distances": ("reference", 15.50),
@@ -47,7 +47,7 @@ PAPER: dict[str, tuple[str, float]] = {
 class Scoring:
     """How one strategy is scored: its column, and the paper row it stands beside (or None)."""
 
-    column: str
+    column: Column
     paper_row: str | None
 
     @property
@@ -99,7 +99,7 @@ def scoring(spec: StrategySpec, configured: StrategySpec | None = None) -> Scori
     return Scoring("static" if static_run else "executed", None)
 
 
-def paper_column(spec: StrategySpec) -> str:
+def paper_column(spec: StrategySpec) -> Column:
     """The column ``spec`` is scored on (:func:`scoring`)."""
     return scoring(spec).column
 

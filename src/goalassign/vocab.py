@@ -51,8 +51,13 @@ Others = Literal["none", "previous", "provisional"]
 RankStatus = Literal["ok", "repaired", "fallback", "truncated"]
 #: Where the experiment runner runs its episodes.
 ExecutorName = Literal["process", "ray", "inline"]
-#: The column a strategy is scored on: the static makespan, or the executed one.
-Column = Literal["static", "executed"]
+#: The column a strategy is scored on (:mod:`goalassign.scoring`): the static makespan, the reference
+#: simulation's (a paper row scored by simulation) or the executed one.
+Column = Literal["static", "reference", "executed"]
+#: Which strategies of an experiment store their per-step records.
+RecordSteps = Literal["llm", "all", "none"]
+#: What an experiment does with an LLM strategy whose model is unreachable.
+FallbackAction = Literal["swap", "skip", "error"]
 #: How an LLM agent's ranking is obtained: a generated answer, or the next-token probabilities of
 #: the goal letters after "your first choice is goal" (:mod:`goalassign.llm.logprobs`).
 RankingMethod = Literal["generate", "logprobs"]

@@ -25,7 +25,7 @@ import hashlib
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -34,7 +34,7 @@ from ..fileio import clip, read_data
 from ..generate import PRESETS, GeneratorSpec
 from ..llm.backends import DEFAULT_API_KEY_ENV, public_url, resolve_backend
 from ..spec import LLM_FIELDS, StrategySpec
-from ..vocab import Execution
+from ..vocab import Execution, FallbackAction, RecordSteps
 
 #: Model the embedded llama-cpp backend runs when a strategy names none.
 EMBEDDED_MODEL = "SmolLM2-135M-Instruct (llama-cpp)"
@@ -103,7 +103,7 @@ class Fallback(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    action: Literal["swap", "skip", "error"] = Field(
+    action: FallbackAction = Field(
         "swap", description="'swap': run with the options in 'set' instead (the report shows the model "
         "actually used); 'skip': leave the row out with a note; 'error': stop with an error."
     )
@@ -205,7 +205,7 @@ class Experiment(BaseModel):
         None, description="SQLite cache of model calls (default: <out>/llm-cache.sqlite); a re-run "
         "answers from it without calling the model."
     )
-    record_steps: Literal["llm", "all", "none"] = Field(
+    record_steps: RecordSteps = Field(
         "llm", description="Store per-step rankings/targets (and LLM reasoning) for replay: "
         "LLM strategies only, all strategies, or none."
     )
