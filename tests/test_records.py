@@ -116,3 +116,22 @@ def test_workers_return_typed_outcomes() -> None:
     assert isinstance(failed, EpisodeFailed) and not failed.fatal
     assert (failed.name, failed.seed, failed.world) == ("missing", 12, "w0") and "KeyError" in failed.error
     assert pickle.loads(pickle.dumps(outcomes)) == outcomes
+
+
+def test_replay_reads_the_stored_steps(tmp_path: Path) -> None:
+    from goalassign.replay import frames
+
+    sc = Scenario.from_cells(3, [[0, 0], [0, 1]], [[0, 2], [2, 1]])
+    res = run_strategy(sc, StrategySpec(policy="greedy"), record_steps=True)
+    with Store(tmp_path / "s") as store:
+        store.register_worlds([(sc.name, sc.to_dict())])
+        run = store.start_run(experiment_file=None, experiment_hash="x", experiment_json="{}", argv=[],
+                              executor="inline", workers=1, full=False, notes=[])
+        store.add_episode(EpisodeRecord.from_result(res, trial=0, seed=0), run_id=run)
+        store.end_run(run, "finished")
+        (ep,) = store.episodes(heavy=True)
+    fr = frames(sc, ep)
+    # t=0: agent 1 -> A, agent 2 -> B; t=1 re-rank: 1 -> B, 2 -> A (test_simulate's world).
+    assert fr[0]["targets"] == {0: 0, 1: 1} and fr[0]["ranked_at"] == 0
+    assert fr[1]["targets"] == {0: 1, 1: 0} and fr[1]["rankings"][0][0] == "B"
+    assert fr[0]["status"] == {0: "ok", 1: "ok"} and fr[0]["reasoning"] == {}

@@ -18,7 +18,8 @@ import numpy as np
 
 from .errors import InputError
 from .fileio import atomic_path, write_atomic
-from .world import Scenario, goal_index, goal_label
+from .records import StepRecord
+from .world import Scenario, goal_label
 
 TRAIL_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22",
                  "#7f7f7f", "#d62728")
@@ -55,7 +56,7 @@ def frames(sc: Scenario, ep: dict[str, Any]) -> list[dict[str, Any]]:
     paths = [[tuple(c) for c in p] for p in (ep.get("paths") or [])] or [[tuple(a)] for a in sc.agents.tolist()]
     arrivals = ep.get("arrivals") or [None] * k
     finished_on = ep.get("finished_on") or [None] * k
-    steps = [s for s in (ep.get("steps") or []) if "t" in s]
+    steps = [StepRecord.from_row(s) for s in (ep.get("steps") or []) if "t" in s]
     initial = ep.get("initial_targets") or [-1] * k
     horizon = max(len(p) for p in paths) - 1
     out = []
@@ -65,13 +66,13 @@ def frames(sc: Scenario, ep: dict[str, Any]) -> list[dict[str, Any]]:
         claimed = {finished_on[i] for i in range(k) if arrivals[i] is not None and arrivals[i] <= t
                    and finished_on[i] is not None}
         remaining = [g for g in range(k) if g not in claimed]
-        entry = max((s for s in steps if s["t"] <= t), key=lambda s: s["t"], default=None)
-        if entry is not None:
-            targets = {int(a) - 1: (goal_index(g) if g else -1) for a, g in entry.get("targets", {}).items()}
-            rankings = {int(a) - 1: r for a, r in entry.get("rankings", {}).items()}
-            reasoning = {int(a) - 1: r for a, r in (entry.get("reasoning") or {}).items()}
-            status = {int(a) - 1: s for a, s in (entry.get("status") or {}).items()}
-            ranked_at = entry["t"]
+        entry = max((s for s in steps if s.t <= t), key=lambda s: s.t, default=None)
+        if entry is not None:  # 0-based in the record; goal letters only for the display
+            targets = entry.targets_by_agent()
+            rankings = {a: [goal_label(g) for g in r] for a, r in zip(entry.agents, entry.rankings, strict=True)}
+            reasoning = {a: why for a, why in zip(entry.agents, entry.reasoning, strict=False) if why}
+            status = dict(zip(entry.agents, entry.status, strict=True))
+            ranked_at = entry.t
         else:
             targets = {i: int(g) for i, g in enumerate(initial)}
             rankings, reasoning, status, ranked_at = {}, {}, {}, None
