@@ -89,6 +89,9 @@ def test_inline_stop_runs_nothing_more() -> None:
 @pytest.fixture(scope="module")
 def local_ray() -> Iterator[Any]:
     ray = pytest.importorskip("ray")
+    if ray.is_initialized():  # another module's session-wide Ray (test_experiment_resume): share it
+        yield ray
+        return
     os.environ.setdefault("RAY_DEDUP_LOGS", "0")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
     yield ray
