@@ -272,9 +272,9 @@ def drive(executors: Sequence[Executor], handle: Callable[[Finished], None], *, 
     """Hand every finished task of ``executors`` to ``handle`` until ``until()`` holds.
 
     Checks ``until`` after each task (so an interrupt flag stops between tasks) and
-    calls ``idle`` whenever a poll round finds nothing.
+    calls ``idle`` whenever a poll round finds nothing. Returns at once without executors.
     """
-    while not until():
+    while executors and not until():
         got = False
         for ex in executors:
             for item in ex.poll(0.0 if got else poll_s / len(executors)):
