@@ -6,8 +6,9 @@
 # text with the JSON in a fenced block, no token cap; see docs/semantics.md). Without a key they
 # fall back to the embedded SmolLM2-135M (llama-cpp, compact prompt, no image); it takes seconds
 # per call on 2 cores (an every-step episode makes k x makespan calls, up to ~90 with 6 agents), so
-# the fallback rows run on two small worlds only (`fallback.subset`: w00009 with 3 agents, w00011
-# with 2), with a 64-token answer cap. Use `fallback.worlds: N` for the first N worlds instead.
+# the fallback rows run on the two smallest worlds only (`fallback.subset`: w00011 and w00083, 2 agents
+# each and the shortest distances), with a 64-token answer cap: they check the pipeline, not a model.
+# Use `fallback.worlds: N` for the first N worlds instead.
 # The LLaVA row needs an OpenAI-compatible endpoint serving LLaVA (e.g. Ollama:
 # LLAVA_BASE_URL=http://127.0.0.1:11434/v1); without one it is skipped with a note.
 # `goalassign run experiments/paper.yaml --full` runs every row on all 100 worlds.
@@ -24,7 +25,7 @@ fallback:
   action: swap
   set: {backend: llama-cpp, base_url: null, model: null, api_key_env: null, image: false, template: compact,
         max_tokens: 64}
-  subset: [w00009, w00011]   # 3 and 2 agents: about 85 model calls for the three rows
+  subset: [w00011, w00083]   # 2 agents each: about 45 model calls for the three rows
 strategies:
   # --- the paper's rows
   - {name: Optimal, policy: optimal}
@@ -74,7 +75,9 @@ strategies:
     notes: "ours: the paper's prompt plus what its model was never told (docs/semantics.md)"
   - {name: Min-sum (Hungarian), policy: min-sum}
   - {name: "Optimal, simulated", policy: optimal, execution: reference,
-     notes: "the optimal assignment walked by the paper's step simulation (collisions can delay it)"}
+     notes: "the optimal assignment walked by the paper's step simulation: collisions can delay it, and an
+       agent whose goal another agent steps on first stands still (rank once, as in the reference), which
+       fails the run"}
   - {name: Auction, policy: auction}
   - {name: CBAA, policy: cbaa}
   - {name: Bottleneck (distributed), policy: bottleneck}

@@ -203,3 +203,28 @@ def test_paper_prompt_fits_the_context() -> None:
         counts[name] = len(llm.tokenize(text.encode()))
     assert counts["paper"] + 1024 + 64 < DEFAULT_N_CTX
     assert counts["compact"] < 0.7 * counts["paper"]
+
+
+def test_prefix_reuse_never_changes_an_answer(monkeypatch: pytest.MonkeyPatch) -> None:
+    """llama.cpp's KV-cache reuse (LlamaRAMCache and the last call's prefix) gives the answers of a fresh
+    evaluation from token 0, whatever calls came before: the reused prefix is cut to whole chunks."""
+    from goalassign import generate
+    from goalassign.llm import backends
+
+    worlds = generate("paper", count=84, seed=0).scenarios
+    s = spec(backend="llama-cpp")  # rank once: agent 2 reuses agent 1's prompt prefix
+
+    def answers() -> list[list[str]]:
+        return [[c["response"] for c in run_strategy(w, s, runtime=Runtime(use_cache=False)).calls]
+                for w in (worlds[11], worlds[83], worlds[11])]
+
+    reused = answers()
+    assert reused[0] == reused[2]  # the same episode after others: same answers
+    complete = backends.LlamaCppBackend.complete
+
+    def fresh(self: Any, request: Any) -> Any:
+        self._llm.reset()  # forget every held token: evaluate the whole prompt from token 0
+        return complete(self, request)
+
+    monkeypatch.setattr(backends.LlamaCppBackend, "complete", fresh)
+    assert answers() == reused

@@ -417,8 +417,8 @@ def load_llama(path: str, n_ctx: int) -> tuple[Any, threading.Lock]:
             raise InputError("the llama-cpp backend needs llama-cpp-python: pip install 'goalassign[llm]'") from None
         threads, batch_threads = llama_threads()
         try:
-            model = Llama(model_path=key[0], n_ctx=key[1], n_threads=threads, n_threads_batch=batch_threads,
-                          verbose=False, seed=0)
+            model = _aligned_llama(Llama)(model_path=key[0], n_ctx=key[1], n_threads=threads,
+                                          n_threads_batch=batch_threads, n_batch=PREFIX_CHUNK, verbose=False, seed=0)
         except (ValueError, RuntimeError) as exc:
             raise InputError(f"cannot load model {path}: {exc}") from None
         cache_mb = int(os.environ.get("GOALASSIGN_LLAMA_CACHE_MB", str(DEFAULT_PREFIX_CACHE_MB)))
@@ -434,6 +434,44 @@ def load_llama(path: str, n_ctx: int) -> tuple[Any, threading.Lock]:
             atexit.register(_close_models)
         _MODELS[key] = entry
         return entry
+
+
+#: Prompts are evaluated in chunks of this many tokens, and a reused prompt prefix is cut back to a
+#: whole number of chunks (see :func:`_aligned_llama`).
+PREFIX_CHUNK = 64
+
+
+def _aligned_llama(base: Any) -> Any:
+    """``llama_cpp.Llama`` whose prompt-prefix reuse cannot change an answer.
+
+    llama.cpp's arithmetic depends on how the tokens of a prompt are batched. Reusing
+    whatever prefix happens to be in the KV cache (llama-cpp-python does so after every
+    call, and its ``LlamaRAMCache`` restores older ones) would evaluate the rest of the
+    prompt in other batches than a fresh evaluation does, and so make an answer depend
+    on the calls made before it. Here the reused prefix is cut back to a multiple of
+    ``n_batch`` (:data:`PREFIX_CHUNK`), so every prompt token is evaluated in the same
+    batch as in a fresh evaluation from token 0: the same bytes in, the same answer out,
+    whatever the cache holds.
+    """
+
+    class AlignedLlama(base):
+        def generate(self, tokens: Any, *args: Any, **kwargs: Any) -> Any:
+            tokens = list(tokens)
+            n_held = int(self.n_tokens)  # type: ignore[has-type]
+            held = self.input_ids[:n_held].tolist()
+            prefix = 0
+            for a, b in zip(held, tokens, strict=False):
+                if a != b:
+                    break
+                prefix += 1
+            aligned = prefix - prefix % self.n_batch
+            if aligned >= len(tokens):  # a whole prompt held: evaluate its last chunk again
+                aligned = max(0, (len(tokens) - 1) // self.n_batch * self.n_batch)
+            if aligned < n_held:
+                self.n_tokens = aligned
+            yield from super().generate(tokens, *args, **kwargs)
+
+    return AlignedLlama
 
 
 def llama_threads() -> tuple[int, int]:
