@@ -136,9 +136,10 @@ def test_import_and_report_beside_an_experiment(tmp_path: Path) -> None:
     with (tmp_path / "runs" / "table.csv").open() as fh:
         table = {r["strategy"]: r for r in csv.DictReader(fh)}
     assert {"Optimal", "Greedy", "Human (planner)"} <= set(table)
-    assert float(table["Human (planner)"]["mean"]) == pytest.approx(np.mean(list(expected.values())))
+    # table.csv rounds to 4 decimals
+    assert float(table["Human (planner)"]["mean"]) == pytest.approx(np.mean(list(expected.values())), abs=1e-4)
     assert float(table["Human (planner)"]["gap"]) == pytest.approx(
-        float(table["Human (planner)"]["mean"]) - float(table["Optimal"]["mean"]))
+        float(table["Human (planner)"]["mean"]) - float(table["Optimal"]["mean"]), abs=2e-4)
     md = (tmp_path / "runs" / "report.md").read_text()
     assert "Human (planner): 2 participant(s), mean decision time 12.5 s per task" in md
 

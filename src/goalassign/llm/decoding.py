@@ -21,13 +21,12 @@ strategy's fingerprint, so changing a default is a new strategy.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any
+
+from ..vocab import OnBadAnswer, Structured
 
 if TYPE_CHECKING:
     from ..spec import StrategySpec
-
-Structured = Literal["json_schema", "json_object", "none"]
-OnBadAnswer = Literal["distance", "random"]
 
 #: The paper's temperature: "about 0", sent as 1e-7 by the authors' code.
 PAPER_TEMPERATURE = 1e-7

@@ -27,7 +27,7 @@ from __future__ import annotations
 import json
 import re
 from collections.abc import Sequence
-from typing import Any, Literal
+from typing import Any
 
 from ..policies.base import Ranking, RankStatus
 from ..world import goal_index, goal_label
@@ -38,8 +38,6 @@ MAX_TEXT = 200_000
 MAX_STARTS = 400
 #: Ranking items read from one answer.
 MAX_ITEMS = 1_000
-
-OnBadAnswer = Literal["distance", "random"]
 
 _FENCE = re.compile(r"```[ \t]*(?:json|JSON)?[ \t]*\n?(.*?)```", re.S)
 _LABEL = re.compile(r"^\s*(?:goal\s*[:#]?\s*)?[(\[{'\"]?\s*([A-Za-z]{1,3})(?![A-Za-z])", re.I)

@@ -80,10 +80,11 @@ from ..distance import UNREACHABLE
 from ..errors import InputError
 from ..fileio import read_text
 from ..policies.base import AgentView
+from ..vocab import TEMPLATE_NAMES
 from ..world import goal_label
 
 #: Templates shipped with the package (``--template NAME``).
-BUILTIN_TEMPLATES: tuple[str, ...] = ("paper", "informed", "compact")
+BUILTIN_TEMPLATES: tuple[str, ...] = TEMPLATE_NAMES
 #: The obstacle list the reference code wrote into every prompt, whatever the world (a defect).
 REFERENCE_OBSTACLES: tuple[tuple[int, int], ...] = ((2, 2), (3, 3), (4, 1))
 INFINITY = "\u221e"
