@@ -137,12 +137,20 @@ def test_a_request_that_keeps_failing_is_an_error_and_a_rerun_retries_it(tmp_pat
         assert res.returncode == 1 and "503" in res.stderr
         con = sqlite3.connect(tmp_path / "out" / "results.sqlite")
         assert con.execute("SELECT COUNT(*) FROM episodes").fetchone()[0] == 0  # an error, not a result
+        errors = con.execute("SELECT world, strategy, error FROM errors ORDER BY world").fetchall()
         con.close()
+        assert [e[:2] for e in errors] == [("w00000", LLM_ROW["name"]), ("w00001", LLM_ROW["name"])]
+        assert all("503" in e[2] for e in errors)
+        rep = cli("report", str(tmp_path / "out"))
+        assert rep.returncode == 0 and "2 episode(s) ended in an error and have no result" in (
+            tmp_path / "out" / "report.md").read_text()
         state["fail"] = False  # the endpoint recovers: the same command retries both episodes
         res = cli("run", str(exp), "--workers", "1", "--no-report")
         assert res.returncode == 0, res.stderr
         stats = [json.loads(s) for (s,) in sqlite3.connect(tmp_path / "out" / "results.sqlite")
                  .execute("SELECT stats FROM episodes")]
         assert len(stats) == 2 and all(s["errors"] == 0 and s["status_ok"] == s["calls"] > 0 for s in stats)
+        cli("report", str(tmp_path / "out"))
+        assert "ended in an error" not in (tmp_path / "out" / "report.md").read_text()  # retried: none pending
     finally:
         flaky.close()

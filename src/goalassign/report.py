@@ -323,6 +323,12 @@ def _notes(rows: list[dict[str, Any]], store: Any) -> list[str]:
                          f"{_num(r['optimal_same_worlds'])} (the gap column is paired and comparable)")
         if parts:
             notes.append(f"{r['strategy']}: " + "; ".join(parts))
+    pending: dict[str, list[dict[str, Any]]] = {}
+    for err in store.errors(pending=True):
+        pending.setdefault(err["strategy"], []).append(err)
+    for name, errs in pending.items():
+        notes.append(f"{name}: {len(errs)} episode(s) ended in an error and have no result (not counted; run "
+                     f"the experiment again to retry them); first: {errs[0]['world']}: {errs[0]['error']}")
     if any(r["fallback"] and r["paper_row"] for r in rows):
         notes.append("Rows named 'stand-in for ...' ran another model than the one they name (see Model used): "
                      "they test the pipeline, not that model, and their paper value is shown for reference only.")

@@ -430,6 +430,8 @@ def _drive(store: Store, run_id: int, cpu_jobs: list[CpuJob],
                 summary.errors.append(outcome.error)
                 raise InputError(f"strategy {outcome.name!r}: {outcome.error}")
             summary.errors.append(f"{outcome.world}/{outcome.name}: {outcome.error}")
+            store.add_error(world=outcome.world, strategy=outcome.name, trial=outcome.trial, run_id=run_id,
+                            error=outcome.error)
             bar.update(None)
             return
         rec = outcome.record

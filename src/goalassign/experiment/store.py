@@ -103,6 +103,11 @@ CREATE TABLE IF NOT EXISTS calls (
     record TEXT
 );
 CREATE INDEX IF NOT EXISTS calls_episode ON calls (world, strategy, trial);
+CREATE TABLE IF NOT EXISTS errors (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    world TEXT NOT NULL, strategy TEXT NOT NULL, trial INTEGER NOT NULL, run_id INTEGER, at TEXT,
+    error TEXT
+);
 """
 
 EPISODE_COLUMNS = (
@@ -528,6 +533,27 @@ class Store:
 
     def calls(self) -> list[dict[str, Any]]:
         return [dict(r) for r in self._query("SELECT * FROM calls ORDER BY world, strategy, trial, seq")]
+
+    # ---------------------------------------------------------------- episode errors
+    def add_error(self, *, world: str, strategy: str, trial: int, run_id: int, error: str) -> None:
+        """Record an episode that ended in an error (e.g. a model request that kept failing).
+
+        It is not a result: the episode stays pending, and a rerun retries it.
+        """
+        with self.transaction() as db:
+            db.execute("INSERT INTO errors (world, strategy, trial, run_id, at, error) VALUES (?, ?, ?, ?, ?, ?)",
+                       (world, strategy, trial, run_id, _now(), mask_text(error)))
+
+    def errors(self, *, pending: bool = True) -> list[dict[str, Any]]:
+        """Episode errors, oldest first; ``pending``: only episodes still without a result."""
+        tables = {r[0] for r in self._query("SELECT name FROM sqlite_master WHERE type='table'")}
+        if "errors" not in tables:  # a store from before the table existed, opened read-only
+            return []
+        sql = "SELECT * FROM errors"
+        if pending:
+            sql += (" WHERE NOT EXISTS (SELECT 1 FROM episodes e WHERE e.world=errors.world AND "
+                    "e.strategy=errors.strategy AND e.trial=errors.trial)")
+        return [dict(r) for r in self._query(sql + " ORDER BY id")]
 
     def count(self, table: str = "episodes") -> int:
         assert table in ("episodes", "calls", "worlds", "strategies", "runs")
