@@ -40,7 +40,7 @@ from ..runtime import Runtime
 from ..spec import StrategySpec
 from ..vocab import ExecutorName
 from ..world import Scenario, load_scenario
-from .config import Experiment, Plan, experiment_hash, load_experiment, resolve_plan
+from .config import Experiment, Plan, Worlds, experiment_hash, load_experiment, resolve_plan
 from .executors import (
     Done,
     InlineExecutor,
@@ -97,7 +97,11 @@ def episode_seed(seed: int, index: int, trial: int) -> int:
 
 def build_worlds(exp: Experiment) -> list[WorldRef]:
     """The experiment's worlds, in order, as scenario dicts (subset and first applied)."""
-    w = exp.worlds
+    return world_refs(exp.worlds)
+
+
+def world_refs(w: Worlds) -> list[WorldRef]:
+    """The worlds a ``worlds:`` section names, in order, as scenario dicts (subset and first applied)."""
     refs: list[WorldRef] = []
     if w.preset is not None:
         gen = w.generator()

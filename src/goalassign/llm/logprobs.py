@@ -230,8 +230,6 @@ def llama_letter_logprobs(backend: LlamaCppBackend, messages: list[dict[str, Any
 
 def ask_logprobs(policy: LLMPolicy, view: AgentView, image: tuple[bytes, str] | None) -> tuple[Ranking, dict[str, Any]]:
     """One agent's ranking by next-token log-probabilities, and its call record (the policy's format)."""
-    import base64
-
     from ..policies.base import Ranking
 
     st = view.state
@@ -241,14 +239,9 @@ def ask_logprobs(policy: LLMPolicy, view: AgentView, image: tuple[bytes, str] | 
 
         exchange = exchange_section(policy, view)
     text = logprob_prompt(view, policy.template, policy.options, exchange)
-    if image is not None:
-        url = "data:image/png;base64," + base64.b64encode(image[0]).decode("ascii")
-        content: Any = [{"type": "text", "text": text}, {"type": "image_url", "image_url": {"url": url}}]
-        shown: Any = [{"type": "text", "text": text},
-                      {"type": "image", "sha256": image[1], "path": f"images/{image[1]}.png"}]
-    else:
-        content = shown = text
-    messages = [{"role": "user", "content": content}]
+    from ..policies.llm import user_message
+
+    messages, shown = user_message(text, image)
     letters = [goal_label(g) for g in st.remaining]
     seed = policy._seed()
     params: dict[str, Any] = {"method": "logprobs", "temperature": 0.0, "seed": seed, "max_tokens": 1,

@@ -72,6 +72,17 @@ class LLMRequestError(RequestFailed):
     """A model request failed for good: the episode is an error, not a result."""
 
 
+def user_message(text: str, image: tuple[bytes, str] | None) -> tuple[list[dict[str, Any]], Any]:
+    """The one user message of a call (text, then the PNG as a data URL) and its recorded form
+    (the image by its sha256 and path under the records folder instead of its bytes)."""
+    if image is None:
+        return [{"role": "user", "content": text}], text
+    url = "data:image/png;base64," + base64.b64encode(image[0]).decode("ascii")
+    content = [{"type": "text", "text": text}, {"type": "image_url", "image_url": {"url": url}}]
+    shown = [{"type": "text", "text": text}, {"type": "image", "sha256": image[1], "path": f"images/{image[1]}.png"}]
+    return [{"role": "user", "content": content}], shown
+
+
 def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("_") or "world"
 
@@ -258,14 +269,7 @@ class LLMPolicy(Policy):
             from ..negotiation import exchange_section
 
             text += exchange_section(self, view)
-        if image is not None:
-            url = "data:image/png;base64," + base64.b64encode(image[0]).decode("ascii")
-            content: Any = [{"type": "text", "text": text}, {"type": "image_url", "image_url": {"url": url}}]
-            shown: Any = [{"type": "text", "text": text},
-                          {"type": "image", "sha256": image[1], "path": f"images/{image[1]}.png"}]
-        else:
-            content = shown = text
-        messages = [{"role": "user", "content": content}]
+        messages, shown = user_message(text, image)
         letters = [goal_label(g) for g in st.remaining]
         schema = None
         if self.structured != "none":

@@ -27,8 +27,8 @@ import yaml
 
 from ..errors import InputError
 from ..fileio import write_atomic
-from ..generate import PRESETS, GenerationError, generate_one
-from ..world import Scenario, load_scenario
+from ..generate import PRESETS, generate_one
+from ..world import Scenario
 from .config import MAX_AGENTS, MAX_WORLDS, StudyConfig
 from .store import PRACTICE, STUDY_DB, StudyStore, new_token
 
@@ -48,35 +48,9 @@ class CreatedStudy:
 
 def study_worlds(cfg: StudyConfig) -> list[Scenario]:
     """The study's scored worlds, in order (ids as in experiment files)."""
-    w = cfg.worlds
-    out: list[Scenario] = []
-    if w.preset is not None:
-        gen = w.generator()
-        indices = list(range(w.count))
-        if w.subset is not None:
-            wanted = set(w.subset)
-            indices = [i for i in indices if f"w{i:05d}" in wanted]
-        if w.first is not None:
-            indices = indices[: w.first]
-        for i in indices:
-            try:
-                out.append(generate_one(gen, w.seed, i)[0])
-            except GenerationError as exc:
-                raise InputError(f"worlds: {exc}") from None
-    else:
-        assert w.dir is not None
-        if not w.dir.is_dir():
-            raise InputError("worlds.dir: no such folder", w.dir)
-        files = sorted(p for p in w.dir.iterdir() if p.suffix.lower() in (".yaml", ".yml", ".json"))
-        if not files:
-            raise InputError("worlds.dir: no .yaml/.yml/.json scenario files", w.dir)
-        for p in files:
-            sc = load_scenario(p)
-            out.append(Scenario(sc.size, sc.agents, sc.goals, sc.obstacles, p.stem, sc.meta))
-        if w.subset is not None:
-            out = [s for s in out if s.name in set(w.subset)]
-        if w.first is not None:
-            out = out[: w.first]
+    from ..experiment.runner import world_refs
+
+    out = [Scenario.from_dict(ref.data, name=ref.wid) for ref in world_refs(cfg.worlds)]
     if not out:
         raise InputError("worlds: the study has no worlds")
     if len(out) > MAX_WORLDS:
