@@ -62,7 +62,7 @@ def test_scenario_too_large_for_distance_fields_is_an_input_error() -> None:
     cells = np.arange(2 * k)
     sc = Scenario(n, np.stack([cells[:k] // n, cells[:k] % n], 1), np.stack([cells[k:] // n, cells[k:] % n], 1),
                   np.zeros((n, n), dtype=bool))
-    with pytest.raises(InputError, match="GiB of distance fields"):
+    with pytest.raises(InputError, match="need 12.5 GiB of int32 distance fields; the limit here is"):
         Distances(sc)
 
 

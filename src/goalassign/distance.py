@@ -31,8 +31,21 @@ if TYPE_CHECKING:
 
 #: Marker for "no path" in every distance array of this package.
 UNREACHABLE: int = -1
-#: Largest memory the int32 goal fields of one scenario may take (k * N * N * 4 bytes).
+#: Largest memory the goal fields of one scenario may take (k * N * N * the field dtype's size).
 MAX_FIELD_BYTES: int = 8 * 2**30
+
+
+
+def field_memory_limit() -> int:
+    """Bytes the distance fields of one scenario may take: :data:`MAX_FIELD_BYTES`, or half of the
+    machine's physical memory if that is less (so a world too big for the machine is one line, not a
+    MemoryError)."""
+    try:
+        physical = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):
+        return MAX_FIELD_BYTES
+    return int(min(MAX_FIELD_BYTES, physical // 2))
+
 
 #: Sources per thread below which distance fields are computed on one thread (threads cost ~0.1 ms).
 _SOURCES_PER_THREAD = 32
@@ -361,14 +374,20 @@ class Distances:
     """
 
     def __init__(self, scenario: Scenario) -> None:
-        need = scenario.k * scenario.size * scenario.size * 4
-        if need > MAX_FIELD_BYTES:
+        dtype = field_dtype(scenario.obstacles)
+        cells = scenario.size * scenario.size
+        # The fields themselves plus one padded int32 scratch grid per BFS thread.
+        need = scenario.k * cells * dtype.itemsize + 4 * (scenario.size + 2) ** 2 * 4
+        limit = field_memory_limit()
+        if need > limit:
             raise InputError(
                 f"{scenario.k} goals on a {scenario.size}x{scenario.size} grid need "
-                f"{need / 2**30:.1f} GiB of distance fields (limit {MAX_FIELD_BYTES / 2**30:.0f} GiB)"
+                f"{need / 2**30:.1f} GiB of {dtype.name} distance fields; the limit here is "
+                f"{limit / 2**30:.1f} GiB (the smaller of {MAX_FIELD_BYTES / 2**30:.0f} GiB and half of this "
+                "machine's memory)"
             )
         self.scenario = scenario
-        self.fields = distance_fields(scenario.obstacles, scenario.goals, field_dtype(scenario.obstacles))
+        self.fields = distance_fields(scenario.obstacles, scenario.goals, dtype)
         self.matrix = agent_goal_matrix(self.fields, scenario.agents)
 
     def at(self, goal: int, cell: tuple[int, int] | np.ndarray) -> int:
