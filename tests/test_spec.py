@@ -58,11 +58,11 @@ def test_scenario_too_large_for_distance_fields_is_an_input_error() -> None:
     from goalassign.errors import InputError
     from goalassign.world import Scenario
 
-    n, k = 4096, 200  # 200 fields of 4096x4096 int32 = 12.5 GiB
+    n, k = 4096, 400  # 400 fields of 4096x4096 int16 (its diameter is 8190) = 12.5 GiB
     cells = np.arange(2 * k)
     sc = Scenario(n, np.stack([cells[:k] // n, cells[:k] % n], 1), np.stack([cells[k:] // n, cells[k:] % n], 1),
                   np.zeros((n, n), dtype=bool))
-    with pytest.raises(InputError, match="need 12.5 GiB of int32 distance fields; the limit here is"):
+    with pytest.raises(InputError, match=r"need 12\.\d GiB of int16 distance fields; the limit here is \d"):
         Distances(sc)
 
 
