@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import http.client
 import json
 import sqlite3
 import threading
@@ -57,8 +58,8 @@ def test_kill_9_mid_study_loses_nothing(tmp_path: Path) -> None:
                 _, task = server.request("GET", f"/api/{p['token']}/task")
                 body = {"task": task["task"], "assignment": _full(task)}
                 results.append((task["task"], body, server.request("POST", f"/api/{p['token']}/answer", body)[0]))
-            except OSError:
-                pass  # the server died under this request
+            except (OSError, http.client.HTTPException):
+                pass  # the server died under this request (refused, reset, or a half-sent response)
 
         threads = [threading.Thread(target=submit, args=(p,)) for p in people]
         for t in threads[:15]:
