@@ -12,6 +12,13 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 
 
+def read_request(handler: BaseHTTPRequestHandler) -> tuple[dict[str, Any], str]:
+    """A chat request's JSON body and its prompt text (the first message's text part)."""
+    body = json.loads(handler.rfile.read(int(handler.headers.get("Content-Length", 0))) or b"{}")
+    content = body["messages"][0]["content"]
+    return body, content if isinstance(content, str) else content[0]["text"]
+
+
 def letters_of(body: dict[str, Any], default: str = "ABC") -> list[str]:
     """The remaining goal letters, from the request's answer schema (else ``default``)."""
     fmt = body.get("response_format") or {}

@@ -10,12 +10,11 @@ them last in distance order. A ranking by these numbers is Greedy's ranking.
 
 from __future__ import annotations
 
-import json
 import threading
 from http.server import BaseHTTPRequestHandler
 from typing import Any
 
-from fakeopenai import Loopback, send
+from fakeopenai import Loopback, read_request, send
 from oracles import greedy_order, read_table
 
 
@@ -47,9 +46,7 @@ class LogprobServer:
                 pass
 
             def do_POST(self) -> None:
-                body = json.loads(self.rfile.read(int(self.headers.get("Content-Length", 0))))
-                content = body["messages"][0]["content"]
-                text = content if isinstance(content, str) else content[0]["text"]
+                body, text = read_request(self)
                 _, letters, mine, _ = read_table(text)
                 order = greedy_order(letters, mine)[: srv.shown]
                 top: list[tuple[str, float]] = [("The", -0.05)]

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from fakeopenai import Loopback, completion, send
+from fakeopenai import Loopback, completion, read_request, send
 from goalassign.solvers import optimal
 
 _HEAD = re.compile(r"^agent\s*\|(.*)$", re.M)
@@ -98,9 +98,7 @@ class OracleServer:
                 pass
 
             def do_POST(self) -> None:
-                body = json.loads(self.rfile.read(int(self.headers.get("Content-Length", 0))))
-                content = body["messages"][0]["content"]
-                text = content if isinstance(content, str) else content[0]["text"]
+                body, text = read_request(self)
                 ranking = oracle_ranking(srv.kind, text)
                 answer = json.dumps({"reasoning": f"{srv.kind} from the table", "explanation": "read off",
                                      "ranking": ranking})

@@ -21,7 +21,7 @@ from typing import Any
 import pytest
 
 import goalassign as ga
-from fakeopenai import Loopback, completion, send
+from fakeopenai import Loopback, completion, read_request, send
 from goalassign.cli import main
 from goalassign.runtime import Runtime
 from oracles import greedy_order, read_table
@@ -46,8 +46,7 @@ class Negotiator:
                 pass
 
             def do_POST(self) -> None:
-                body = json.loads(self.rfile.read(int(self.headers.get("Content-Length", 0))))
-                text = body["messages"][0]["content"]
+                body, text = read_request(self)
                 me, letters, mine, _ = read_table(text)
                 order = greedy_order(letters, mine)
                 m = _STEP.search(text)
