@@ -179,3 +179,23 @@ def test_fuzz_never_raises(text: str) -> None:
     r = parse(text)
     assert r.status in ("ok", "repaired", "fallback", "truncated")
     assert len(set(r.goals)) == len(r.goals) and set(r.goals) <= set(REMAINING)
+
+
+def test_a_file_that_is_not_an_answer_cache_is_refused_untouched(tmp_path: Path) -> None:
+    import sqlite3
+
+    garbage = tmp_path / "garbage.sqlite"
+    garbage.write_bytes(b"\x00not sqlite\xff" * 400)
+    with pytest.raises(InputError, match="garbage.sqlite: cannot use this file as the LLM answer cache"):
+        Cache(garbage)
+    foreign = tmp_path / "foreign.sqlite"
+    con = sqlite3.connect(foreign)
+    con.execute("CREATE TABLE people (name TEXT)")
+    con.commit()
+    con.close()
+    before = foreign.read_bytes()
+    with pytest.raises(InputError, match="another database"):
+        Cache(foreign)
+    assert foreign.read_bytes() == before
+    with pytest.raises(InputError, match="cache"):
+        Cache(tmp_path)  # a folder

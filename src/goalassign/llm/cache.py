@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from ..db import connect
+from ..errors import InputError
 
 SCHEMA_VERSION = 1
 
@@ -45,25 +46,37 @@ def cache_key(identity: dict[str, Any], params: dict[str, Any], messages: list[d
     return hashlib.sha256(blob.encode("utf-8")).hexdigest()
 
 
+def _only_answers(con: sqlite3.Connection) -> None:
+    """Refuse (before anything is written) a database that is not an answer cache."""
+    tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+    if tables - {"answers"}:
+        raise sqlite3.DatabaseError(f"it is another database (tables {', '.join(sorted(tables))[:120]})")
+
+
 class Cache:
     """``get(key)`` / ``put(key, value)`` of JSON-able dicts in one SQLite file."""
 
     def __init__(self, path: str | Path | None = None) -> None:
         self.path = Path(path).expanduser() if path is not None else default_cache_path()
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         self._local = threading.local()
         self._pid = os.getpid()
-        with self._conn() as con:
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            con = self._conn()
             con.execute(
                 "CREATE TABLE IF NOT EXISTS answers ("
                 " key TEXT PRIMARY KEY, value TEXT NOT NULL, created REAL NOT NULL)"
             )
+        except (sqlite3.Error, OSError) as exc:
+            self.close()
+            raise InputError(f"cannot use this file as the LLM answer cache: {' '.join(str(exc).split())[:200]}",
+                             self.path) from None
 
     def _conn(self) -> sqlite3.Connection:
         con: sqlite3.Connection | None = getattr(self._local, "con", None)
         if con is None or self._pid != os.getpid():  # after fork: never reuse the parent's connection
             self._pid = os.getpid()
-            con = connect(self.path)
+            con = connect(self.path, check=_only_answers)
             self._local.con = con
         return con
 
