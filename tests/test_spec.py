@@ -83,3 +83,13 @@ def test_generate_writes_nothing_when_a_later_world_cannot_be_drawn(tmp_path: Pa
     res = CliRunner().invoke(cli, ["generate", "--count", "3", "--out", str(out)])
     assert isinstance(res.exception, InputError)
     assert not list(out.glob("*.yaml"))
+
+
+def test_integer_options_are_strict() -> None:
+    """``max_steps: true`` in an experiment file is an error, not 1 (a bool is not a number)."""
+    import pytest
+    from pydantic import ValidationError
+
+    for field in ("max_steps", "max_tokens", "max_retries", "concurrency", "llm_seed", "n_ctx"):
+        with pytest.raises(ValidationError, match="valid integer"):
+            StrategySpec(policy="llm", **{field: True})
