@@ -240,3 +240,22 @@ def test_reference_is_deterministic_and_paths_are_legal() -> None:
             cells = [p[t] for i, p in enumerate(a.paths) if len(p) > t and (a.arrivals[i] or 10**9) >= t]
             assert len(cells) == len(set(cells))
         assert np.all(np.array([len(p) for p in a.paths]) <= a.makespan + 1)
+
+
+def test_big_grids_read_fields_from_their_arrays(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Above LIST_MAX_CELLS the step loops read the numpy fields directly (no 600 MB nested-list copy
+    per goal on a 4096x4096 grid): same episodes, world by world."""
+    from goalassign.simulate import _Grid
+
+    worlds = generate("paper", 40, seed=5).scenarios
+    specs = [StrategySpec(policy="greedy", ranking=r, execution=e) for r in ("every-step", "once")
+             for e in ("reference", "strict")]
+
+    def outcomes() -> list[tuple[object, ...]]:
+        return [(r.makespan, r.collisions, r.paths, r.finished_on)
+                for sc in worlds for s in specs
+                for r in [run_strategy(sc, s, distances=Distances(sc), record_steps=True)]]
+
+    lists = outcomes()
+    monkeypatch.setattr(_Grid, "LIST_MAX_CELLS", 0)
+    assert outcomes() == lists

@@ -117,8 +117,13 @@ class _Grid:
 
     Built lazily and shared by every episode on the same :class:`Distances` (the
     bench runs several strategies per world); scalar reads from nested lists are
-    much faster than from numpy arrays.
+    much faster than from numpy arrays. A nested list costs about 36 bytes a cell
+    (600 MB for one 4096x4096 field), so above :attr:`LIST_MAX_CELLS` cells the
+    fields are read from their arrays instead (slower, but no copy).
     """
+
+    #: Largest grid (cells) whose fields are copied into nested lists.
+    LIST_MAX_CELLS = 1 << 20
 
     def __init__(self, distances: Distances) -> None:
         # No reference to ``distances`` itself: it is the weak key this object is stored under.
@@ -128,8 +133,11 @@ class _Grid:
         self.fields: dict[int, list[list[int]]] = {}
         self.moves: dict[tuple[int, int], list[tuple[int, tuple[int, int]]]] = {}
 
-    def field(self, goal: int) -> list[list[int]]:
-        """BFS distance field of ``goal`` as nested lists, ``field[row][col]``."""
+    def field(self, goal: int) -> Any:
+        """BFS distance field of ``goal``, read as ``field[row][col]`` (nested lists, or the array itself
+        on grids above :attr:`LIST_MAX_CELLS`)."""
+        if self.size * self.size > self.LIST_MAX_CELLS:
+            return self.arrays[goal]
         f = self.fields.get(goal)
         if f is None:
             f = self.fields[goal] = self.arrays[goal].tolist()
