@@ -47,6 +47,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from bench_scale import cpu_model  # benchmarks/ is on sys.path when a script here runs
+
 HERE = Path(__file__).resolve().parent
 
 
@@ -326,23 +328,13 @@ def main() -> None:
     load.append(os.getloadavg()[0])
 
     machine = {
-        "cores": os.cpu_count(), "cpu": _cpu(), "python": platform.python_version(),
+        "cores": os.cpu_count(), "cpu": cpu_model(), "python": platform.python_version(),
         "load_1min_start_end": load, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
     }
     (HERE / "speed.json").write_text(json.dumps({"machine": machine, "rows": rows}, indent=1) + "\n")
     print(json.dumps(machine))
     for r in rows:
         print(json.dumps(r))
-
-
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 if __name__ == "__main__":

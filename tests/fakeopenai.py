@@ -12,6 +12,13 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 
 
+class QuietHandler(BaseHTTPRequestHandler):
+    """A request handler that logs nothing (the test servers' base class)."""
+
+    def log_message(self, *args: Any) -> None:
+        pass
+
+
 def read_request(handler: BaseHTTPRequestHandler) -> tuple[dict[str, Any], str]:
     """A chat request's JSON body and its prompt text (the first message's text part)."""
     body = json.loads(handler.rfile.read(int(handler.headers.get("Content-Length", 0))) or b"{}")

@@ -11,10 +11,9 @@ them last in distance order. A ranking by these numbers is Greedy's ranking.
 from __future__ import annotations
 
 import threading
-from http.server import BaseHTTPRequestHandler
 from typing import Any
 
-from fakeopenai import Loopback, read_request, send
+from fakeopenai import Loopback, QuietHandler, read_request, send
 from oracles import greedy_order, read_table
 
 
@@ -41,10 +40,7 @@ class LogprobServer:
         self.lock = threading.Lock()
         srv = self
 
-        class Handler(BaseHTTPRequestHandler):
-            def log_message(self, *args: Any) -> None:
-                pass
-
+        class Handler(QuietHandler):
             def do_POST(self) -> None:
                 body, text = read_request(self)
                 _, letters, mine, _ = read_table(text)

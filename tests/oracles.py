@@ -22,12 +22,11 @@ from __future__ import annotations
 import json
 import re
 import threading
-from http.server import BaseHTTPRequestHandler
 from typing import Any
 
 import numpy as np
 
-from fakeopenai import Loopback, completion, read_request, send
+from fakeopenai import Loopback, QuietHandler, completion, read_request, send
 from goalassign.solvers import optimal
 
 _HEAD = re.compile(r"^agent\s*\|(.*)$", re.M)
@@ -93,10 +92,7 @@ class OracleServer:
         self.lock = threading.Lock()
         srv = self
 
-        class Handler(BaseHTTPRequestHandler):
-            def log_message(self, *args: Any) -> None:
-                pass
-
+        class Handler(QuietHandler):
             def do_POST(self) -> None:
                 body, text = read_request(self)
                 ranking = oracle_ranking(srv.kind, text)

@@ -11,13 +11,12 @@ import re
 import threading
 import time
 from collections.abc import Iterator
-from http.server import BaseHTTPRequestHandler
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from fakeopenai import Loopback, completion, letters_of, send
+from fakeopenai import Loopback, QuietHandler, completion, letters_of, send
 from goalassign.errors import InputError
 from goalassign.policies.llm import LLMPolicy, LLMRequestError
 from goalassign.runtime import Runtime
@@ -45,10 +44,7 @@ class ScriptedServer:
         self.max_in_flight = 0
         srv = self
 
-        class Handler(BaseHTTPRequestHandler):
-            def log_message(self, *args: Any) -> None:
-                pass
-
+        class Handler(QuietHandler):
             def do_POST(self) -> None:
                 body = json.loads(self.rfile.read(int(self.headers.get("Content-Length", 0))) or b"{}")
                 content = body["messages"][0]["content"]

@@ -107,18 +107,14 @@ def test_a_dead_endpoint_stops_the_run_and_keeps_finished_episodes(tmp_path: Pat
 
 
 def test_a_request_that_keeps_failing_is_an_error_and_a_rerun_retries_it(tmp_path: Path) -> None:
-    from http.server import BaseHTTPRequestHandler
 
-    from fakeopenai import Loopback, completion, send
+    from fakeopenai import Loopback, QuietHandler, completion, send
     from oracles import oracle_ranking
 
     state = {"fail": True}
 
-    class Flaky(BaseHTTPRequestHandler):
+    class Flaky(QuietHandler):
         """HTTP 503 while state['fail'], then the greedy oracle's answers."""
-
-        def log_message(self, *args: Any) -> None:
-            pass
 
         def do_POST(self) -> None:
             body = json.loads(self.rfile.read(int(self.headers.get("Content-Length", 0))))

@@ -14,14 +14,13 @@ import json
 import re
 import threading
 from collections.abc import Iterator
-from http.server import BaseHTTPRequestHandler
 from pathlib import Path
 from typing import Any
 
 import pytest
 
 import goalassign as ga
-from fakeopenai import Loopback, completion, read_request, send
+from fakeopenai import Loopback, QuietHandler, completion, read_request, send
 from goalassign.cli import main
 from goalassign.runtime import Runtime
 from oracles import greedy_order, read_table
@@ -41,10 +40,7 @@ class Negotiator:
         self.lock = threading.Lock()
         srv = self
 
-        class Handler(BaseHTTPRequestHandler):
-            def log_message(self, *args: Any) -> None:
-                pass
-
+        class Handler(QuietHandler):
             def do_POST(self) -> None:
                 body, text = read_request(self)
                 me, letters, mine, _ = read_table(text)

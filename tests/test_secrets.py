@@ -15,13 +15,11 @@ import subprocess
 import sys
 import threading
 from collections.abc import Iterator
-from http.server import BaseHTTPRequestHandler
 from pathlib import Path
-from typing import Any
 
 import pytest
 
-from fakeopenai import Loopback, completion, letters_of, send
+from fakeopenai import Loopback, QuietHandler, completion, letters_of, send
 from goalassign.redact import MASK, mask_data, mask_text, mask_url
 
 KEY = "sk-REALKEY-0123456789abcdef"
@@ -38,10 +36,7 @@ class KeyServer:
         self.lock = threading.Lock()
         fake = self
 
-        class Handler(BaseHTTPRequestHandler):
-            def log_message(self, *args: Any) -> None:
-                pass
-
+        class Handler(QuietHandler):
             def do_POST(self) -> None:
                 body = json.loads(self.rfile.read(int(self.headers.get("Content-Length", 0))) or b"{}")
                 with fake.lock:
