@@ -9,6 +9,7 @@ from pathlib import Path
 import click
 
 from ..errors import InputError
+from ..vocab import EXECUTORS
 
 
 @click.command()
@@ -17,8 +18,9 @@ from ..errors import InputError
               help="Results folder. [default: the file's 'out']")
 @click.option("--workers", type=click.IntRange(1), default=None,
               help="Processes (or Ray CPUs) for the classical strategies. [default: all cores, at most 8]")
-@click.option("--executor", type=click.Choice(["process", "ray"]), default="process", show_default=True,
-              help="process: a local process pool; ray: Ray tasks (a local Ray, or a cluster with --ray-address).")
+@click.option("--executor", type=click.Choice(EXECUTORS), default="process", show_default=True,
+              help="process: a local process pool; ray: Ray tasks (a local Ray, or a cluster with --ray-address); "
+              "inline: every episode in this process, one at a time (for debugging).")
 @click.option("--ray-address", default=None,
               help="Ray cluster to join, e.g. ray://head:10001 or auto. [default: $RAY_ADDRESS, else a local Ray]")
 @click.option("--full", is_flag=True,
