@@ -200,8 +200,8 @@ def baseline_rows(worlds: dict[str, Scenario], *, n_boot: int = 10_000, seed: in
     ``paper``: the worlds are the paper's distribution, so the rows carry the paper's Table I values.
     """
     from .. import run_strategy
-    from ..bench import PAPER, paper_key
     from ..experiment.runner import episode_seed
+    from ..scoring import PAPER, paper_key
     from ..spec import StrategySpec
 
     specs = [("Optimal", StrategySpec(policy="optimal", execution="static"), "static", "optimal"),
