@@ -112,10 +112,15 @@ class StepRecord:
     #: Two-round protocol: the provisional (round-1 resolved) targets, and the round-1 rankings.
     provisional: tuple[int, ...] | None = None
     round1: tuple[tuple[int, ...], ...] | None = None
+    #: Protocol negotiate: the step's broadcast messages before the ranking, in round and agent order,
+    #: as ``(round (1-based), agent (0-based), text)``.
+    messages: tuple[tuple[int, int, str], ...] = ()
 
     def to_row(self) -> dict[str, Any]:
         """The labelled form stored and printed: ``{"t", "positions": {"1": [r, c]}, "rankings": {"1": ["A"]},
-        "targets": {"1": "A" | None}, "status", ["reasoning"], ["provisional", "round1"]}``."""
+        "targets": {"1": "A" | None}, "status", ["reasoning"], ["provisional", "round1"],
+        ["messages": [{"round": 1, "agent": "1", "text": "goal B"}]]}`` (optional keys only when set, so the
+        rows of earlier stores read back unchanged)."""
         num = [str(i + 1) for i in self.agents]
         row: dict[str, Any] = {
             "t": self.t,
@@ -130,6 +135,8 @@ class StepRecord:
         if self.provisional is not None:
             row["provisional"] = {a: _label(g) for a, g in zip(num, self.provisional, strict=True)}
             row["round1"] = {a: [goal_label(g) for g in r] for a, r in zip(num, self.round1 or (), strict=True)}
+        if self.messages:
+            row["messages"] = [{"round": r, "agent": str(a + 1), "text": text} for r, a, text in self.messages]
         return row
 
     @classmethod
@@ -157,6 +164,7 @@ class StepRecord:
             provisional=None if provisional is None else per("provisional",
                                                              lambda g: -1 if g is None else goal_index(g), -1),
             round1=None if provisional is None else per("round1", goals, ()),
+            messages=tuple((int(m["round"]), int(m["agent"]) - 1, str(m["text"])) for m in row.get("messages") or ()),
         )
 
     def targets_by_agent(self) -> dict[int, int]:

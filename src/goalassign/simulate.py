@@ -237,10 +237,11 @@ class _Episode:
     def rank_and_resolve(self, agents: list[int]) -> np.ndarray:
         """One protocol round (or two) for the active ``agents``; returns targets (k,), -1 = none."""
         st = self.state
+        messages: tuple[tuple[int, int, str], ...] = ()
         if self.protocol == "negotiate":  # R rounds of broadcast messages first
             from .negotiation import negotiate
 
-            negotiate(self, agents, *self.negotiation)
+            messages = tuple((m.round, m.agent, m.text) for m in negotiate(self, agents, *self.negotiation))
         answers = self._ask(agents)
         provisional: np.ndarray | None = None
         if self.protocol == "two-round":
@@ -270,6 +271,7 @@ class _Episode:
                 reasoning=tuple(answers[i].info.get("reasoning") or None for i in agents),
                 provisional=None if provisional is None else tuple(int(provisional[i]) for i in agents),
                 round1=None if provisional is None else tuple(tuple(int(g) for g in round1[i].goals) for i in agents),
+                messages=messages,
             ))
         return targets
 
