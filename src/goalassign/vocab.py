@@ -61,6 +61,9 @@ FallbackAction = Literal["swap", "skip", "error"]
 #: How an LLM agent's ranking is obtained: a generated answer, or the next-token probabilities of
 #: the goal letters after "your first choice is goal" (:mod:`goalassign.llm.logprobs`).
 RankingMethod = Literal["generate", "logprobs"]
+#: Who picks each move of the reference execution: the BFS rule (the paper's) or the agent's language
+#: model, under the same blocking, collision and finishing rules (:mod:`goalassign.navigation`).
+Navigation = Literal["bfs", "llm"]
 
 POLICY_NAMES: tuple[str, ...] = get_args(PolicyName)
 RANKINGS: tuple[str, ...] = get_args(RankingMode)
@@ -78,6 +81,7 @@ OTHERS: tuple[str, ...] = get_args(Others)
 RANK_STATUSES: tuple[str, ...] = get_args(RankStatus)
 EXECUTORS: tuple[str, ...] = get_args(ExecutorName)
 RANKING_METHODS: tuple[str, ...] = get_args(RankingMethod)
+NAVIGATIONS: tuple[str, ...] = get_args(Navigation)
 
 
 @dataclass(frozen=True)
