@@ -105,6 +105,7 @@ def run_strategy(scenario: Scenario, spec: StrategySpec | str, *, seed: int = 0,
             goals_known=bool(spec.goals_known),
             rounds=spec.resolved_negotiation()[0],
             message_tokens=spec.resolved_negotiation()[1],
+            navigation=spec.navigation or "bfs",
         )
     finally:
         policy.close()

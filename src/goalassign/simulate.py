@@ -46,12 +46,14 @@ from .solvers import assignment_cost
 from .vocab import (
     EXECUTIONS,
     LOST_TARGETS,
+    NAVIGATIONS,
     PROTOCOLS,
     RANK_STATUSES,
     RANKINGS,
     Execution,
     LostTarget,
     MapfSolver,
+    Navigation,
     ProtocolMode,
     RankingMode,
     check,
@@ -435,11 +437,14 @@ def run_episode(
     goals_known: bool = False,
     rounds: int = 1,
     message_tokens: int = 64,
+    navigation: Navigation = "bfs",
 ) -> EpisodeResult:
     """Run one strategy (a policy plus execution options) on one scenario.
 
     ``view_radius``: partial observability (:mod:`goalassign.views`); None is full information.
     ``rounds``, ``message_tokens``: protocol ``negotiate`` (:mod:`goalassign.negotiation`).
+    ``navigation``: ``"llm"`` asks every agent's model for its moves (:mod:`goalassign.navigation`;
+    reference execution, LLM policies); ``"bfs"`` is the reference rule.
     """
     check(execution, EXECUTIONS, "execution")
     check(ranking, RANKINGS, "ranking")
@@ -447,6 +452,9 @@ def run_episode(
     if max_steps < 1:
         raise ValueError("max_steps must be >= 1")
     check(lost_target, LOST_TARGETS, "lost_target")
+    check(navigation, NAVIGATIONS, "navigation")
+    if navigation == "llm" and execution != "reference":
+        raise ValueError("navigation 'llm' needs execution 'reference'")
     dist = distances if distances is not None else Distances(scenario)
     k = scenario.k
     optimal_makespan = dist.optimal_makespan
@@ -495,7 +503,8 @@ def run_episode(
         sum_of_costs = plan.sum_of_costs
         policy.count("mapf_expanded", plan.expanded)
         error = plan.error  # in the result's error, not in its steps
-    elif ep.beliefs is None and simkernel.covers(policy, execution, ranking, protocol, record_steps):
+    elif ep.beliefs is None and navigation == "bfs" and simkernel.covers(policy, execution, ranking, protocol,
+                                                                         record_steps):
         # The same reference loop as below, compiled (classical policies, no step records).
         sim = simkernel.run_reference(ep, policy, ranking=ranking, max_steps=max_steps, lost_target=lost_target)
         ep.paths, arrivals, finished_on, collisions = sim.paths, sim.arrivals, sim.finished_on, sim.collisions
@@ -506,6 +515,10 @@ def run_episode(
             sum_of_costs = int(sum(a for a in arrivals if a is not None))
     else:
         step = _step_reference if execution == "reference" else _step_strict
+        if navigation == "llm":  # the agents' models pick the moves, under the same rules
+            from .navigation import step_llm
+
+            step = step_llm
         own_only = execution == "strict"
         t = 0
         agents = st.active_agents

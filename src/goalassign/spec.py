@@ -21,6 +21,7 @@ from .vocab import (
     Information,
     LostTarget,
     MapfSolver,
+    Navigation,
     OnBadAnswer,
     Others,
     PolicyName,
@@ -98,6 +99,12 @@ class StrategySpec(BaseModel):
         None, description="With view_radius: every goal's cell is known from the start (default: a goal is "
         "known once seen)."
     )
+    navigation: Navigation | None = Field(
+        None, description="Who picks each move of the reference execution: 'bfs', the free neighbour nearest "
+        "the target (the paper's rule, default), or 'llm' (policy llm, execution reference): every agent with a "
+        "target asks its model for up/down/left/right/stay each step; an illegal or unparsable move is a stay, "
+        "counted as invalid_moves (goalassign.navigation)."
+    )
     # --- LLM options (policy 'llm' only) ---
     backend: Backend | None = Field(
         None, description="'openai': any OpenAI-compatible endpoint; 'llama-cpp': embedded GGUF model (default)."
@@ -171,6 +178,16 @@ class StrategySpec(BaseModel):
                                  "solvers and the decentralized protocols stay the full-information reference)")
             if self.image:
                 raise ValueError("image does not apply with view_radius (the image shows the whole grid)")
+        if self.navigation == "llm":
+            if self.policy != "llm":
+                raise ValueError("navigation 'llm' applies only to policy 'llm' (every other policy walks by "
+                                 "navigation 'bfs', the default)")
+            if self.resolved_execution() != "reference":
+                raise ValueError("navigation 'llm' needs execution 'reference' (its blocking, collision and "
+                                 "finishing rules)")
+            if self.view_radius is not None:
+                raise ValueError("navigation 'llm' does not apply with view_radius (the move prompt shows the "
+                                 "true neighbourhood)")
         if self.policy in ("optimal", "min-sum") and self.information != "full":
             raise ValueError(
                 f"policy {self.policy!r} solves the whole team's problem and needs information 'full' "
@@ -203,6 +220,8 @@ class StrategySpec(BaseModel):
             data["rounds"], data["message_tokens"] = self.resolved_negotiation()
         if data.get("ranking_method") == "generate":
             del data["ranking_method"]  # the default: the same strategy as leaving it out
+        if data.get("navigation") == "bfs":
+            del data["navigation"]  # the default: the same strategy as leaving it out
         data["ranking"] = self.resolved_ranking()
         data["execution"] = self.resolved_execution()
         if data["ranking"] == "once" and data["execution"] == "reference":
@@ -238,5 +257,10 @@ class StrategySpec(BaseModel):
                 from .llm.logprobs import suffix_template
 
                 data["logprobs_sha"] = suffix_template().sha
+            if self.navigation == "llm":
+                from .navigation import move_template, resolve_move_decoding
+
+                data["move_sha"] = move_template().sha
+                data["move_decoding"] = resolve_move_decoding(self, local=local).to_dict()
         blob = json.dumps(data, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(blob.encode()).hexdigest()[:16]

@@ -65,6 +65,7 @@ from ..world import goal_label
 from .base import AgentView, EpisodeContext, Policy, Ranking
 
 if TYPE_CHECKING:
+    from ..navigation import MoveDecoding
     from ..spec import StrategySpec
 
 
@@ -115,6 +116,12 @@ class LLMPolicy(Policy):
             raise InputError("--image needs a vision model behind --backend openai; "
                              "the llama-cpp backend is text-only")
         self.decoding = resolve_decoding(spec, local=local)
+        #: Navigation 'llm': how the move calls decode (goalassign.navigation).
+        self.move_decoding: MoveDecoding | None = None
+        if spec.navigation == "llm":
+            from ..navigation import resolve_move_decoding
+
+            self.move_decoding = resolve_move_decoding(spec, local=local)
         self.temperature = self.decoding.temperature
         self.max_tokens = self.decoding.max_tokens
         self.structured = self.decoding.structured
@@ -152,6 +159,8 @@ class LLMPolicy(Policy):
         self._images = {}
         self.counters = {"calls": 0, "cache_hits": 0, "errors": 0, "retries": 0, "adapted": 0,
                          "prompt_tokens": 0, "completion_tokens": 0}
+        if self.spec.navigation == "llm":  # counted by goalassign.navigation
+            self.counters.update(nav_calls=0, invalid_moves=0)
         self._seconds = 0.0
         rt = self.runtime
         if rt.use_cache and not rt.dry_run and self._cache is None:
