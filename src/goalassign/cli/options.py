@@ -88,6 +88,11 @@ run_options = _stack(
                       "distance and ranks and walks on its own belief map. [default: full information]"),
     click.option("--goals-known/--goals-seen", default=None,
                  help="With --view-radius: every goal known from the start, or only once seen. [default: seen]"),
+    click.option("--navigation", type=_choice(vocab.Navigation), default=None,
+                 help="Who picks each move of --execution reference: bfs, the free neighbour nearest the target "
+                      "(the paper's rule), or llm (--strategy llm): each agent's model answers "
+                      "up/down/left/right/stay every step; an illegal or unparsable move is a stay, counted as "
+                      "invalid_moves. [default: bfs]"),
     click.option("--lost-target", type=_choice(vocab.LostTarget), default=None,
                  help="Rank once, reference execution: an agent whose target another agent claimed first stands "
                       "still (the reference code) or walks on toward it. [default: stand]"),
