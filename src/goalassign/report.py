@@ -6,7 +6,16 @@
 * ``report.md``   the table, notes and figures (PNG files beside it);
 * ``report.html`` the same, self-contained (figures embedded as base64 data URIs);
 * ``fig-gap-by-agents.png``  mean steps above Optimal by number of agents (the paper's figure);
-* ``fig-gap-distribution.png``  the distribution of makespan gaps per strategy.
+* ``fig-gap-distribution.png``  the distribution of makespan gaps per strategy;
+* ``fig-view-radius.png``, ``fig-negotiation-rounds.png``, ``fig-service-time.png``  makespan against
+  view radius, makespan (and messages) against negotiation rounds, and the mean service time of the
+  dynamic-world rows, each only when the run has the rows it needs.
+
+Rows are grouped by :class:`Setting` (full information or a view radius, one round or negotiate with R
+rounds, a static or a dynamic world, BFS or LLM navigation; :func:`setting_of`): each setting is its own
+table section, with the columns that apply to it, so nothing is compared across settings. Paper numbers
+stand only beside rows of the paper's own setting. A report of one setting, the paper's, is the single
+table it always was.
 
 Each strategy is scored on the column the paper used for it
 (:func:`goalassign.scoring.scoring`: static for Optimal / Random / min-sum,
@@ -24,6 +33,8 @@ import html
 import io
 import json
 import math
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -33,15 +44,143 @@ from .fileio import write_atomic
 from .scoring import PAPER, scored_value, scoring
 from .spec import StrategySpec
 from .stats import bootstrap_ci
+from .vocab import Navigation
 
 FIG_BY_AGENTS = "fig-gap-by-agents.png"
 FIG_DISTRIBUTION = "fig-gap-distribution.png"
+FIG_VIEW_RADIUS = "fig-view-radius.png"
+FIG_ROUNDS = "fig-negotiation-rounds.png"
+FIG_SERVICE = "fig-service-time.png"
 
 TABLE_FIELDS = (
     "strategy", "name", "column", "mean", "ci_low", "ci_high", "gap", "gap_low", "gap_high", "optimal_pct",
     "optimal_same_worlds", "failures", "collisions", "calls", "tokens", "cost_usd", "paper", "paper_row",
     "model", "worlds", "episodes",
 )
+
+#: table.csv's columns after :data:`TABLE_FIELDS`: the row's setting (:meth:`Setting.key`) and the
+#: setting-specific numbers (means per episode; ``service_mean`` over worlds with its 95% CI,
+#: ``service_max`` the largest of any episode). Empty where a row has no such stats.
+SETTING_FIELDS = (
+    "setting", "messages", "message_tokens", "invalid_moves", "nav_calls", "goals_served", "goals_total",
+    "service_mean", "service_mean_low", "service_mean_high", "service_max", "throughput_100",
+)
+
+
+# ----------------------------------------------------------------------- settings
+
+
+@dataclass(frozen=True)
+class Setting:
+    """The conditions a row ran under; rows are compared only within one setting.
+
+    The default is the paper's: full information, one ranking round (or two-round, the paper's own
+    variant), a static world and BFS navigation. Execution, ranking mode and ranking method are not
+    part of it: they are what a row varies within a setting.
+    """
+
+    #: Partial observability: the view radius (None: full information).
+    view_radius: int | None = None
+    #: With a view radius: every goal known from the start.
+    goals_known: bool = False
+    #: Protocol negotiate: rounds of messages before each ranking step (None: no messages).
+    rounds: int | None = None
+    #: A task stream added to each world (StrategySpec ``stream_goals`` / ``stream_rate``).
+    stream_goals: int | None = None
+    stream_rate: float | None = None
+    #: Worlds with events (an episode applied at least one; not counted when a stream is set).
+    events: bool = False
+    #: Who picks the moves: BFS (the paper) or the model.
+    navigation: Navigation = "bfs"
+
+    @property
+    def paper(self) -> bool:
+        """The paper's own setting (the only one whose rows stand beside a paper number)."""
+        return self == Setting()
+
+    @property
+    def dynamic(self) -> bool:
+        return self.events or self.stream_goals is not None or self.stream_rate is not None
+
+    @property
+    def negotiate(self) -> bool:
+        return self.rounds is not None
+
+    def key(self) -> str:
+        """A short stable identifier: ``paper`` or e.g. ``view_radius=3;goals_known``, ``rounds=3``,
+        ``stream_goals=20;stream_rate=0.5``, ``events``, ``navigation=llm`` (joined by ``;``)."""
+        parts = []
+        if self.view_radius is not None:
+            parts.append(f"view_radius={self.view_radius}")
+            if self.goals_known:
+                parts.append("goals_known")
+        if self.rounds is not None:
+            parts.append(f"rounds={self.rounds}")
+        if self.stream_goals is not None:
+            parts.append(f"stream_goals={self.stream_goals}")
+        if self.stream_rate is not None:
+            parts.append(f"stream_rate={self.stream_rate:g}")
+        if self.events:
+            parts.append("events")
+        if self.navigation != "bfs":
+            parts.append(f"navigation={self.navigation}")
+        return ";".join(parts) or "paper"
+
+    def label(self) -> str:
+        """The section title, e.g. "View radius 3, goals known; negotiate, 3 rounds"."""
+        if self.paper:
+            return "The paper's setting: full information, one round, static world, BFS moves"
+        parts = []
+        if self.view_radius is not None:
+            parts.append(f"view radius {self.view_radius}" + (", goals known" if self.goals_known else ""))
+        else:
+            parts.append("full information")
+        if self.rounds is not None:
+            parts.append(f"negotiate, {self.rounds} round{'' if self.rounds == 1 else 's'}")
+        if self.stream_goals is not None or self.stream_rate is not None:
+            bits = [f"{self.stream_goals} goals" if self.stream_goals is not None else "",
+                    f"rate {self.stream_rate:g} per step" if self.stream_rate is not None else ""]
+            parts.append("task stream (" + ", ".join(b for b in bits if b) + ")")
+        if self.events:
+            parts.append("dynamic world (events)")
+        if self.navigation != "bfs":
+            parts.append(f"{self.navigation.upper()} navigation")
+        text = "; ".join(parts)
+        return text[0].upper() + text[1:]
+
+    def anchor(self) -> str:
+        """An HTML id for the section."""
+        return "setting-" + "".join(ch if ch.isalnum() else "-" for ch in self.key())
+
+
+def setting_of(spec: StrategySpec | None, stats: Iterable[Mapping[str, Any]] = ()) -> Setting:
+    """The setting of a row: from its strategy's options, plus its episodes' ``stats`` for worlds with
+    events (``events`` > 0 in any episode). ``spec`` None (a row without a strategy, e.g. a human study's)
+    is the paper's setting unless its stats say otherwise."""
+    stream_goals = getattr(spec, "stream_goals", None)
+    stream_rate = getattr(spec, "stream_rate", None)
+    stream = stream_goals is not None or stream_rate is not None
+    events = not stream and any(float(st.get("events") or 0) > 0 for st in stats)
+    if spec is None:
+        return Setting(events=events)
+    view = spec.view_radius
+    return Setting(
+        view_radius=view,
+        goals_known=bool(spec.goals_known) if view is not None else False,
+        rounds=spec.resolved_negotiation()[0] if spec.protocol == "negotiate" else None,
+        stream_goals=None if stream_goals is None else int(stream_goals),
+        stream_rate=None if stream_rate is None else float(stream_rate),
+        events=events,
+        navigation=getattr(spec, "navigation", None) or "bfs",
+    )
+
+
+def group_by_setting(rows: list[dict[str, Any]]) -> list[tuple[Setting, list[dict[str, Any]]]]:
+    """The rows by setting: the paper's first, then in the order a setting's first row appears."""
+    groups: dict[Setting, list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault(r.get("setting") or Setting(), []).append(r)
+    return sorted(groups.items(), key=lambda kv: not kv[0].paper)
 
 
 def _spec(row: dict[str, Any]) -> StrategySpec:
@@ -115,6 +254,9 @@ def compute_table(store: Any, n_boot: int = 10_000) -> list[dict[str, Any]]:
         calls = float(sum(answers)) if answers else None
         pt, ct = total("prompt_tokens"), total("completion_tokens")
         tokens = None if pt is None and ct is None else (pt or 0) + (ct or 0)
+        setting = setting_of(spec, stats)
+        if not setting.paper:
+            key = None  # settings beyond the paper's never stand beside a paper number
         rows.append({
             "strategy": name, "name": name,
             "column": column,
@@ -133,6 +275,8 @@ def compute_table(store: Any, n_boot: int = 10_000) -> list[dict[str, Any]]:
             "gaps": [float(g) for g in gaps[ok]],
             "gap_failed": [w in failed_worlds for w, good in zip(worlds, ok, strict=True) if good],
             "gap_by_agents": {k: float(np.mean(v)) for k, v in sorted(by_k.items())},
+            "setting": setting, "options": dict(srow["options"]),
+            **_setting_stats(mine, n_boot),
         })
     all_worlds = max((r["worlds"] for r in rows), default=0)
     for r in rows:
@@ -140,6 +284,32 @@ def compute_table(store: Any, n_boot: int = 10_000) -> list[dict[str, Any]]:
         r["strategy"] = row_label(r["name"], stand_in=r["model"] if r["fallback"] else None,
                                   worlds=r["worlds"], all_worlds=all_worlds)
     return rows
+
+
+def _setting_stats(episodes: list[dict[str, Any]], n_boot: int) -> dict[str, Any]:
+    """The setting-specific numbers of a row (:data:`SETTING_FIELDS`), None where no episode has them."""
+    stats = [ep.get("stats") or {} for ep in episodes]
+
+    def mean(field: str) -> float | None:
+        vals = [float(st[field]) for st in stats if st.get(field) is not None]
+        return float(np.mean(vals)) if vals else None
+
+    out: dict[str, Any] = {f: mean(f) for f in ("messages", "message_tokens", "invalid_moves", "nav_calls",
+                                               "goals_served", "goals_total", "throughput_100")}
+    maxes = [int(st["service_max"]) for st in stats if st.get("service_max") is not None]
+    out["service_max"] = max(maxes) if maxes else None
+    per_world: dict[str, list[float]] = {}
+    for ep, st in zip(episodes, stats, strict=True):
+        v = st.get("service_mean")
+        if v is not None and not (isinstance(v, float) and math.isnan(v)):
+            per_world.setdefault(ep["world"], []).append(float(v))
+    if per_world:
+        ci = bootstrap_ci(np.array([np.mean(v) for _, v in sorted(per_world.items())]), n_boot=n_boot)
+        out.update(service_mean=ci.mean, service_mean_low=ci.low, service_mean_high=ci.high,
+                   service_worlds=len(per_world))
+    else:
+        out.update(service_mean=None, service_mean_low=None, service_mean_high=None, service_worlds=0)
+    return out
 
 
 # ----------------------------------------------------------------------- formatting
@@ -186,11 +356,60 @@ def table_cells(r: dict[str, Any]) -> list[str]:
     ]
 
 
+def _per_episode(field: str) -> Callable[[dict[str, Any]], str]:
+    return lambda r: _num(r.get(field), 1)
+
+
+def _served(r: dict[str, Any]) -> str:
+    if r.get("goals_served") is None:
+        return "-"
+    total = r.get("goals_total")
+    return f"{r['goals_served']:.1f}" + ("" if total is None else f" of {total:.1f}")
+
+
+def _service(r: dict[str, Any]) -> str:
+    if r.get("service_mean") is None:
+        return "-"
+    return _ci(r["service_mean"], r["service_mean_low"], r["service_mean_high"])
+
+
+def extra_columns(setting: Setting) -> list[tuple[str, Callable[[dict[str, Any]], str]]]:
+    """The columns a setting's section adds after :data:`HEADERS`: (header, cell of a row)."""
+    cols: list[tuple[str, Callable[[dict[str, Any]], str]]] = []
+    if setting.negotiate:
+        cols += [("Messages / episode", _per_episode("messages")),
+                 ("Message tokens / episode", _per_episode("message_tokens"))]
+    if setting.navigation == "llm":
+        cols += [("Invalid moves / episode", _per_episode("invalid_moves")),
+                 ("Navigation calls / episode", _per_episode("nav_calls"))]
+    if setting.dynamic:
+        cols += [("Goals served / episode", _served), ("Service time mean [95% CI]", _service),
+                 ("Service time max", lambda r: "-" if r.get("service_max") is None else str(r["service_max"])),
+                 ("Throughput / 100 steps", lambda r: _num(r.get("throughput_100")))]
+    return cols
+
+
+def section_note(setting: Setting, rows: list[dict[str, Any]]) -> str:
+    """What a (non-paper) section's rows are compared with."""
+    refs = [r["strategy"] for r in rows if r.get("policy") in ("optimal", "greedy")]
+    ref = f" References in this setting: {', '.join(refs)}." if refs and len(refs) < len(rows) else ""
+    return (f"Compare these rows only with each other.{ref} The gap column is paired with each world's "
+            "optimal makespan under full information, and no paper number stands beside these rows.")
+
+
 TEXT_HEADERS = ("Strategy", "Mean makespan [95% CI]", "Gap to Optimal", "Failures", "Paper", "Model used")
 
 
 def text_table(rows: list[dict[str, Any]]) -> str:
-    """The table as plain aligned text (what ``goalassign run`` prints at its end)."""
+    """The table as plain aligned text (what ``goalassign run`` prints at its end), one block per
+    setting when there are several."""
+    groups = group_by_setting(rows)
+    if len(groups) <= 1:
+        return _text_block(rows)
+    return "\n\n".join(f"== {setting.label()} ==\n" + _text_block(group) for setting, group in groups)
+
+
+def _text_block(rows: list[dict[str, Any]]) -> str:
     body = []
     for r in rows:
         c = table_cells(r)
@@ -282,6 +501,174 @@ def fig_gap_distribution(rows: list[dict[str, Any]]) -> bytes:
     return buf.getvalue()
 
 
+#: Options that make a row's place on the view-radius and the negotiation-rounds figures; the others
+#: (policy, ranking, model, ...) make its line.
+VIEW_KEYS = ("view_radius", "goals_known")
+ROUND_KEYS = ("protocol", "rounds", "message_tokens")
+
+
+def _family(r: dict[str, Any], drop: tuple[str, ...]) -> str:
+    opts = {k: v for k, v in (r.get("options") or {}).items() if k not in drop}
+    return json.dumps(opts, sort_keys=True, default=str)
+
+
+def _plotted(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    return [r for r in rows if r.get("options") is not None and r.get("setting") is not None and r["episodes"]
+            and not math.isnan(r["mean"])]
+
+
+def _yerr(rs: list[dict[str, Any]]) -> list[list[float]]:
+    return [[r["mean"] - r["ci_low"] for r in rs], [r["ci_high"] - r["mean"] for r in rs]]
+
+
+def _png(fig: Any) -> bytes:
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", metadata={"Software": None})
+    return buf.getvalue()
+
+
+def has_view_rows(rows: list[dict[str, Any]]) -> bool:
+    """Whether :func:`fig_view_radius` has something to draw (a row with a view radius)."""
+    return any(r["setting"].view_radius is not None for r in _plotted(rows))
+
+
+def fig_view_radius(rows: list[dict[str, Any]], size: int) -> bytes:
+    """Mean makespan (95% CI) against view radius, one line per strategy family (greedy, each LLM
+    configuration; goals known or not). The family's full-information row is the point at R = N - 1
+    (there an agent sees the whole grid), and Optimal is a dashed reference line."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    shown = _plotted(rows)
+    full: dict[str, dict[str, Any]] = {}
+    lines: dict[tuple[str, bool], list[dict[str, Any]]] = {}
+    for r in shown:
+        st = r["setting"]
+        if st.view_radius is None:
+            full.setdefault(_family(r, VIEW_KEYS), r)
+        else:
+            lines.setdefault((_family(r, VIEW_KEYS), st.goals_known), []).append(r)
+    x_full = max(1, size - 1)
+    fig = Figure(figsize=(8.5, 5.2), dpi=110)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    colours = _colours(max(1, len(lines)))
+    xs_all: set[int] = {x_full}
+    for j, ((fam, known), rs) in enumerate(lines.items()):
+        rs = sorted(rs, key=lambda r: r["setting"].view_radius)
+        xs = [min(x_full, int(r["setting"].view_radius)) for r in rs]
+        base = full.get(fam)
+        if base is not None:
+            rs, xs = [*rs, base], [*xs, x_full]
+        xs_all.update(xs)
+        name = base["strategy"] if base is not None else f"{rs[0].get('policy')}, rank {rs[0]['options'].get('ranking')}"
+        label = name + (", goals known" if known else ", goals seen")
+        ax.errorbar(xs, [r["mean"] for r in rs], yerr=_yerr(rs), marker="o", capsize=3, color=colours[j],
+                    label=label)
+    for r in shown:
+        if r.get("policy") == "optimal" and r["setting"].paper:
+            ax.axhline(r["mean"], color="black", linestyle="--", linewidth=1,
+                       label=f"{r['strategy']} (full information)")
+            break
+    ticks = sorted(xs_all)
+    ax.set_xticks(ticks, [f"{x}\n(full)" if x == x_full else str(x) for x in ticks])
+    ax.set_xlabel(f"view radius R (Chebyshev; R = {x_full} = N - 1 is full information)")
+    ax.set_ylabel("mean makespan [95% CI]")
+    ax.set_title("Makespan against view radius")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, frameon=False)
+    return _png(fig)
+
+
+def has_round_rows(rows: list[dict[str, Any]]) -> bool:
+    """Whether :func:`fig_negotiation_rounds` has something to draw (a negotiate row)."""
+    return any(r["setting"].negotiate for r in _plotted(rows))
+
+
+def fig_negotiation_rounds(rows: list[dict[str, Any]]) -> bytes:
+    """Mean makespan (95% CI) and messages per episode against negotiation rounds, one line per strategy
+    family; the family's one-round row is the point at 0 rounds."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    shown = _plotted(rows)
+    lines: dict[str, list[tuple[int, dict[str, Any]]]] = {}
+    for r in shown:
+        if r["setting"].negotiate:
+            lines.setdefault(_family(r, ROUND_KEYS), []).append((int(r["setting"].rounds), r))
+    for r in shown:
+        fam = _family(r, ROUND_KEYS)
+        if (r["options"].get("protocol", "one-round") == "one-round" and fam in lines
+                and all(x != 0 for x, _ in lines[fam])):
+            lines[fam].append((0, r))
+    fig = Figure(figsize=(11, 4.8), dpi=110)
+    FigureCanvasAgg(fig)
+    ax, ax2 = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+    colours = _colours(max(1, len(lines)))
+    xs_all: set[int] = set()
+    for j, pts in enumerate(lines.values()):
+        pts = sorted(pts, key=lambda p: p[0])
+        xs, rs = [x for x, _ in pts], [r for _, r in pts]
+        xs_all.update(xs)
+        base = next((r for x, r in pts if x == 0), None)
+        label = (base or rs[0])["strategy"]
+        ax.errorbar(xs, [r["mean"] for r in rs], yerr=_yerr(rs), marker="o", capsize=3, color=colours[j],
+                    label=label)
+        ax2.plot(xs, [0.0 if x == 0 else (r.get("messages") or 0.0) for x, r in pts], marker="o",
+                 color=colours[j], label=label)
+    ticks = sorted(xs_all)
+    for a in (ax, ax2):
+        a.set_xticks(ticks, ["0\n(one round)" if x == 0 else str(x) for x in ticks])
+        a.set_xlabel("negotiation rounds R before each ranking step")
+        a.grid(alpha=0.3)
+    ax.set_ylabel("mean makespan [95% CI]")
+    ax.set_title("Makespan against negotiation rounds")
+    ax2.set_ylabel("messages per episode")
+    ax2.set_title("Message budget")
+    ax.legend(fontsize=8, frameon=False)
+    return _png(fig)
+
+
+def has_service_rows(rows: list[dict[str, Any]]) -> bool:
+    """Whether :func:`fig_service_time` has something to draw (a row with service times)."""
+    return any(r.get("service_mean") is not None for r in rows)
+
+
+def fig_service_time(rows: list[dict[str, Any]]) -> bytes:
+    """Mean service time per goal (steps from its appearance to the arrival that serves it), 95% CI over
+    worlds, one bar per row with service times (the dynamic settings), grouped by setting."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    shown = [r for _, group in group_by_setting([r for r in rows if r.get("service_mean") is not None])
+             for r in group]
+    settings = {r.get("setting") for r in shown}
+    fig = Figure(figsize=(9, 1.2 + 0.45 * max(1, len(shown))), dpi=110)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    ys = list(range(len(shown), 0, -1))
+    labels = [r["strategy"] + (f" - {r['setting'].label()}" if len(settings) > 1 else "") for r in shown]
+    means = [r["service_mean"] for r in shown]
+    err = [[r["service_mean"] - r["service_mean_low"] for r in shown],
+           [r["service_mean_high"] - r["service_mean"] for r in shown]]
+    ax.barh(ys, means, xerr=err, color=_colours(max(1, len(shown)))[: len(shown)], alpha=0.8, capsize=3)
+    for y, r in zip(ys, shown, strict=True):
+        extra = []
+        if r.get("goals_served") is not None:
+            extra.append(f"served {_served(r)}")
+        if r.get("throughput_100") is not None:
+            extra.append(f"{r['throughput_100']:.1f} / 100 steps")
+        if extra:
+            ax.annotate(", ".join(extra), (0, y), xytext=(4, 0), textcoords="offset points", va="center",
+                        fontsize=7, color="white")
+    ax.set_yticks(ys, labels, fontsize=8)
+    ax.set_xlabel("mean service time per goal (steps from appearance to arrival), 95% CI over worlds")
+    ax.set_title("Service time in the dynamic settings")
+    ax.grid(axis="x", alpha=0.3)
+    return _png(fig)
+
+
 def _colours(n: int) -> list[Any]:
     from matplotlib import colormaps
 
@@ -350,7 +737,9 @@ def write_report(outdir: str | Path, *, n_boot: int = 10_000,
         meta = _meta_lines(store)
         notes = _notes(rows, store)
         runs = store.runs()
-        n_worlds = len(store.worlds())
+        worlds = store.worlds()
+        n_worlds = len(worlds)
+    size = max((int(w["size"] or 0) for w in worlds), default=0)
     title = "goalassign experiment report"
     description = ""
     if runs and runs[-1].get("experiment"):
@@ -358,8 +747,30 @@ def write_report(outdir: str | Path, *, n_boot: int = 10_000,
         title = exp.get("title") or title
         description = exp.get("description") or ""
     shown = [r for r in rows if not r["skipped"]]
+    for r in shown:
+        r.setdefault("setting", Setting())
+    groups = group_by_setting(shown)
+    # One table, as always, when every row is in the paper's setting; else one section per setting.
+    sectioned = len(groups) > 1 or (bool(groups) and not groups[0][0].paper)
+    # The gap figures put rows side by side: only the rows of one setting (the paper's when present).
+    gap_rows = groups[0][1] if sectioned else shown
+    gap_note = ""
+    if sectioned:
+        first = groups[0][0]
+        gap_note = " (the paper's setting only)" if first.paper else f" (setting: {first.label()} only)"
 
-    figs = {FIG_BY_AGENTS: fig_gap_by_agents(shown), FIG_DISTRIBUTION: fig_gap_distribution(shown)}
+    figs = {FIG_BY_AGENTS: fig_gap_by_agents(gap_rows), FIG_DISTRIBUTION: fig_gap_distribution(gap_rows)}
+    alts = {FIG_BY_AGENTS: "Mean steps above Optimal by number of agents" + gap_note,
+            FIG_DISTRIBUTION: "Distribution of the gap to Optimal" + gap_note}
+    if has_view_rows(shown):
+        figs[FIG_VIEW_RADIUS] = fig_view_radius(shown, size)
+        alts[FIG_VIEW_RADIUS] = "Makespan against view radius"
+    if has_round_rows(shown):
+        figs[FIG_ROUNDS] = fig_negotiation_rounds(shown)
+        alts[FIG_ROUNDS] = "Makespan and messages against negotiation rounds"
+    if has_service_rows(shown):
+        figs[FIG_SERVICE] = fig_service_time(shown)
+        alts[FIG_SERVICE] = "Mean service time per goal in the dynamic settings"
     fig_paths = []
     for name, data in figs.items():
         _atomic_write(out / name, data)
@@ -367,10 +778,13 @@ def write_report(outdir: str | Path, *, n_boot: int = 10_000,
 
     # table.csv
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(TABLE_FIELDS), extrasaction="ignore", lineterminator="\n")
+    w = csv.DictWriter(buf, fieldnames=[*TABLE_FIELDS, *SETTING_FIELDS], extrasaction="ignore",
+                       lineterminator="\n")
     w.writeheader()
     for r in shown:
-        w.writerow({k: _csv_value(r.get(k)) for k in TABLE_FIELDS})
+        values = {k: _csv_value(r.get(k)) for k in (*TABLE_FIELDS, *SETTING_FIELDS)}
+        values["setting"] = r["setting"].key()
+        w.writerow(values)
     _atomic_write(out / "table.csv", buf.getvalue().encode())
 
     legend = ("Mean makespan over worlds on the column the paper scored the strategy on "
@@ -379,36 +793,74 @@ def write_report(outdir: str | Path, *, n_boot: int = 10_000,
               "averaged first. Gap: paired, per world, minus that world's optimal makespan. Optimal %: share "
               "of episodes at the optimum. Failures count runs that hit the step limit (counted as the limit). "
               "Paper: Table I of the paper (100 worlds).")
+    grouping = ("Rows are grouped by setting (information, protocol, world, navigation): compare rows only "
+                "within a section. Per-episode columns are means over episodes.")
+    sections = groups if sectioned else [(Setting(), shown)]
+
+    def headers(setting: Setting) -> list[str]:
+        return [*HEADERS, *(h for h, _ in extra_columns(setting))]
+
+    def cells(r: dict[str, Any], setting: Setting) -> list[str]:
+        return [*table_cells(r), *(f(r) for _, f in extra_columns(setting))]
 
     # report.md
     md = [f"# {title}", ""]
     if description:
         md += [description.strip(), ""]
     md += [f"{n_worlds} worlds. " + legend, ""]
-    md.append("| " + " | ".join(HEADERS) + " |")
-    md.append("|" + "|".join("---" for _ in HEADERS) + "|")
-    for r in shown:
-        md.append("| " + " | ".join(c.replace("|", "/") for c in table_cells(r)) + " |")
-    md.append("")
+    if sectioned:
+        md += [grouping, ""]
+    for setting, group in sections:
+        if sectioned:
+            md += [f"## Setting: {setting.label()}", ""]
+            if not setting.paper:
+                md += [section_note(setting, group), ""]
+        hs = headers(setting)
+        md.append("| " + " | ".join(hs) + " |")
+        md.append("|" + "|".join("---" for _ in hs) + "|")
+        for r in group:
+            md.append("| " + " | ".join(c.replace("|", "/") for c in cells(r, setting)) + " |")
+        md.append("")
     if notes:
         md += ["## Notes", ""] + [f"- {n}" for n in notes] + [""]
-    md += ["## Mean steps above Optimal by number of agents", "", f"![gap by agents]({FIG_BY_AGENTS})", "",
-           "## Distribution of the gap to Optimal", "", f"![gap distribution]({FIG_DISTRIBUTION})", ""]
+    md_alts = {FIG_BY_AGENTS: "gap by agents", FIG_DISTRIBUTION: "gap distribution",
+               FIG_VIEW_RADIUS: "makespan against view radius", FIG_ROUNDS: "makespan against rounds",
+               FIG_SERVICE: "service time"}
+    for name, alt in alts.items():
+        md += [f"## {alt}", "", f"![{md_alts[name]}]({name})", ""]
     if meta:
         md += ["## Provenance", ""] + [f"- {m}" for m in meta] + [""]
     _atomic_write(out / "report.md", "\n".join(md).encode())
 
     # report.html (self-contained)
     e = html.escape
-    trs = []
-    for r in shown:
-        cells = "".join(f"<td>{e(c)}</td>" for c in table_cells(r))
-        trs.append(f'<tr data-strategy="{e(r.get("name") or r["strategy"])}">{cells}</tr>')
+    tables = []
+    for n, (setting, group) in enumerate(sections):
+        trs = []
+        for r in group:
+            tds = "".join(f"<td>{e(c)}</td>" for c in cells(r, setting))
+            trs.append(f'<tr data-strategy="{e(r.get("name") or r["strategy"])}">{tds}</tr>')
+        ident = ' id="table1"' if n == 0 else ""
+        attrs = f'{ident} class="setting" data-setting="{e(setting.key())}"' if sectioned else ident
+        head = ""
+        if sectioned:
+            head = f'<h2 id="{e(setting.anchor())}">Setting: {e(setting.label())}</h2>'
+            if not setting.paper:
+                head += f'<p class="legend">{e(section_note(setting, group))}</p>'
+        tables.append(f'{head}<table{attrs}><thead><tr>{"".join(f"<th>{e(h)}</th>" for h in headers(setting))}'
+                      f'</tr></thead>\n<tbody>{"".join(trs)}</tbody></table>')
+    new_figs = [name for name in figs if name not in (FIG_BY_AGENTS, FIG_DISTRIBUTION)]
     imgs = "".join(
-        f'<figure><img alt="{e(alt)}" src="data:image/png;base64,{base64.b64encode(figs[name]).decode()}">'
-        f"<figcaption>{e(alt)}</figcaption></figure>"
-        for name, alt in ((FIG_BY_AGENTS, "Mean steps above Optimal by number of agents"),
-                          (FIG_DISTRIBUTION, "Distribution of the gap to Optimal")))
+        f'<figure{_fig_id(name) if name in new_figs else ""}><img alt="{e(alts[name])}" '
+        f'src="data:image/png;base64,{base64.b64encode(data).decode()}">'
+        f"<figcaption>{e(alts[name])}</figcaption></figure>"
+        for name, data in figs.items())
+    toc = ""
+    if sectioned:
+        links = [f'<a href="#{e(st.anchor())}">{e(st.label())}</a>' for st, _ in sections]
+        links += [f'<a href="#{Path(name).stem}">{e(alts[name])}</a>' for name in new_figs]
+        toc = '<ul class="toc">' + "".join(f"<li>{x}</li>" for x in links) + "</ul>"
+        toc = f'<p class="legend">{e(grouping)}</p>{toc}'
     page = f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{e(title)}</title>
 <style>
@@ -422,8 +874,7 @@ tr:nth-child(even) td{{background:#fafafa}} figure{{margin:1.5em 0}} img{{max-wi
 <h1>{e(title)}</h1>
 {f"<p>{e(description)}</p>" if description else ""}
 <p class="legend">{n_worlds} worlds. {e(legend)}</p>
-<table id="table1"><thead><tr>{"".join(f"<th>{e(h)}</th>" for h in HEADERS)}</tr></thead>
-<tbody>{"".join(trs)}</tbody></table>
+{toc}{"".join(tables)}
 {"<h2>Notes</h2><ul>" + "".join(f"<li>{e(n)}</li>" for n in notes) + "</ul>" if notes else ""}
 <h2>Figures</h2>{imgs}
 {"<h2>Provenance</h2><ul>" + "".join(f"<li>{e(m)}</li>" for m in meta) + "</ul>" if meta else ""}
@@ -433,6 +884,10 @@ tr:nth-child(even) td{{background:#fafafa}} figure{{margin:1.5em 0}} img{{max-wi
     return {"md": out / "report.md", "html": out / "report.html", "csv": out / "table.csv",
             "text": text_table(shown),
             "figures": fig_paths, "rows": rows}
+
+
+def _fig_id(name: str) -> str:
+    return f' id="{Path(name).stem}"'
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
