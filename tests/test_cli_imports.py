@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -49,3 +50,26 @@ def test_package_reexports_are_lazy_and_complete() -> None:
     import goalassign.generate  # the submodule of the same name leaves the function in place
 
     assert callable(goalassign.generate) and goalassign.generate("paper", count=1, seed=0).scenarios
+
+
+def test_solvers_and_a_small_solve_load_neither_numba_nor_scipy(tmp_path: Path) -> None:
+    """`goalassign solve` on a paper world runs in numpy and plain Python: numba and scipy.optimize stay unloaded
+    (loading them is most of a small solve's time); a large world still loads both."""
+    assert not {m for m in _heavy(_modules("import goalassign.solvers")) if m.split(".")[0] != "numpy"}
+    from goalassign.generate import generate
+    from goalassign.world import save_scenario
+
+    small = save_scenario(generate("paper", 1, seed=0).scenarios[0], tmp_path / "small.yaml")
+    big = save_scenario(generate("warehouse-64", 1, seed=0).scenarios[0], tmp_path / "big.json")
+    run = ("import contextlib, io; from goalassign.cli import cli\n"
+           "with contextlib.redirect_stdout(io.StringIO()) as buf:\n"
+           "    cli.main(args=['solve', {path!r}, '--solver', {solver!r}, '--json'], prog_name='goalassign',"
+           " standalone_mode=False)\n"
+           "import json as j; assert j.loads(buf.getvalue())['feasible']")
+    for solver in ("optimal", "min-sum"):
+        mods = _modules(run.format(path=str(small), solver=solver))
+        assert "goalassign.solvers" in mods and "goalassign.distance" in mods
+        assert not {m for m in mods if m.split(".")[0] in ("numba", "llvmlite", "pydantic")}, solver
+        assert not {m for m in mods if m.startswith(("scipy.optimize", "scipy.sparse"))}, solver
+    mods = _modules(run.format(path=str(big), solver="optimal"))
+    assert "numba" in mods and "scipy.optimize" in mods

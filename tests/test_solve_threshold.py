@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 from click.testing import CliRunner
 
 from goalassign.cli import cli
@@ -50,3 +51,25 @@ def test_cli_solve_json(tmp_path: Path) -> None:
         want = optimal(Distances(sc).matrix)
         assert rec["assignment"] == want.as_dict() and rec["makespan"] == want.makespan
         assert rec["sum_of_costs"] == want.sum_of_costs and rec["feasible"] == want.feasible
+
+
+def test_numpy_bfs_of_small_worlds_equals_the_kernels(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Small worlds' goal rows and lower bound come from numpy BFS before numba loads: same numbers."""
+    import goalassign.distance as gd
+
+    specs = [GeneratorSpec(), GeneratorSpec(size=6, agents=(1, 8), obstacles=(4, 14), require_reachable=False),
+             GeneratorSpec(size=12, agents=(1, 10), obstacles=(10, 70), require_reachable=False)]
+    worlds = [sc for i, spec in enumerate(specs) for sc in generate(spec, 150, seed=30 + i).scenarios]
+    arrays = [(sc.obstacles, sc.goals, sc.agents) for sc in worlds]
+    wall = np.zeros((5, 5), dtype=bool)
+    wall[2, 2] = True
+    arrays.append((wall, np.array([[4, 4], [2, 2]]), np.array([[0, 0], [0, 0]])))  # agents share a cell, goal on a wall
+    got = {}
+    for tiny in (False, True):
+        monkeypatch.setattr(gd, "_tiny", lambda work, t=tiny: t)
+        got[tiny] = [(gd.goal_rows(*arr, limit=lim).tolist(), gd.bottleneck_lower_bound(*arr))
+                     for arr in arrays for lim in (None, 2, 7)]
+        assert np.array_equal(gd._fields_numpy(worlds[0].obstacles, worlds[0].goals),
+                              gd.distance_fields(worlds[0].obstacles, worlds[0].goals))
+    assert got[True] == got[False]
+    assert any(lb is None for _, lb in got[True])

@@ -86,6 +86,7 @@ def test_min_sum_matches_lsa_and_bounds() -> None:
         ms, op = min_sum(m), optimal(m)
         assert ms.sum_of_costs == int(m[r, c].sum())
         assert op.makespan is not None and ms.makespan is not None
+        assert op.sum_of_costs is not None and ms.sum_of_costs is not None
         assert op.makespan <= ms.makespan and op.sum_of_costs >= ms.sum_of_costs
 
 
@@ -188,3 +189,45 @@ def test_tight_threshold_graph_is_fast() -> None:
     assert a.makespan is not None and assignment_cost(m, a.goal_of)[0] == a.makespan
     below = solvers._matching(m <= a.makespan - 1)
     assert (below < 0).any()  # one less is not enough
+
+
+def _tie_heavy(rng: np.random.Generator, max_k: int = 14) -> np.ndarray:
+    k = int(rng.integers(1, max_k + 1))
+    n = k + int(rng.integers(0, 4))
+    m = rng.integers(0, int(rng.choice([1, 2, 3, 5, 10, 100])) + 1, size=(k, n))
+    m[rng.random((k, n)) < rng.choice([0.0, 0.1, 0.4, 0.8])] = UNREACHABLE
+    return m
+
+
+def test_python_lsa_is_scipys_assignment_ties_included() -> None:
+    """The plain-Python LSA of tiny matrices returns exactly scipy's columns, not just an optimal sum."""
+    rng = np.random.default_rng(12)
+    ties = 0
+    for _ in range(3000):
+        m = np.abs(_tie_heavy(rng))
+        assert solvers._lsa_python(m).tolist() == linear_sum_assignment(m)[1].tolist(), m
+        ties += len(np.unique(m)) < m.size
+    assert ties > 2000
+    assert solvers._lsa_python(np.zeros((3, 3), dtype=np.int64)).tolist() == [0, 1, 2]  # scipy's identity
+
+
+def test_tiny_path_equals_compiled_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    """optimal / min_sum / bottleneck_value give the same assignment with and without numba and scipy."""
+    rng = np.random.default_rng(99)
+    mats = [_tie_heavy(rng) for _ in range(1500)]
+    mats += [Distances(sc).matrix for sc in generate(GeneratorSpec(), 200, seed=5).scenarios]
+    assert all(m.size <= solvers.TINY_CELLS for m in mats)
+    results = {}
+    for tiny in (False, True):
+        monkeypatch.setattr(solvers, "_tiny", lambda size, t=tiny: t)
+        results[tiny] = [(fn(m).goal_of.tolist(), fn(m).makespan, fn(m).sum_of_costs, fn(m).feasible,
+                          bottleneck_value(m)) for m in mats for fn in (optimal, min_sum)]
+    assert results[True] == results[False]
+    assert sum(not r[3] for r in results[True]) > 100  # infeasible matrices (partial matchings) too
+
+
+def test_tiny_rule() -> None:
+    import sys
+
+    assert "numba" in sys.modules  # this test process loaded it (Distances): every matrix is compiled
+    assert not solvers._tiny(4)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import functools
 import os
+import sys
 from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING, Any
 
@@ -51,6 +52,45 @@ def field_memory_limit() -> int:
 _SOURCES_PER_THREAD = 32
 #: Value of a free, not yet reached cell in the padded BFS scratch (obstacles and the border hold -1).
 _UNSEEN = -2
+#: Largest BFS work (sources x cells) that :func:`goal_rows` and :func:`bottleneck_lower_bound` do
+#: with numpy while numba is not loaded yet: loading numba's cached kernels costs far more.
+TINY_WORK = 1 << 16
+
+
+def _tiny(work: int) -> bool:
+    """Whether BFS of ``work`` source-cells runs in numpy (:func:`_fields_numpy`), not numba."""
+    return work <= TINY_WORK and "numba" not in sys.modules
+
+
+def _fields_numpy(blocked: np.ndarray, sources: np.ndarray) -> np.ndarray:
+    """:func:`distance_fields` (``int32``) by level-synchronous BFS on boolean masks, every source at once.
+
+    One numpy dilation per BFS level, so small worlds need no compiled kernel.
+    BFS distances are unique, so these are the same fields.
+    """
+    n_rows, n_cols = blocked.shape
+    src = np.asarray(sources, dtype=np.int64).reshape(-1, 2)
+    m = src.shape[0]
+    out = np.full((m, n_rows, n_cols), UNREACHABLE, dtype=np.int32)
+    ok = np.flatnonzero(~blocked[src[:, 0], src[:, 1]])  # a source on an obstacle reaches nothing
+    seen = np.broadcast_to(blocked, out.shape).copy()
+    front = np.zeros(out.shape, dtype=bool)
+    front[ok, src[ok, 0], src[ok, 1]] = True
+    seen |= front
+    out[front] = 0
+    d = 0
+    while front.any():
+        d += 1
+        nxt = np.zeros_like(front)
+        nxt[:, 1:, :] |= front[:, :-1, :]
+        nxt[:, :-1, :] |= front[:, 1:, :]
+        nxt[:, :, 1:] |= front[:, :, :-1]
+        nxt[:, :, :-1] |= front[:, :, 1:]
+        nxt &= ~seen
+        seen |= nxt
+        out[nxt] = d
+        front = nxt
+    return out
 
 
 def _bfs_block(template: np.ndarray, n_cols: int, sources: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover
@@ -316,8 +356,9 @@ def goal_rows(obstacles: np.ndarray, goals: np.ndarray, agents: np.ndarray, limi
     sources = np.ascontiguousarray((g[:, 0] + 1) * width + g[:, 1] + 1)
     agent_at = np.full(template.shape[0], -1, dtype=np.int64)
     agent_at[(a[:, 0] + 1) * width + a[:, 1] + 1] = np.arange(a.shape[0])
-    if np.unique(agent_at[agent_at >= 0]).size != a.shape[0]:  # two agents on one cell: use the fields
-        dense = agent_goal_matrix(distance_fields(blocked, g), a)
+    tiny = _tiny(g.shape[0] * blocked.size)
+    if tiny or np.unique(agent_at[agent_at >= 0]).size != a.shape[0]:  # tiny, or two agents on one cell
+        dense = agent_goal_matrix(_fields_numpy(blocked, g) if tiny else distance_fields(blocked, g), a)
         return dense if limit is None else np.where(dense > limit, UNREACHABLE, dense).astype(np.int32)
     depth = np.iinfo(np.int32).max if limit is None else int(limit)
     out = np.empty((a.shape[0], g.shape[0]), dtype=np.int32)
@@ -347,9 +388,16 @@ def bottleneck_lower_bound(obstacles: np.ndarray, goals: np.ndarray, agents: np.
     """
     blocked = np.asarray(obstacles, dtype=bool)
     width = blocked.shape[1] + 2
-    template = _template(blocked)
     g = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
     a = np.asarray(agents, dtype=np.int64).reshape(-1, 2)
+    if _tiny(g.shape[0] * blocked.size):  # from the goals' fields: the grid is undirected
+        m = agent_goal_matrix(_fields_numpy(blocked, g), a).astype(np.int64)
+        if not m.size:
+            return 0 if a.shape[0] == g.shape[0] == 0 else None
+        m[m == UNREACHABLE] = np.iinfo(np.int64).max
+        lb = max(int(m.min(axis=1).max()), int(m.min(axis=0).max()))
+        return None if lb == np.iinfo(np.int64).max else lb
+    template = _template(blocked)
     gp = np.ascontiguousarray((g[:, 0] + 1) * width + g[:, 1] + 1)
     ap = np.ascontiguousarray((a[:, 0] + 1) * width + a[:, 1] + 1)
     nearest = _kernels()[3]

@@ -464,7 +464,11 @@ def warm_cache() -> None:
 
     Runs a few tiny worlds through BFS, the solvers and both simulation paths;
     ``scripts/install.sh`` calls it so that no user call pays for compilation.
+    numba is imported first: small matrices and grids take the numpy / plain-Python
+    paths only while it is not loaded, and these worlds are small.
     """
+    import numba  # noqa: F401
+
     from . import StrategySpec, run_strategy
     from .distance import Distances, bottleneck_lower_bound, distance_fields, goal_rows
     from .world import Scenario

@@ -17,21 +17,42 @@ pair with no path, and returns an :class:`Assignment`.
 A matrix with no complete assignment over finite entries gives
 ``Assignment(feasible=False, ...)`` holding a maximum partial matching, never an
 exception.
+
+numba and scipy are imported on first use. A small matrix (at most
+:data:`TINY_CELLS` entries) in a process that has not loaded numba yet is solved
+in plain Python instead: the same matching code uncompiled, and
+:func:`_lsa_python`, scipy's LSA algorithm step for step. Both give the same
+assignments as the compiled path, ties included (``tests/test_solvers.py``
+checks this on many random matrices), and spare a small ``goalassign solve`` the
+~0.5 s of loading numba and ``scipy.optimize``.
 """
 
 from __future__ import annotations
 
+import functools
 import itertools
+import math
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
-import numba
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from .distance import UNREACHABLE
 
 BRUTE_FORCE_MAX_K = 8
+#: Largest matrix (agents x goals entries) solved in plain Python while numba is not loaded.
+TINY_CELLS = 256
+
+
+def _tiny(size: int) -> bool:
+    """Whether a matrix of ``size`` entries is solved in plain Python (see the module docstring).
+
+    Once numba is loaded (a simulation, a large world), the compiled path costs
+    nothing more to start, so every matrix takes it.
+    """
+    return size <= TINY_CELLS and "numba" not in sys.modules
 
 
 @dataclass(frozen=True, eq=False)
@@ -93,7 +114,6 @@ def assignment_cost(D: np.ndarray, goal_of: np.ndarray) -> tuple[int | None, int
     return int(vals.max()), int(vals.sum())
 
 
-@numba.njit(cache=True, nogil=True)
 def _augment(indptr: np.ndarray, indices: np.ndarray, owner: np.ndarray, stop_early: bool) -> bool:  # pragma: no cover
     """Kuhn's augmenting paths on a CSR bipartite graph (rows -> columns), in place.
 
@@ -102,6 +122,7 @@ def _augment(indptr: np.ndarray, indices: np.ndarray, owner: np.ndarray, stop_ea
     matched; with ``stop_early`` it returns at the first row that cannot be
     (no augmenting path now means none later), otherwise the matching left in
     ``owner`` is maximum. O(rows x edges) in the worst case, never worse.
+    Compiled by :func:`_compiled_augment`; tiny graphs run this plain-Python original.
     """
     k = indptr.shape[0] - 1
     n = owner.shape[0]
@@ -158,6 +179,18 @@ def _augment(indptr: np.ndarray, indices: np.ndarray, owner: np.ndarray, stop_ea
     return complete
 
 
+@functools.cache
+def _compiled_augment() -> Any:
+    """:func:`_augment` compiled by numba (or loaded from its on-disk cache), on first use."""
+    import numba
+
+    return numba.njit(cache=True, nogil=True)(_augment)
+
+
+def _augmenter(size: int) -> Any:
+    return _augment if _tiny(size) else _compiled_augment()
+
+
 def _csr(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(indptr, indices) of a dense boolean mask."""
     rows, cols = np.nonzero(mask)
@@ -169,14 +202,14 @@ def _csr(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _saturates_rows(mask: np.ndarray, owner: np.ndarray) -> bool:
     """Whether ``mask`` has a matching covering every row; ``owner`` is a warm start, updated."""
     indptr, indices = _csr(mask)
-    return bool(_augment(indptr, indices, owner, True))
+    return bool(_augmenter(mask.size)(indptr, indices, owner, True))
 
 
 def _matching(mask: np.ndarray) -> np.ndarray:
     """Maximum bipartite matching: column of each row, -1 if unmatched."""
     owner = np.full(mask.shape[1], -1, dtype=np.int64)
     indptr, indices = _csr(mask)
-    _augment(indptr, indices, owner, False)
+    _augmenter(mask.size)(indptr, indices, owner, False)
     goal_of = np.full(mask.shape[0], -1, dtype=np.int64)
     matched = np.flatnonzero(owner >= 0)
     goal_of[owner[matched]] = matched
@@ -187,7 +220,77 @@ def _infeasible(finite: np.ndarray, solver: str) -> Assignment:
     return Assignment(_matching(finite), None, None, False, solver)
 
 
+def _lsa_python(cost: np.ndarray) -> np.ndarray:
+    """``linear_sum_assignment(cost)[1]`` for integer ``cost`` with rows <= columns, in plain Python.
+
+    scipy's algorithm (``rectangular_lsap.cpp``: Crouse's shortest augmenting
+    path, one row at a time, columns scanned from the last, a tie for the
+    lowest reduced cost going to a free column) step for step, in exact integer
+    arithmetic where scipy uses float64 (exact too on these costs; scipy's
+    shift by the smallest entry changes no comparison), so the assignment is
+    the same one, ties included. O(rows^2 x columns): for tiny matrices only.
+    """
+    nr, nc = cost.shape
+    c: list[list[int]] = cost.tolist()
+    u: list[float] = [0] * nr  # ints in fact: every reduced cost below is a finite integer
+    v: list[float] = [0] * nc
+    path = [-1] * nc
+    col4row = [-1] * nr
+    row4col = [-1] * nc
+    for cur in range(nr):
+        # augmenting_path(): the shortest augmenting path from row ``cur``.
+        spc: list[float] = [math.inf] * nc
+        seen_rows = [False] * nr
+        seen_cols = [False] * nc
+        remaining = list(range(nc - 1, -1, -1))
+        min_val: float = 0
+        i, sink = cur, -1
+        while sink == -1:
+            index, lowest = -1, math.inf
+            seen_rows[i] = True
+            ci, ui = c[i], u[i]
+            for it, j in enumerate(remaining):
+                r = min_val + ci[j] - ui - v[j]
+                if r < spc[j]:
+                    path[j] = i
+                    spc[j] = r
+                if spc[j] < lowest or (spc[j] == lowest and row4col[j] == -1):
+                    lowest = spc[j]
+                    index = it
+            min_val = lowest
+            if min_val == math.inf:
+                raise ValueError("cost matrix is infeasible")
+            j = remaining[index]
+            if row4col[j] == -1:
+                sink = j
+            else:
+                i = row4col[j]
+            seen_cols[j] = True
+            remaining[index] = remaining[-1]
+            remaining.pop()
+        # The dual update, then the augmentation along ``path``.
+        u[cur] += min_val
+        for r_ in range(nr):
+            if seen_rows[r_] and r_ != cur:
+                u[r_] += min_val - spc[col4row[r_]]
+        for j in range(nc):
+            if seen_cols[j]:
+                v[j] -= min_val - spc[j]
+        j = sink
+        while True:
+            r_ = path[j]
+            row4col[j] = r_
+            col4row[r_], j = j, col4row[r_]
+            if r_ == cur:
+                break
+    return np.asarray(col4row, dtype=np.int64)
+
+
 def _lsa(cost: np.ndarray) -> np.ndarray:
+    if _tiny(cost.size) and cost.shape[0] <= cost.shape[1]:
+        return _lsa_python(cost)
+    from scipy.optimize import linear_sum_assignment
+
     rows, cols = linear_sum_assignment(cost)
     goal_of = np.full(cost.shape[0], -1, dtype=np.int64)
     goal_of[rows] = cols
