@@ -14,7 +14,9 @@ Scenario files are YAML (the reference format) or JSON with the same keys::
 Optional keys: ``name`` (a string), ``meta`` (a mapping of anything YAML can
 hold; dates become ISO strings) and ``obstacle_rects``, a list of inclusive
 rectangles ``[row0, col0, row1, col1]`` that are obstacles as a whole (a
-MovingAI map's padding is two of them instead of millions of cells).
+MovingAI map's padding is two of them instead of millions of cells), and
+``events``, changes of the world during an episode (``{t: 5, add_goal: [r, c]}``,
+``block``, ``unblock``, ``remove_agent``: :mod:`goalassign.events`).
 
 Everything loaded is validated, with strict types (``obstacles: false`` is an
 error, not "no obstacles"; ``true`` is not the integer 1); a problem raises
@@ -27,13 +29,16 @@ import itertools
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
 
 from .errors import InputError
 from .fileio import clip, read_data, short, write_atomic
+
+if TYPE_CHECKING:
+    from .events import Event
 
 #: Largest grid side accepted (a 4096x4096 grid of int32 distance fields is 64 MiB per goal).
 MAX_SIZE = 4096
@@ -91,6 +96,8 @@ class Scenario:
     meta: dict[str, Any] = field(default_factory=dict)
     #: Inclusive ``(row0, col0, row1, col1)`` rectangles of ``obstacles`` written as rectangles, not cells.
     obstacle_rects: tuple[tuple[int, int, int, int], ...] = ()
+    #: Changes of the world during an episode, in time order (:mod:`goalassign.events`); () for a static world.
+    events: tuple[Event, ...] = ()
 
     @property
     def k(self) -> int:
@@ -103,7 +110,7 @@ class Scenario:
 
     @property
     def goal_labels(self) -> list[str]:
-        return [goal_label(i) for i in range(self.k)]
+        return [goal_label(i) for i in range(len(self.goals))]
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Scenario):
@@ -113,6 +120,7 @@ class Scenario:
             and np.array_equal(self.agents, other.agents)
             and np.array_equal(self.goals, other.goals)
             and np.array_equal(self.obstacles, other.obstacles)
+            and tuple(self.events) == tuple(other.events)
         )
 
     __hash__ = None  # type: ignore[assignment]
@@ -186,7 +194,7 @@ class Scenario:
         for key in ("size", "agents", "goals"):
             if key not in data:
                 raise ScenarioError(f"missing key '{key}'", source)
-        unknown = set(data) - {"size", "agents", "goals", "obstacles", "obstacle_rects", "name", "meta"}
+        unknown = set(data) - {"size", "agents", "goals", "obstacles", "obstacle_rects", "name", "meta", "events"}
         if unknown:
             raise ScenarioError(f"unknown key(s): {clip(', '.join(sorted(map(str, unknown))), 80)}", source)
         meta = data.get("meta")
@@ -197,7 +205,7 @@ class Scenario:
         own = data.get("name")
         if own is not None and not isinstance(own, str):
             raise ScenarioError(f"'name' must be a string, got {type(own).__name__}", source)
-        return cls.from_cells(
+        sc = cls.from_cells(
             data["size"],
             data["agents"],
             data["goals"],
@@ -207,6 +215,13 @@ class Scenario:
             source=source,
             obstacle_rects=data.get("obstacle_rects"),
         )
+        if data.get("events") is not None:  # goalassign.events checks them against this world
+            from dataclasses import replace
+
+            from .events import parse_events
+
+            sc = replace(sc, events=parse_events(data["events"], sc, source))
+        return sc
 
     def to_dict(self) -> dict[str, Any]:
         """The file form: ``obstacles`` lists the cells outside ``obstacle_rects`` (all, without rects)."""
@@ -230,12 +245,14 @@ class Scenario:
             out["name"] = self.name
         if self.meta:
             out["meta"] = self.meta
+        if self.events:
+            out["events"] = [e.to_dict() for e in self.events]
         return out
 
     def with_agents(self, agents: np.ndarray) -> Scenario:
         """Same world and goals, agents moved (no validation: for internal use)."""
         return Scenario(self.size, np.asarray(agents), self.goals, self.obstacles, self.name, self.meta,
-                        self.obstacle_rects)
+                        self.obstacle_rects, self.events)
 
 
 def plain_meta(meta: dict[Any, Any]) -> dict[str, Any]:
