@@ -5,6 +5,12 @@ when that module is available); each agent's path so far is traced in its own
 colour, its current target ringed, and finished agents and claimed goals
 disappear. For LLM strategies (whose steps were recorded) each agent's ranking,
 resolved target and reasoning at each step are shown beside the grid.
+
+Under protocol ``negotiate`` the messages of a ranking step are shown at that
+step (from the step record; for stores written before step records kept them,
+from the LLM message calls). Under ``navigation: llm`` each agent's move answer
+at a step is shown beside it, an illegal or unparsable one marked as the stay
+it became (from the move calls).
 """
 
 from __future__ import annotations
@@ -42,12 +48,38 @@ def load_episode(outdir: str | Path, *, world: str, strategy: str, trial: int = 
                              + (f"(names are case-sensitive: did you mean {hint[0]!r}?)" if hint else
                                 f"(strategies: {'; '.join(repr(n) for n in names)})"), outdir)
         row = next((s for s in store.strategies() if s["name"] == strategy), None)
+        calls = [c for c in store.calls() if c["world"] == world and c["strategy"] == strategy
+                 and c["trial"] == trial]
     ep = dict(eps[0])
+    ep.update(_call_events(calls))
     if row is not None and row.get("fallback"):  # the title says when another model stood in
         from .report import row_label
 
         ep["strategy"] = row_label(strategy, stand_in=row.get("model_used"), worlds=0, all_worlds=0)
     return Scenario.from_dict(data, name=world), ep
+
+
+def _call_events(calls: list[dict[str, Any]]) -> dict[str, Any]:
+    """From an episode's LLM call rows: ``message_calls`` {t: [(round, agent 0-based, text)]} of protocol
+    negotiate and ``move_calls`` {t: {agent 0-based: (answer or None, legal)}} of navigation llm."""
+    messages: dict[int, list[tuple[int, int, str]]] = {}
+    moves: dict[int, dict[int, tuple[str | None, bool]]] = {}
+    for c in calls:
+        try:
+            rec = json.loads(c["record"]) if isinstance(c.get("record"), str) else (c.get("record") or {})
+        except ValueError:
+            continue
+        kind, t, agent = rec.get("kind"), c.get("t"), c.get("agent")
+        if t is None or agent is None:
+            continue
+        if kind == "message" and rec.get("response") is not None:
+            messages.setdefault(int(t), []).append((int(rec.get("round") or 1), int(agent) - 1,
+                                                     str(rec["response"])))
+        elif kind == "move":
+            move = rec.get("move")
+            moves.setdefault(int(t), {})[int(agent) - 1] = (None if move is None else str(move),
+                                                            bool(rec.get("legal")))
+    return {"message_calls": {t: sorted(m) for t, m in messages.items()}, "move_calls": moves}
 
 
 def frames(sc: Scenario, ep: dict[str, Any]) -> list[dict[str, Any]]:
@@ -58,6 +90,8 @@ def frames(sc: Scenario, ep: dict[str, Any]) -> list[dict[str, Any]]:
     finished_on = ep.get("finished_on") or [None] * k
     steps = [StepRecord.from_row(s) for s in (ep.get("steps") or []) if "t" in s]
     initial = ep.get("initial_targets") or [-1] * k
+    message_calls: dict[int, list[tuple[int, int, str]]] = ep.get("message_calls") or {}
+    move_calls: dict[int, dict[int, tuple[str | None, bool]]] = ep.get("move_calls") or {}
     horizon = max(len(p) for p in paths) - 1
     out = []
     for t in range(horizon + 1):
@@ -73,11 +107,14 @@ def frames(sc: Scenario, ep: dict[str, Any]) -> list[dict[str, Any]]:
             reasoning = {a: why for a, why in zip(entry.agents, entry.reasoning, strict=False) if why}
             status = dict(zip(entry.agents, entry.status, strict=True))
             ranked_at = entry.t
+            messages = list(entry.messages) or list(message_calls.get(entry.t, ()))
         else:
             targets = {i: int(g) for i, g in enumerate(initial)}
             rankings, reasoning, status, ranked_at = {}, {}, {}, None
+            messages = []
         out.append({"t": t, "positions": pos, "active": active, "remaining": remaining, "targets": targets,
-                    "rankings": rankings, "reasoning": reasoning, "status": status, "ranked_at": ranked_at})
+                    "rankings": rankings, "reasoning": reasoning, "status": status, "ranked_at": ranked_at,
+                    "messages": messages, "moves": dict(move_calls.get(t, {}))})
     return out
 
 
@@ -103,12 +140,23 @@ def _agent_lines(sc: Scenario, ep: dict[str, Any], fr: dict[str, Any], width: in
             line += f"  ranking {' > '.join(rank)}"
         if fr["status"].get(i) and fr["status"][i] != "ok":
             line += f" [{fr['status'][i]}]"
+        move = fr.get("moves", {}).get(i)
+        if move is not None:
+            answer, legal = move
+            line += f"  move {answer}" if legal else f"  move {answer or '?'}: {'illegal' if answer else 'unparsable'}, stays"
         lines.append(line)
         why = fr["reasoning"].get(i)
         if why:
-            text = " ".join(str(why).split())
-            lines.append("   " + (text[: width - 4] + "..." if len(text) > width - 1 else text))
+            lines.append("   " + _clip(why, width - 4))
+    if fr.get("messages"):
+        lines.append(f"messages before the ranking at t={fr['ranked_at']}:")
+        lines += [f"  round {r}, agent {a + 1}: " + _clip(text, width - 20) for r, a, text in fr["messages"]]
     return lines
+
+
+def _clip(text: Any, width: int) -> str:
+    one = " ".join(str(text).split())
+    return one[: max(1, width)] + "..." if len(one) > width + 3 else one
 
 
 # ------------------------------------------------------------------------------- GIF
