@@ -14,7 +14,10 @@ Scenario files are YAML (the reference format) or JSON with the same keys::
 Optional keys: ``name`` (a string), ``meta`` (a mapping of anything YAML can
 hold; dates become ISO strings) and ``obstacle_rects``, a list of inclusive
 rectangles ``[row0, col0, row1, col1]`` that are obstacles as a whole (a
-MovingAI map's padding is two of them instead of millions of cells), and
+MovingAI map's padding is two of them instead of millions of cells),
+``obstacle_mask``, the compact form of a big grid's obstacles (one base64 string
+per row, :mod:`goalassign.gridmask`; :func:`save_scenario` writes it for grids
+above 64x64 when it is the smaller text), and
 ``events``, changes of the world during an episode (``{t: 5, add_goal: [r, c]}``,
 ``block``, ``unblock``, ``remove_agent``: :mod:`goalassign.events`).
 
@@ -137,6 +140,7 @@ class Scenario:
         meta: dict[str, Any] | None = None,
         source: str | Path | None = None,
         obstacle_rects: Any = (),
+        obstacle_mask: Any = None,
     ) -> Scenario:
         """Validate raw cell lists and build a scenario (raises :class:`ScenarioError`)."""
         if isinstance(size, bool) or not isinstance(size, int | np.integer):
@@ -176,6 +180,18 @@ class Scenario:
                     r, c = cells[i].tolist()
                     what = f"{kind} {goal_label(i) if kind == 'goal' else i + 1}"
                     raise ScenarioError(f"cell [{r}, {c}] of {what} is inside an obstacle_rects rectangle", source)
+        if obstacle_mask is not None:  # the compact form (goalassign.gridmask): no cell listed twice either
+            from .gridmask import decode_mask
+
+            packed = decode_mask(obstacle_mask, size, source, ScenarioError)
+            for kind, cells in groups:
+                inside = np.flatnonzero(packed[cells[:, 0], cells[:, 1]])
+                if len(inside):
+                    i = int(inside[0])
+                    r, c = cells[i].tolist()
+                    what = f"{kind} {goal_label(i) if kind == 'goal' else i + 1}"
+                    raise ScenarioError(f"cell [{r}, {c}] of {what} is an obstacle of obstacle_mask", source)
+            mask |= packed
         mask[o[:, 0], o[:, 1]] = True
         return cls(
             size=size,
@@ -194,7 +210,8 @@ class Scenario:
         for key in ("size", "agents", "goals"):
             if key not in data:
                 raise ScenarioError(f"missing key '{key}'", source)
-        unknown = set(data) - {"size", "agents", "goals", "obstacles", "obstacle_rects", "name", "meta", "events"}
+        unknown = set(data) - {"size", "agents", "goals", "obstacles", "obstacle_rects", "obstacle_mask", "name",
+                               "meta", "events"}
         if unknown:
             raise ScenarioError(f"unknown key(s): {clip(', '.join(sorted(map(str, unknown))), 80)}", source)
         meta = data.get("meta")
@@ -214,6 +231,7 @@ class Scenario:
             meta=meta,
             source=source,
             obstacle_rects=data.get("obstacle_rects"),
+            obstacle_mask=data.get("obstacle_mask"),
         )
         if data.get("events") is not None:  # goalassign.events checks them against this world
             from dataclasses import replace
@@ -372,10 +390,22 @@ def load_scenario(path: str | Path) -> Scenario:
     return Scenario.from_dict(data, name=p.stem, source=p)
 
 
-def save_scenario(scenario: Scenario, path: str | Path) -> Path:
-    """Write a scenario as YAML (or JSON if the suffix is ``.json``), atomically."""
+def save_scenario(scenario: Scenario, path: str | Path, *, compact: bool | None = None) -> Path:
+    """Write a scenario as YAML (or JSON if the suffix is ``.json``), atomically.
+
+    ``compact``: obstacles as an ``obstacle_mask`` (:mod:`goalassign.gridmask`)
+    instead of cell lists; by default when :func:`~goalassign.gridmask.prefer_mask`
+    finds it smaller (grids above 64x64 with many obstacles).
+    """
     p = Path(path)
     data = scenario.to_dict()
+    from .gridmask import encode_mask, prefer_mask
+
+    if compact or (compact is None and prefer_mask(scenario.size, len(data["obstacles"]))):
+        data.pop("obstacle_rects", None)
+        rest = {k: v for k, v in data.items() if k != "obstacles"}
+        data = {"size": rest.pop("size"), "agents": rest.pop("agents"), "goals": rest.pop("goals"),
+                "obstacle_mask": encode_mask(scenario.obstacles), **rest}
     text = json.dumps(data) + "\n" if p.suffix.lower() == ".json" else _dump_yaml(data)
     return write_atomic(p, text)
 
