@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import html as htmllib
+import json
 import re
 import shutil
 from collections.abc import Iterator
@@ -337,6 +338,88 @@ def test_step_record_messages_round_trip() -> None:
     old = {k: v for k, v in row.items() if k != "messages"}  # a step row of an earlier store
     assert "messages" not in StepRecord.from_row(old).to_row()
     assert StepRecord.from_row(old).to_row() == old
+
+
+# --------------------------------------------------------------------- navigation llm
+
+# A hand-worked 3x3 world: agent 1 at (0, 0) for goal A at (0, 2), agent 2 at (2, 0) for goal B at (2, 2),
+# an obstacle in the middle; rank once gives A to 1 and B to 2.
+HAND = "size: 3\nagents: [[0, 0], [2, 0]]\ngoals: [[0, 2], [2, 2]]\nobstacles: [[1, 1]]\n"
+#: (agent, t) -> the scripted move answer.
+MOVES = {
+    (1, 0): "down",              # off the grid: invalid, a stay
+    (2, 0): '{"move": "right"}',  # to (2, 1)
+    (1, 1): '{"move": "right"}',  # to (0, 1)
+    (2, 1): "right",             # to (2, 2) = B: agent 2 arrives at t=2
+    (1, 2): "right",             # to (0, 2) = A: agent 1 arrives at t=3
+}
+_WHO = re.compile(r"You are agent (\d+), at \((\d+), (\d+)\), at t=(\d+) on")
+
+
+@pytest.fixture()
+def navigator() -> Iterator[tuple[str, list[tuple[int, int]]]]:
+    from fakeopenai import Loopback, QuietHandler, completion, read_request, send
+    from oracles import greedy_order, read_table
+
+    asked: list[tuple[int, int]] = []
+
+    class Handler(QuietHandler):
+        def do_POST(self) -> None:
+            body, text = read_request(self)
+            who = _WHO.search(text)
+            if who is None:  # a ranking request: Greedy's order
+                _, letters, mine, _ = read_table(text)
+                answer = json.dumps({"reasoning": "r", "explanation": "e", "ranking": greedy_order(letters, mine)})
+            else:
+                key = (int(who.group(1)), int(who.group(4)))
+                asked.append(key)
+                answer = MOVES.get(key, "stay")
+            send(self, 200, completion(answer, body.get("model"), 30, 5))
+
+    server = Loopback(Handler)
+    try:
+        yield server.url, asked
+    finally:
+        server.close()
+
+
+def test_navigation_section_and_replay_moves(tmp_path: Path, navigator: tuple[str, list[tuple[int, int]]],
+                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    from goalassign.replay import write_replay
+
+    monkeypatch.setenv("NO_PROXY", "127.0.0.1,localhost")
+    url, asked = navigator
+    (tmp_path / "worlds").mkdir()
+    (tmp_path / "worlds" / "hand.yaml").write_text(HAND)
+    exp = tmp_path / "e.yaml"
+    exp.write_text(f"""
+worlds: {{dir: worlds}}
+record_steps: all
+llm_cache: {tmp_path / "cache.sqlite"}
+strategies:
+  - {{name: Greedy, policy: greedy, ranking: once}}
+  - {{name: Navigator, policy: llm, base_url: "{url}", model: navigator, template: compact, ranking: once,
+      navigation: llm, max_retries: 0}}
+out: {tmp_path / "out"}
+""")
+    run_experiment(exp, workers=1, progress=False, report=False, log=lambda _m: None)
+    assert sorted(asked) == sorted(MOVES)
+    paths = write_report(tmp_path / "out", n_boot=200)
+    table = {r["name"]: r for r in _table(paths["csv"])}
+    assert table["Greedy"]["setting"] == "paper" and table["Navigator"]["setting"] == "navigation=llm"
+    nav = table["Navigator"]
+    assert (nav["mean"], nav["invalid_moves"], nav["nav_calls"], nav["paper"]) == ("3.0", "1.0", "5.0", "")
+    md = paths["md"].read_text()
+    sec = md.split("## Setting: Full information; LLM navigation\n", 1)[1].split("\n## ", 1)[0]
+    header = next(line for line in sec.splitlines() if line.startswith("| Strategy"))
+    row = next(line for line in sec.splitlines() if line.startswith("| Navigator"))
+    cells = dict(zip([c.strip() for c in header.strip("|").split(" | ")],
+                     [c.strip() for c in row.strip("|").split(" | ")], strict=True))
+    assert (cells["Invalid moves / episode"], cells["Navigation calls / episode"]) == ("1.0", "5.0")
+    assert "Invalid moves" not in md.split("## Setting: Full information; LLM navigation", 1)[0]
+    page = write_replay(tmp_path / "out", world="hand", strategy="Navigator", out=tmp_path / "n.html").read_text()
+    assert "agent 1: -> A  ranking A > B  move down: illegal, stays" in page
+    assert "agent 2: -> B  ranking B > A  move right" in page
 
 
 # --------------------------------------------------------------------- the page in a real browser
