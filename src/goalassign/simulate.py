@@ -438,6 +438,8 @@ def run_episode(
     rounds: int = 1,
     message_tokens: int = 64,
     navigation: Navigation = "bfs",
+    stream_goals: int | None = None,
+    stream_rate: float | None = None,
 ) -> EpisodeResult:
     """Run one strategy (a policy plus execution options) on one scenario.
 
@@ -445,6 +447,8 @@ def run_episode(
     ``rounds``, ``message_tokens``: protocol ``negotiate`` (:mod:`goalassign.negotiation`).
     ``navigation``: ``"llm"`` asks every agent's model for its moves (:mod:`goalassign.navigation`;
     reference execution, LLM policies); ``"bfs"`` is the reference rule.
+    ``stream_goals``, ``stream_rate``: a seeded task stream; it, or events in ``scenario``, make the
+    episode a dynamic one (:mod:`goalassign.dynamic`).
     """
     check(execution, EXECUTIONS, "execution")
     check(ranking, RANKINGS, "ranking")
@@ -455,6 +459,14 @@ def run_episode(
     check(navigation, NAVIGATIONS, "navigation")
     if navigation == "llm" and execution != "reference":
         raise ValueError("navigation 'llm' needs execution 'reference'")
+    if scenario.events or stream_goals is not None:  # the world changes during the episode
+        from .dynamic import run_dynamic
+
+        return run_dynamic(
+            scenario, policy, execution=execution, ranking=ranking, protocol=protocol, max_steps=max_steps,
+            seed=seed, strategy=strategy, trial=trial, distances=distances, record_steps=record_steps,
+            lost_target=lost_target, rounds=rounds, message_tokens=message_tokens, navigation=navigation,
+            view_radius=view_radius, stream_goals=stream_goals, stream_rate=stream_rate)
     dist = distances if distances is not None else Distances(scenario)
     k = scenario.k
     optimal_makespan = dist.optimal_makespan

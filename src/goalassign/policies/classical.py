@@ -93,15 +93,30 @@ class SolverPolicy(Policy):
     def _solution(self, view: AgentView) -> np.ndarray:
         key = view.state.key()
         if self._cache is None or self._cache[0] != key:
-            self._cache = (key, type(self).solver(view.team_matrix()).goal_of)
+            self._cache = (key, type(self).solver(with_idle(view.team_matrix())).goal_of)
         return self._cache[1]
 
     def rank(self, view: AgentView) -> Ranking:
         goal_of = self._solution(view)
         col = int(goal_of[view.row_in_team()])
+        if col >= len(view.remaining):  # an idle column (more agents than goals): no goal, stand
+            return Ranking([])
         if col < 0:  # infeasible state: fall back to distance order
             return Ranking(view.by_distance())
         return Ranking(view.own_first(view.remaining[col]))
+
+
+def with_idle(matrix: np.ndarray) -> np.ndarray:
+    """``matrix`` (agents x goals) with a 0-cost "idle" column per agent beyond the goal count.
+
+    Only a dynamic world (:mod:`goalassign.dynamic`) has more agents than goals; there the
+    solvers then pick which agents serve the goals (min-max or min-sum over the real pairs) and
+    the rest idle. A matrix with enough goals is returned unchanged.
+    """
+    idle = matrix.shape[0] - matrix.shape[1]
+    if idle <= 0:
+        return matrix
+    return np.hstack([matrix, np.zeros((matrix.shape[0], idle), dtype=matrix.dtype)])
 
 
 class OptimalPolicy(SolverPolicy):

@@ -71,6 +71,7 @@ import numpy as np
 from ..distance import UNREACHABLE
 from ..solvers import Assignment, assignment_cost
 from .base import AgentView, EpisodeContext, Information, Policy, Ranking
+from .classical import with_idle
 
 __all__ = [
     "Agent",
@@ -430,7 +431,7 @@ class _ProtocolPolicy(Policy):
             # Each agent contributes only its own row (what it can observe itself).
             rows = [AgentView(i, st, "restricted").own_distances() for i in agents]
             D = np.asarray(rows, dtype=np.int64).reshape(len(agents), len(st.remaining))
-            res = self.protocol(D)
+            res = self.protocol(with_idle(D))  # more agents than goals (a dynamic world): some idle
             self.count("messages", res.messages)
             self.count("rounds", res.rounds)
             self.count("protocol_runs", 1)
@@ -440,6 +441,8 @@ class _ProtocolPolicy(Policy):
 
     def rank(self, view: AgentView) -> Ranking:
         col = self._won(view).get(view.index, -1)
+        if col >= len(view.remaining):  # an idle column: no goal, stand
+            return Ranking([])
         if col < 0:
             return Ranking(view.by_distance())
         return Ranking(view.own_first(view.remaining[col]))

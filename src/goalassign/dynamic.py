@@ -1,0 +1,276 @@
+"""Dynamic worlds: an episode whose world changes during the run (:mod:`goalassign.events`).
+
+The episode runs the ``reference`` execution model of :mod:`goalassign.simulate`
+with its own functions (``_Episode``, ``_step_reference``, ``_finish``,
+``_drop_lost_targets``), so between events every rule is the reference one.
+Each step ``t``:
+
+1. **Events.** The events of step ``t`` apply in file order: ``add_goal`` adds a
+   goal (the next letter; goal ids are the initial goals, then the added ones
+   in event order), ``block`` / ``unblock`` make a cell an obstacle or free it,
+   ``remove_agent`` takes an agent off the board. Distances are recomputed:
+   only the new goals' fields after ``add_goal``, every field after ``block`` or
+   ``unblock``. An agent standing on a goal that has just appeared serves it at
+   once (service time 0).
+2. **Rank and resolve**, as in the reference rules. At a step with events every
+   agent on the board re-ranks, whatever the ranking: under ``once`` the agents
+   rank at t = 0, at every step with events, and at the step after an agent
+   became free again (see 5). Policies read the world as it is now
+   (``EpisodeState.scenario`` / ``distances``: the goals that have appeared so
+   far, served ones included, and the current obstacles), never the events to
+   come.
+3. **Move** and 4. **collide**: the reference rules (``navigation: llm`` takes its
+   moves from the model under the same rules).
+5. **Finish.** An agent standing on any unserved goal serves it. It is then
+   **free again** and stays on the board (a task stream) while some
+   ``add_goal`` event is still to come, or while the unserved goals outnumber
+   the agents still working (lower-numbered agents first); otherwise it leaves
+   the board, as in the reference rules. A free agent with nothing to do stands
+   still (and occupies its cell).
+
+Run-time rules of the events (what :func:`goalassign.events.check_events`
+cannot decide when the file is loaded):
+
+* ``block`` never moves an agent: one standing on the cell may leave it, and
+  nobody may enter it. A blocked goal that is not yet served stays, unreachable,
+  until its cell is unblocked.
+* ``remove_agent`` of an agent that has already left the board does nothing.
+* Events at or after ``max_steps`` never happen.
+
+The episode ends when every goal is served, including every goal a later event
+would add (makespan: that step), or at ``max_steps`` (a failure, counted as
+``max_steps``), or as soon as no agent is left on the board while goals are
+unserved (also a failure, counted as ``max_steps``).
+
+Stats (``EpisodeResult.stats``, in ``--json``, bench rows and the store):
+``events`` (events applied), ``goals_total`` (initial goals plus every
+``add_goal``), ``goals_served``, ``service_mean`` / ``service_max`` (steps from
+a goal's appearance to the arrival that serves it, over served goals; None when
+none was served) and ``throughput_100`` (goals served per 100 steps of the
+episode). ``sum_of_costs`` is the sum of the service times (None on failure);
+``static_makespan`` and ``optimal_makespan`` are None (no static assignment
+scores a changing world). The compiled kernel (:mod:`goalassign.simkernel`)
+never runs a dynamic episode.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from .distance import Distances, agent_goal_matrix, distance_fields, field_dtype
+from .errors import InputError
+from .events import Event, stream_events
+from .policies.base import EpisodeContext, Policy
+from .simulate import EpisodeResult, _drop_lost_targets, _Episode, _finish, _Grid, _step_reference
+from .vocab import LostTarget, Navigation, ProtocolMode, RankingMode
+from .world import Scenario
+
+__all__ = ["dynamic_stats", "run_dynamic"]
+
+
+class _WorldDistances(Distances):
+    """The distance fields of a world as the events left it (given, not computed here)."""
+
+    def __init__(self, scenario: Scenario, fields: np.ndarray) -> None:
+        self.scenario = scenario
+        self.fields = fields
+        self.matrix = agent_goal_matrix(fields, scenario.agents)
+
+
+class _World:
+    """The changing world of one episode: obstacles, the goals so far, their fields, and the step loop's grid."""
+
+    def __init__(self, scenario: Scenario, distances: Distances, ep: _Episode) -> None:
+        self.base = scenario
+        self.ep = ep
+        self.obstacles = scenario.obstacles.copy()
+        self.goals: list[tuple[int, int]] = [(int(r), int(c)) for r, c in scenario.goals.tolist()]
+        self.fields = distances.fields
+        self.grid = _Grid(distances)
+        ep.field, ep.neighbours = self.grid.field, self.grid.neighbours
+
+    def apply(self, events: Sequence[Event], t: int, appeared: list[int]) -> None:
+        """Apply one step's events, then hand the episode the new world and its distances."""
+        st = self.ep.state
+        added: list[tuple[int, int]] = []
+        reshaped = False
+        for ev in events:
+            if ev.kind == "add_goal":
+                assert ev.cell is not None
+                g = len(self.goals)
+                self.goals.append(ev.cell)
+                added.append(ev.cell)
+                st.remaining.append(g)  # ids grow, so ``remaining`` stays in letter order
+                self.ep.goal_at[ev.cell] = g
+                appeared.append(t)
+            elif ev.kind in ("block", "unblock"):
+                assert ev.cell is not None
+                self.obstacles[ev.cell] = ev.kind == "block"
+                reshaped = True
+            else:  # remove_agent: off the board (nothing happens to an agent that has left it)
+                assert ev.agent is not None
+                st.active[ev.agent] = False
+                st.targets[ev.agent] = -1
+        b = self.base
+        sc = Scenario(b.size, b.agents, np.asarray(self.goals, dtype=np.int64).reshape(-1, 2), self.obstacles.copy(),
+                      b.name, b.meta)
+        if reshaped:  # every field changes
+            self.fields = distance_fields(sc.obstacles, sc.goals, field_dtype(sc.obstacles))
+        elif added:  # only the new goals' fields
+            new = distance_fields(sc.obstacles, np.asarray(added, dtype=np.int64), self.fields.dtype)
+            self.fields = np.concatenate([self.fields, new])
+        dist = _WorldDistances(sc, self.fields)
+        if reshaped:
+            self.grid = _Grid(dist)
+            self.ep.field, self.ep.neighbours = self.grid.field, self.grid.neighbours
+        else:  # same obstacles: the old fields' list copies and the neighbour lists stay valid
+            self.grid.arrays = self.fields
+        self.ep.sc = sc
+        self.ep.dist = dist
+        st.scenario = sc
+        st.distances = dist
+
+
+def dynamic_stats(applied: int, goals_total: int, service: list[int], makespan: int) -> dict[str, Any]:
+    """The dynamic-world stats of an episode (names shared with the report and replay)."""
+    return {
+        "events": int(applied),
+        "goals_total": int(goals_total),
+        "goals_served": len(service),
+        "service_mean": float(np.mean(service)) if service else None,
+        "service_max": int(max(service)) if service else None,
+        "throughput_100": 100.0 * len(service) / max(int(makespan), 1),
+    }
+
+
+def run_dynamic(
+    scenario: Scenario,
+    policy: Policy,
+    *,
+    execution: str = "reference",
+    ranking: RankingMode = "every-step",
+    protocol: ProtocolMode = "one-round",
+    max_steps: int = 100,
+    seed: int = 0,
+    strategy: str | None = None,
+    trial: int = 0,
+    distances: Distances | None = None,
+    record_steps: bool = False,
+    lost_target: LostTarget = "stand",
+    rounds: int = 1,
+    message_tokens: int = 64,
+    navigation: Navigation = "bfs",
+    view_radius: int | None = None,
+    stream_goals: int | None = None,
+    stream_rate: float | None = None,
+) -> EpisodeResult:
+    """Run one episode of ``scenario`` with its events, plus a task stream of ``stream_goals`` goals at
+    ``stream_rate`` goals per step (:func:`goalassign.events.poisson_stream`, seeded by ``seed``), under
+    the reference rules (module docstring). ``distances``: the world's fields at t = 0 before its events
+    (what :class:`~goalassign.distance.Distances` computes for ``scenario``), if at hand."""
+    what = f"world {scenario.name or '(unnamed)'} changes during the episode (events or a task stream)"
+    if execution != "reference":
+        raise InputError(f"{what}: it runs under execution 'reference' only, not {execution!r}")
+    if view_radius is not None:
+        raise InputError(f"{what}: view_radius does not apply to dynamic worlds")
+    events = stream_events(scenario, stream_goals, stream_rate, seed)
+    step = _step_reference
+    if navigation == "llm":
+        from .navigation import step_llm
+
+        step = step_llm
+    k = scenario.k
+    base = distances if distances is not None else Distances(scenario)
+    policy.start(EpisodeContext(scenario, base, seed, scenario.name, trial))
+    ep = _Episode(scenario, policy, base, protocol, record_steps)
+    ep.negotiation = (int(rounds), int(message_tokens))
+    st = ep.state
+    world = _World(scenario, base, ep)
+
+    pending = deque(events)
+    adds_left = sum(ev.kind == "add_goal" for ev in events)
+    goals_total = k + adds_left
+    appeared: list[int] = [0] * k  # step each goal appeared, by goal id
+    served_at: dict[int, int] = {}
+    arrivals: list[int | None] = [None] * k
+    finished_on: list[int | None] = [None] * k
+    applied = collisions = t = 0
+    rank = True  # whether the agents rank at this step under 'once'
+    initial: list[int] | None = None
+
+    def serve(agents: list[int], now: int) -> tuple[list[int], bool]:
+        """The finish rule; then agents that served a goal are free again or leave (module docstring, 5)."""
+        still = _finish(ep, agents, now, arrivals, finished_on, False)
+        done = sorted(set(agents) - set(still))
+        for i in done:
+            g = finished_on[i]
+            assert g is not None
+            served_at[g] = now
+        stay = len(done) if adds_left else max(0, len(st.remaining) - len(still))
+        freed = done[:stay]
+        for i in freed:
+            st.active[i] = True
+            st.targets[i] = -1
+        return sorted(still + freed), bool(freed)
+
+    agents = st.active_agents
+    while t < max_steps:
+        now: list[Event] = []
+        while pending and pending[0].t == t:
+            now.append(pending.popleft())
+        if now:
+            adds_left -= sum(ev.kind == "add_goal" for ev in now)
+            world.apply(now, t, appeared)
+            applied += len(now)
+            rank = True
+            agents, _ = serve(st.active_agents, t)
+        if len(served_at) == goals_total or not agents:
+            break
+        if rank or ranking == "every-step":
+            if st.remaining:
+                st.targets = ep.rank_and_resolve(agents)
+            else:  # nothing to rank: every agent stands until a goal appears
+                st.targets = np.full(k, -1, dtype=np.int64)
+            rank = False
+        if initial is None:
+            initial = [int(g) for g in st.targets]
+        collisions += step(ep, agents)
+        t += 1
+        st.t = t
+        agents, freed = serve(agents, t)
+        rank = rank or freed
+        if ranking == "once" and lost_target == "stand":
+            _drop_lost_targets(st, agents)
+        if len(served_at) == goals_total:
+            break
+
+    failed = len(served_at) < goals_total
+    makespan = max_steps if failed else t
+    service = [served_at[g] - appeared[g] for g in sorted(served_at)]
+    stats: dict[str, Any] = {f"status_{k_}": v for k_, v in ep.statuses.items()}
+    stats.update(policy.stats())
+    stats.update(dynamic_stats(applied, goals_total, service, makespan))
+    return EpisodeResult(
+        world=scenario.name,
+        strategy=strategy or policy.name,
+        execution="reference",
+        ranking=ranking,
+        k=k,
+        makespan=int(makespan),
+        failed=bool(failed),
+        collisions=int(collisions),
+        arrivals=arrivals,
+        finished_on=finished_on,
+        initial_targets=initial if initial is not None else [-1] * k,
+        static_makespan=None,
+        optimal_makespan=None,
+        paths=ep.paths,
+        sum_of_costs=None if failed else int(sum(service)),
+        step_records=ep.steps,
+        stats=stats,
+        calls=policy.records(),
+    )
