@@ -317,9 +317,9 @@ def test_replay_shows_messages_at_their_step(beyond: tuple[Path, dict[str, Any]]
         if fr["t"] in by_t:
             assert fr["messages"] == list(by_t[fr["t"]].messages)
     page = write_replay(out, world=ep["world"], strategy=name, out=tmp_path / "r.html").read_text()
-    first = steps[0]
-    r, a, text = first.messages[-1]
-    assert f"messages before the ranking at t={first.t}:" in page
+    step0 = steps[0]
+    r, a, text = step0.messages[-1]
+    assert f"messages before the ranking at t={step0.t}:" in page
     assert f"round {r}, agent {a + 1}: {text}" in page
     gif = write_replay(out, world=ep["world"], strategy=name, out=tmp_path / "r.gif")
     assert gif.read_bytes()[:6] in (b"GIF89a", b"GIF87a")
