@@ -106,6 +106,8 @@ def run_strategy(scenario: Scenario, spec: StrategySpec | str, *, seed: int = 0,
             rounds=spec.resolved_negotiation()[0],
             message_tokens=spec.resolved_negotiation()[1],
             navigation=spec.navigation or "bfs",
+            stream_goals=spec.stream_goals,
+            stream_rate=spec.stream_rate,
         )
     finally:
         policy.close()

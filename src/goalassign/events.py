@@ -51,11 +51,12 @@ import numpy as np
 
 from .errors import InputError
 from .fileio import short
+from .vocab import DEFAULT_STREAM_RATE, MAX_STREAM_GOALS, MAX_STREAM_RATE
 
 if TYPE_CHECKING:
     from .world import Scenario
 
-__all__ = ["DEFAULT_STREAM_RATE", "EVENT_KINDS", "MAX_EVENTS", "MAX_EVENT_T", "MAX_STREAM_RATE", "Event",
+__all__ = ["DEFAULT_STREAM_RATE", "EVENT_KINDS", "MAX_EVENTS", "MAX_EVENT_T", "MAX_STREAM_GOALS", "MAX_STREAM_RATE", "Event",
            "EventKind", "check_events", "merge_events", "parse_events", "poisson_stream", "stream_events"]
 
 #: What an event does.
@@ -65,10 +66,6 @@ EVENT_KINDS: tuple[str, ...] = get_args(EventKind)
 MAX_EVENTS = 10_000
 #: Latest step an event may name (the largest step limit a strategy accepts).
 MAX_EVENT_T = 100_000
-#: Arrival rate (goals per step) of a task stream whose rate is not given.
-DEFAULT_STREAM_RATE = 0.5
-#: Largest arrival rate accepted (goals per step).
-MAX_STREAM_RATE = 100.0
 #: Key mixed into a task stream's seed, so it never shares a random stream with a world or a policy.
 _STREAM_KEY = 0x5EED_57AE
 
@@ -236,8 +233,8 @@ def poisson_stream(scenario: Scenario, goals: int, rate: float, seed: int | Sequ
     and world give the same events on any machine (numpy's PCG64 stream).
     Raises :class:`InputError` when the world has too few such cells.
     """
-    if _strict_int(goals) is False or not 1 <= int(goals) <= MAX_EVENTS:
-        raise InputError(f"a task stream has 1..{MAX_EVENTS} goals, got {short(goals)}")
+    if not _strict_int(goals) or not 1 <= int(goals) <= MAX_STREAM_GOALS:
+        raise InputError(f"a task stream has 1..{MAX_STREAM_GOALS} goals, got {short(goals)}")
     if isinstance(rate, bool) or not isinstance(rate, int | float) or not 0 < float(rate) <= MAX_STREAM_RATE:
         raise InputError(f"a task stream's rate must be a number in (0, {MAX_STREAM_RATE:g}] goals per step, "
                          f"got {short(rate)}")

@@ -9,6 +9,12 @@ The ``paper`` preset follows the paper: N=20, k uniform in 2..6, obstacle count
 uniform in 15..30, cells drawn uniformly without overlap (agents, then goals,
 then obstacles). By default a world in which some agent cannot reach some goal
 is rejected and redrawn; :class:`GenerateReport` says how many were.
+
+The ``lifelong`` preset is the ``paper`` distribution plus a task stream: world
+``i`` of seed ``s`` is exactly the ``paper`` world ``i`` of seed ``s``, with
+``stream_goals`` (20) ``add_goal`` events arriving as a Poisson process of
+``stream_rate`` (0.5) goals per step (:func:`goalassign.events.poisson_stream`,
+seeded by ``(s, i)`` apart from the world's own stream).
 """
 
 from __future__ import annotations
@@ -20,6 +26,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, model_validator
 
+from .vocab import DEFAULT_STREAM_RATE, MAX_STREAM_GOALS, MAX_STREAM_RATE
 from .world import MAX_AGENTS, MAX_SIZE, Scenario
 
 Layout = Literal["random", "maze", "rooms", "warehouse"]
@@ -49,10 +56,21 @@ class GeneratorSpec(BaseModel):
         True, strict=True, description="Reject (and redraw) worlds in which some agent cannot reach some goal."
     )
     max_attempts: int = Field(1000, ge=1, strict=True, description="Redraws allowed per world before giving up.")
+    stream_goals: int | None = Field(
+        None, ge=1, le=MAX_STREAM_GOALS, strict=True,
+        description="Dynamic worlds: a Poisson task stream of this many add_goal events on each world "
+        "(goalassign.events.poisson_stream); none by default.",
+    )
+    stream_rate: float | None = Field(
+        None, gt=0, le=MAX_STREAM_RATE, strict=True,
+        description=f"With stream_goals: goals arriving per step (default {DEFAULT_STREAM_RATE}).",
+    )
 
     @model_validator(mode="after")
     def _check(self) -> GeneratorSpec:
         lo, hi = self.agents
+        if self.stream_rate is not None and self.stream_goals is None:
+            raise ValueError("stream_rate applies only with stream_goals")
         if not (1 <= lo <= hi <= MAX_AGENTS):
             raise ValueError(f"agents range must satisfy 1 <= lo <= hi <= {MAX_AGENTS}")
         if self.obstacles is not None:
@@ -70,11 +88,16 @@ class GeneratorSpec(BaseModel):
                 raise ValueError(
                     f"{2 * hi} agents+goals and {n_obs} obstacles do not fit in {self.size}x{self.size}"
                 )
+            if self.stream_goals and 2 * hi + n_obs + self.stream_goals > self.size * self.size:
+                raise ValueError(f"{2 * hi} agents+goals, {n_obs} obstacles and a stream of {self.stream_goals} goals "
+                                 f"do not fit in {self.size}x{self.size}")
         return self
 
 
 PRESETS: dict[str, GeneratorSpec] = {
     "paper": GeneratorSpec(),
+    # The paper's worlds (the same world for the same seed and index) plus a task stream (dynamic worlds).
+    "lifelong": GeneratorSpec(stream_goals=20, stream_rate=DEFAULT_STREAM_RATE),
     "paper-large": GeneratorSpec(size=20, agents=(8, 12), obstacles=(15, 30)),
     "dense": GeneratorSpec(size=20, agents=(2, 6), obstacles=None, density=0.3),
     "scale-256": GeneratorSpec(size=256, agents=(1000, 1000), obstacles=None, density=0.2),
@@ -160,7 +183,15 @@ def generate_one(spec: GeneratorSpec, seed: int, index: int) -> tuple[Scenario, 
         sc = draw(spec, rng)
         if not spec.require_reachable or all_connected(sc):
             meta = {**sc.meta, "seed": int(seed), "index": int(index), "rejected": attempt}  # layouts keep "layout"
-            return Scenario(sc.size, sc.agents, sc.goals, sc.obstacles, f"w{index:05d}", meta), attempt
+            out = Scenario(sc.size, sc.agents, sc.goals, sc.obstacles, f"w{index:05d}", meta)
+            if spec.stream_goals is not None:  # a task stream, from its own random stream: the world is unchanged
+                from dataclasses import replace
+
+                from .events import poisson_stream
+
+                rate = DEFAULT_STREAM_RATE if spec.stream_rate is None else spec.stream_rate
+                out = replace(out, events=poisson_stream(out, spec.stream_goals, rate, (seed, index)))
+            return out, attempt
     raise GenerationError(
         f"no world with every goal reachable after {spec.max_attempts} draws (seed {seed}, world {index})"
     )

@@ -69,7 +69,8 @@ def paper_key(spec: StrategySpec) -> str | None:
     """Which paper row a strategy's settings correspond to, if any (only the paper's own settings qualify)."""
     if spec.max_steps != 100 or spec.information != "full" or spec.execution not in (None, "reference", "static"):
         return None
-    if spec.view_radius is not None or spec.protocol == "negotiate" or spec.ranking_method == "logprobs":
+    if (spec.view_radius is not None or spec.protocol == "negotiate" or spec.ranking_method == "logprobs"
+            or spec.stream_goals is not None):
         return None  # settings beyond the paper's (issue 10): never beside a paper number
     if spec.policy in ("optimal", "greedy", "random") and spec.protocol == "one-round":
         default = {"optimal": "once", "greedy": "every-step", "random": "once"}[spec.policy]

@@ -15,6 +15,9 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from .vocab import (
+    DEFAULT_STREAM_RATE,
+    MAX_STREAM_GOALS,
+    MAX_STREAM_RATE,
     POLICY_NAMES,
     Backend,
     Execution,
@@ -105,6 +108,17 @@ class StrategySpec(BaseModel):
         "target asks its model for up/down/left/right/stay each step; an illegal or unparsable move is a stay, "
         "counted as invalid_moves (goalassign.navigation)."
     )
+    stream_goals: int | None = Field(
+        None, ge=1, le=MAX_STREAM_GOALS, strict=True,
+        description="Dynamic worlds: a seeded Poisson task stream of this many goals added to each world at "
+        "episode start (goalassign.events.poisson_stream, seeded by the episode seed; the same stream for every "
+        "strategy on a world); an agent that serves a goal is free again. Runs under execution 'reference' "
+        "(goalassign.dynamic). Default: none.",
+    )
+    stream_rate: float | None = Field(
+        None, gt=0, le=MAX_STREAM_RATE, strict=True,
+        description=f"With stream_goals: goals arriving per step (default {DEFAULT_STREAM_RATE}).",
+    )
     # --- LLM options (policy 'llm' only) ---
     backend: Backend | None = Field(
         None, description="'openai': any OpenAI-compatible endpoint; 'llama-cpp': embedded GGUF model (default)."
@@ -188,6 +202,13 @@ class StrategySpec(BaseModel):
             if self.view_radius is not None:
                 raise ValueError("navigation 'llm' does not apply with view_radius (the move prompt shows the "
                                  "true neighbourhood)")
+        if self.stream_rate is not None and self.stream_goals is None:
+            raise ValueError("stream_rate applies only with stream_goals")
+        if self.stream_goals is not None:
+            if self.resolved_execution() != "reference":
+                raise ValueError("stream_goals (a dynamic world) runs under execution 'reference' only")
+            if self.view_radius is not None:
+                raise ValueError("stream_goals does not apply with view_radius (dynamic worlds are fully observed)")
         if self.policy in ("optimal", "min-sum") and self.information != "full":
             raise ValueError(
                 f"policy {self.policy!r} solves the whole team's problem and needs information 'full' "
@@ -204,7 +225,10 @@ class StrategySpec(BaseModel):
         return self.ranking or policy_defaults(self.policy).ranking
 
     def resolved_execution(self) -> Execution:
-        """The execution, or the policy's default (:data:`goalassign.vocab.POLICY_DEFAULTS`)."""
+        """The execution, or the policy's default (:data:`goalassign.vocab.POLICY_DEFAULTS`); with a task
+        stream (a dynamic world) the default is 'reference'."""
+        if self.execution is None and self.stream_goals is not None:
+            return "reference"
         return self.execution or policy_defaults(self.policy).execution
 
     def options(self) -> dict[str, Any]:
@@ -222,6 +246,8 @@ class StrategySpec(BaseModel):
             del data["ranking_method"]  # the default: the same strategy as leaving it out
         if data.get("navigation") == "bfs":
             del data["navigation"]  # the default: the same strategy as leaving it out
+        if self.stream_goals is not None:
+            data["stream_rate"] = self.resolved_stream_rate()
         data["ranking"] = self.resolved_ranking()
         data["execution"] = self.resolved_execution()
         if data["ranking"] == "once" and data["execution"] == "reference":
@@ -233,6 +259,10 @@ class StrategySpec(BaseModel):
     def resolved_negotiation(self) -> tuple[int, int]:
         """(rounds, message_tokens) of protocol 'negotiate', defaults resolved (1, 64)."""
         return self.rounds or 1, self.message_tokens or 64
+
+    def resolved_stream_rate(self) -> float:
+        """The task stream's arrival rate, default resolved (:data:`goalassign.vocab.DEFAULT_STREAM_RATE`)."""
+        return self.stream_rate if self.stream_rate is not None else DEFAULT_STREAM_RATE
 
     def resolved_lost_target(self) -> LostTarget:
         return self.lost_target or "stand"

@@ -83,6 +83,12 @@ EXECUTORS: tuple[str, ...] = get_args(ExecutorName)
 RANKING_METHODS: tuple[str, ...] = get_args(RankingMethod)
 NAVIGATIONS: tuple[str, ...] = get_args(Navigation)
 
+#: Task streams of dynamic worlds (:mod:`goalassign.events`): the arrival rate (goals per step) when
+#: none is given, the largest rate, and the most goals one stream may add.
+DEFAULT_STREAM_RATE = 0.5
+MAX_STREAM_RATE = 100.0
+MAX_STREAM_GOALS = 10_000
+
 
 @dataclass(frozen=True)
 class PolicyDefaults:

@@ -269,8 +269,16 @@ def simulate(files: tuple[str, ...], map_file: str | None, scen_file: str | None
             click.echo(json.dumps(rec))
         else:
             status = "FAILED" if res.failed else "ok"
-            click.echo(f"{name}: {spec.display_name} ({res.execution}, rank {res.ranking}) makespan {res.makespan} "
-                       f"[{status}], optimal {res.optimal_makespan}, collisions {res.collisions}")
+            line = (f"{name}: {spec.display_name} ({res.execution}, rank {res.ranking}) makespan {res.makespan} "
+                    f"[{status}], optimal {res.optimal_makespan}, collisions {res.collisions}")
+            if "goals_total" in res.stats:  # a dynamic world (goalassign.dynamic)
+                st = res.stats
+                mean = "-" if st["service_mean"] is None else f"{st['service_mean']:.2f}"
+                line = (f"{name}: {spec.display_name} ({res.execution}, rank {res.ranking}) makespan {res.makespan} "
+                        f"[{status}], goals served {st['goals_served']}/{st['goals_total']}, service mean {mean} "
+                        f"max {st['service_max']}, throughput {st['throughput_100']:.1f}/100 steps, "
+                        f"events {st['events']}, collisions {res.collisions}")
+            click.echo(line)
 
 
 @click.command()

@@ -93,6 +93,11 @@ run_options = _stack(
                       "(the paper's rule), or llm (--strategy llm): each agent's model answers "
                       "up/down/left/right/stay every step; an illegal or unparsable move is a stay, counted as "
                       "invalid_moves. [default: bfs]"),
+    click.option("--stream-goals", type=click.IntRange(1, vocab.MAX_STREAM_GOALS), default=None,
+                 help="Dynamic world: add a seeded Poisson task stream of this many goals to each world (agents "
+                      "that serve a goal are free again; execution reference). [default: none]"),
+    click.option("--stream-rate", type=click.FloatRange(0, vocab.MAX_STREAM_RATE, min_open=True), default=None,
+                 help=f"With --stream-goals: goals arriving per step. [default: {vocab.DEFAULT_STREAM_RATE}]"),
     click.option("--lost-target", type=_choice(vocab.LostTarget), default=None,
                  help="Rank once, reference execution: an agent whose target another agent claimed first stands "
                       "still (the reference code) or walks on toward it. [default: stand]"),
