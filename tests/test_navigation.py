@@ -68,6 +68,8 @@ class Navigator:
         self.script: Script | None = None
         self.fail_moves = False
         self.prompts: dict[tuple[int, int], str] = {}
+        #: (response_format type, json_schema name, the move enum, max_tokens) of the move requests.
+        self.formats: set[tuple[Any, ...]] = set()
         self.moves = 0
         self.rankings = 0
         self.lock = threading.Lock()
@@ -89,9 +91,11 @@ class Navigator:
                     return
                 agent, t = int(who.group(1)), int(who.group(4))
                 fmt = body.get("response_format") or {}
-                enum = (fmt.get("schema") or {}).get("properties", {}).get("move", {}).get("enum")
-                assert enum == list(MOVE_WORDS) and body.get("max_tokens") == 32
+                schema = fmt.get("schema") or (fmt.get("json_schema") or {}).get("schema") or {}
+                enum = schema.get("properties", {}).get("move", {}).get("enum")
+                name = (fmt.get("json_schema") or {}).get("name")
                 with srv.lock:
+                    srv.formats.add((fmt.get("type"), name, tuple(enum or ()), body.get("max_tokens")))
                     srv.prompts[(agent, t)] = text
                     srv.moves += 1
                 answer = (srv.script or (lambda a, t_, p: json.dumps({"move": rule_move(p)})))(agent, t, text)
@@ -105,6 +109,7 @@ class Navigator:
             self.script = script
             self.fail_moves = False
             self.prompts.clear()
+            self.formats.clear()
 
     def close(self) -> None:
         self.loopback.close()
@@ -148,6 +153,7 @@ def test_scripted_bfs_navigator_reproduces_the_reference_simulation(navigator: N
         kinds = [c.get("kind") for c in res.calls]
         assert kinds.count("move") == asked and all(c["status"] == "move" for c in res.calls if c.get("kind") == "move")
         assert res.stats["calls"] == asked + kinds.count(None)
+        assert navigator.formats == {("json_object", None, MOVE_WORDS, 32)}
         moved += asked
     assert moved > 20 * count  # many move calls, not a vacuous run
 
@@ -225,6 +231,31 @@ def test_move_prompt_shows_the_window_the_moves_and_their_legality(navigator: Na
     assert "up: (2, 0), blocked by agent 2 (illegal)" in p1
     assert "down: (1, 0), blocked by agent 1 (illegal)" in p2 and "Legal now: right, stay." in p2
     assert "Your last moves: stay, stay." in p2  # memory, as the ranking prompts show it
+
+
+@pytest.mark.parametrize(("structured", "form"), [("json_schema", ("json_schema", "move", MOVE_WORDS, 32)),
+                                                 ("none", (None, None, (), 32))])
+def test_structured_output_of_move_calls(navigator: Navigator, structured: str, form: tuple[Any, ...]) -> None:
+    navigator.reset()
+    w = ga.generate("paper", count=1, seed=8).scenarios[0]
+    res = ga.run_strategy(w, nav_spec(navigator.url, structured=structured), runtime=Runtime(use_cache=False))
+    assert navigator.formats == {form}
+    assert outcome(res) == outcome(ga.run_strategy(w, ga.StrategySpec(policy="greedy")))
+
+
+def test_the_compiled_kernel_never_runs_navigation_llm() -> None:
+    from goalassign.policies import make_policy
+    from goalassign.simulate import run_episode
+
+    w = ga.generate("paper", count=1, seed=3).scenarios[0]
+    greedy = make_policy(ga.StrategySpec(policy="greedy"))
+    # The kernel would run greedy silently; the Python loop asks the policy for moves, and greedy has no model.
+    with pytest.raises(TypeError, match="navigation 'llm' needs an LLM policy, not 'greedy'"):
+        run_episode(w, greedy, navigation="llm")
+    with pytest.raises(ValueError, match="unknown navigation 'nope'"):
+        run_episode(w, greedy, navigation="nope")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="navigation 'llm' needs execution 'reference'"):
+        run_episode(w, greedy, navigation="llm", execution="static")
 
 
 def test_failed_move_request_is_an_error_not_a_result(navigator: Navigator) -> None:

@@ -325,7 +325,7 @@ def _ask_move(policy: LLMPolicy, ep: _Episode, i: int, neighbours: list[Neighbou
         t0 = time.perf_counter()
         try:
             reply = backend.complete(Request(messages, dec.temperature, seed, dec.max_tokens, schema,
-                                             dec.structured))
+                                             dec.structured, schema_name="move"))
             retries = reply.retries
         except BackendError as exc:
             if exc.fatal:

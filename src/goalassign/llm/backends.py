@@ -85,6 +85,8 @@ class Request:
     max_tokens: int | None = 512
     schema: dict[str, Any] | None = None
     structured: str = "json_object"
+    #: The schema's name in OpenAI's ``json_schema`` response format.
+    schema_name: str = "goal_ranking"
 
 
 @dataclass
@@ -133,7 +135,7 @@ class Backend:
             return None
         if request.structured == "json_schema":
             return {"type": "json_schema",
-                    "json_schema": {"name": "goal_ranking", "strict": True, "schema": request.schema}}
+                    "json_schema": {"name": request.schema_name, "strict": True, "schema": request.schema}}
         return {"type": "json_object", "schema": request.schema}
 
     def close(self) -> None:
