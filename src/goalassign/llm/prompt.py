@@ -193,7 +193,7 @@ def prompt_variables(view: AgentView, opts: PromptOptions) -> dict[str, Any]:
         r, c = int(sc.goals[g][0]), int(sc.goals[g][1])
         goals.append({"letter": goal_label(g), "row": r, "col": c, "pos": _pos(r, c), "cell": _cell(r, c, n)})
     unclaimed = set(remaining)
-    claimed = [goal_label(g) for g in range(sc.k) if g not in unclaimed]
+    claimed = [goal_label(g) for g in range(len(sc.goals)) if g not in unclaimed]  # more than k in a dynamic world
 
     others = []
     for i in st.active_agents:
@@ -244,7 +244,7 @@ def prompt_variables(view: AgentView, opts: PromptOptions) -> dict[str, Any]:
         "n_agents": len(st.active_agents),
         "n_goals": len(remaining),
         "n_agents_total": sc.k,
-        "n_goals_total": sc.k,
+        "n_goals_total": len(sc.goals),
         "t": int(st.t),
         "round": 2 if st.provisional is not None else 1,
         "ranking_mode": opts.ranking,
@@ -302,12 +302,13 @@ def _full_table(st: Any, me: int, restricted: bool) -> str:
     """Every agent (finished ones all ``∞``) x every goal (claimed ones marked ``*``)."""
     sc = st.scenario
     unclaimed = set(st.remaining)
-    head = ["agent", *(goal_label(g) + ("" if g in unclaimed else "*") for g in range(sc.k))]
+    n_goals = len(sc.goals)  # the goals so far: more than the agents in a dynamic world
+    head = ["agent", *(goal_label(g) + ("" if g in unclaimed else "*") for g in range(n_goals))]
     body = []
     for i in ([me] if restricted else range(sc.k)):
         label = f"{i + 1} (you)" if i == me else str(i + 1)
         if not st.active[i]:
-            body.append([label] + [INFINITY] * sc.k)
+            body.append([label] + [INFINITY] * n_goals)
             continue
         r, c = int(st.positions[i][0]), int(st.positions[i][1])
         d = st.distances.fields[:, r, c].tolist()

@@ -349,7 +349,7 @@ class LLMPolicy(Policy):
                                       "completion_tokens": reply.completion_tokens, "model": reply.model,
                                       "finish_reason": reply.finish_reason})
         if reply is not None:
-            ranking = parse_answer(reply.text, st.remaining, st.scenario.k, fallback,
+            ranking = parse_answer(reply.text, st.remaining, len(st.scenario.goals), fallback,
                                    truncated=reply.finish_reason == "length", bad_answer=bad_answer)
         else:  # never used: rank_many raises LLMRequestError for this step
             ranking = Ranking(list(fallback), "fallback",
