@@ -292,6 +292,63 @@ def test_dynamic_stats_by_hand(dynamic_store: Path) -> None:
     assert 'href="#fig-service-time"' in paths["html"].read_text()
 
 
+STREAM = {
+    "Greedy": ("{policy: greedy}", "paper"),
+    "Greedy, stream": ("{policy: greedy, stream_goals: 20, stream_rate: 0.5}", "stream_goals=20;stream_rate=0.5"),
+    "Optimal every step, stream": ("{policy: optimal, ranking: every-step, stream_goals: 20, stream_rate: 0.5}",
+                                   "stream_goals=20;stream_rate=0.5"),
+    "Random, stream": ("{policy: random, stream_goals: 20, stream_rate: 0.5}", "stream_goals=20;stream_rate=0.5"),
+    "Greedy, faster stream": ("{policy: greedy, stream_goals: 20, stream_rate: 2.0}", "stream_goals=20;stream_rate=2"),
+}
+
+
+def test_task_stream_rows(tmp_path: Path) -> None:
+    out = _run(tmp_path, STREAM, worlds=6)
+    paths = write_report(out, n_boot=1000)
+    table = {r["name"]: r for r in _table(paths["csv"])}
+    for name, (_, key) in STREAM.items():
+        assert table[name]["setting"] == key, name
+    md = paths["md"].read_text()
+    sections = _md_sections(md)
+    assert [r[0] for r in sections["Setting: Full information; task stream (20 goals, rate 0.5 per step)"]] == [
+        "Greedy, stream", "Optimal every step, stream", "Random, stream"]
+    assert [r[0] for r in sections["Setting: Full information; task stream (20 goals, rate 2 per step)"]] == [
+        "Greedy, faster stream"]
+    with Store(out, create=False) as store:
+        for name in ("Greedy, stream", "Random, stream"):
+            eps = store.episodes(strategy=name)
+            assert all(e["stats"]["events"] == 20 for e in eps)
+            per_world = np.array([e["stats"]["service_mean"] for e in sorted(eps, key=lambda e: e["world"])])
+            ci = bootstrap_ci(per_world, n_boot=1000)
+            row = table[name]
+            assert float(row["service_mean"]) == pytest.approx(ci.mean, abs=1e-4)
+            assert float(row["service_mean_low"]) == pytest.approx(ci.low, abs=1e-4)
+            assert int(row["service_max"]) == max(e["stats"]["service_max"] for e in eps)
+            assert float(row["goals_served"]) == pytest.approx(np.mean([e["stats"]["goals_served"] for e in eps]),
+                                                               abs=1e-4)
+            assert row["paper"] == ""
+    assert (out / FIG_SERVICE).read_bytes()[:8] == PNG
+    assert "Mean service time per goal in the dynamic settings" in md
+    assert "Service time mean [95% CI]" not in md.split("## Setting: Full information; task stream", 1)[0]
+
+
+def test_lifelong_preset_worlds_are_their_own_setting(tmp_path: Path) -> None:
+    exp = tmp_path / "e.yaml"
+    exp.write_text(f"""
+worlds: {{preset: lifelong, count: 4, seed: 0}}
+strategies:
+  - {{name: Greedy, policy: greedy}}
+  - {{name: Optimal every step, policy: optimal, ranking: every-step, execution: reference}}
+out: {tmp_path / "out"}
+""")
+    run_experiment(exp, workers=1, progress=False, report=False, log=lambda _m: None)
+    paths = write_report(tmp_path / "out", n_boot=200)
+    assert {r["setting"] for r in _table(paths["csv"])} == {"events"}
+    md = paths["md"].read_text()
+    assert "## Setting: Full information; dynamic world (events)" in md and "(the paper's setting" not in md
+    assert (tmp_path / "out" / FIG_SERVICE).exists()
+
+
 # --------------------------------------------------------------------- replays
 
 

@@ -262,7 +262,7 @@ def compute_table(store: Any, n_boot: int = 10_000) -> list[dict[str, Any]]:
             "column": column,
             "mean": mean_ci.mean, "ci_low": mean_ci.low, "ci_high": mean_ci.high,
             "gap": gap_ci.mean, "gap_low": gap_ci.low, "gap_high": gap_ci.high,
-            "optimal_pct": 100.0 * n_opt / len(mine) if mine else math.nan,
+            "optimal_pct": 100.0 * n_opt / len(mine) if mine and ok.any() else math.nan,
             "optimal_same_worlds": float(np.nanmean(opts)) if ok.any() else math.nan,
             "failures": sum(1 for ep in mine if ep["failed"]),
             "collisions": sum(int(ep["collisions"] or 0) for ep in mine),
@@ -660,8 +660,10 @@ def fig_service_time(rows: list[dict[str, Any]]) -> bytes:
         if r.get("throughput_100") is not None:
             extra.append(f"{r['throughput_100']:.1f} / 100 steps")
         if extra:
-            ax.annotate(", ".join(extra), (0, y), xytext=(4, 0), textcoords="offset points", va="center",
-                        fontsize=7, color="white")
+            ax.annotate(", ".join(extra), (r["service_mean_high"], y), xytext=(6, 0), textcoords="offset points",
+                        va="center", fontsize=7)
+    if shown:
+        ax.set_xlim(0, 1.45 * max(r["service_mean_high"] for r in shown))
     ax.set_yticks(ys, labels, fontsize=8)
     ax.set_xlabel("mean service time per goal (steps from appearance to arrival), 95% CI over worlds")
     ax.set_title("Service time in the dynamic settings")
