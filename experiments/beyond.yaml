@@ -6,14 +6,17 @@
 # prompt, rank once) on a few worlds only: it takes seconds per call on 2 cores and ranks at chance
 # (benchmarks/README.md), so these rows show the mechanisms and their costs (calls, tokens, messages),
 # not what a capable model would do. Point them at a real model with backend/base_url/model.
-# Compare rows only within a setting: full information vs a view radius, one-round vs negotiate.
+# The report groups the rows by setting (full information or a view radius, one round or negotiate with
+# R rounds, a static world or a task stream, BFS or LLM navigation): compare rows only within a section.
 # See docs/beyond.md.
-title: "Beyond the paper: partial views, negotiation, log-probability rankings"
+title: "Beyond the paper: partial views, negotiation, task streams, LLM navigation, log-probability rankings"
 description: >-
   Greedy and the LLM agents under partial observability (each agent sees the cells within a Chebyshev
   view radius and plans on its own belief map), with R rounds of broadcast messages before each ranking
-  (protocol negotiate; classical agents declare their first choice), and SmolLM2 ranking by the next-token
-  probabilities of the goal letters. Optimal and Random are the full-information references.
+  (protocol negotiate; classical agents declare their first choice), in a lifelong task stream (20 more
+  goals arriving as a Poisson stream; a served agent is free again), with the model choosing every move
+  (navigation llm), and SmolLM2 ranking by the next-token probabilities of the goal letters. Each setting
+  is its own table, with its own Optimal / Greedy references where they ran in it.
 worlds: {preset: paper, count: 100, seed: 0}
 trials: 1
 out: runs/beyond
@@ -32,6 +35,12 @@ strategies:
   # --- negotiation: declare-then-rank, the classical counterpart (same assignment, message budget counted)
   - {name: "Greedy, negotiate 1 round", policy: greedy, protocol: negotiate, rounds: 1}
   - {name: "Greedy, negotiate 3 rounds", policy: greedy, protocol: negotiate, rounds: 3}
+  # --- lifelong task stream: 20 more goals per world, a Poisson stream of 0.5 goals per step (seeded per
+  #     world, the same stream for every row); service time from a goal's appearance to its arrival
+  - {name: "Greedy, stream of 20", policy: greedy, stream_goals: 20, stream_rate: 0.5}
+  - {name: "Optimal every step, stream of 20", policy: optimal, ranking: every-step, stream_goals: 20,
+     stream_rate: 0.5}
+  - {name: "Random, stream of 20", policy: random, stream_goals: 20, stream_rate: 0.5}
   # --- stand-in model rows (a few worlds)
   - name: "SmolLM2 logprobs, once"
     policy: llm
@@ -59,3 +68,19 @@ strategies:
     rounds: 1
     message_tokens: 24
     worlds: 3
+  # --- LLM navigation: the model picks every move (one call per agent and step). Without OPENAI_API_KEY
+  #     the embedded SmolLM2 stands in on the two 2-agent worlds with a 20-step limit (about 3 s per move
+  #     call here; it moves at chance, so most of its episodes would otherwise run all 100 steps)
+  - name: "GPT-4.1 once, distances, navigation llm"
+    policy: llm
+    backend: openai
+    model: gpt-4.1
+    ranking: once
+    distances: true
+    navigation: llm
+    fallback:
+      action: swap
+      set: {backend: llama-cpp, base_url: null, model: null, api_key_env: null, image: false, template: compact,
+            max_tokens: 64, max_steps: 20}
+      subset: [w00011, w00083]   # 2 agents each (optimal makespans 4 and 6)
+    notes: "the stand-in runs with a 20-step limit (max_steps: 20)"
