@@ -21,7 +21,7 @@ import functools
 import os
 import sys
 from concurrent.futures import ThreadPoolExecutor
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -273,6 +273,27 @@ def _kernels() -> tuple[Any, Any, Any, Any]:
     return jit(_bfs_block), jit(_longest_bound), jit(_bfs_rows), jit(_nearest)
 
 
+#: Sources per block of :func:`cell_major_fields`: one block's fields stay in cache while they are scattered.
+_CELL_BLOCK = 32
+
+
+def _place(block: np.ndarray, out: np.ndarray, col0: int) -> None:  # pragma: no cover - compiled
+    """``out[c, col0 + i] = block[i, c]``: a block of goal-major fields (flat) into the cell-major array."""
+    b = block.shape[0]
+    for c in range(block.shape[1]):
+        row = out[c]
+        for i in range(b):
+            row[col0 + i] = block[i, c]
+
+
+@functools.cache
+def _place_kernel() -> Any:
+    """:func:`_place` compiled by numba (or loaded from its on-disk cache), on first use."""
+    import numba
+
+    return numba.njit(cache=True, nogil=True)(_place)
+
+
 def _template(blocked: np.ndarray) -> np.ndarray:
     """The flattened padded grid of the kernels: -1 on obstacles and the border, :data:`_UNSEEN` on free cells."""
     n_rows, n_cols = blocked.shape
@@ -330,6 +351,46 @@ def distance_fields(obstacles: np.ndarray, sources: np.ndarray, dtype: Any = np.
                           zip(bounds[:-1], bounds[1:], strict=True)))
     else:
         bfs_block(template, n_cols, padded, out)
+    return out
+
+
+def cell_major_fields(obstacles: np.ndarray, sources: np.ndarray, dtype: Any = np.int32) -> np.ndarray:
+    """:func:`distance_fields` in cell-major order: ``(N*N, m)``, ``out[r * N + c, s]`` = distance from source ``s``.
+
+    The simulation's greedy ranking reads every goal's distance from one cell at a
+    time, so it wants this layout. Computed in blocks of :data:`_CELL_BLOCK` sources
+    (their goal-major fields in a small buffer, then scattered into the rows), never
+    as the whole goal-major array: half the memory of fields plus a transposed copy.
+    """
+    blocked = np.asarray(obstacles, dtype=bool)
+    n_rows, n_cols = blocked.shape
+    template = _template(blocked)
+    src = np.asarray(sources, dtype=np.int64).reshape(-1, 2)
+    padded = np.ascontiguousarray((src[:, 0] + 1) * (n_cols + 2) + src[:, 1] + 1)
+    m = src.shape[0]
+    out = np.empty((n_rows * n_cols, m), dtype=dtype)
+    if not m:
+        return out
+    bfs_block, place = _kernels()[0], _place_kernel()
+
+    def work(lo: int, hi: int) -> None:
+        block = np.empty((min(_CELL_BLOCK, hi - lo), n_rows, n_cols), dtype=dtype)
+        for g0 in range(lo, hi, _CELL_BLOCK):
+            g1 = min(hi, g0 + _CELL_BLOCK)
+            part = block[: g1 - g0]
+            bfs_block(template, n_cols, padded[g0:g1], part)
+            place(part.reshape(g1 - g0, n_rows * n_cols), out, g0)
+
+    threads = m // _SOURCES_PER_THREAD
+    if threads > 1:
+        threads = min(os.cpu_count() or 1, threads)
+    if threads > 1:  # whole blocks per thread; each thread writes its own columns
+        n_blocks = -(-m // _CELL_BLOCK)
+        bounds = [min(m, b * _CELL_BLOCK) for b in np.linspace(0, n_blocks, threads + 1).astype(int).tolist()]
+        with ThreadPoolExecutor(threads) as pool:
+            list(pool.map(lambda ab: work(*ab), zip(bounds[:-1], bounds[1:], strict=True)))
+    else:
+        work(0, m)
     return out
 
 
@@ -419,9 +480,17 @@ class Distances:
     ``fields[g]`` is the BFS field from goal ``g`` (dtype :func:`field_dtype`);
     ``matrix[i, g]`` the distance from agent ``i``'s start cell to goal ``g``
     (``int32``).
+
+    ``layout="cell"`` computes the same distances in cell-major order instead
+    (:attr:`cellmajor`, :func:`cell_major_fields`), which is what the compiled
+    greedy simulation reads; :attr:`fields` is then a strided view of it (no
+    copy, the same numbers, slower to scan one goal's field).
     """
 
-    def __init__(self, scenario: Scenario) -> None:
+    _fields: np.ndarray | None = None
+    _cellmajor: np.ndarray | None = None
+
+    def __init__(self, scenario: Scenario, layout: Literal["goal", "cell"] = "goal") -> None:
         dtype = field_dtype(scenario.obstacles)
         cells = scenario.size * scenario.size
         # The fields themselves plus one padded int32 scratch grid per BFS thread.
@@ -435,8 +504,35 @@ class Distances:
                 "machine's memory)"
             )
         self.scenario = scenario
-        self.fields = distance_fields(scenario.obstacles, scenario.goals, dtype)
-        self.matrix = agent_goal_matrix(self.fields, scenario.agents)
+        if layout == "cell":
+            self._cellmajor = cell_major_fields(scenario.obstacles, scenario.goals, dtype)
+            a = scenario.agents
+            self.matrix = np.ascontiguousarray(self._cellmajor[a[:, 0] * scenario.size + a[:, 1]], dtype=np.int32)
+        else:
+            self.fields = distance_fields(scenario.obstacles, scenario.goals, dtype)
+            self.matrix = agent_goal_matrix(self.fields, scenario.agents)
+
+    @property
+    def fields(self) -> np.ndarray:
+        """``(goals, N, N)``: the BFS field of each goal."""
+        if self._fields is None:
+            if self._cellmajor is None:
+                raise AttributeError("these Distances have no fields")
+            n = self.scenario.size
+            view = self._cellmajor.T.reshape(-1, n, n)  # splitting an axis: a view, never a copy
+            assert np.shares_memory(view, self._cellmajor)
+            self._fields = view
+        return self._fields
+
+    @fields.setter
+    def fields(self, value: np.ndarray) -> None:
+        self._fields = value
+        self._cellmajor = None  # new fields: a cell-major copy of the old ones would be wrong
+
+    @property
+    def cellmajor(self) -> np.ndarray | None:
+        """``(N*N, goals)`` distances when computed in that layout (``layout="cell"``), else None."""
+        return self._cellmajor
 
     def at(self, goal: int, cell: tuple[int, int] | np.ndarray) -> int:
         """Distance from ``cell`` to goal ``goal`` (:data:`UNREACHABLE` if none)."""

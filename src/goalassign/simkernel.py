@@ -163,10 +163,13 @@ def _resolve(cellmajor: np.ndarray, pos: np.ndarray, act: np.ndarray, n_act: int
 
 def _advance(nbr: np.ndarray, fields: np.ndarray, cellmajor: np.ndarray, goal_at: np.ndarray, pos: np.ndarray,
              act: np.ndarray, n_act: int, remaining: np.ndarray, targets: np.ndarray, arrivals: np.ndarray,
-             finished_on: np.ndarray, t: int, t_stop: int, greedy: bool, stand: bool, occ: np.ndarray,
-             prop: np.ndarray, taken: np.ndarray, own: np.ndarray, hist: np.ndarray,
+             finished_on: np.ndarray, t: int, t_stop: int, greedy: bool, stand: bool, cm_moves: bool,
+             occ: np.ndarray, prop: np.ndarray, taken: np.ndarray, own: np.ndarray, hist: np.ndarray,
              counts: np.ndarray) -> tuple[int, int]:  # pragma: no cover - compiled
     """Run steps from ``t`` until ``t_stop`` or until no agent is active; returns ``(t, n_act)``.
+
+    Moves read ``fields[goal, cell]``, or ``cellmajor[cell, goal]`` (the same number) with
+    ``cm_moves`` (a :class:`~goalassign.distance.Distances` computed cell-major has no fields).
 
     ``act[:n_act]`` lists the active agents in index order (kept compact);
     ``hist[s]`` gets every agent's cell after step ``t + s + 1``;
@@ -191,7 +194,7 @@ def _advance(nbr: np.ndarray, fields: np.ndarray, cellmajor: np.ndarray, goal_at
                     q = nbr[p, m]
                     if q < 0 or occ[q] == stamp:
                         continue
-                    d = int(fields[g, q])
+                    d = int(cellmajor[q, g]) if cm_moves else int(fields[g, q])
                     if d < 0:
                         d = _FAR
                     if best < 0 or d < best_d:
@@ -226,8 +229,8 @@ def _advance(nbr: np.ndarray, fields: np.ndarray, cellmajor: np.ndarray, goal_at
 
 
 def _run(nbr: np.ndarray, fields: np.ndarray, cellmajor: np.ndarray, goal_at: np.ndarray, start: np.ndarray,
-         targets: np.ndarray, max_steps: int, greedy: bool,
-         stand: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, int, int, int]:  # pragma: no cover
+         targets: np.ndarray, max_steps: int, greedy: bool, stand: bool,
+         cm_moves: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, int, int, int]:  # pragma: no cover
     """A whole episode (fixed targets, or greedy re-ranking) in one call: one dispatch, not one per step.
 
     Returns ``(history, arrivals, finished_on, t, agents left, collisions, rankings)``;
@@ -236,7 +239,7 @@ def _run(nbr: np.ndarray, fields: np.ndarray, cellmajor: np.ndarray, goal_at: np
     """
     k = start.shape[0]
     n_cells = nbr.shape[0]
-    n_goals = fields.shape[0]
+    n_goals = cellmajor.shape[1] if cm_moves else fields.shape[0]
     pos = start.copy()
     act = np.arange(k)
     remaining = np.ones(n_goals, dtype=np.bool_)
@@ -255,8 +258,8 @@ def _run(nbr: np.ndarray, fields: np.ndarray, cellmajor: np.ndarray, goal_at: np
     n_act = k
     while n_act > 0 and t < max_steps:
         t1, n_act = _advance(nbr, fields, cellmajor, goal_at, pos, act, n_act, remaining, targets, arrivals,
-                             finished_on, t, min(max_steps, t + chunk), greedy, stand, occ, prop, taken, own, hist,
-                             counts)
+                             finished_on, t, min(max_steps, t + chunk), greedy, stand, cm_moves, occ, prop, taken,
+                             own, hist, counts)
         if t1 + 1 > history.shape[0]:
             grown = np.empty((max(2 * history.shape[0], t1 + 1), k), dtype=np.int32)
             grown[: t + 1] = history[: t + 1]
@@ -305,6 +308,17 @@ class KernelRun:
     paths: list[list[tuple[int, int]]]
 
 
+def prefers_cell_major(spec: Any, record_steps: bool = False) -> bool:
+    """Whether a :class:`~goalassign.spec.StrategySpec` runs here ranking every step on every cell's
+    distances, so that its :class:`~goalassign.distance.Distances` is best computed cell-major
+    (``layout="cell"``: no goal-major fields, no transposed copy). Only a matter of speed: any
+    other reader of those distances gets the same fields, made on first use."""
+    return (ENABLED and spec.policy in EVERY_STEP_POLICIES and spec.resolved_ranking() == "every-step"
+            and spec.resolved_execution() == "reference" and spec.protocol == "one-round" and not record_steps
+            and spec.view_radius is None and spec.navigation in (None, "bfs") and spec.stream_goals is None
+            and spec.information == "full")
+
+
 def first_targets(ep: _Episode, policy: Policy, protocol: str, record_steps: bool) -> np.ndarray | None:
     """The t=0 targets (k,), -1 = none, of greedy, optimal and min-sum, resolved in the kernel.
 
@@ -345,12 +359,18 @@ class _Board:
     def __init__(self, dist: Distances) -> None:
         sc = dist.scenario
         n, g = sc.size, sc.goals.shape[0]
-        self.fields = dist.fields.reshape(g, n * n)
+        self.n_goals = g
+        self._cellmajor: np.ndarray | None = dist.cellmajor
+        #: Whether moves read the cell-major copy (``Distances(layout="cell")``: no goal-major fields made).
+        self.cm_moves = self._cellmajor is not None
+        if self._cellmajor is not None:
+            self.fields = np.zeros((0, n * n), dtype=self._cellmajor.dtype)  # unread
+        else:
+            self.fields = dist.fields.reshape(g, n * n)
         self.nbr: np.ndarray = _kernels()[0](np.ascontiguousarray(~sc.obstacles))
         self.goal_at = np.full(n * n, -1, dtype=np.int64)
         self.goal_at[sc.goals[:, 0] * n + sc.goals[:, 1]] = np.arange(g)
         self.start = (sc.agents[:, 0] * n + sc.agents[:, 1]).astype(np.int64)
-        self._cellmajor: np.ndarray | None = None
 
     @property
     def cellmajor(self) -> np.ndarray:
@@ -390,13 +410,14 @@ def run_reference(ep: _Episode, policy: Policy, *, ranking: str, max_steps: int,
     n = ep.sc.size
     every = ranking == "every-step"
     fields = board.fields
-    cellmajor = board.cellmajor if every else fields[:0].T  # unread when ranking once
+    cellmajor = board.cellmajor if every or board.cm_moves else fields[:0].T  # unread when ranking once
     targets = np.asarray(ep.state.targets, dtype=np.int64).copy()
     greedy = every and policy.name == "greedy"
     stand = ranking == "once" and lost_target == "stand"
     if not every or greedy:
         history, arrivals, finished_on, t, n_act, collisions, ranked = run(
-            board.nbr, fields, cellmajor, board.goal_at, board.start, targets, max_steps, greedy, stand)
+            board.nbr, fields, cellmajor, board.goal_at, board.start, targets, max_steps, greedy, stand,
+            board.cm_moves)
     else:
         history, arrivals, finished_on, t, n_act, collisions, ranked = _run_solver(
             board, type(policy).solver, cellmajor, targets, max_steps, resolve, advance)  # type: ignore[attr-defined]
@@ -428,7 +449,7 @@ def _run_solver(board: _Board, solver: Any, cellmajor: np.ndarray, targets: np.n
     resolves those rankings by serial dictatorship and steps.
     """
     k = board.start.shape[0]
-    n_goals = board.fields.shape[0]
+    n_goals = board.n_goals
     pos = board.start.copy()
     act = np.arange(k, dtype=np.int64)
     remaining = np.ones(n_goals, dtype=np.bool_)
@@ -453,7 +474,8 @@ def _run_solver(board: _Board, solver: Any, cellmajor: np.ndarray, targets: np.n
             own[:n_act] = -1
             counts[1] += n_act
         t1, n_act = advance(board.nbr, board.fields, cellmajor, board.goal_at, pos, act, n_act, remaining, targets,
-                            arrivals, finished_on, t, t + 1, False, False, occ, prop, taken, own, hist, counts)
+                            arrivals, finished_on, t, t + 1, False, False, board.cm_moves, occ, prop, taken, own,
+                            hist, counts)
         history.append(hist[: t1 - t].copy())
         t = t1
     return np.concatenate(history), arrivals, finished_on, t, n_act, int(counts[0]), int(counts[1])
@@ -476,10 +498,11 @@ def warm_cache() -> None:
     for size in (4, 12, 200):  # int8, int16 and int32 fields (free cells - 1 > 32767 at 200x200)
         sc = Scenario.from_cells(size, [[0, 0], [0, 1], [1, 0]], [[size - 1, size - 1], [size - 1, 0], [0, size - 1]])
         dist = Distances(sc)
+        cells = Distances(sc, layout="cell")
         distance_fields(sc.obstacles, sc.goals)
         goal_rows(sc.obstacles, sc.goals, sc.agents, limit=size)
         bottleneck_lower_bound(sc.obstacles, sc.goals, sc.agents)
         for policy, rank in (("greedy", "every-step"), ("greedy", "once"), ("optimal", "every-step"),
                              ("min-sum", "once")):
-            run_strategy(sc, StrategySpec(policy=policy, ranking=rank, execution="reference"),
-                         distances=dist)
+            for d in (dist, cells):
+                run_strategy(sc, StrategySpec(policy=policy, ranking=rank, execution="reference"), distances=d)

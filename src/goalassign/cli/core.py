@@ -256,8 +256,14 @@ def simulate(files: tuple[str, ...], map_file: str | None, scen_file: str | None
 
             runtime = replace(runtime, records_dir=Path("goalassign-dry-run"))
     paths = paths or spec.resolved_execution() == "mapf"
+    from ..distance import Distances
+    from ..simkernel import prefers_cell_major
+
+    cell_major = prefers_cell_major(spec, record_steps)
     for name, sc in load_inputs(files, map_file, scen_file, n_agents):
-        res = run_strategy(sc, spec, seed=seed, record_steps=record_steps, runtime=runtime)
+        # Greedy ranked every step reads every cell's distances: compute them cell-major (same numbers).
+        dist = Distances(sc, layout="cell") if cell_major and not sc.events else None
+        res = run_strategy(sc, spec, seed=seed, record_steps=record_steps, runtime=runtime, distances=dist)
         if runtime.dry_run:
             from .llm import print_dry_run
 
