@@ -198,13 +198,14 @@ def test_strategy_stream_options() -> None:
     assert stream.fingerprint() == StrategySpec(policy="optimal", stream_goals=20, stream_rate=0.5).fingerprint()
     assert stream.fingerprint() != StrategySpec(policy="optimal", stream_goals=20, stream_rate=1).fingerprint()
     assert stream.fingerprint() != base.fingerprint()
-    for bad, message in [({"stream_rate": 1.0}, "stream_rate applies only with stream_goals"),
+    cases: list[tuple[dict[str, Any], str]] = [({"stream_rate": 1.0}, "stream_rate applies only with stream_goals"),
                          ({"stream_goals": 5, "execution": "static"}, "execution 'reference' only"),
                          ({"stream_goals": 5, "view_radius": 3}, "does not apply with view_radius"),
                          ({"stream_goals": 0}, "greater than or equal to 1"),
                          ({"stream_goals": True}, "valid integer"),
                          ({"stream_goals": 5, "stream_rate": True}, "valid number"),
-                         ({"stream_goals": 5, "stream_rate": 0}, "greater than 0")]:
+                         ({"stream_goals": 5, "stream_rate": 0}, "greater than 0")]
+    for bad, message in cases:
         with pytest.raises(ValueError, match=message):
             StrategySpec(policy="greedy", **bad)
 
