@@ -35,6 +35,7 @@ from oracles import greedy_order, read_table
 _WHO = re.compile(r"You are agent (\d+), at \((\d+), (\d+)\), at t=(\d+) on")
 _MOVE = re.compile(r"^(up|down|left|right): (?:\((\d+), (\d+)\), )?(free|blocked by [^(]*|off the grid)"
                    r"(?:, (?:(\d+) steps?|(unreachable)))?", re.M)
+_TABLE = re.compile(r"^agent\s*\|", re.M)
 _LEGAL = re.compile(r"^Legal now: (.*)\.$", re.M)
 
 
@@ -80,8 +81,9 @@ class Navigator:
                 body, text = read_request(self)
                 who = _WHO.search(text)
                 if who is None:  # a ranking request
-                    me, letters, mine, _ = read_table(text)
-                    answer = json.dumps({"reasoning": "r", "explanation": "e", "ranking": greedy_order(letters, mine)})
+                    # No table: the agent knows no free goal (a view radius), so there is nothing to rank.
+                    order = greedy_order(*read_table(text)[1:3]) if _TABLE.search(text) else []
+                    answer = json.dumps({"reasoning": "r", "explanation": "e", "ranking": order})
                     with srv.lock:
                         srv.rankings += 1
                     send(self, 200, completion(answer, body.get("model"), 50, 20))
@@ -156,6 +158,23 @@ def test_scripted_bfs_navigator_reproduces_the_reference_simulation(navigator: N
         assert navigator.formats == {("json_object", None, MOVE_WORDS, 32)}
         moved += asked
     assert moved > 20 * count  # many move calls, not a vacuous run
+
+
+@pytest.mark.parametrize(("radius", "known", "count", "seed"), [(3, False, 12, 31), (2, True, 12, 32), (19, False, 4, 33)])
+def test_scripted_bfs_navigator_reproduces_partial_observability(navigator: Navigator, radius: int, known: bool,
+                                                                 count: int, seed: int) -> None:
+    """Under a view radius the prompt shows the belief field's distances (toward the target, or toward the
+    nearest unseen cell while exploring): the rule's move read off them is Greedy's walk with that radius."""
+    explored = 0
+    for w in ga.generate("paper", count=count, seed=seed).scenarios:
+        navigator.reset()
+        res = ga.run_strategy(w, nav_spec(navigator.url, view_radius=radius, goals_known=known),
+                              runtime=Runtime(use_cache=False))
+        want = ga.run_strategy(w, ga.StrategySpec(policy="greedy", view_radius=radius, goals_known=known))
+        assert outcome(res) == outcome(want), w.name
+        assert res.stats["nav_calls"] == len(navigator.prompts) and res.stats["invalid_moves"] == 0
+        explored += sum("You have no target: explore." in p for p in navigator.prompts.values())
+    assert (explored > 0) == (not known and radius < 19)  # exploring agents were asked too
 
 
 # A hand-worked 3x3 world: agent 1 at (0, 0) for goal A at (0, 2), agent 2 at (2, 0) for goal B at (2, 2),
@@ -258,6 +277,22 @@ def test_the_compiled_kernel_never_runs_navigation_llm() -> None:
         run_episode(w, greedy, navigation="llm", execution="static")
 
 
+def test_move_prompt_under_a_view_radius_shows_only_what_the_agent_has_seen(navigator: Navigator) -> None:
+    navigator.reset()
+    ga.run_strategy(ga.Scenario.from_dict(HAND), nav_spec(navigator.url, ranking="every-step", view_radius=1),
+                    runtime=Runtime(use_cache=False))
+    p = navigator.prompts[(1, 0)]  # agent 1 at (0, 0) sees rows 0-1 and cols 0-1: no goal, not agent 2
+    assert "You see only the 3x3 square of cells around you;" in p
+    assert "You have no target: explore. The nearest cell you have not seen is 2 steps from you." in p
+    assert (
+        "row 2  x  x  ?  ?  ?\n"
+        "row 1  x  x  .  #  ?\n"
+        "row 0  x  x  Y  .  ?\n"
+    ) in p
+    assert "up: (1, 0), free, 1 step from there to the nearest cell you have not seen\n" in p
+    assert "? = not seen yet" in p
+
+
 def test_failed_move_request_is_an_error_not_a_result(navigator: Navigator) -> None:
     navigator.reset()
     navigator.fail_moves = True
@@ -304,8 +339,6 @@ def run_main(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, 
      "default)"),
     (["--strategy", "llm", "--navigation", "llm", "--execution", "strict"],
      "error: navigation 'llm' needs execution 'reference' (its blocking, collision and finishing rules)"),
-    (["--strategy", "llm", "--navigation", "llm", "--view-radius", "3"],
-     "error: navigation 'llm' does not apply with view_radius (the move prompt shows the true neighbourhood)"),
 ])
 def test_cli_validation_is_one_line(world_file: Path, capsys: pytest.CaptureFixture[str], args: list[str],
                                     message: str) -> None:

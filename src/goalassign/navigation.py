@@ -56,7 +56,7 @@ if TYPE_CHECKING:
     from .spec import StrategySpec
 
 __all__ = ["MOVE_MAX_TOKENS", "MOVE_WORDS", "WINDOW", "MoveDecoding", "Neighbour", "bfs_move", "move_schema",
-           "move_template", "neighbourhood", "parse_move", "resolve_move_decoding", "step_llm"]
+           "move_template", "neighbourhood", "parse_move", "resolve_move_decoding", "step_llm", "walk_field"]
 
 #: The five answers, in the reference rule's tie order (up, down, left, right), then stay.
 MOVE_WORDS: tuple[str, ...] = (*MOVE_NAMES, "stay")
@@ -127,16 +127,27 @@ class Neighbour:
         return self.blocked is None
 
 
-def neighbourhood(ep: _Episode, i: int, occupant: dict[tuple[int, int], int]) -> list[Neighbour]:
+def walk_field(ep: _Episode, i: int) -> Any:
+    """The distance field agent ``i`` walks down this step, as the reference step takes it: its target's;
+    under ``view_radius`` its belief field of the target, or without a target the distance to the nearest
+    cell it has not seen (:meth:`goalassign.views.Beliefs.field`, which also lets the agent look around).
+    None: the agent stands still (no target, nothing to explore)."""
+    g = int(ep.state.targets[i])
+    f = ep.field(g) if g >= 0 else None
+    if ep.beliefs is not None:
+        f = ep.beliefs.field(i, g, ep.cells[i])
+    return f
+
+
+def neighbourhood(ep: _Episode, i: int, occupant: dict[tuple[int, int], int], f: Any) -> list[Neighbour]:
     """Agent ``i``'s four moves, in MOVES order, under the reference blocking rule.
 
-    ``occupant``: the cell of every active agent at the start of the step -> that agent (0-based).
+    ``occupant``: the cell of every active agent at the start of the step -> that agent (0-based);
+    ``f``: the field it walks down (:func:`walk_field`), for each legal neighbour's distance.
     """
     r, c = ep.cells[i]
     n = ep.state.scenario.size
     free = {cell for _, cell in ep.neighbours((r, c))}  # in the grid and obstacle-free (the reference step's)
-    g = int(ep.state.targets[i])
-    f = ep.field(g) if g >= 0 else None
     out = []
     for name, (dr, dc) in zip(MOVE_NAMES, MOVES, strict=True):
         cell = (r + dr, c + dc)
@@ -198,18 +209,21 @@ def _steps(d: int | None) -> str:
     return "unreachable" if d is None else f"{d} step" + ("" if d == 1 else "s")
 
 
-def move_variables(ep: _Episode, i: int, neighbours: list[Neighbour],
-                   occupant: dict[tuple[int, int], int], memory: bool = True) -> dict[str, Any]:
-    """The variables of agent ``i``'s move prompt (see ``templates/move.j2``)."""
+def move_variables(ep: _Episode, i: int, neighbours: list[Neighbour], occupant: dict[tuple[int, int], int],
+                   f: Any, memory: bool = True) -> dict[str, Any]:
+    """The variables of agent ``i``'s move prompt (see ``templates/move.j2``); ``f``: :func:`walk_field`."""
     st = ep.state
     sc = st.scenario
     n = sc.size
     r0, c0 = ep.cells[i]
     g = int(st.targets[i])
-    f = ep.field(g)
     d0 = int(f[r0][c0])
     distance = None if d0 == UNREACHABLE else d0
-    goal_cells = {(int(sc.goals[h][0]), int(sc.goals[h][1])): goal_label(h) for h in st.remaining}
+    bel = ep.beliefs
+    goals = [h for h in st.remaining if bel is None or h in bel.known[i]]
+    goal_cells = {(int(sc.goals[h][0]), int(sc.goals[h][1])): goal_label(h) for h in goals}
+    walls = sc.obstacles if bel is None else bel.walls[i]
+    seen = None if bel is None else bel.seen[i]
     half = WINDOW // 2
     cols = range(c0 - half, c0 + half + 1)
     cells: list[list[str]] = []
@@ -220,9 +234,11 @@ def move_variables(ep: _Episode, i: int, neighbours: list[Neighbour],
                 line.append("x")
             elif (r, c) == (r0, c0):
                 line.append("Y")
-            elif (r, c) in occupant:
+            elif seen is not None and not seen[r, c]:
+                line.append("?")
+            elif (r, c) in occupant and (bel is None or bel.sees(i, (r0, c0), (r, c))):
                 line.append(str(occupant[(r, c)] + 1))
-            elif bool(sc.obstacles[r, c]):
+            elif bool(walls[r, c]):
                 line.append("#")
             else:
                 line.append(goal_cells.get((r, c), "."))
@@ -237,16 +253,17 @@ def move_variables(ep: _Episode, i: int, neighbours: list[Neighbour],
     text = ["col " + " " * lead + " " + " ".join(label(c).rjust(width) for c in cols)]
     for r, line in zip(rows, cells, strict=True):
         text.append(f"row {label(r).rjust(lead)} " + " ".join(x.rjust(width) for x in line))
-    target = goal_label(g)
+    target = goal_label(g) if g >= 0 else None
+    toward = f"goal {target}" if target is not None else "the nearest cell you have not seen"
     nb_lines = []
     for nb in neighbours:
         if nb.legal:
-            nb_lines.append(f"{nb.move}: {_pos(nb.cell)}, free, {_steps(nb.distance)} from there to goal {target}")
+            nb_lines.append(f"{nb.move}: {_pos(nb.cell)}, free, {_steps(nb.distance)} from there to {toward}")
         elif nb.blocked == "off the grid":
             nb_lines.append(f"{nb.move}: off the grid (illegal)")
         else:
             nb_lines.append(f"{nb.move}: {_pos(nb.cell)}, blocked by {'an obstacle' if nb.blocked == 'obstacle' else nb.blocked} (illegal)")
-    nb_lines.append(f"stay: {_pos((r0, c0))}, {_steps(distance)} to goal {target}")
+    nb_lines.append(f"stay: {_pos((r0, c0))}, {_steps(distance)} to {toward}")
     moves = list(st.moves[i][-5:]) if memory else []
     return {
         "agent": i + 1,
@@ -254,7 +271,8 @@ def move_variables(ep: _Episode, i: int, neighbours: list[Neighbour],
         "size": n,
         "position": _pos((r0, c0)),
         "target": target,
-        "target_pos": _pos((int(sc.goals[g][0]), int(sc.goals[g][1]))),
+        "target_pos": _pos((int(sc.goals[g][0]), int(sc.goals[g][1]))) if g >= 0 else None,
+        "view_radius": None if bel is None else bel.radius,
         "distance": distance,
         "distance_text": _steps(distance),
         "window": WINDOW,
@@ -274,14 +292,14 @@ def move_variables(ep: _Episode, i: int, neighbours: list[Neighbour],
 
 
 def _ask_move(policy: LLMPolicy, ep: _Episode, i: int, neighbours: list[Neighbour],
-              occupant: dict[tuple[int, int], int]) -> tuple[str | None, dict[str, Any]]:
+              occupant: dict[tuple[int, int], int], f: Any) -> tuple[str | None, dict[str, Any]]:
     """One move call of agent ``i``: (the parsed move or None, the call record)."""
     from .errors import InputError
     from .llm.backends import BackendError, Reply, Request
     from .llm.cache import cache_key
 
     tpl = move_template()
-    prompt = tpl.render(move_variables(ep, i, neighbours, occupant, memory=policy.options.memory))
+    prompt = tpl.render(move_variables(ep, i, neighbours, occupant, f, memory=policy.options.memory))
     messages = [{"role": "user", "content": prompt}]
     dec = policy.move_decoding
     assert dec is not None, "the strategy's navigation is not 'llm'"
@@ -350,9 +368,10 @@ def _ask_move(policy: LLMPolicy, ep: _Episode, i: int, neighbours: list[Neighbou
     return move, record
 
 
-def ask_moves(ep: _Episode, agents: list[int], occupant: dict[tuple[int, int], int]) -> dict[int, str]:
-    """Each of ``agents`` (active, with a target) asks its model for a move; returns agent -> the move it
-    makes, an illegal or unparsable answer already turned into ``stay`` (and counted)."""
+def ask_moves(ep: _Episode, fields: dict[int, Any], occupant: dict[tuple[int, int], int]) -> dict[int, str]:
+    """Each agent of ``fields`` (active, with a field to walk down: :func:`walk_field`) asks its model for a
+    move; returns agent -> the move it makes, an illegal or unparsable answer already turned into ``stay``
+    (and counted)."""
     from concurrent.futures import ThreadPoolExecutor
 
     from .policies.llm import LLMPolicy, LLMRequestError
@@ -360,14 +379,15 @@ def ask_moves(ep: _Episode, agents: list[int], occupant: dict[tuple[int, int], i
     policy = ep.policy
     if not isinstance(policy, LLMPolicy):
         raise TypeError(f"navigation 'llm' needs an LLM policy, not {policy.name!r}")
+    agents = list(fields)
     if not agents:
         return {}
     if not policy.runtime.dry_run:
         _ = policy.backend  # made here, once (as rank_many does)
-    hoods = {i: neighbourhood(ep, i, occupant) for i in agents}
+    hoods = {i: neighbourhood(ep, i, occupant, fields[i]) for i in agents}
 
     def one(i: int) -> tuple[str | None, dict[str, Any]]:
-        return _ask_move(policy, ep, i, hoods[i], occupant)
+        return _ask_move(policy, ep, i, hoods[i], occupant, fields[i])
 
     if len(agents) == 1 or policy.concurrency == 1:
         results = [one(i) for i in agents]
@@ -403,13 +423,13 @@ def step_llm(ep: _Episode, agents: list[int]) -> int:
     The same blocking and collision rules as :func:`goalassign.simulate._step_reference`: cells occupied
     at the start of the step are blocked, and on a same-cell proposal the lower-numbered agent moves.
     """
-    targets = ep.state.targets.tolist()
     occupant = {ep.cells[i]: i for i in agents}  # cells occupied at the start of the step
-    moves = ask_moves(ep, [i for i in agents if targets[i] >= 0], occupant)
+    fields = {i: walk_field(ep, i) for i in agents}
+    moves = ask_moves(ep, {i: f for i, f in fields.items() if f is not None}, occupant)
     proposed: set[tuple[int, int]] = set()
     collisions = 0
     for i in agents:  # index order, so on a same-cell proposal the lower-numbered agent moves
-        move = moves.get(i, "stay")  # no target: stand still, as the reference rule
+        move = moves.get(i, "stay")  # nothing to walk toward: stand still, as the reference rule
         m = MOVE_NAMES.index(move) if move != "stay" else -1
         cell = None if m < 0 else (ep.cells[i][0] + MOVES[m][0], ep.cells[i][1] + MOVES[m][1])
         if cell is not None and cell in proposed:

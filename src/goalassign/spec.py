@@ -199,16 +199,11 @@ class StrategySpec(BaseModel):
             if self.resolved_execution() != "reference":
                 raise ValueError("navigation 'llm' needs execution 'reference' (its blocking, collision and "
                                  "finishing rules)")
-            if self.view_radius is not None:
-                raise ValueError("navigation 'llm' does not apply with view_radius (the move prompt shows the "
-                                 "true neighbourhood)")
         if self.stream_rate is not None and self.stream_goals is None:
             raise ValueError("stream_rate applies only with stream_goals")
         if self.stream_goals is not None:
             if self.resolved_execution() != "reference":
                 raise ValueError("stream_goals (a dynamic world) runs under execution 'reference' only")
-            if self.view_radius is not None:
-                raise ValueError("stream_goals does not apply with view_radius (dynamic worlds are fully observed)")
         if self.policy in ("optimal", "min-sum") and self.information != "full":
             raise ValueError(
                 f"policy {self.policy!r} solves the whole team's problem and needs information 'full' "
