@@ -54,7 +54,7 @@ def test_package_reexports_are_lazy_and_complete() -> None:
 
 def test_solvers_and_a_small_solve_load_neither_numba_nor_scipy(tmp_path: Path) -> None:
     """`goalassign solve` on a paper world runs in numpy and plain Python: numba and scipy.optimize stay unloaded
-    (loading them is most of a small solve's time); a large world still loads both."""
+    (loading them is most of a small solve's time); a large world loads numba only."""
     assert not {m for m in _heavy(_modules("import goalassign.solvers")) if m.split(".")[0] != "numpy"}
     from goalassign.generate import generate
     from goalassign.world import save_scenario
@@ -71,5 +71,6 @@ def test_solvers_and_a_small_solve_load_neither_numba_nor_scipy(tmp_path: Path) 
         assert "goalassign.solvers" in mods and "goalassign.distance" in mods
         assert not {m for m in mods if m.split(".")[0] in ("numba", "llvmlite", "pydantic")}, solver
         assert not {m for m in mods if m.startswith(("scipy.optimize", "scipy.sparse"))}, solver
-    mods = _modules(run.format(path=str(big), solver="optimal"))
-    assert "numba" in mods and "scipy.optimize" in mods
+    for solver in ("optimal", "min-sum"):  # a large world: numba, but still no scipy.optimize (the LSA is ours)
+        mods = _modules(run.format(path=str(big), solver=solver))
+        assert "numba" in mods and "scipy.optimize" not in mods, solver

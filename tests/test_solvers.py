@@ -211,6 +211,18 @@ def test_python_lsa_is_scipys_assignment_ties_included() -> None:
     assert solvers._lsa_python(np.zeros((3, 3), dtype=np.int64)).tolist() == [0, 1, 2]  # scipy's identity
 
 
+def test_compiled_lsa_is_scipys_assignment_ties_included() -> None:
+    """The LSA the solvers use (scipy's algorithm compiled here, no scipy import) returns scipy's columns."""
+    rng = np.random.default_rng(13)
+    shapes = [(int(k), int(k) + int(rng.integers(0, 4))) for k in rng.integers(1, 15, size=1500)]
+    shapes += [(k, k + d) for k in (50, 200, 600) for d in (0, 7)]
+    for k, n in shapes:
+        top = int(rng.choice([0, 1, 3, 10, 1000, 10**9]))
+        m = rng.integers(0, top + 1, size=(k, n))
+        assert solvers._lsa(m).tolist() == linear_sum_assignment(m)[1].tolist(), (k, n, top)
+    assert solvers._lsa(np.zeros((300, 300), dtype=np.int64)).tolist() == list(range(300))
+
+
 def test_tiny_path_equals_compiled_path(monkeypatch: pytest.MonkeyPatch) -> None:
     """optimal / min_sum / bottleneck_value give the same assignment with and without numba and scipy."""
     rng = np.random.default_rng(99)

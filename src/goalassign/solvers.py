@@ -9,8 +9,8 @@ pair with no path, and returns an :class:`Assignment`.
   (gallop up from a lower bound, then bisect) over the distinct distance
   values, each probe a bipartite matching by augmenting paths (numba, warm
   started from the previous probe; scipy's Hopcroft-Karp took 68 s on one
-  tight 2000x2000 threshold graph), then ``scipy.optimize.linear_sum_assignment``
-  on the matrix restricted to the bottleneck.
+  tight 2000x2000 threshold graph), then a linear sum assignment (scipy's
+  algorithm, compiled here: :func:`_lsa`) on the matrix restricted to the bottleneck.
 * :func:`min_sum` — the Hungarian / LSA assignment (smallest total distance).
 * :func:`brute_force` — all permutations, for ``k <= 8``; the tests' oracle.
 
@@ -18,13 +18,14 @@ A matrix with no complete assignment over finite entries gives
 ``Assignment(feasible=False, ...)`` holding a maximum partial matching, never an
 exception.
 
-numba and scipy are imported on first use. A small matrix (at most
-:data:`TINY_CELLS` entries) in a process that has not loaded numba yet is solved
-in plain Python instead: the same matching code uncompiled, and
-:func:`_lsa_python`, scipy's LSA algorithm step for step. Both give the same
-assignments as the compiled path, ties included (``tests/test_solvers.py``
-checks this on many random matrices), and spare a small ``goalassign solve`` the
-~0.5 s of loading numba and ``scipy.optimize``.
+numba is imported on first use, scipy never. The linear sum assignment is
+``scipy.optimize.linear_sum_assignment``'s algorithm step for step in integers
+(:func:`_lsa_python`, compiled as :func:`_lsa_arrays`): the same assignment,
+ties included, without the 0.3-0.6 s of importing ``scipy.optimize``. A small
+matrix (at most :data:`TINY_CELLS` entries) in a process that has not loaded
+numba yet is solved in plain Python (the same matching code uncompiled, and
+:func:`_lsa_python`), sparing a small ``goalassign solve`` numba's 0.5 s start.
+``tests/test_solvers.py`` checks all three against scipy and each other.
 """
 
 from __future__ import annotations
@@ -286,14 +287,94 @@ def _lsa_python(cost: np.ndarray) -> np.ndarray:
     return np.asarray(col4row, dtype=np.int64)
 
 
-def _lsa(cost: np.ndarray) -> np.ndarray:
-    if _tiny(cost.size) and cost.shape[0] <= cost.shape[1]:
-        return _lsa_python(cost)
-    from scipy.optimize import linear_sum_assignment
+#: Larger than any reduced cost of :func:`_lsa_arrays` (scipy's INFINITY).
+_LSA_INF = 1 << 62
 
-    rows, cols = linear_sum_assignment(cost)
-    goal_of = np.full(cost.shape[0], -1, dtype=np.int64)
-    goal_of[rows] = cols
+
+def _lsa_arrays(cost: np.ndarray, col4row: np.ndarray) -> bool:  # pragma: no cover - compiled
+    """:func:`_lsa_python` over int64 arrays, compiled by :func:`_compiled_lsa`: the same steps, so the
+    same assignment as ``scipy.optimize.linear_sum_assignment`` (into ``col4row``); False if infeasible.
+    Costs must be below 2**61 in absolute value (they are distances, and a bound on their sum)."""
+    nr, nc = cost.shape
+    u = np.zeros(nr, dtype=np.int64)
+    v = np.zeros(nc, dtype=np.int64)
+    spc = np.empty(nc, dtype=np.int64)
+    path = np.full(nc, -1, dtype=np.int64)
+    row4col = np.full(nc, -1, dtype=np.int64)
+    seen_rows = np.zeros(nr, dtype=np.bool_)
+    seen_cols = np.zeros(nc, dtype=np.bool_)
+    remaining = np.empty(nc, dtype=np.int64)
+    col4row[:] = -1
+    for cur in range(nr):
+        spc[:] = _LSA_INF
+        seen_rows[:] = False
+        seen_cols[:] = False
+        for it in range(nc):
+            remaining[it] = nc - it - 1
+        n_rem = nc
+        min_val = 0
+        i = cur
+        sink = -1
+        while sink == -1:
+            index = -1
+            lowest = _LSA_INF
+            seen_rows[i] = True
+            ui = u[i]
+            for it in range(n_rem):
+                j = remaining[it]
+                r = min_val + cost[i, j] - ui - v[j]
+                if r < spc[j]:
+                    path[j] = i
+                    spc[j] = r
+                if spc[j] < lowest or (spc[j] == lowest and row4col[j] == -1):
+                    lowest = spc[j]
+                    index = it
+            min_val = lowest
+            if min_val >= _LSA_INF:
+                return False
+            j = remaining[index]
+            if row4col[j] == -1:
+                sink = j
+            else:
+                i = row4col[j]
+            seen_cols[j] = True
+            n_rem -= 1
+            remaining[index] = remaining[n_rem]
+        u[cur] += min_val
+        for r_ in range(nr):
+            if seen_rows[r_] and r_ != cur:
+                u[r_] += min_val - spc[col4row[r_]]
+        for j in range(nc):
+            if seen_cols[j]:
+                v[j] -= min_val - spc[j]
+        j = sink
+        while True:
+            r_ = path[j]
+            row4col[j] = r_
+            nxt = col4row[r_]
+            col4row[r_] = j
+            j = nxt
+            if r_ == cur:
+                break
+    return True
+
+
+@functools.cache
+def _compiled_lsa() -> Any:
+    """:func:`_lsa_arrays` compiled by numba (or loaded from its on-disk cache), on first use."""
+    import numba
+
+    return numba.njit(cache=True, nogil=True)(_lsa_arrays)
+
+
+def _lsa(cost: np.ndarray) -> np.ndarray:
+    """Column of each row of the min-sum assignment of ``cost`` (int, rows <= columns), exactly as
+    ``scipy.optimize.linear_sum_assignment`` assigns it, without importing scipy (0.3-0.6 s)."""
+    if _tiny(cost.size):
+        return _lsa_python(cost)
+    goal_of = np.empty(cost.shape[0], dtype=np.int64)
+    if not _compiled_lsa()(np.ascontiguousarray(cost, dtype=np.int64), goal_of):
+        raise ValueError("cost matrix is infeasible")
     return goal_of
 
 
