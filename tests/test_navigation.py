@@ -177,6 +177,21 @@ def test_scripted_bfs_navigator_reproduces_partial_observability(navigator: Navi
     assert (explored > 0) == (not known and radius < 19)  # exploring agents were asked too
 
 
+def test_scripted_bfs_navigator_reproduces_dynamic_worlds(navigator: Navigator) -> None:
+    """Task streams (goals appear, a finished agent is free again) and a blocked cell: the move prompts follow
+    the changing world, and the rule's move read off them is Greedy's walk."""
+    worlds = ga.generate("lifelong", count=4, seed=3).scenarios
+    blocked = ga.Scenario.from_dict({"size": 5, "agents": [[0, 0], [4, 4]], "goals": [[0, 4], [4, 0]],
+                                     "obstacles": [], "events": [{"t": 2, "block": [0, 3]}, {"t": 3, "add_goal": [2, 2]}]})
+    for w in [*worlds, blocked]:
+        navigator.reset()
+        res = ga.run_strategy(w, nav_spec(navigator.url), runtime=Runtime(use_cache=False))
+        want = ga.run_strategy(w, ga.StrategySpec(policy="greedy"))
+        assert outcome(res) == outcome(want), w.name
+        assert res.stats["goals_served"] == want.stats["goals_served"] and res.stats["invalid_moves"] == 0
+    assert any("#" in p.split("Around you")[1].split("Key:")[0] for p in navigator.prompts.values())
+
+
 # A hand-worked 3x3 world: agent 1 at (0, 0) for goal A at (0, 2), agent 2 at (2, 0) for goal B at (2, 2),
 # an obstacle in the middle. Rank once: Greedy gives A to 1 and B to 2 (2 steps each, 4 the other way).
 HAND = {"size": 3, "agents": [[0, 0], [2, 0]], "goals": [[0, 2], [2, 2]], "obstacles": [[1, 1]]}
