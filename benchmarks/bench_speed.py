@@ -26,6 +26,9 @@ Figures (the ratio column compares within this run only; the machine is noisy):
 * the reference simulation, k=1000 on the same world: greedy and optimal
   ranked every step, kernel against the Python step loop
   (``GOALASSIGN_SIMKERNEL=0``), and ``goalassign simulate`` end to end;
+* ``goalassign simulate`` and ``goalassign solve`` phase by phase in one fresh
+  process (imports, reading the file, numba's start, BFS, the Optimal value,
+  the episode, the JSON line), the way the commands run them;
 * ``goalassign bench --worlds 10000`` (optimal, min-sum, random, greedy);
 * k=10,000 greedy (reference, every step) on 200x200 with 20% obstacles, and
   k=10,000 ``solve`` (optimal, the BFS-depth threshold search) on 512x512 with
@@ -149,6 +152,8 @@ def measure(name: str, folder: Path) -> dict[str, Any]:
         out["seconds"] = _best(lambda: Distances(sc), 3)
         import goalassign.distance as gd
 
+        if hasattr(gd, "cell_major_fields"):  # what `simulate --strategy greedy` computes now
+            out["cell_major_seconds"] = _best(lambda: Distances(sc, layout="cell"), 3)
         if hasattr(gd, "field_dtype"):  # the current code: measure the floor beside it
             out["floor_seconds"] = _floor_seconds(sc)
             out["free_cells"] = int((~sc.obstacles).sum())
@@ -191,6 +196,8 @@ def measure(name: str, folder: Path) -> dict[str, Any]:
             out["rows_seconds"] = _best(lambda: gd.goal_rows(*_arrays(sc)), 2)
         else:
             out["seconds"] = _best(lambda: optimal(gd.Distances(load_scenario(path)).matrix), 2)
+    elif name in ("simulate-phases", "solve-phases"):
+        return _phases(name, folder)
     elif name in ("greedy", "optimal-every-step"):
         from goalassign import StrategySpec, run_strategy
         from goalassign.distance import Distances
@@ -216,21 +223,88 @@ def measure(name: str, folder: Path) -> dict[str, Any]:
         out["seconds"] = time.perf_counter() - t
         out.update(makespan=a.makespan, sum_of_costs=a.sum_of_costs, feasible=a.feasible)
     elif name == "k10000":
+        import goalassign.distance as gd
         from goalassign import StrategySpec, run_strategy
         from goalassign.distance import Distances
 
         sc = _big_world(10_000, 200)
         t = time.perf_counter()
-        dist = Distances(sc)
+        cell = hasattr(gd, "cell_major_fields")  # the layout `goalassign simulate` uses now
+        dist = Distances(sc, layout="cell") if cell else Distances(sc)
         out["distances_seconds"] = time.perf_counter() - t
         t = time.perf_counter()
         res = run_strategy(sc, StrategySpec(policy="greedy", execution="reference"), distances=dist)
         out["seconds"] = time.perf_counter() - t
-        out.update(makespan=res.makespan, collisions=res.collisions, failed=res.failed,
-                   field_bytes=int(dist.fields.nbytes))
+        out.update(makespan=res.makespan, collisions=res.collisions, failed=res.failed, cell_major=cell,
+                   field_bytes=int((dist.cellmajor if dist.cellmajor is not None else dist.fields).nbytes))
     else:
         raise SystemExit(f"unknown measurement {name}")
     out["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return out
+
+
+def _phases(name: str, folder: Path) -> dict[str, Any]:
+    """Seconds of each phase of ``simulate scale-256-mask.yaml --strategy greedy --json`` (or ``solve``), run
+    here as the command runs them, in a fresh process (so the imports and numba's first load count)."""
+    t0 = time.perf_counter()
+    out: dict[str, Any] = {}
+
+    def mark(phase: str) -> None:
+        nonlocal t0
+        t = time.perf_counter()
+        out[phase] = round(t - t0, 4)
+        t0 = t
+
+    import goalassign.cli  # noqa: F401
+    from goalassign.cli.options import load_inputs
+
+    path = folder / "scale-256-mask.yaml"
+    if name == "solve-phases":
+        mark("import the CLI")
+        [(_, sc)] = list(load_inputs((str(path),)))
+        mark("read the file (numpy, yaml imported)")
+        import numba  # noqa: F401
+
+        mark("import numba")
+        from goalassign.distance import bottleneck_lower_bound, goal_rows
+        from goalassign.solvers import optimal
+
+        arrays = (sc.obstacles, sc.goals, sc.agents)
+        lb = bottleneck_lower_bound(*arrays)
+        mark("lower bound: two multi-source BFS (numba's first kernel load)")
+        assert lb is not None
+        limit = lb + lb // 4 + 1
+        m = goal_rows(*arrays, limit=limit)
+        mark(f"agent-goal rows, BFS to depth {limit}")
+        a = optimal(m)
+        mark("optimal (matchings, LSA)")
+        assert a.feasible
+        json.dumps(a.as_dict())
+        mark("JSON line")
+    else:
+        from goalassign import StrategySpec, run_strategy
+
+        mark("import the CLI and the library")
+        [(_, sc)] = list(load_inputs((str(path),)))
+        mark("read the file")
+        import numba  # noqa: F401
+
+        mark("import numba")
+        from goalassign.distance import Distances, field_dtype
+
+        field_dtype(sc.obstacles)
+        mark("field dtype: one BFS per component (numba's first kernel load)")
+        dist = Distances(sc, layout="cell")
+        mark("1000 BFS fields, cell-major")
+        dist.optimal_makespan  # noqa: B018 - printed by the command
+        mark("the world's Optimal value")
+        res = run_strategy(sc, StrategySpec(policy="greedy", ranking="every-step", execution="reference"),
+                           distances=dist)
+        mark("the episode (kernel loads, 100 steps, paths)")
+        json.dumps(res.to_json(paths=False, steps=False))
+        mark("JSON line")
+        out["makespan"] = res.makespan
+    out["total"] = round(sum(v for k, v in out.items() if k != "makespan"), 4)
     return out
 
 
@@ -271,6 +345,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--before", type=Path, default=None, help="src folder of the code to compare with")
     ap.add_argument("--quick", action="store_true", help="1,000-world bench, no k=10,000, fewer repeats")
+    ap.add_argument("--no-bench", action="store_true", help="skip the `goalassign bench` row")
     ap.add_argument("--measure", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--dir", type=Path, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -296,8 +371,14 @@ def main() -> None:
 
         small = save_scenario(generate("paper", 1, seed=0).scenarios[0], folder / "paper.yaml")
         big_sc = _scale_world()
-        big_yaml = save_scenario(big_sc, folder / "scale-256.yaml")
-        save_scenario(big_sc, folder / "scale-256.json")
+        # Cell lists (every version reads them) and, for the current code, the compact obstacle_mask.
+        compact = {"compact": False} if "compact" in save_scenario.__code__.co_varnames else {}
+        big_yaml = save_scenario(big_sc, folder / "scale-256.yaml", **compact)
+        save_scenario(big_sc, folder / "scale-256.json", **compact)
+        masked = bool(compact)
+        if masked:
+            save_scenario(big_sc, folder / "scale-256-mask.yaml", compact=True)
+            save_scenario(big_sc, folder / "scale-256-mask.json", compact=True)
 
         numpy_s = _wall([sys.executable, "-c", "import numpy"], None, reps)
         add("python -c 'import numpy'", after=numpy_s)
@@ -307,6 +388,11 @@ def main() -> None:
             vals = {v: _wall(cmd, src, reps) for v, src in versions}
             add(label, **vals, ratio_to_numpy_import={v: round(t / numpy_s, 2) for v, t in vals.items()})
 
+        if masked:
+            for name in ("simulate-phases", "solve-phases"):
+                runs = [_sub(name, folder, None) for _ in range(reps)]
+                add(f"{name} (scale-256-mask.yaml, fresh process; best total of {reps})",
+                    after=min(runs, key=lambda r: r["total"]))
         for name in ("bfs", "solve", "greedy", "optimal-every-step"):
             figs: dict[str, Any] = {v: _sub(name, folder, src) for v, src in versions}
             if name in ("greedy", "optimal-every-step"):
@@ -318,10 +404,19 @@ def main() -> None:
                            ("goalassign simulate scale-256.yaml --strategy greedy",
                             ["goalassign", "simulate", str(big_yaml), "--strategy", "greedy"])]:
             add(label, **{v: _wall(cmd, src, 1 if args.quick else 2) for v, src in versions})
+        if masked:
+            for label, cmd in [("goalassign solve scale-256-mask.yaml (obstacle_mask)",
+                                ["goalassign", "solve", str(folder / "scale-256-mask.yaml")]),
+                               ("goalassign simulate scale-256-mask.yaml --strategy greedy (obstacle_mask)",
+                                ["goalassign", "simulate", str(folder / "scale-256-mask.yaml"), "--strategy", "greedy"])]:
+                add(label, after=_wall(cmd, None, 1 if args.quick else 2))
 
         worlds = 1000 if args.quick else 10000
+        if args.no_bench:
+            worlds = 0
         bench = ["goalassign", "bench", "--worlds", str(worlds), "--strategies", "optimal,min-sum,random,greedy"]
-        add(f"goalassign bench --worlds {worlds}", **{v: _wall(bench, src, 1, warm=False) for v, src in versions})
+        if worlds:
+            add(f"goalassign bench --worlds {worlds}", **{v: _wall(bench, src, 1, warm=False) for v, src in versions})
         if not args.quick:
             add("k=10,000 greedy, 200x200", after=_sub("k10000", folder, None))
             add("k=10,000 solve (optimal), 512x512", after=_sub("k10000-solve", folder, None))
