@@ -376,6 +376,16 @@ def test_cli_runs_navigation_and_counts_it(world_file: Path, navigator: Navigato
     assert got["nav_calls"] > 0 and got["invalid_moves"] == 0
 
 
+def test_cli_dry_run_prints_the_move_prompts(world_file: Path, tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = run_main(["simulate", str(world_file), "--strategy", "llm", "--template", "compact",
+                             "--navigation", "llm", "--dry-run", "--records", str(tmp_path / "rec"), "--json"], capsys)
+    shown = [json.loads(line) for line in out.splitlines()]
+    assert code == 0 and [(s["template"], s["agent"]) for s in shown] == [
+        ("compact", 1), ("compact", 2), ("move", 1), ("move", 2)]
+    assert "You are agent 2, at (3, 4), at t=0 on a 5x5 grid." in shown[3]["prompt"]
+
+
 def test_experiment_key_and_fingerprints(tmp_path: Path) -> None:
     from goalassign.experiment import load_experiment
 
