@@ -386,6 +386,35 @@ def test_cli_dry_run_prints_the_move_prompts(world_file: Path, tmp_path: Path,
     assert "You are agent 2, at (3, 4), at t=0 on a 5x5 grid." in shown[3]["prompt"]
 
 
+def test_counters_reach_bench_and_the_store(navigator: Navigator, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    import csv
+
+    navigator.reset()
+    worlds = ga.generate("paper", count=2, seed=0).scenarios
+    direct = {w.name: ga.run_strategy(w, nav_spec(navigator.url), runtime=Runtime(use_cache=False)).stats
+              for w in worlds}
+    code, _, _ = run_main(["bench", "--preset", "paper", "--worlds", "2", "--strategies", "llm", "--navigation", "llm",
+                           "--base-url", navigator.url, "--model", "navigator", "--template", "compact",
+                           "--max-retries", "0", "--no-cache", "--workers", "1", "--out", str(tmp_path / "b")], capsys)
+    assert code == 0
+    rows = list(csv.DictReader((tmp_path / "b" / "episodes.csv").open()))
+    assert {r["world"]: (int(r["nav_calls"]), int(r["invalid_moves"])) for r in rows} == \
+        {n: (s["nav_calls"], 0) for n, s in direct.items()}
+    exp = tmp_path / "exp.yaml"
+    exp.write_text(f"worlds: {{preset: paper, count: 2}}\nout: {tmp_path / 'runs'}\nstrategies:\n"
+                   f"  - {{name: steer, policy: llm, base_url: '{navigator.url}', model: navigator, template: compact, "
+                   "navigation: llm, max_retries: 0}\n")
+    monkeypatch.setenv("GOALASSIGN_CACHE", str(tmp_path / "c.sqlite"))
+    code, _, err = run_main(["run", str(exp), "--executor", "inline", "--no-report"], capsys)
+    assert code == 0, err
+    code, _, _ = run_main(["export", str(tmp_path / "runs")], capsys)
+    rows = list(csv.DictReader((tmp_path / "runs" / "episodes.csv").open()))
+    assert {r["world"]: int(r["nav_calls"]) for r in rows} == {n: s["nav_calls"] for n, s in direct.items()}
+    calls = list(csv.DictReader((tmp_path / "runs" / "calls.csv").open()))
+    assert sum(c["status"] == "move" for c in calls) == sum(s["nav_calls"] for s in direct.values())
+
+
 def test_experiment_key_and_fingerprints(tmp_path: Path) -> None:
     from goalassign.experiment import load_experiment
 
