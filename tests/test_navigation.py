@@ -416,8 +416,17 @@ def test_counters_reach_bench_and_the_store(navigator: Navigator, tmp_path: Path
 
 
 def test_experiment_key_and_fingerprints(tmp_path: Path) -> None:
+    import click
+
+    from goalassign import vocab
+    from goalassign.cli import cli
     from goalassign.experiment import load_experiment
 
+    schema = ga.StrategySpec.model_json_schema()["properties"]["navigation"]
+    assert tuple(next(a["enum"] for a in schema["anyOf"] if "enum" in a)) == vocab.NAVIGATIONS == ("bfs", "llm")
+    for command in ("simulate", "bench"):
+        opt = next(p for p in cli.commands[command].params if p.name == "navigation")
+        assert isinstance(opt.type, click.Choice) and tuple(opt.type.choices) == vocab.NAVIGATIONS
     base = ga.StrategySpec(policy="llm")
     assert "navigation" not in base.options()
     assert ga.StrategySpec(policy="llm", navigation="bfs").fingerprint() == base.fingerprint()
