@@ -1,4 +1,5 @@
-"""Speed of dynamic worlds: 100 paper worlds x greedy with a lifelong stream of 20 goals (issue 10).
+"""Speed of dynamic worlds: 100 paper worlds x greedy with a lifelong stream of 20 goals, with full information
+and with --view-radius 3 (issue 10).
 
     .venv/bin/python benchmarks/bench_lifelong.py [--worlds 100]
 
@@ -10,6 +11,8 @@ worlds of seed 0:
   lifelong`` writes them);
 * ``paper + stream_goals 20``: the paper worlds with the strategy option
   ``stream_goals: 20`` (the stream is drawn inside each episode);
+* ``lifelong, view radius 3``: the lifelong worlds with ``view_radius: 3``,
+  goals seen (learnt when in view) and goals known (as soon as they appear);
 * ``paper, static`` for scale (the compiled kernel runs it).
 
 Times are the best of 3 runs after a warm-up, with the t=0 distances built
@@ -22,19 +25,10 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import time
 from typing import Any
 
-
-def cpu_model() -> str:
-    try:
-        for line in open("/proc/cpuinfo", encoding="utf-8"):
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
+from bench_scale import cpu_model  # benchmarks/ is on sys.path when a script here runs
 
 
 def main() -> None:
@@ -53,6 +47,8 @@ def main() -> None:
     rows: dict[str, tuple[list[Any], ga.StrategySpec]] = {
         "lifelong preset": (lifelong, greedy),
         "paper + stream_goals 20": (paper, ga.StrategySpec(policy="greedy", stream_goals=20)),
+        "lifelong, view radius 3": (lifelong, ga.StrategySpec(policy="greedy", view_radius=3)),
+        "lifelong, radius 3, known": (lifelong, ga.StrategySpec(policy="greedy", view_radius=3, goals_known=True)),
         "paper, static": (paper, greedy),
     }
     print(f"{n} worlds, seed 0; {cpu_model()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}")

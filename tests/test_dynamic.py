@@ -45,6 +45,11 @@ def outcome(res: EpisodeResult) -> tuple[Any, ...]:
             res.sum_of_costs)
 
 
+@pytest.fixture(scope="module")
+def lifelong() -> list[ga.Scenario]:
+    return [generate_one(get_preset("lifelong"), 0, i)[0] for i in range(12)]
+
+
 # ------------------------------------------------------------------ hand-worked worlds, one per rule
 
 
@@ -175,8 +180,46 @@ def test_dynamic_worlds_run_under_the_reference_execution_only() -> None:
                                          "'static'"):
         ga.run_strategy(sc, "optimal")  # optimal runs statically by default
     assert ga.run_strategy(sc, ga.StrategySpec(policy="optimal", execution="reference")).makespan == 4
-    with pytest.raises(InputError, match="view_radius does not apply"):
-        ga.run_strategy(sc, ga.StrategySpec(policy="greedy", view_radius=3))
+    with pytest.raises(InputError, match="not 'strict'"):
+        ga.run_strategy(sc, ga.StrategySpec(policy="greedy", execution="strict"))
+
+
+@pytest.mark.parametrize("goals_known", [False, True])
+def test_partial_view_a_new_goal_is_learnt_in_view(goals_known: bool) -> None:
+    """Corridor, radius 1: the agent serves A at col 3 at t=1 and, free, explores left toward the one cell it has not
+    seen (col 0). B appears at col 4 at t=2, behind it and out of view. Goals seen: it never learns of B, sees
+    everything it can reach by t=3 and stands: a failure. Goals known: it knows B at once and turns back."""
+    res = run({**CORRIDOR, "agents": [[0, 2]], "goals": [[0, 3]], "events": [{"t": 2, "add_goal": [0, 4]}]},
+              view_radius=1, goals_known=goals_known, max_steps=8)
+    if goals_known:
+        assert res.paths == [[(0, 2), (0, 3), (0, 2), (0, 3), (0, 4)]] and res.makespan == 4
+        assert dyn(res)["service_max"] == 2
+    else:
+        assert res.paths == [[(0, 2), (0, 3), (0, 2), (0, 1)] + [(0, 1)] * 5]
+        assert res.failed and dyn(res)["goals_served"] == 1
+
+
+def test_partial_view_a_block_is_learnt_in_view() -> None:
+    """Radius 1, goals known. 4x4: the agent on (0, 1) sees (0, 2) blocked at t=1 and walks around it, as with full
+    information. 5x5: (0, 3) is blocked at t=1, out of view; the agent walks on to (0, 2), sees it there and turns
+    up a step later than the agent that knows (same makespan, another path)."""
+    world = {"size": 4, "agents": [[0, 0]], "goals": [[0, 3]]}
+    seen = run({**world, "events": [{"t": 1, "block": [0, 2]}]}, view_radius=1, goals_known=True)
+    assert seen.paths == [[(0, 0), (0, 1), (1, 1), (1, 2), (1, 3), (0, 3)]]
+    wide = {"size": 5, "agents": [[0, 0]], "goals": [[0, 4]], "events": [{"t": 1, "block": [0, 3]}]}
+    late = run(wide, view_radius=1, goals_known=True)
+    assert late.paths == [[(0, 0), (0, 1), (0, 2), (1, 2), (1, 3), (1, 4), (0, 4)]]
+    assert run(wide).paths == [[(0, 0), (0, 1), (1, 1), (1, 2), (1, 3), (1, 4), (0, 4)]]
+
+
+def test_a_view_radius_of_n_is_full_information_in_dynamic_worlds(lifelong: list[ga.Scenario]) -> None:
+    for w in lifelong[:12]:
+        for ranking in ("every-step", "once"):
+            full = ga.run_strategy(w, ga.StrategySpec(policy="greedy", ranking=ranking))
+            for goals_known in (False, True):
+                view = ga.run_strategy(w, ga.StrategySpec(policy="greedy", ranking=ranking,
+                                                          view_radius=w.size, goals_known=goals_known))
+                assert outcome(view) == outcome(full) and dyn(view) == dyn(full), (w.name, ranking)
 
 
 # ------------------------------------------------------------------ no events: exactly today's results
@@ -236,11 +279,6 @@ def check_paths(sc: ga.Scenario, res: EpisodeResult) -> None:
                 (r0, c0), (r1, c1) = p[t], p[t + 1]
                 assert abs(r0 - r1) + abs(c0 - c1) <= 1
                 assert (r0, c0) == (r1, c1) or not blocked[r1, c1], (sc.name, t, p[t + 1])
-
-
-@pytest.fixture(scope="module")
-def lifelong() -> list[ga.Scenario]:
-    return [generate_one(get_preset("lifelong"), 0, i)[0] for i in range(12)]
 
 
 @pytest.mark.parametrize("policy", ["greedy", "optimal", "min-sum", "random", "auction", "cbaa", "bottleneck"])
@@ -336,6 +374,18 @@ def test_llm_agents_on_a_task_stream_equal_greedy(lifelong: list[ga.Scenario], o
                 assert f" {goal_label(appeared)} at (" not in prompt  # the next goal to come is not shown
                 shown |= {g for g in range(appeared) if f" {goal_label(g)} at (" in prompt}
             assert max(shown) >= w.k + 10  # letters well beyond the agent count
+
+
+def test_llm_agents_with_a_full_view_on_a_task_stream_equal_greedy(lifelong: list[ga.Scenario], oracle: OracleServer,
+                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """The prompts come from each agent's own view; with a radius of N the view is the world, so the oracle's LLM
+    row still equals Greedy."""
+    monkeypatch.setenv("NO_PROXY", "127.0.0.1,localhost")
+    for w in lifelong[:2]:
+        spec = ga.StrategySpec(policy="llm", base_url=oracle.url, model="oracle", max_retries=0, template="compact",
+                               view_radius=w.size)
+        res = ga.run_strategy(w, spec, runtime=Runtime(use_cache=False))
+        assert outcome(res) == outcome(ga.run_strategy(w, "greedy")), w.name
 
 
 def test_llm_prompt_letters_beyond_z() -> None:

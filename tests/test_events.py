@@ -200,14 +200,16 @@ def test_strategy_stream_options() -> None:
     assert stream.fingerprint() != base.fingerprint()
     cases: list[tuple[dict[str, Any], str]] = [({"stream_rate": 1.0}, "stream_rate applies only with stream_goals"),
                          ({"stream_goals": 5, "execution": "static"}, "execution 'reference' only"),
-                         ({"stream_goals": 5, "view_radius": 3}, "does not apply with view_radius"),
+                         ({"stream_goals": 5, "view_radius": 3, "policy": "optimal"}, "view_radius applies to "
+                                                                                        "policies greedy and llm"),
                          ({"stream_goals": 0}, "greater than or equal to 1"),
                          ({"stream_goals": True}, "valid integer"),
                          ({"stream_goals": 5, "stream_rate": True}, "valid number"),
                          ({"stream_goals": 5, "stream_rate": 0}, "greater than 0")]
     for bad, message in cases:
         with pytest.raises(ValueError, match=message):
-            StrategySpec(policy="greedy", **bad)
+            StrategySpec(**{"policy": "greedy", **bad})
+    assert StrategySpec(policy="greedy", stream_goals=5, view_radius=3).options()["view_radius"] == 3
 
 
 def test_experiment_files_take_the_stream_options(tmp_path: Path) -> None:

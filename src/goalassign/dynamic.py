@@ -20,7 +20,8 @@ Each step ``t``:
    far, served ones included, and the current obstacles), never the events to
    come.
 3. **Move** and 4. **collide**: the reference rules (``navigation: llm`` takes its
-   moves from the model under the same rules).
+   moves from the model under the same rules; with ``view_radius`` each agent
+   walks its belief map, :mod:`goalassign.views`).
 5. **Finish.** An agent standing on any unserved goal serves it. It is then
    **free again** and stays on the board (a task stream) while some
    ``add_goal`` event is still to come, or while the unserved goals outnumber
@@ -51,12 +52,17 @@ episode). ``sum_of_costs`` is the sum of the service times (None on failure);
 ``static_makespan`` and ``optimal_makespan`` are None (no static assignment
 scores a changing world). The compiled kernel (:mod:`goalassign.simkernel`)
 never runs a dynamic episode.
+
+With ``view_radius`` (greedy, llm) every agent ranks and walks on its own
+belief map (:mod:`goalassign.views`): it learns a block, an unblock or a new goal
+when the cell is in view (``goals_known``: every goal as soon as it appears).
 """
 
 from __future__ import annotations
 
 from collections import deque
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -133,6 +139,8 @@ class _World:
         self.ep.dist = dist
         st.scenario = sc
         st.distances = dist
+        if self.ep.beliefs is not None:
+            self.ep.beliefs.world_changed(sc)
 
 
 def dynamic_stats(applied: int, goals_total: int, service: list[int], makespan: int) -> dict[str, Any]:
@@ -165,6 +173,7 @@ def run_dynamic(
     message_tokens: int = 64,
     navigation: Navigation = "bfs",
     view_radius: int | None = None,
+    goals_known: bool = False,
     stream_goals: int | None = None,
     stream_rate: float | None = None,
 ) -> EpisodeResult:
@@ -175,8 +184,6 @@ def run_dynamic(
     what = f"world {scenario.name or '(unnamed)'} changes during the episode (events or a task stream)"
     if execution != "reference":
         raise InputError(f"{what}: it runs under execution 'reference' only, not {execution!r}")
-    if view_radius is not None:
-        raise InputError(f"{what}: view_radius does not apply to dynamic worlds")
     events = stream_events(scenario, stream_goals, stream_rate, seed)
     step = _step_reference
     if navigation == "llm":
@@ -189,7 +196,13 @@ def run_dynamic(
     ep = _Episode(scenario, policy, base, protocol, record_steps)
     ep.negotiation = (int(rounds), int(message_tokens))
     st = ep.state
+    st.scenario = replace(scenario, events=())  # what the agents see: the world now, not the events to come
     world = _World(scenario, base, ep)
+    if view_radius is not None:  # partial observability (goalassign.views), told of every change of the world
+        from .views import Beliefs
+
+        ep.beliefs = Beliefs(st.scenario, view_radius, goals_known)
+        ep.beliefs.dynamic = True
 
     pending = deque(events)
     adds_left = sum(ev.kind == "add_goal" for ev in events)

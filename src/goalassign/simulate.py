@@ -466,7 +466,7 @@ def run_episode(
             scenario, policy, execution=execution, ranking=ranking, protocol=protocol, max_steps=max_steps,
             seed=seed, strategy=strategy, trial=trial, distances=distances, record_steps=record_steps,
             lost_target=lost_target, rounds=rounds, message_tokens=message_tokens, navigation=navigation,
-            view_radius=view_radius, stream_goals=stream_goals, stream_rate=stream_rate)
+            view_radius=view_radius, goals_known=goals_known, stream_goals=stream_goals, stream_rate=stream_rate)
     dist = distances if distances is not None else Distances(scenario)
     k = scenario.k
     optimal_makespan = dist.optimal_makespan

@@ -201,9 +201,8 @@ class StrategySpec(BaseModel):
                                  "finishing rules)")
         if self.stream_rate is not None and self.stream_goals is None:
             raise ValueError("stream_rate applies only with stream_goals")
-        if self.stream_goals is not None:
-            if self.resolved_execution() != "reference":
-                raise ValueError("stream_goals (a dynamic world) runs under execution 'reference' only")
+        if self.stream_goals is not None and self.resolved_execution() != "reference":
+            raise ValueError("stream_goals (a dynamic world) runs under execution 'reference' only")
         if self.policy in ("optimal", "min-sum") and self.information != "full":
             raise ValueError(
                 f"policy {self.policy!r} solves the whole team's problem and needs information 'full' "

@@ -24,18 +24,26 @@ The moves themselves obey the reference rules (real obstacles, cells occupied
 at the start of the step blocked, collisions by index, finishing on any free
 goal). With R >= N - 1 an agent sees the whole grid from anywhere: every belief
 equals the truth and every result equals full information's.
+
+In a dynamic world (:mod:`goalassign.dynamic`) :meth:`Beliefs.world_changed`
+hands over the world as the events left it. An agent then looks at every cell
+in view each time it looks, not only at new ones: it learns a block, an unblock
+or a new goal when the cell is in view (with ``goals_known``, a new goal is
+known as soon as it appears). What it saw earlier and cannot see now stays as
+it saw it.
 """
 
 from __future__ import annotations
 
-from collections import deque
+import functools
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
-from .distance import UNREACHABLE, Distances, distance_fields, field_dtype
+from .distance import UNREACHABLE, Distances, _template, distance_fields, field_dtype
 from .policies.base import EpisodeState
-from .world import MOVES, Scenario
+from .world import Scenario
 
 __all__ = ["Beliefs"]
 
@@ -59,6 +67,26 @@ class Beliefs:
         self._explore: list[list[list[int]] | None | bool] = [False] * k  # False: not computed
         self._views: list[tuple[frozenset[int], Scenario, Distances] | None] = [None] * k
         self._goal_cells = [(int(r), int(c)) for r, c in scenario.goals.tolist()]
+        #: Set by :meth:`world_changed`: the world may change, so every look compares the view with the truth.
+        self.dynamic = False
+
+    def world_changed(self, scenario: Scenario) -> None:
+        """The world as a dynamic episode's events left it (same agents; goals only added, in id order)."""
+        added = range(len(self._goal_cells), len(scenario.goals))
+        self.sc = scenario
+        self._goal_cells = [(int(r), int(c)) for r, c in scenario.goals.tolist()]
+        self.dynamic = True
+        if self.goals_known:
+            for known in self.known:
+                known.update(added)
+        k = len(self._at)
+        self._at = [None] * k  # everyone looks again, from where it stands
+        self._views = [None] * k
+        if len(added):  # a belief map changes only when its agent looks; new goals add fields to it
+            cells = scenario.goals[added.start:]
+            for i, f in enumerate(self._fields):
+                if f is not None:
+                    self._fields[i] = np.concatenate([f, distance_fields(self.walls[i], cells, f.dtype)])
 
     # ------------------------------------------------------------------ observing
 
@@ -78,15 +106,28 @@ class Beliefs:
         self._at[i] = cell
         rows, cols = self.window(cell)
         new = ~self.seen[i, rows, cols]
-        if not new.any():
-            return
-        self.seen[i, rows, cols] = True
-        self._explore[i] = False
-        if (self.sc.obstacles[rows, cols] & new).any():
-            self.walls[i, rows, cols] = self.sc.obstacles[rows, cols]
-            self._fields[i] = None
-            self._lists[i] = {}
-            self._views[i] = None
+        if self.dynamic:  # a seen cell may have changed, and a goal may have appeared on it
+            self.seen[i, rows, cols] = True
+            truth = self.sc.obstacles[rows, cols]
+            changed = bool((self.walls[i, rows, cols] != truth).any())
+            if changed:
+                self.walls[i, rows, cols] = truth
+            if changed or new.any():
+                self._explore[i] = False
+            if changed:
+                self._fields[i] = None
+                self._lists[i] = {}
+                self._views[i] = None
+        else:
+            if not new.any():
+                return
+            self.seen[i, rows, cols] = True
+            self._explore[i] = False
+            if (self.sc.obstacles[rows, cols] & new).any():
+                self.walls[i, rows, cols] = self.sc.obstacles[rows, cols]
+                self._fields[i] = None
+                self._lists[i] = {}
+                self._views[i] = None
         if not self.goals_known:
             for g, (r, c) in enumerate(self._goal_cells):
                 if g not in self.known[i] and rows.start <= r < rows.stop and cols.start <= c < cols.stop:
@@ -97,8 +138,9 @@ class Beliefs:
     def fields(self, i: int) -> np.ndarray:
         """Agent ``i``'s BFS fields of every goal on its belief map."""
         f = self._fields[i]
-        if f is None:
-            f = self._fields[i] = distance_fields(self.walls[i], self.sc.goals, field_dtype(self.sc.obstacles))
+        if f is None:  # (a dynamic world's belief map may hold walls the world no longer has)
+            dtype = field_dtype(self.walls[i] if self.dynamic else self.sc.obstacles)
+            f = self._fields[i] = distance_fields(self.walls[i], self.sc.goals, dtype)
         return f
 
     def field(self, i: int, goal: int, cell: tuple[int, int]) -> list[list[int]] | None:
@@ -116,31 +158,25 @@ class Beliefs:
         return self._exploration(i)
 
     def _exploration(self, i: int) -> list[list[int]] | None:
-        """Distance to the nearest unseen cell on agent ``i``'s belief map (None if none is reachable)."""
+        """Distance to the nearest unseen cell on agent ``i``'s belief map (None if none is reachable).
+
+        One multi-source BFS from every unseen cell (compiled, :func:`_nearest_unseen`); unseen cells are
+        never walls on a belief map, so every one is a source.
+        """
         cached = self._explore[i]
         if cached is not False:
             return cached  # type: ignore[return-value]
-        n = self.sc.size
-        walls = self.walls[i].tolist()
         unseen = np.argwhere(~self.seen[i])
         out: list[list[int]] | None = None
-        if unseen.size:
-            dist = [[UNREACHABLE] * n for _ in range(n)]
-            queue: deque[tuple[int, int]] = deque()
-            for r, c in unseen.tolist():
-                dist[r][c] = 0
-                queue.append((r, c))
-            while queue:
-                r, c = queue.popleft()
-                d = dist[r][c] + 1
-                for dr, dc in MOVES:
-                    rr, cc = r + dr, c + dc
-                    if 0 <= rr < n and 0 <= cc < n and not walls[rr][cc] and dist[rr][cc] == UNREACHABLE:
-                        dist[rr][cc] = d
-                        queue.append((rr, cc))
-            at = self._at[i]
-            if at is not None and dist[at[0]][at[1]] != UNREACHABLE:
-                out = dist
+        at = self._at[i]
+        if unseen.size and at is not None:
+            n = self.sc.size
+            template = _template(self.walls[i])
+            sources = np.ascontiguousarray((unseen[:, 0] + 1) * (n + 2) + unseen[:, 1] + 1)
+            dist = np.empty((n, n), dtype=np.int32)
+            _kernel()(template, n, sources, dist)
+            if dist[at] != UNREACHABLE:
+                out = dist.tolist()
         self._explore[i] = out
         return out
 
@@ -157,7 +193,7 @@ class Beliefs:
             d = Distances.__new__(Distances)
             d.scenario = sc
             fields = self.fields(i).copy()
-            unknown = [g for g in range(self.sc.k) if g not in known]
+            unknown = [g for g in range(len(self.sc.goals)) if g not in known]
             if unknown:
                 fields[unknown] = UNREACHABLE
             d.fields = fields
@@ -170,3 +206,43 @@ class Beliefs:
                 active[j] = False
         return replace(state, scenario=sc, distances=d, active=active,
                        remaining=[g for g in state.remaining if g in known])
+
+
+def _nearest_unseen(template: np.ndarray, n_cols: int, sources: np.ndarray,
+                    out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """``out[r, c]``: BFS distance from ``(r, c)`` to the nearest padded cell of ``sources``, -1 where none.
+
+    ``template`` is :func:`goalassign.distance._template` of the belief walls (-1 on walls and the border,
+    -2 on free cells); the BFS starts from every source at once.
+    """
+    width = n_cols + 2
+    dist = template.copy()
+    queue = np.empty(template.shape[0], dtype=np.int32)
+    tail = 0
+    for p in sources:
+        dist[p] = 0
+        queue[tail] = p
+        tail += 1
+    head = 0
+    while head < tail:
+        p = queue[head]
+        head += 1
+        d = dist[p] + 1
+        for q in (p + width, p - width, p - 1, p + 1):
+            if dist[q] == -2:
+                dist[q] = d
+                queue[tail] = q
+                tail += 1
+    for r in range(out.shape[0]):
+        base = (r + 1) * width + 1
+        for c in range(n_cols):
+            v = dist[base + c]
+            out[r, c] = v if v >= 0 else -1
+
+
+@functools.cache
+def _kernel() -> Any:
+    """:func:`_nearest_unseen` compiled by numba (or loaded from its on-disk cache), on first use."""
+    import numba
+
+    return numba.njit(cache=True, nogil=True)(_nearest_unseen)
