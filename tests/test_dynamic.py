@@ -329,6 +329,8 @@ def test_a_strategy_stream_is_the_seeded_stream_of_the_episode(paper_worlds: Any
         assert outcome(ga.run_strategy(written, "greedy", seed=11, distances=d)) == outcome(res)
         assert dyn(res)["goals_total"] == w.k + 8
         assert outcome(ga.run_strategy(w, spec, seed=11, distances=d)) == outcome(res)  # deterministic
+        cell = ga.Distances(w, layout="cell")  # the layout the compiled greedy prefers: the same episode
+        assert outcome(ga.run_strategy(w, spec, seed=11, distances=cell)) == outcome(res)
     other = [outcome(ga.run_strategy(w, ga.StrategySpec(policy="greedy", stream_goals=8), seed=12, distances=d))
              for w, d in paper_worlds[:10]]
     assert other != [outcome(ga.run_strategy(w, ga.StrategySpec(policy="greedy", stream_goals=8), seed=11,
