@@ -517,9 +517,9 @@ def test_sections_and_figures_in_chromium(beyond: tuple[Path, dict[str, Any]], d
     for t in tables:
         rows = t.find_elements(By.CSS_SELECTOR, "tbody tr")
         assert rows and {setting[r.get_attribute("data-strategy")] for r in rows} == {t.get_attribute("data-setting")}
-        # The section's heading is the element before it (or before its note).
-        heading = t.find_element(By.XPATH, "preceding-sibling::h2[1]")
-        assert heading.text.startswith("Setting: ")
+        # Each table sits in its setting's section, under the section's heading.
+        section = t.find_element(By.XPATH, "ancestor::section[1]")
+        assert section.find_element(By.TAG_NAME, "h2").text.startswith("Setting: ")
     negotiate = driver.find_element(By.CSS_SELECTOR, 'table[data-setting="rounds=2"]')
     headers = [th.text for th in negotiate.find_elements(By.TAG_NAME, "th")]
     assert headers[-2:] == ["Messages / episode", "Message tokens / episode"]

@@ -844,13 +844,13 @@ def write_report(outdir: str | Path, *, n_boot: int = 10_000,
             trs.append(f'<tr data-strategy="{e(r.get("name") or r["strategy"])}">{tds}</tr>')
         ident = ' id="table1"' if n == 0 else ""
         attrs = f'{ident} class="setting" data-setting="{e(setting.key())}"' if sectioned else ident
-        head = ""
-        if sectioned:
-            head = f'<h2 id="{e(setting.anchor())}">Setting: {e(setting.label())}</h2>'
-            if not setting.paper:
-                head += f'<p class="legend">{e(section_note(setting, group))}</p>'
-        tables.append(f'{head}<table{attrs}><thead><tr>{"".join(f"<th>{e(h)}</th>" for h in headers(setting))}'
-                      f'</tr></thead>\n<tbody>{"".join(trs)}</tbody></table>')
+        table = (f'<table{attrs}><thead><tr>{"".join(f"<th>{e(h)}</th>" for h in headers(setting))}'
+                 f'</tr></thead>\n<tbody>{"".join(trs)}</tbody></table>')
+        if sectioned:  # a section per setting; a table wider than the page scrolls on its own
+            note = "" if setting.paper else f'<p class="legend">{e(section_note(setting, group))}</p>'
+            table = (f'<section id="{e(setting.anchor())}"><h2>Setting: {e(setting.label())}</h2>{note}'
+                     f'<div style="overflow-x:auto">{table}</div></section>')
+        tables.append(table)
     new_figs = [name for name in figs if name not in (FIG_BY_AGENTS, FIG_DISTRIBUTION)]
     imgs = "".join(
         f'<figure{_fig_id(name) if name in new_figs else ""}><img alt="{e(alts[name])}" '
