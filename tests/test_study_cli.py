@@ -153,6 +153,7 @@ def test_import_and_report_beside_an_experiment(tmp_path: Path) -> None:
     (["--preset", "nope"], "unknown preset"),
     (["--participants", "2", "--condition", "a:bogus"], "unknown option 'bogus'"),
     (["--mode", "planner", "--condition", "a:declared"], "agent mode only"),
+    (["--preset", "lifelong", "--count", "2"], "a study shows static worlds only"),
 ])
 def test_create_errors_are_one_line(tmp_path: Path, args: list[str], message: str) -> None:
     code, _, err = run_main("study", "create", *args, "--out", str(tmp_path / "s"))

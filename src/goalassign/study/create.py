@@ -58,6 +58,8 @@ def study_worlds(cfg: StudyConfig) -> list[Scenario]:
     for sc in out:
         if sc.k > MAX_AGENTS:
             raise InputError(f"world {sc.name}: {sc.k} agents; a study world has at most {MAX_AGENTS}")
+        if sc.events:  # the study pages show one fixed world: a participant would never see the events
+            raise InputError(f"world {sc.name}: {len(sc.events)} event(s); a study shows static worlds only")
     return out
 
 
