@@ -243,3 +243,18 @@ def test_tiny_rule() -> None:
 
     assert "numba" in sys.modules  # this test process loaded it (Distances): every matrix is compiled
     assert not solvers._tiny(4)
+
+
+def test_narrow_matrices_give_the_same_assignments() -> None:
+    """optimal / bottleneck_value keep an int8-int32 matrix in its type (no int64 copy): same answers."""
+    rng = np.random.default_rng(21)
+    for _ in range(300):
+        m = _tie_heavy(rng, max_k=30)
+        m[m > 127] = 127
+        want = optimal(m)
+        for dt in (np.int8, np.int16, np.int32, np.int64):
+            got = optimal(m.astype(dt))
+            assert got.goal_of.tolist() == want.goal_of.tolist() and got.makespan == want.makespan, dt
+            assert got.sum_of_costs == want.sum_of_costs and bottleneck_value(m.astype(dt)) == want.makespan
+    m = np.full((3, 3), 127, dtype=np.int8)  # (max + 1) must not wrap around in int8
+    assert optimal(m).sum_of_costs == 381

@@ -85,7 +85,9 @@ class Assignment:
         return out
 
 
-def _check(D: np.ndarray) -> np.ndarray:
+def _check(D: np.ndarray, narrow: bool = False) -> np.ndarray:
+    """``D`` as a validated int64 matrix (or, with ``narrow``, in its own signed type when it is int8-int32:
+    a k=10,000 matrix is 0.4 GB as int32, 0.8 GB as int64)."""
     m = np.asarray(D)
     if m.ndim != 2:
         raise ValueError(f"distance matrix must be 2-D, got shape {m.shape}")
@@ -95,7 +97,8 @@ def _check(D: np.ndarray) -> np.ndarray:
         not np.all(np.isfinite(m)) or not np.all(m == np.round(m))
     ):
         raise ValueError("distance matrix must hold integers (UNREACHABLE = -1 for no path)")
-    m = m.astype(np.int64, copy=False)
+    if not (narrow and m.dtype in (np.int8, np.int16, np.int32)):
+        m = m.astype(np.int64, copy=False)
     if m.size and (m < UNREACHABLE).any():
         raise ValueError("distances must be >= 0, or UNREACHABLE (-1)")
     return m
@@ -103,13 +106,12 @@ def _check(D: np.ndarray) -> np.ndarray:
 
 def assignment_cost(D: np.ndarray, goal_of: np.ndarray) -> tuple[int | None, int | None]:
     """(max, sum) of the distances of a complete assignment; (None, None) if any pair is unreachable."""
-    m = np.asarray(D, dtype=np.int64)
     g = np.asarray(goal_of, dtype=np.int64)
     if g.size == 0:
         return 0, 0
     if (g < 0).any():
         return None, None
-    vals = m[np.arange(len(g)), g]
+    vals = np.asarray(D)[np.arange(len(g)), g].astype(np.int64)  # the k assigned entries, not a copy of D
     if (vals == UNREACHABLE).any():
         return None, None
     return int(vals.max()), int(vals.sum())
@@ -380,7 +382,7 @@ def _lsa(cost: np.ndarray) -> np.ndarray:
 
 def bottleneck_value(D: np.ndarray) -> int | None:
     """The linear bottleneck assignment value of ``D`` (None if infeasible)."""
-    m = _check(D)
+    m = _check(D, narrow=True)
     if m.shape[0] == 0:
         return 0
     return _bottleneck(m, m != UNREACHABLE)
@@ -397,16 +399,20 @@ def _distinct(values: np.ndarray) -> np.ndarray:
 
 
 def _bottleneck(m: np.ndarray, finite: np.ndarray) -> int | None:
-    """Smallest threshold t such that the pairs with finite distance <= t cover every row; None if none."""
-    big = np.iinfo(np.int64).max
-    masked = np.where(finite, m, big)
-    row_min = masked.min(axis=1)
+    """Smallest threshold t such that the pairs with finite distance <= t cover every row; None if none.
+
+    Read as unsigned, UNREACHABLE (-1) is the largest value of ``m``'s type: minima and thresholds
+    over finite entries need no masked copy of ``m``.
+    """
+    unsigned = m.view(np.dtype(f"u{m.itemsize}"))
+    big = int(np.iinfo(unsigned.dtype).max)
+    row_min = unsigned.min(axis=1)
     if (row_min == big).any():
         return None  # an agent reaches no goal
     # Lower bound: every agent needs some goal (and, when square, every goal some agent).
     lb = int(row_min.max())
     if m.shape[0] == m.shape[1]:
-        col_min = masked.min(axis=0)
+        col_min = unsigned.min(axis=0)
         if (col_min == big).any():
             return None
         lb = max(lb, int(col_min.max()))
@@ -422,7 +428,7 @@ def _bottleneck(m: np.ndarray, finite: np.ndarray) -> int | None:
     probe = lo
     while True:
         trial = warm.copy()
-        if _saturates_rows(finite & (m <= values[probe]), trial):
+        if _saturates_rows(unsigned <= int(values[probe]), trial):
             hi = probe
             break
         if probe == hi:
@@ -434,7 +440,7 @@ def _bottleneck(m: np.ndarray, finite: np.ndarray) -> int | None:
     while lo < hi:
         mid = (lo + hi) // 2
         trial = warm.copy()
-        if _saturates_rows(finite & (m <= values[mid]), trial):
+        if _saturates_rows(unsigned <= int(values[mid]), trial):
             hi = mid
         else:
             warm = trial
@@ -444,16 +450,16 @@ def _bottleneck(m: np.ndarray, finite: np.ndarray) -> int | None:
 
 def optimal(D: np.ndarray) -> Assignment:
     """Min-max (bottleneck) assignment, ties broken by the smallest sum, then as LSA returns it."""
-    m = _check(D)
+    m = _check(D, narrow=True)
     finite = m != UNREACHABLE
     if m.shape[0] == 0:
         return Assignment(np.zeros(0, dtype=np.int64), 0, 0, True, "optimal")
     t = _bottleneck(m, finite)
     if t is None:
         return _infeasible(finite, "optimal")
-    allowed = finite & (m <= t)
-    big = int(m.max() + 1) * m.shape[0] + 1
-    goal_of = _lsa(np.where(allowed, m, big))
+    allowed = m.view(np.dtype(f"u{m.itemsize}")) <= t  # finite and <= t (UNREACHABLE is the top unsigned value)
+    big = (int(m.max()) + 1) * m.shape[0] + 1
+    goal_of = _lsa(np.where(allowed, m, np.int64(big)))
     mk, total = assignment_cost(m, goal_of)
     assert mk == t, "bottleneck-restricted LSA left the bottleneck"
     return Assignment(goal_of, mk, total, True, "optimal")
