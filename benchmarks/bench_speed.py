@@ -50,8 +50,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench_scale import cpu_model  # benchmarks/ is on sys.path when a script here runs
-
 HERE = Path(__file__).resolve().parent
 
 
@@ -346,6 +344,8 @@ def main() -> None:
     ap.add_argument("--before", type=Path, default=None, help="src folder of the code to compare with")
     ap.add_argument("--quick", action="store_true", help="1,000-world bench, no k=10,000, fewer repeats")
     ap.add_argument("--no-bench", action="store_true", help="skip the `goalassign bench` row")
+    ap.add_argument("--phases-only", action="store_true",
+                    help="only the phase rows, the baseline and the obstacle_mask commands; writes speed_phases.json")
     ap.add_argument("--measure", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--dir", type=Path, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -382,51 +382,69 @@ def main() -> None:
 
         numpy_s = _wall([sys.executable, "-c", "import numpy"], None, reps)
         add("python -c 'import numpy'", after=numpy_s)
-        for label, cmd in [("goalassign --version", ["goalassign", "--version"]),
-                           ("goalassign --help", ["goalassign", "--help"]),
-                           ("goalassign solve (one paper world)", ["goalassign", "solve", str(small)])]:
-            vals = {v: _wall(cmd, src, reps) for v, src in versions}
-            add(label, **vals, ratio_to_numpy_import={v: round(t / numpy_s, 2) for v, t in vals.items()})
+        if args.phases_only:
+            for _ in range(2):  # interleaved, twice: the machine's load moves
+                for name in ("simulate-phases", "solve-phases"):
+                    runs = [_sub(name, folder, None) for _ in range(reps)]
+                    add(f"{name} (scale-256-mask.yaml, fresh process; best total of {reps})",
+                        after=min(runs, key=lambda r: r["total"]))
+                add("baseline: scipy csgraph BFS + one linear_sum_assignment", after=_sub("baseline", folder, None))
+                for label, cmd in [("goalassign solve scale-256-mask.yaml (obstacle_mask)",
+                                    ["goalassign", "solve", str(folder / "scale-256-mask.yaml")]),
+                                   ("goalassign simulate scale-256-mask.yaml --strategy greedy (obstacle_mask)",
+                                    ["goalassign", "simulate", str(folder / "scale-256-mask.yaml"), "--strategy",
+                                     "greedy"])]:
+                    add(label, after=_wall(cmd, None, 3))
+        if not args.phases_only:
+            for label, cmd in [("goalassign --version", ["goalassign", "--version"]),
+                               ("goalassign --help", ["goalassign", "--help"]),
+                               ("goalassign solve (one paper world)", ["goalassign", "solve", str(small)])]:
+                vals = {v: _wall(cmd, src, reps) for v, src in versions}
+                add(label, **vals, ratio_to_numpy_import={v: round(t / numpy_s, 2) for v, t in vals.items()})
 
-        if masked:
-            for name in ("simulate-phases", "solve-phases"):
-                runs = [_sub(name, folder, None) for _ in range(reps)]
-                add(f"{name} (scale-256-mask.yaml, fresh process; best total of {reps})",
-                    after=min(runs, key=lambda r: r["total"]))
-        for name in ("bfs", "solve", "greedy", "optimal-every-step"):
-            figs: dict[str, Any] = {v: _sub(name, folder, src) for v, src in versions}
-            if name in ("greedy", "optimal-every-step"):
-                figs["python step loop (GOALASSIGN_SIMKERNEL=0)"] = _sub(name, folder, None, kernel=False)
-            add(name, **figs)
-        add("baseline: scipy csgraph BFS + one linear_sum_assignment", after=_sub("baseline", folder, None))
-        for label, cmd in [("goalassign solve scale-256.yaml", ["goalassign", "solve", str(big_yaml)]),
-                           ("goalassign solve scale-256.json", ["goalassign", "solve", str(folder / "scale-256.json")]),
-                           ("goalassign simulate scale-256.yaml --strategy greedy",
-                            ["goalassign", "simulate", str(big_yaml), "--strategy", "greedy"])]:
-            add(label, **{v: _wall(cmd, src, 1 if args.quick else 2) for v, src in versions})
-        if masked:
-            for label, cmd in [("goalassign solve scale-256-mask.yaml (obstacle_mask)",
-                                ["goalassign", "solve", str(folder / "scale-256-mask.yaml")]),
-                               ("goalassign simulate scale-256-mask.yaml --strategy greedy (obstacle_mask)",
-                                ["goalassign", "simulate", str(folder / "scale-256-mask.yaml"), "--strategy", "greedy"])]:
-                add(label, after=_wall(cmd, None, 1 if args.quick else 2))
+            if masked:
+                for name in ("simulate-phases", "solve-phases"):
+                    runs = [_sub(name, folder, None) for _ in range(reps)]
+                    add(f"{name} (scale-256-mask.yaml, fresh process; best total of {reps})",
+                        after=min(runs, key=lambda r: r["total"]))
+            for name in ("bfs", "solve", "greedy", "optimal-every-step"):
+                figs: dict[str, Any] = {v: _sub(name, folder, src) for v, src in versions}
+                if name in ("greedy", "optimal-every-step"):
+                    figs["python step loop (GOALASSIGN_SIMKERNEL=0)"] = _sub(name, folder, None, kernel=False)
+                add(name, **figs)
+            add("baseline: scipy csgraph BFS + one linear_sum_assignment", after=_sub("baseline", folder, None))
+            for label, cmd in [("goalassign solve scale-256.yaml", ["goalassign", "solve", str(big_yaml)]),
+                               ("goalassign solve scale-256.json", ["goalassign", "solve", str(folder / "scale-256.json")]),
+                               ("goalassign simulate scale-256.yaml --strategy greedy",
+                                ["goalassign", "simulate", str(big_yaml), "--strategy", "greedy"])]:
+                add(label, **{v: _wall(cmd, src, 1 if args.quick else 2) for v, src in versions})
+            if masked:
+                for label, cmd in [("goalassign solve scale-256-mask.yaml (obstacle_mask)",
+                                    ["goalassign", "solve", str(folder / "scale-256-mask.yaml")]),
+                                   ("goalassign simulate scale-256-mask.yaml --strategy greedy (obstacle_mask)",
+                                    ["goalassign", "simulate", str(folder / "scale-256-mask.yaml"), "--strategy", "greedy"])]:
+                    add(label, after=_wall(cmd, None, 1 if args.quick else 2))
 
-        worlds = 1000 if args.quick else 10000
-        if args.no_bench:
-            worlds = 0
-        bench = ["goalassign", "bench", "--worlds", str(worlds), "--strategies", "optimal,min-sum,random,greedy"]
-        if worlds:
-            add(f"goalassign bench --worlds {worlds}", **{v: _wall(bench, src, 1, warm=False) for v, src in versions})
-        if not args.quick:
-            add("k=10,000 greedy, 200x200", after=_sub("k10000", folder, None))
-            add("k=10,000 solve (optimal), 512x512", after=_sub("k10000-solve", folder, None))
+            worlds = 1000 if args.quick else 10000
+            if args.no_bench:
+                worlds = 0
+            bench = ["goalassign", "bench", "--worlds", str(worlds), "--strategies", "optimal,min-sum,random,greedy"]
+            if worlds:
+                add(f"goalassign bench --worlds {worlds}", **{v: _wall(bench, src, 1, warm=False) for v, src in versions})
+            if not args.quick:
+                add("k=10,000 greedy, 200x200", after=_sub("k10000", folder, None))
+                add("k=10,000 solve (optimal), 512x512", after=_sub("k10000-solve", folder, None))
     load.append(os.getloadavg()[0])
+
+    # benchmarks/ is on sys.path when a script here runs; imported here, not in the measuring subprocesses
+    from bench_scale import cpu_model
 
     machine = {
         "cores": os.cpu_count(), "cpu": cpu_model(), "python": platform.python_version(),
         "load_1min_start_end": load, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
     }
-    (HERE / "speed.json").write_text(json.dumps({"machine": machine, "rows": rows}, indent=1) + "\n")
+    out = HERE / ("speed_phases.json" if args.phases_only else "speed.json")
+    out.write_text(json.dumps({"machine": machine, "rows": rows}, indent=1) + "\n")
     print(json.dumps(machine))
     for r in rows:
         print(json.dumps(r))
