@@ -66,7 +66,7 @@ def test_numpy_bfs_of_small_worlds_equals_the_kernels(monkeypatch: pytest.Monkey
     arrays.append((wall, np.array([[4, 4], [2, 2]]), np.array([[0, 0], [0, 0]])))  # agents share a cell, goal on a wall
     got = {}
     for tiny in (False, True):
-        monkeypatch.setattr(gd, "_tiny", lambda work, t=tiny: t)
+        monkeypatch.setattr(gd, "_tiny", lambda work, cells, t=tiny: t)
         got[tiny] = [(gd.goal_rows(*arr, limit=lim).tolist(), gd.bottleneck_lower_bound(*arr))
                      for arr in arrays for lim in (None, 2, 7)]
         assert np.array_equal(gd._fields_numpy(worlds[0].obstacles, worlds[0].goals),

@@ -55,11 +55,14 @@ _UNSEEN = -2
 #: Largest BFS work (sources x cells) that :func:`goal_rows` and :func:`bottleneck_lower_bound` do
 #: with numpy while numba is not loaded yet: loading numba's cached kernels costs far more.
 TINY_WORK = 1 << 16
+#: Largest grid (cells) of that numpy path: one numpy pass per BFS level, and a maze of n cells
+#: can have n levels.
+TINY_CELLS = 1024
 
 
-def _tiny(work: int) -> bool:
-    """Whether BFS of ``work`` source-cells runs in numpy (:func:`_fields_numpy`), not numba."""
-    return work <= TINY_WORK and "numba" not in sys.modules
+def _tiny(work: int, cells: int) -> bool:
+    """Whether BFS of ``work`` source-cells on a grid of ``cells`` runs in numpy (:func:`_fields_numpy`)."""
+    return work <= TINY_WORK and cells <= TINY_CELLS and "numba" not in sys.modules
 
 
 def _fields_numpy(blocked: np.ndarray, sources: np.ndarray) -> np.ndarray:
@@ -417,7 +420,7 @@ def goal_rows(obstacles: np.ndarray, goals: np.ndarray, agents: np.ndarray, limi
     sources = np.ascontiguousarray((g[:, 0] + 1) * width + g[:, 1] + 1)
     agent_at = np.full(template.shape[0], -1, dtype=np.int64)
     agent_at[(a[:, 0] + 1) * width + a[:, 1] + 1] = np.arange(a.shape[0])
-    tiny = _tiny(g.shape[0] * blocked.size)
+    tiny = _tiny(g.shape[0] * blocked.size, blocked.size)
     if tiny or np.unique(agent_at[agent_at >= 0]).size != a.shape[0]:  # tiny, or two agents on one cell
         dense = agent_goal_matrix(_fields_numpy(blocked, g) if tiny else distance_fields(blocked, g), a)
         return dense if limit is None else np.where(dense > limit, UNREACHABLE, dense).astype(np.int32)
@@ -451,7 +454,7 @@ def bottleneck_lower_bound(obstacles: np.ndarray, goals: np.ndarray, agents: np.
     width = blocked.shape[1] + 2
     g = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
     a = np.asarray(agents, dtype=np.int64).reshape(-1, 2)
-    if _tiny(g.shape[0] * blocked.size):  # from the goals' fields: the grid is undirected
+    if _tiny(g.shape[0] * blocked.size, blocked.size):  # from the goals' fields: the grid is undirected
         m = agent_goal_matrix(_fields_numpy(blocked, g), a).astype(np.int64)
         if not m.size:
             return 0 if a.shape[0] == g.shape[0] == 0 else None
