@@ -111,10 +111,10 @@ def test_an_agent_on_a_blocked_cell_may_leave_it() -> None:
 
 def test_a_blocked_goal_waits_until_it_is_unblocked() -> None:
     """Corridor, goal at col 4 blocked at t=1 and unblocked at t=3. Unreachable, it is still the agent's target,
-    and the reference move toward an unreachable target is the first free neighbour (left, here); once unblocked
+    and an agent whose target no free neighbour can reach stands (the reference rule); once unblocked
     the agent walks there. Service 6."""
     res = run({**CORRIDOR, "goals": [[0, 4]], "events": [{"t": 1, "block": [0, 4]}, {"t": 3, "unblock": [0, 4]}]})
-    assert res.paths == [[(0, 0), (0, 1), (0, 0), (0, 1), (0, 2), (0, 3), (0, 4)]]
+    assert res.paths == [[(0, 0), (0, 1), (0, 1), (0, 1), (0, 2), (0, 3), (0, 4)]]
     assert res.makespan == 6 and dyn(res)["service_max"] == 6
 
 

@@ -119,6 +119,22 @@ def test_boxed_in_agent_and_step_limit() -> None:
     assert strict.failed and strict.makespan == 9
 
 
+def test_an_unreachable_target_leaves_the_agent_standing() -> None:
+    # Goal A at (2,2) is walled in by (1,2) and (2,1). Agent 1 takes B (the only goal it can reach) and walks
+    # up, then right. Agent 2 at (0,2) is left with A, which it cannot reach from its one free neighbour (0,1):
+    # it stands (the reference rule) instead of wandering there. The compiled kernel and the Python loop agree.
+    sc = Scenario.from_cells(3, [[0, 0], [0, 2]], [[2, 2], [1, 1]], [[1, 2], [2, 1]])
+    from goalassign import simkernel
+
+    for compiled in (True, False):
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(simkernel, "ENABLED", compiled)
+            r = greedy(sc, max_steps=6)
+        assert r.failed and r.makespan == 6 and r.arrivals == [2, None], compiled
+        assert r.paths[0] == [(0, 0), (1, 0), (1, 1)] and r.finished_on[0] == 1, compiled
+        assert r.paths[1] == [(0, 2)] * 7, compiled
+
+
 def test_strict_swap_deadlock() -> None:
     r = run_episode(corridor(), Fixed([[A, B], [B, A]]), execution="strict", max_steps=12)
     assert r.failed and r.makespan == 12 and r.arrivals == [None, None]
@@ -194,8 +210,8 @@ def plain_greedy(sc: Scenario, every_step: bool = True, max_steps: int = 100,
             for dr, dc in ((1, 0), (-1, 0), (0, -1), (0, 1)):
                 cell = (pos[i][0] + dr, pos[i][1] + dc)
                 if (0 <= cell[0] < sc.size and 0 <= cell[1] < sc.size and cell not in obstacles
-                        and cell not in occupied):
-                    free.append((fields[target[i]].get(cell, far), len(free), cell))
+                        and cell not in occupied and cell in fields[target[i]]):  # target reachable from it
+                    free.append((fields[target[i]][cell], len(free), cell))
             if target[i] >= 0 and free:
                 proposal[i] = min(free)[2]
         moved: set[tuple[int, int]] = set()

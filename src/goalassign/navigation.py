@@ -168,12 +168,10 @@ def neighbourhood(ep: _Episode, i: int, occupant: dict[tuple[int, int], int], f:
 
 def bfs_move(neighbours: list[Neighbour]) -> str:
     """The reference rule's move: the legal neighbour nearest the target (ties up, down, left, right),
-    even if farther than the agent's cell; ``stay`` when none is legal."""
+    even if farther than the agent's cell; ``stay`` when no legal neighbour can reach the target."""
     best: Neighbour | None = None
-    far = 1 << 62
     for nb in neighbours:
-        if nb.legal and (best is None or (far if nb.distance is None else nb.distance)
-                         < (far if best.distance is None else best.distance)):
+        if nb.legal and nb.distance is not None and (best is None or nb.distance < (best.distance or 0)):
             best = nb
     return "stay" if best is None else best.move
 

@@ -57,7 +57,7 @@ EVERY_STEP_POLICIES: tuple[str, ...] = ("greedy", "optimal", "min-sum")
 #: Policies whose ``once`` episodes the kernels step (ranked at t=0 by the policy itself).
 ONCE_POLICIES: tuple[str, ...] = ("greedy", "random", "optimal", "min-sum")
 
-#: Stands in for an unreachable distance in comparisons (as ``simulate._FAR``).
+#: Ranks an unreachable goal after every reachable one (greedy's ranking; moves never take such a cell).
 _FAR = 1 << 62
 
 
@@ -195,8 +195,8 @@ def _advance(nbr: np.ndarray, fields: np.ndarray, cellmajor: np.ndarray, goal_at
                     if q < 0 or occ[q] == stamp:
                         continue
                     d = int(cellmajor[q, g]) if cm_moves else int(fields[g, q])
-                    if d < 0:
-                        d = _FAR
+                    if d < 0:  # the target cannot be reached from there: never taken
+                        continue
                     if best < 0 or d < best_d:
                         best = q
                         best_d = d

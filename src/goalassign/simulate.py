@@ -39,7 +39,7 @@ import numpy as np
 
 from . import simkernel
 from .distance import UNREACHABLE, Distances
-from .policies.base import AgentView, EpisodeContext, EpisodeState, Policy, Ranking
+from .policies.base import Policy
 from .protocol import serial_dictatorship
 from .records import EpisodeRecord, StepRecord
 from .solvers import assignment_cost
@@ -295,10 +295,6 @@ def _bfs_path(field_: np.ndarray, start: tuple[int, int], size: int) -> list[tup
     return path
 
 
-#: Stands in for an UNREACHABLE neighbour when comparing distances (any real distance is smaller).
-_FAR = 1 << 62
-
-
 def _finish(
     ep: _Episode, agents: list[int], t: int, arrivals: list[int | None], finished_on: list[int | None],
     own_only: bool,
@@ -344,13 +340,14 @@ def _step_reference(ep: _Episode, agents: list[int]) -> int:
             f = ep.beliefs.field(i, g, ep.cells[i])
         if f is not None:
             # The free neighbour nearest the target, even if farther than the current cell;
-            # strict < keeps the first in MOVES order (up, down, left, right) on ties.
+            # strict < keeps the first in MOVES order (up, down, left, right) on ties. A neighbour
+            # from which the target cannot be reached is never taken: with none left, the agent stands.
             for m, cell in ep.neighbours(ep.cells[i]):
                 if cell in occupied:
                     continue
                 d = f[cell[0]][cell[1]]
                 if d == UNREACHABLE:
-                    d = _FAR
+                    continue
                 if best is None or d < best_d:
                     best, best_d, best_m = cell, d, m
         if best is not None and best in proposed:
