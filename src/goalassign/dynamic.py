@@ -70,8 +70,9 @@ import numpy as np
 from .distance import Distances, agent_goal_matrix, distance_fields, field_dtype
 from .errors import InputError
 from .events import Event, stream_events
-from .policies.base import EpisodeContext, Policy
+from .policies.base import Policy
 from .simulate import EpisodeResult, _drop_lost_targets, _Episode, _finish, _Grid, _step_reference
+from .state import EpisodeContext
 from .vocab import LostTarget, Navigation, ProtocolMode, RankingMode
 from .world import Scenario
 

@@ -36,11 +36,12 @@ from functools import lru_cache
 from importlib import resources
 from typing import TYPE_CHECKING, Any
 
-from .policies.base import AgentView, Policy
+from .state import AgentView
 from .world import goal_label
 
 if TYPE_CHECKING:
     from .llm.prompt import PromptTemplate
+    from .policies.base import Policy
     from .policies.llm import LLMPolicy
     from .simulate import _Episode
 

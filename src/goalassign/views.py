@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from .distance import UNREACHABLE, Distances, _template, distance_fields, field_dtype
-from .policies.base import EpisodeState
+from .state import EpisodeState
 from .world import Scenario
 
 __all__ = ["Beliefs"]

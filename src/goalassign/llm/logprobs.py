@@ -37,6 +37,7 @@ from importlib import resources
 from typing import TYPE_CHECKING, Any
 
 from ..errors import InputError
+from ..state import AgentView, Ranking
 from ..world import goal_label
 from .backends import (
     BackendError,
@@ -47,10 +48,9 @@ from .backends import (
     is_unreachable,
 )
 from .cache import cache_key
-from .prompt import PromptTemplate, build_prompt
+from .prompt import PromptTemplate, build_prompt, user_message
 
 if TYPE_CHECKING:
-    from ..policies.base import AgentView, Ranking
     from ..policies.llm import LLMPolicy
 
 #: Alternatives of the first token asked from the openai backend (OpenAI's maximum is 20).
@@ -230,8 +230,6 @@ def llama_letter_logprobs(backend: LlamaCppBackend, messages: list[dict[str, Any
 
 def ask_logprobs(policy: LLMPolicy, view: AgentView, image: tuple[bytes, str] | None) -> tuple[Ranking, dict[str, Any]]:
     """One agent's ranking by next-token log-probabilities, and its call record (the policy's format)."""
-    from ..policies.base import Ranking
-
     st = view.state
     exchange = ""
     if policy.spec.protocol == "negotiate":
@@ -239,8 +237,6 @@ def ask_logprobs(policy: LLMPolicy, view: AgentView, image: tuple[bytes, str] | 
 
         exchange = exchange_section(policy, view)
     text = logprob_prompt(view, policy.template, policy.options, exchange)
-    from ..policies.llm import user_message
-
     messages, shown = user_message(text, image)
     letters = [goal_label(g) for g in st.remaining]
     seed = policy._seed()

@@ -29,7 +29,8 @@ import re
 from collections.abc import Sequence
 from typing import Any
 
-from ..policies.base import Ranking, RankStatus
+from ..state import Ranking
+from ..vocab import RankStatus
 from ..world import goal_index, goal_label
 
 #: Characters of an answer that are searched (the rest is ignored and noted).

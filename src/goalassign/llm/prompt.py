@@ -69,6 +69,7 @@ Variables (coordinates are ``(row, col)``, row 0 at the bottom, col 0 at the lef
 
 from __future__ import annotations
 
+import base64
 import hashlib
 from dataclasses import dataclass
 from functools import lru_cache
@@ -79,7 +80,7 @@ from typing import Any
 from ..distance import UNREACHABLE
 from ..errors import InputError
 from ..fileio import read_text
-from ..policies.base import AgentView
+from ..state import AgentView
 from ..vocab import TEMPLATE_NAMES
 from ..world import goal_label
 
@@ -343,6 +344,17 @@ def _format_table(head: list[str], body: list[list[str]]) -> str:
 def build_prompt(view: AgentView, template: PromptTemplate, opts: PromptOptions) -> str:
     """The text of one agent's prompt."""
     return template.render(prompt_variables(view, opts))
+
+
+def user_message(text: str, image: tuple[bytes, str] | None) -> tuple[list[dict[str, Any]], Any]:
+    """The one user message of a call (text, then the PNG as a data URL) and its recorded form
+    (the image by its sha256 and path under the records folder instead of its bytes)."""
+    if image is None:
+        return [{"role": "user", "content": text}], text
+    url = "data:image/png;base64," + base64.b64encode(image[0]).decode("ascii")
+    content = [{"type": "text", "text": text}, {"type": "image_url", "image_url": {"url": url}}]
+    shown = [{"type": "text", "text": text}, {"type": "image", "sha256": image[1], "path": f"images/{image[1]}.png"}]
+    return [{"role": "user", "content": content}], shown
 
 
 def answer_schema(letters: list[str], *, max_chars: int | None = None, exact_items: bool = False) -> dict[str, Any]:

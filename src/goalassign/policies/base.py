@@ -4,137 +4,23 @@ A policy sees one agent's :class:`AgentView` of the episode and returns a
 :class:`Ranking`: every remaining goal, most preferred first. The simulator
 asks all active agents of a step through :meth:`Policy.rank_many`, which a
 policy may override to ask in parallel (LLM agents do).
+
+The state a policy reads (:class:`EpisodeState`, :class:`AgentView`,
+:class:`Ranking`, :class:`EpisodeContext`) lives in :mod:`goalassign.state`,
+below the policies; this module re-exports it, so
+``goalassign.policies.base.AgentView`` still works.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-import numpy as np
-
-from ..distance import UNREACHABLE, Distances
+from ..state import AgentView, EpisodeContext, EpisodeState, Ranking
 from ..vocab import RANK_STATUSES, Information, RankStatus
-from ..world import Scenario
 
 __all__ = ["RANK_STATUSES", "AgentView", "EpisodeContext", "EpisodeState", "Information", "Policy", "RankStatus",
            "Ranking"]
-
-
-@dataclass
-class EpisodeState:
-    """What every agent can observe at the start of a step (full observability).
-
-    ``positions[i]`` is agent i's cell (meaningless once ``active[i]`` is False);
-    ``remaining`` lists the unclaimed goals in letter order; ``targets`` holds
-    each active agent's target from the previous step (or -1), and
-    ``provisional`` the round-1 choices of the two-round protocol (or None).
-    ``moves[i]`` are agent i's moves by name, ``trail[i]`` its cells so far
-    (start first), ``choices[i]`` its resolved targets per ranking step and
-    ``answers[i]`` its own answers per ranking step: ``(t, first choice or -1,
-    explanation or None)``.
-    """
-
-    scenario: Scenario
-    distances: Distances
-    t: int
-    positions: np.ndarray
-    active: np.ndarray
-    remaining: list[int]
-    targets: np.ndarray
-    provisional: np.ndarray | None = None
-    moves: list[list[str]] = field(default_factory=list)
-    choices: list[list[int]] = field(default_factory=list)
-    trail: list[list[tuple[int, int]]] = field(default_factory=list)
-    answers: list[list[tuple[int, int, str | None]]] = field(default_factory=list)
-
-    @property
-    def active_agents(self) -> list[int]:
-        return np.flatnonzero(self.active).tolist()
-
-    def key(self) -> tuple[int, bytes]:
-        """Identifies what a step's agents observe (t, active positions, remaining goals): a cache key."""
-        return self.t, self.positions[self.active].tobytes() + np.asarray(self.remaining).tobytes()
-
-    def matrix(self) -> np.ndarray:
-        """Current distances, active agents (rows, index order) x remaining goals (columns)."""
-        goals = np.asarray(self.remaining, dtype=np.int64)
-        pos = self.positions[self.active]
-        # One gather of the (goal, cell) pairs, not a copy of every remaining goal's whole field first.
-        return np.ascontiguousarray(self.distances.fields[goals[:, None], pos[:, 0], pos[:, 1]].T)
-
-
-@dataclass
-class AgentView:
-    """One agent's view: its index (0-based; agent number ``index + 1``) and the shared state.
-
-    With ``information="restricted"`` the view exposes only the agent's own
-    position and distance row; :meth:`team_matrix` then raises.
-    """
-
-    index: int
-    state: EpisodeState
-    information: Information = "full"
-
-    @property
-    def position(self) -> tuple[int, int]:
-        r, c = self.state.positions[self.index]
-        return int(r), int(c)
-
-    @property
-    def remaining(self) -> list[int]:
-        return self.state.remaining
-
-    def own_distances(self) -> np.ndarray:
-        """Distances from this agent's cell to each remaining goal (UNREACHABLE = -1)."""
-        r, c = self.position
-        return self.state.distances.fields[self.state.remaining, r, c]
-
-    def team_matrix(self) -> np.ndarray:
-        """Current active-agents x remaining-goals distances (full information only)."""
-        if self.information != "full":
-            raise PermissionError("team_matrix() is not observable under restricted information")
-        return self.state.matrix()
-
-    def row_in_team(self) -> int:
-        """This agent's row in :meth:`team_matrix` (its rank among active agents)."""
-        return int(np.count_nonzero(self.state.active[: self.index]))
-
-    def by_distance(self, goals: Sequence[int] | None = None) -> list[int]:
-        """Goals (default: remaining) sorted by (current distance, letter); unreachable last."""
-        goals = [int(g) for g in (self.state.remaining if goals is None else goals)]
-        if not goals:
-            return []
-        r, c = self.position
-        far = 1 << 62
-        d = self.state.distances.fields[goals, r, c].tolist()
-        keyed = sorted((far if x == UNREACHABLE else x, g) for x, g in zip(d, goals, strict=True))
-        return [g for _, g in keyed]
-
-    def own_first(self, goal: int) -> list[int]:
-        """``goal`` first, then the other remaining goals in :meth:`by_distance` order."""
-        return [goal, *(g for g in self.by_distance() if g != goal)]
-
-
-@dataclass
-class Ranking:
-    """A policy's answer: goals in preference order, and how it was obtained."""
-
-    goals: list[int]
-    status: RankStatus = "ok"
-    info: dict[str, Any] = field(default_factory=dict)
-
-
-@dataclass
-class EpisodeContext:
-    """Handed to :meth:`Policy.start` once per episode."""
-
-    scenario: Scenario
-    distances: Distances
-    seed: int
-    world_id: str = ""
-    trial: int = 0
 
 
 class Policy:

@@ -33,7 +33,6 @@ the episode, cached or not, so a rerun reports the same numbers),
 
 from __future__ import annotations
 
-import base64
 import hashlib
 import json
 import re
@@ -59,7 +58,7 @@ from ..llm.cache import Cache, cache_key
 from ..llm.decoding import resolve_decoding
 from ..llm.parse import parse_answer
 from ..llm.pricing import cost_usd, load_prices, price_of
-from ..llm.prompt import PromptOptions, answer_schema, build_prompt, load_template
+from ..llm.prompt import PromptOptions, answer_schema, build_prompt, load_template, user_message
 from ..runtime import Runtime
 from ..world import goal_label
 from .base import AgentView, EpisodeContext, Policy, Ranking
@@ -71,17 +70,6 @@ if TYPE_CHECKING:
 
 class LLMRequestError(RequestFailed):
     """A model request failed for good: the episode is an error, not a result."""
-
-
-def user_message(text: str, image: tuple[bytes, str] | None) -> tuple[list[dict[str, Any]], Any]:
-    """The one user message of a call (text, then the PNG as a data URL) and its recorded form
-    (the image by its sha256 and path under the records folder instead of its bytes)."""
-    if image is None:
-        return [{"role": "user", "content": text}], text
-    url = "data:image/png;base64," + base64.b64encode(image[0]).decode("ascii")
-    content = [{"type": "text", "text": text}, {"type": "image_url", "image_url": {"url": url}}]
-    shown = [{"type": "text", "text": text}, {"type": "image", "sha256": image[1], "path": f"images/{image[1]}.png"}]
-    return [{"role": "user", "content": content}], shown
 
 
 def _slug(text: str) -> str:
