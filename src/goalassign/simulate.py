@@ -43,6 +43,7 @@ from .policies.base import Policy
 from .protocol import serial_dictatorship
 from .records import EpisodeRecord, StepRecord
 from .solvers import assignment_cost
+from .state import AgentView, EpisodeContext, EpisodeState, Ranking
 from .vocab import (
     EXECUTIONS,
     LOST_TARGETS,
