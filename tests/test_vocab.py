@@ -16,14 +16,18 @@ from goalassign.policies import REGISTRY, policy_class
 from goalassign.spec import StrategySpec
 
 
-def test_every_policy_has_defaults_equal_to_its_class() -> None:
+def test_every_policy_name_has_defaults() -> None:
+    """Every policy name is registered and has its defaults in the vocabulary (the one place they live:
+    the policy classes carry none), which a strategy that names no ranking or execution runs with."""
     assert set(vocab.POLICY_DEFAULTS) == set(vocab.POLICY_NAMES) == set(REGISTRY)
     for name in vocab.POLICY_NAMES:
         if name == "llm":  # the class needs the llm extra's imports only, not a model
             pytest.importorskip("jinja2")
         cls = policy_class(name)
+        assert cls.name == name
+        assert not hasattr(cls, "default_ranking") and not hasattr(cls, "default_execution"), name
         d = vocab.policy_defaults(name)
-        assert (cls.default_ranking, cls.default_execution) == (d.ranking, d.execution), name
+        assert d.ranking in vocab.RANKINGS and d.execution in vocab.EXECUTIONS, name
         spec = StrategySpec(policy=name)
         assert (spec.resolved_ranking(), spec.resolved_execution()) == (d.ranking, d.execution)
         # Static scoring is exactly the policies whose default execution is static.

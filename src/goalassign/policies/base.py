@@ -26,12 +26,9 @@ __all__ = ["RANK_STATUSES", "AgentView", "EpisodeContext", "EpisodeState", "Info
 class Policy:
     """Base class of ranking policies. Subclasses implement :meth:`rank`."""
 
+    #: The policy's name (a :data:`goalassign.vocab.PolicyName` for the registered ones). How a
+    #: strategy ranks and executes when it does not say is :data:`goalassign.vocab.POLICY_DEFAULTS`.
     name: ClassVar[str] = "policy"
-    #: Ranking used when the strategy does not say (``once`` or ``every-step``). A strategy's
-    #: default comes from :data:`goalassign.vocab.POLICY_DEFAULTS`, which a test keeps equal to this.
-    default_ranking: ClassVar[str] = "once"
-    #: Execution used when the strategy does not say (see :data:`goalassign.vocab.POLICY_DEFAULTS`).
-    default_execution: ClassVar[str] = "reference"
 
     def __init__(self, information: Information = "full") -> None:
         self.information: Information = information

@@ -15,7 +15,6 @@ class Greedy(Policy):
     """Rank goals by current BFS distance, ties by goal letter (the paper's baseline)."""
 
     name = "greedy"
-    default_ranking = "every-step"
 
     #: Below this many agents x goals per step, per-agent ranking (plain Python) is faster.
     VECTOR_MIN = 4096
@@ -55,7 +54,6 @@ class RandomPolicy(Policy):
     """
 
     name = "random"
-    default_execution = "static"
 
     def start(self, ctx: EpisodeContext) -> None:
         super().start(ctx)
@@ -121,11 +119,9 @@ def with_idle(matrix: np.ndarray) -> np.ndarray:
 
 class OptimalPolicy(SolverPolicy):
     name = "optimal"
-    default_execution = "static"
     solver = staticmethod(solvers.optimal)
 
 
 class MinSumPolicy(SolverPolicy):
     name = "min-sum"
-    default_execution = "static"
     solver = staticmethod(solvers.min_sum)

@@ -64,7 +64,7 @@ and scoring them the same way as Optimal keeps the comparison paired.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, ClassVar, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -408,9 +408,6 @@ def bottleneck(D: np.ndarray) -> ProtocolResult:
 
 class _ProtocolPolicy(Policy):
     """Runs a message-passing protocol over the active agents' own rows; own goal first."""
-
-    default_ranking: ClassVar[str] = "once"
-    default_execution: ClassVar[str] = "static"
 
     def __init__(self, information: Information = "restricted") -> None:
         # Always restricted: the agents of these protocols never see the team matrix.

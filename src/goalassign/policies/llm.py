@@ -80,7 +80,6 @@ class LLMPolicy(Policy):
     """Goal rankings from a language model (see the module docstring)."""
 
     name = "llm"
-    default_ranking = "every-step"
 
     def __init__(self, spec: StrategySpec, runtime: Runtime | None = None, *, backend: Backend | None = None,
                  backoff: float = 1.0) -> None:

@@ -23,7 +23,8 @@ from typing import Any
 import numpy as np
 
 from ..distance import Distances
-from ..policies.base import AgentView, Policy, Ranking
+from ..policies.base import Policy
+from ..state import AgentView, Ranking
 from ..world import Scenario, goal_index
 from .store import StudyStore, Task
 
@@ -32,7 +33,6 @@ class HumanPolicy(Policy):
     """Returns stored human rankings (0-based agent -> goal indices), to be run with ranking 'once'."""
 
     name = "human"
-    default_ranking = "once"
 
     def __init__(self, rankings: dict[int, list[int]]) -> None:
         super().__init__("full")
