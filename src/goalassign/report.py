@@ -724,30 +724,76 @@ def _notes(rows: list[dict[str, Any]], store: Any) -> list[str]:
     return notes
 
 
-def write_report(outdir: str | Path, *, n_boot: int = 10_000,
-                 extra_rows: list[dict[str, Any]] | None = None) -> dict[str, Any]:
-    """Write the report files into ``outdir``; returns their paths (keys md, html, csv, figures).
+#: The table's legend (report.md and report.html).
+LEGEND = ("Mean makespan over worlds on the column the paper scored the strategy on "
+          "(static: the max BFS distance of the t=0 assignment, as the paper scored Optimal and Random; "
+          "otherwise the simulated makespan), with a 95% percentile-bootstrap CI; trials of a world are "
+          "averaged first. Gap: paired, per world, minus that world's optimal makespan. Optimal %: share "
+          "of episodes at the optimum. Failures count runs that hit the step limit (counted as the limit). "
+          "Paper: Table I of the paper (100 worlds).")
+#: What a sectioned report says above its sections.
+GROUPING = ("Rows are grouped by setting (information, protocol, world, navigation): compare rows only "
+            "within a section. Per-episode columns are means over episodes.")
+#: report.md's image alt text per figure file.
+MD_ALTS = {FIG_BY_AGENTS: "gap by agents", FIG_DISTRIBUTION: "gap distribution",
+           FIG_VIEW_RADIUS: "makespan against view radius", FIG_ROUNDS: "makespan against rounds",
+           FIG_SERVICE: "service time"}
 
-    ``extra_rows`` (rows with :func:`compute_table`'s keys, e.g. a human study's from
-    :func:`goalassign.study.scoring.study_rows`) are appended to the store's rows.
-    """
+
+@dataclass(frozen=True)
+class ReportInputs:
+    """What the report documents read from the store (plus any extra rows)."""
+
+    #: :func:`compute_table`'s rows, then the extra rows (skipped rows included).
+    rows: list[dict[str, Any]]
+    #: Provenance lines (:func:`_meta_lines`) and notes (:func:`_notes`).
+    meta: list[str]
+    notes: list[str]
+    #: The experiment file's title and description (a default title when it has none).
+    title: str
+    description: str
+    #: Worlds in the store and the largest grid size among them.
+    n_worlds: int
+    size: int
+
+
+@dataclass(frozen=True)
+class ReportLayout:
+    """Where the rows go: one table, or one section per setting, and the rows of the gap figures."""
+
+    #: The rows not skipped, each with a ``setting``.
+    shown: list[dict[str, Any]]
+    #: The tables in order: (setting, its rows); a single paper-setting table when not sectioned.
+    sections: list[tuple[Setting, list[dict[str, Any]]]]
+    #: One section per setting (several settings, or one that is not the paper's).
+    sectioned: bool
+    #: The rows the gap figures put side by side (only one setting's) and what their captions add.
+    gap_rows: list[dict[str, Any]]
+    gap_note: str
+
+
+def read_inputs(out: Path, *, n_boot: int, extra_rows: list[dict[str, Any]] | None) -> ReportInputs:
+    """Read the rows, provenance and notes, title and world counts of the store in ``out``."""
     from .experiment.store import Store
 
-    out = Path(outdir)
     with Store(out, create=False, readonly=True) as store:
         rows = compute_table(store, n_boot=n_boot) + list(extra_rows or [])
         meta = _meta_lines(store)
         notes = _notes(rows, store)
         runs = store.runs()
         worlds = store.worlds()
-        n_worlds = len(worlds)
-    size = max((int(w["size"] or 0) for w in worlds), default=0)
     title = "goalassign experiment report"
     description = ""
     if runs and runs[-1].get("experiment"):
         exp = json.loads(runs[-1]["experiment"])
         title = exp.get("title") or title
         description = exp.get("description") or ""
+    return ReportInputs(rows=rows, meta=meta, notes=notes, title=title, description=description,
+                        n_worlds=len(worlds), size=max((int(w["size"] or 0) for w in worlds), default=0))
+
+
+def layout(rows: list[dict[str, Any]]) -> ReportLayout:
+    """Group the rows not skipped by setting (a row without one gets the paper's, in place)."""
     shown = [r for r in rows if not r["skipped"]]
     for r in shown:
         r.setdefault("setting", Setting())
@@ -760,10 +806,17 @@ def write_report(outdir: str | Path, *, n_boot: int = 10_000,
     if sectioned:
         first = groups[0][0]
         gap_note = " (the paper's setting only)" if first.paper else f" (setting: {first.label()} only)"
+    return ReportLayout(shown=shown, sections=groups if sectioned else [(Setting(), shown)],
+                        sectioned=sectioned, gap_rows=gap_rows, gap_note=gap_note)
 
-    figs = {FIG_BY_AGENTS: fig_gap_by_agents(gap_rows), FIG_DISTRIBUTION: fig_gap_distribution(gap_rows)}
-    alts = {FIG_BY_AGENTS: "Mean steps above Optimal by number of agents" + gap_note,
-            FIG_DISTRIBUTION: "Distribution of the gap to Optimal" + gap_note}
+
+def render_figures(lay: ReportLayout, size: int) -> tuple[dict[str, bytes], dict[str, str]]:
+    """The report's PNG figures by file name, and their captions: the two gap figures always, the view
+    radius, negotiation rounds and service time figures when there are rows to draw."""
+    figs = {FIG_BY_AGENTS: fig_gap_by_agents(lay.gap_rows), FIG_DISTRIBUTION: fig_gap_distribution(lay.gap_rows)}
+    alts = {FIG_BY_AGENTS: "Mean steps above Optimal by number of agents" + lay.gap_note,
+            FIG_DISTRIBUTION: "Distribution of the gap to Optimal" + lay.gap_note}
+    shown = lay.shown
     if has_view_rows(shown):
         figs[FIG_VIEW_RADIUS] = fig_view_radius(shown, size)
         alts[FIG_VIEW_RADIUS] = "Makespan against view radius"
@@ -773,98 +826,112 @@ def write_report(outdir: str | Path, *, n_boot: int = 10_000,
     if has_service_rows(shown):
         figs[FIG_SERVICE] = fig_service_time(shown)
         alts[FIG_SERVICE] = "Mean service time per goal in the dynamic settings"
-    fig_paths = []
-    for name, data in figs.items():
-        _atomic_write(out / name, data)
-        fig_paths.append(out / name)
+    return figs, alts
 
-    # table.csv
+
+def table_csv(rows: list[dict[str, Any]]) -> str:
+    """table.csv: :data:`TABLE_FIELDS` and :data:`SETTING_FIELDS` of each row, unrounded but to 4 decimals."""
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=[*TABLE_FIELDS, *SETTING_FIELDS], extrasaction="ignore",
                        lineterminator="\n")
     w.writeheader()
-    for r in shown:
+    for r in rows:
         values = {k: _csv_value(r.get(k)) for k in (*TABLE_FIELDS, *SETTING_FIELDS)}
         values["setting"] = r["setting"].key()
         w.writerow(values)
-    _atomic_write(out / "table.csv", buf.getvalue().encode())
+    return buf.getvalue()
 
-    legend = ("Mean makespan over worlds on the column the paper scored the strategy on "
-              "(static: the max BFS distance of the t=0 assignment, as the paper scored Optimal and Random; "
-              "otherwise the simulated makespan), with a 95% percentile-bootstrap CI; trials of a world are "
-              "averaged first. Gap: paired, per world, minus that world's optimal makespan. Optimal %: share "
-              "of episodes at the optimum. Failures count runs that hit the step limit (counted as the limit). "
-              "Paper: Table I of the paper (100 worlds).")
-    grouping = ("Rows are grouped by setting (information, protocol, world, navigation): compare rows only "
-                "within a section. Per-episode columns are means over episodes.")
-    sections = groups if sectioned else [(Setting(), shown)]
 
-    def headers(setting: Setting) -> list[str]:
-        return [*HEADERS, *(h for h, _ in extra_columns(setting))]
+def section_headers(setting: Setting) -> list[str]:
+    """A section's column headers: :data:`HEADERS`, then the setting's :func:`extra_columns`."""
+    return [*HEADERS, *(h for h, _ in extra_columns(setting))]
 
-    def cells(r: dict[str, Any], setting: Setting) -> list[str]:
-        return [*table_cells(r), *(f(r) for _, f in extra_columns(setting))]
 
-    # report.md
-    md = [f"# {title}", ""]
-    if description:
-        md += [description.strip(), ""]
-    md += [f"{n_worlds} worlds. " + legend, ""]
-    if sectioned:
-        md += [grouping, ""]
-    for setting, group in sections:
-        if sectioned:
+def section_cells(r: dict[str, Any], setting: Setting) -> list[str]:
+    """A row's cells in its section (:func:`section_headers`)."""
+    return [*table_cells(r), *(f(r) for _, f in extra_columns(setting))]
+
+
+def markdown_report(inp: ReportInputs, lay: ReportLayout, captions: Mapping[str, str]) -> str:
+    """report.md: title, legend, the table (or one per setting), notes, figures by file name, provenance."""
+    md = [f"# {inp.title}", ""]
+    if inp.description:
+        md += [inp.description.strip(), ""]
+    md += [f"{inp.n_worlds} worlds. " + LEGEND, ""]
+    if lay.sectioned:
+        md += [GROUPING, ""]
+    for setting, group in lay.sections:
+        if lay.sectioned:
             md += [f"## Setting: {setting.label()}", ""]
             if not setting.paper:
                 md += [section_note(setting, group), ""]
-        hs = headers(setting)
+        hs = section_headers(setting)
         md.append("| " + " | ".join(hs) + " |")
         md.append("|" + "|".join("---" for _ in hs) + "|")
         for r in group:
-            md.append("| " + " | ".join(c.replace("|", "/") for c in cells(r, setting)) + " |")
+            md.append("| " + " | ".join(c.replace("|", "/") for c in section_cells(r, setting)) + " |")
         md.append("")
-    if notes:
-        md += ["## Notes", ""] + [f"- {n}" for n in notes] + [""]
-    md_alts = {FIG_BY_AGENTS: "gap by agents", FIG_DISTRIBUTION: "gap distribution",
-               FIG_VIEW_RADIUS: "makespan against view radius", FIG_ROUNDS: "makespan against rounds",
-               FIG_SERVICE: "service time"}
-    for name, alt in alts.items():
-        md += [f"## {alt}", "", f"![{md_alts[name]}]({name})", ""]
-    if meta:
-        md += ["## Provenance", ""] + [f"- {m}" for m in meta] + [""]
-    _atomic_write(out / "report.md", "\n".join(md).encode())
+    if inp.notes:
+        md += ["## Notes", ""] + [f"- {n}" for n in inp.notes] + [""]
+    for name, alt in captions.items():
+        md += [f"## {alt}", "", f"![{MD_ALTS[name]}]({name})", ""]
+    if inp.meta:
+        md += ["## Provenance", ""] + [f"- {m}" for m in inp.meta] + [""]
+    return "\n".join(md)
 
-    # report.html (self-contained)
+
+def _html_table(n: int, setting: Setting, group: list[dict[str, Any]], sectioned: bool) -> str:
+    """The ``n``-th table of report.html (the first has id ``table1``), in its section when sectioned."""
     e = html.escape
-    tables = []
-    for n, (setting, group) in enumerate(sections):
-        trs = []
-        for r in group:
-            tds = "".join(f"<td>{e(c)}</td>" for c in cells(r, setting))
-            trs.append(f'<tr data-strategy="{e(r.get("name") or r["strategy"])}">{tds}</tr>')
-        ident = ' id="table1"' if n == 0 else ""
-        attrs = f'{ident} class="setting" data-setting="{e(setting.key())}"' if sectioned else ident
-        table = (f'<table{attrs}><thead><tr>{"".join(f"<th>{e(h)}</th>" for h in headers(setting))}'
-                 f'</tr></thead>\n<tbody>{"".join(trs)}</tbody></table>')
-        if sectioned:  # a section per setting; a table wider than the page scrolls on its own
-            note = "" if setting.paper else f'<p class="legend">{e(section_note(setting, group))}</p>'
-            table = (f'<section id="{e(setting.anchor())}"><h2>Setting: {e(setting.label())}</h2>{note}'
-                     f'<div style="overflow-x:auto">{table}</div></section>')
-        tables.append(table)
-    new_figs = [name for name in figs if name not in (FIG_BY_AGENTS, FIG_DISTRIBUTION)]
-    imgs = "".join(
-        f'<figure{_fig_id(name) if name in new_figs else ""}><img alt="{e(alts[name])}" '
+    trs = []
+    for r in group:
+        tds = "".join(f"<td>{e(c)}</td>" for c in section_cells(r, setting))
+        trs.append(f'<tr data-strategy="{e(r.get("name") or r["strategy"])}">{tds}</tr>')
+    ident = ' id="table1"' if n == 0 else ""
+    attrs = f'{ident} class="setting" data-setting="{e(setting.key())}"' if sectioned else ident
+    table = (f'<table{attrs}><thead><tr>{"".join(f"<th>{e(h)}</th>" for h in section_headers(setting))}'
+             f'</tr></thead>\n<tbody>{"".join(trs)}</tbody></table>')
+    if sectioned:  # a section per setting; a table wider than the page scrolls on its own
+        note = "" if setting.paper else f'<p class="legend">{e(section_note(setting, group))}</p>'
+        table = (f'<section id="{e(setting.anchor())}"><h2>Setting: {e(setting.label())}</h2>{note}'
+                 f'<div style="overflow-x:auto">{table}</div></section>')
+    return table
+
+
+def _setting_figures(figs: Mapping[str, bytes]) -> list[str]:
+    """The figures beyond the two gap figures (they get an id and a link in the contents)."""
+    return [name for name in figs if name not in (FIG_BY_AGENTS, FIG_DISTRIBUTION)]
+
+
+def _html_figures(figs: Mapping[str, bytes], captions: Mapping[str, str]) -> str:
+    """The figures as ``<figure>`` elements with the PNG embedded as a base64 data URI."""
+    e = html.escape
+    new_figs = _setting_figures(figs)
+    return "".join(
+        f'<figure{_fig_id(name) if name in new_figs else ""}><img alt="{e(captions[name])}" '
         f'src="data:image/png;base64,{base64.b64encode(data).decode()}">'
-        f"<figcaption>{e(alts[name])}</figcaption></figure>"
+        f"<figcaption>{e(captions[name])}</figcaption></figure>"
         for name, data in figs.items())
-    toc = ""
-    if sectioned:
-        links = [f'<a href="#{e(st.anchor())}">{e(st.label())}</a>' for st, _ in sections]
-        links += [f'<a href="#{Path(name).stem}">{e(alts[name])}</a>' for name in new_figs]
-        toc = '<ul class="toc">' + "".join(f"<li>{x}</li>" for x in links) + "</ul>"
-        toc = f'<p class="legend">{e(grouping)}</p>{toc}'
-    page = f"""<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8"><title>{e(title)}</title>
+
+
+def _html_toc(lay: ReportLayout, figs: Mapping[str, bytes], captions: Mapping[str, str]) -> str:
+    """A sectioned report's contents: the grouping note, links to each section and setting figure."""
+    if not lay.sectioned:
+        return ""
+    e = html.escape
+    links = [f'<a href="#{e(st.anchor())}">{e(st.label())}</a>' for st, _ in lay.sections]
+    links += [f'<a href="#{Path(name).stem}">{e(captions[name])}</a>' for name in _setting_figures(figs)]
+    toc = '<ul class="toc">' + "".join(f"<li>{x}</li>" for x in links) + "</ul>"
+    return f'<p class="legend">{e(GROUPING)}</p>{toc}'
+
+
+def html_report(inp: ReportInputs, lay: ReportLayout, figs: Mapping[str, bytes],
+                captions: Mapping[str, str]) -> str:
+    """report.html, self-contained: the same content as report.md with the figures embedded."""
+    e = html.escape
+    tables = "".join(_html_table(n, setting, group, lay.sectioned) for n, (setting, group) in enumerate(lay.sections))
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{e(inp.title)}</title>
 <style>
 body{{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:2em auto;max-width:1150px;color:#222}}
 table{{border-collapse:collapse;font-size:12px;margin:1em 0}}
@@ -873,24 +940,36 @@ th{{background:#f0f0f0}} td:first-child,th:first-child,td:nth-child(11),th:nth-c
 tr:nth-child(even) td{{background:#fafafa}} figure{{margin:1.5em 0}} img{{max-width:100%}}
 .legend{{font-size:13px;color:#555}} ul{{font-size:14px}}
 </style></head><body>
-<h1>{e(title)}</h1>
-{f"<p>{e(description)}</p>" if description else ""}
-<p class="legend">{n_worlds} worlds. {e(legend)}</p>
-{toc}{"".join(tables)}
-{"<h2>Notes</h2><ul>" + "".join(f"<li>{e(n)}</li>" for n in notes) + "</ul>" if notes else ""}
-<h2>Figures</h2>{imgs}
-{"<h2>Provenance</h2><ul>" + "".join(f"<li>{e(m)}</li>" for m in meta) + "</ul>" if meta else ""}
+<h1>{e(inp.title)}</h1>
+{f"<p>{e(inp.description)}</p>" if inp.description else ""}
+<p class="legend">{inp.n_worlds} worlds. {e(LEGEND)}</p>
+{_html_toc(lay, figs, captions)}{tables}
+{"<h2>Notes</h2><ul>" + "".join(f"<li>{e(n)}</li>" for n in inp.notes) + "</ul>" if inp.notes else ""}
+<h2>Figures</h2>{_html_figures(figs, captions)}
+{"<h2>Provenance</h2><ul>" + "".join(f"<li>{e(m)}</li>" for m in inp.meta) + "</ul>" if inp.meta else ""}
 </body></html>
 """
-    _atomic_write(out / "report.html", page.encode())
+
+
+def write_report(outdir: str | Path, *, n_boot: int = 10_000,
+                 extra_rows: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+    """Write the report files into ``outdir``; returns their paths (keys md, html, csv, figures), the
+    plain-text table (text) and every row (rows).
+
+    ``extra_rows`` (rows with :func:`compute_table`'s keys, e.g. a human study's from
+    :func:`goalassign.study.scoring.study_rows`) are appended to the store's rows.
+    """
+    out = Path(outdir)
+    inp = read_inputs(out, n_boot=n_boot, extra_rows=extra_rows)
+    lay = layout(inp.rows)
+    figs, captions = render_figures(lay, inp.size)
+    fig_paths = [write_atomic(out / name, data) for name, data in figs.items()]
+    write_atomic(out / "table.csv", table_csv(lay.shown).encode())
+    write_atomic(out / "report.md", markdown_report(inp, lay, captions).encode())
+    write_atomic(out / "report.html", html_report(inp, lay, figs, captions).encode())
     return {"md": out / "report.md", "html": out / "report.html", "csv": out / "table.csv",
-            "text": text_table(shown),
-            "figures": fig_paths, "rows": rows}
+            "text": text_table(lay.shown), "figures": fig_paths, "rows": inp.rows}
 
 
 def _fig_id(name: str) -> str:
     return f' id="{Path(name).stem}"'
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    write_atomic(path, data)
