@@ -41,9 +41,9 @@ from typing import Any
 import numpy as np
 
 from .fileio import write_atomic
-from .scoring import PAPER, scored_value, scoring
+from .scoring import PAPER, Scoring, scored_value, scoring
 from .spec import StrategySpec
-from .stats import bootstrap_ci
+from .stats import MeanCI, bootstrap_ci
 from .vocab import Navigation
 
 FIG_BY_AGENTS = "fig-gap-by-agents.png"
@@ -203,86 +203,134 @@ def row_label(name: str, *, stand_in: str | None, worlds: int, all_worlds: int) 
     return label
 
 
-def compute_table(store: Any, n_boot: int = 10_000) -> list[dict[str, Any]]:
-    """One dict per strategy (store order) with the numbers of the report's table."""
-    episodes = store.episodes()
-    by_strategy: dict[str, list[dict[str, Any]]] = {}
-    for ep in episodes:
-        by_strategy.setdefault(ep["strategy"], []).append(ep)
-    rows = []
-    for srow in store.strategies():
-        name = srow["name"]
-        mine = by_strategy.get(name, [])
-        # The paper row is the one the file configured (a fallback model still stands in for it).
-        spec = _spec(srow)
-        try:
-            configured = StrategySpec.model_validate({**srow["configured"], "name": name}) if srow["configured"] else spec
-        except ValueError:
-            configured = spec
-        scored_on = scoring(spec, configured)  # the same rule as goalassign bench
-        key, column = scored_on.paper_row, scored_on.column
-        per_world: dict[str, list[tuple[float, float]]] = {}
-        agents: dict[str, int] = {}
-        for ep in mine:
-            opt = ep["optimal_makespan"]
-            per_world.setdefault(ep["world"], []).append(
-                (scored_value(ep, column), float(opt) if opt is not None else math.nan))
-            agents[ep["world"]] = int(ep["agents"])
-        worlds = sorted(per_world)
-        failed_worlds = {ep["world"] for ep in mine if ep["failed"]}
-        values = np.array([np.mean([v for v, _ in per_world[w]]) for w in worlds], dtype=float)
-        opts = np.array([np.mean([o for _, o in per_world[w]]) for w in worlds], dtype=float)
-        gaps = values - opts
-        ok = ~np.isnan(gaps)
-        mean_ci = bootstrap_ci(values, n_boot=n_boot)
-        gap_ci = bootstrap_ci(gaps[ok], n_boot=n_boot)
-        n_opt = sum(1 for ep in mine if ep["optimal_makespan"] is not None
-                    and scored_value(ep, column) == float(ep["optimal_makespan"]))
-        by_k: dict[int, list[float]] = {}
-        for w, g in zip(worlds, gaps, strict=True):
-            if not math.isnan(g):
-                by_k.setdefault(agents[w], []).append(float(g))
+@dataclass(frozen=True)
+class PairedStats:
+    """A row's per-world numbers: trials of a world averaged first, then means and 95% bootstrap CIs
+    over worlds, and the gap to each world's optimal makespan paired per world."""
 
-        def total(field: str, eps: list[dict[str, Any]] = mine) -> float | None:
-            vals = [ep[field] for ep in eps if ep.get(field) is not None]
-            return float(sum(vals)) if vals else None
+    #: The worlds, sorted; per world, the mean scored makespan and the mean optimal makespan (NaN if none).
+    worlds: list[str]
+    values: np.ndarray
+    opts: np.ndarray
+    #: ``values - opts``, and where it is defined (a world with an optimal makespan).
+    gaps: np.ndarray
+    ok: np.ndarray
+    #: The mean of ``values`` and of the defined gaps, each with its CI.
+    mean_ci: MeanCI
+    gap_ci: MeanCI
+    #: The mean defined gap by number of agents (ascending).
+    gap_by_agents: dict[int, float]
 
-        # Model answers, fresh or from the cache (a cached re-run reports the same numbers).
-        stats = [ep.get("stats") or {} for ep in mine]
-        answers = [float(st["calls"] or 0) + float(st.get("cache_hits") or 0)
-                   for st in stats if st.get("calls") is not None]
-        calls = float(sum(answers)) if answers else None
-        pt, ct = total("prompt_tokens"), total("completion_tokens")
-        tokens = None if pt is None and ct is None else (pt or 0) + (ct or 0)
-        setting = setting_of(spec, stats)
-        if not setting.paper:
-            key = None  # settings beyond the paper's never stand beside a paper number
-        rows.append({
-            "strategy": name, "name": name,
-            "column": column,
-            "mean": mean_ci.mean, "ci_low": mean_ci.low, "ci_high": mean_ci.high,
-            "gap": gap_ci.mean, "gap_low": gap_ci.low, "gap_high": gap_ci.high,
-            "optimal_pct": 100.0 * n_opt / len(mine) if mine and ok.any() else math.nan,
-            "optimal_same_worlds": float(np.nanmean(opts)) if ok.any() else math.nan,
-            "failures": sum(1 for ep in mine if ep["failed"]),
-            "collisions": sum(int(ep["collisions"] or 0) for ep in mine),
-            "calls": calls, "tokens": tokens, "cost_usd": total("cost_usd"),
-            "paper": PAPER[key][1] if key else None, "paper_row": key,
-            "model": srow.get("model_used") or "-",
-            "worlds": len(worlds), "episodes": len(mine),
-            "note": srow.get("note") or "", "skipped": bool(srow.get("skipped")),
-            "fallback": bool(srow.get("fallback")), "policy": srow.get("policy"),
-            "gaps": [float(g) for g in gaps[ok]],
-            "gap_failed": [w in failed_worlds for w, good in zip(worlds, ok, strict=True) if good],
-            "gap_by_agents": {k: float(np.mean(v)) for k, v in sorted(by_k.items())},
-            "setting": setting, "options": dict(srow["options"]),
-            **_setting_stats(mine, n_boot),
-        })
+
+def paired_stats(per_world: Mapping[str, list[tuple[float, float]]], agents: Mapping[str, int],
+                 n_boot: int) -> PairedStats:
+    """:class:`PairedStats` of (scored value, optimal makespan) pairs by world; ``agents`` is each
+    world's number of agents."""
+    worlds = sorted(per_world)
+    values = np.array([np.mean([v for v, _ in per_world[w]]) for w in worlds], dtype=float)
+    opts = np.array([np.mean([o for _, o in per_world[w]]) for w in worlds], dtype=float)
+    gaps = values - opts
+    ok = ~np.isnan(gaps)
+    mean_ci = bootstrap_ci(values, n_boot=n_boot)
+    gap_ci = bootstrap_ci(gaps[ok], n_boot=n_boot)
+    by_k: dict[int, list[float]] = {}
+    for w, g in zip(worlds, gaps, strict=True):
+        if not math.isnan(g):
+            by_k.setdefault(agents[w], []).append(float(g))
+    return PairedStats(worlds=worlds, values=values, opts=opts, gaps=gaps, ok=ok, mean_ci=mean_ci,
+                       gap_ci=gap_ci, gap_by_agents={k: float(np.mean(v)) for k, v in sorted(by_k.items())})
+
+
+def _scored_on(srow: dict[str, Any]) -> tuple[StrategySpec, Scoring]:
+    """A stored strategy's spec and how it is scored (the same rule as goalassign bench). The paper row
+    is the one the file configured (a fallback model still stands in for it)."""
+    spec = _spec(srow)
+    try:
+        configured = (StrategySpec.model_validate({**srow["configured"], "name": srow["name"]})
+                      if srow["configured"] else spec)
+    except ValueError:
+        configured = spec
+    return spec, scoring(spec, configured)
+
+
+def _total(episodes: list[dict[str, Any]], field: str) -> float | None:
+    """The sum of ``field`` over the episodes that have it (None if none has)."""
+    vals = [ep[field] for ep in episodes if ep.get(field) is not None]
+    return float(sum(vals)) if vals else None
+
+
+def _model_usage(episodes: list[dict[str, Any]]) -> dict[str, float | None]:
+    """A row's LLM ``calls`` (answers, fresh or from the cache: a cached re-run reports the same numbers),
+    ``tokens`` (prompt plus completion) and ``cost_usd``, None where no episode has them."""
+    stats = [ep.get("stats") or {} for ep in episodes]
+    answers = [float(st["calls"] or 0) + float(st.get("cache_hits") or 0)
+               for st in stats if st.get("calls") is not None]
+    pt, ct = _total(episodes, "prompt_tokens"), _total(episodes, "completion_tokens")
+    return {"calls": float(sum(answers)) if answers else None,
+            "tokens": None if pt is None and ct is None else (pt or 0) + (ct or 0),
+            "cost_usd": _total(episodes, "cost_usd")}
+
+
+def strategy_row(srow: dict[str, Any], mine: list[dict[str, Any]], n_boot: int) -> dict[str, Any]:
+    """The table row of one stored strategy ``srow`` from its episodes ``mine`` (before
+    :func:`_label_rows` sets its displayed name)."""
+    name = srow["name"]
+    spec, scored_on = _scored_on(srow)
+    key, column = scored_on.paper_row, scored_on.column
+    per_world: dict[str, list[tuple[float, float]]] = {}
+    agents: dict[str, int] = {}
+    for ep in mine:
+        opt = ep["optimal_makespan"]
+        per_world.setdefault(ep["world"], []).append(
+            (scored_value(ep, column), float(opt) if opt is not None else math.nan))
+        agents[ep["world"]] = int(ep["agents"])
+    ps = paired_stats(per_world, agents, n_boot)
+    failed_worlds = {ep["world"] for ep in mine if ep["failed"]}
+    n_opt = sum(1 for ep in mine if ep["optimal_makespan"] is not None
+                and scored_value(ep, column) == float(ep["optimal_makespan"]))
+    setting = setting_of(spec, [ep.get("stats") or {} for ep in mine])
+    if not setting.paper:
+        key = None  # settings beyond the paper's never stand beside a paper number
+    return {
+        "strategy": name, "name": name,
+        "column": column,
+        "mean": ps.mean_ci.mean, "ci_low": ps.mean_ci.low, "ci_high": ps.mean_ci.high,
+        "gap": ps.gap_ci.mean, "gap_low": ps.gap_ci.low, "gap_high": ps.gap_ci.high,
+        "optimal_pct": 100.0 * n_opt / len(mine) if mine and ps.ok.any() else math.nan,
+        "optimal_same_worlds": float(np.nanmean(ps.opts)) if ps.ok.any() else math.nan,
+        "failures": sum(1 for ep in mine if ep["failed"]),
+        "collisions": sum(int(ep["collisions"] or 0) for ep in mine),
+        **_model_usage(mine),
+        "paper": PAPER[key][1] if key else None, "paper_row": key,
+        "model": srow.get("model_used") or "-",
+        "worlds": len(ps.worlds), "episodes": len(mine),
+        "note": srow.get("note") or "", "skipped": bool(srow.get("skipped")),
+        "fallback": bool(srow.get("fallback")), "policy": srow.get("policy"),
+        "gaps": [float(g) for g in ps.gaps[ps.ok]],
+        "gap_failed": [w in failed_worlds for w, good in zip(ps.worlds, ps.ok, strict=True) if good],
+        "gap_by_agents": ps.gap_by_agents,
+        "setting": setting, "options": dict(srow["options"]),
+        **_setting_stats(mine, n_boot),
+    }
+
+
+def _label_rows(rows: list[dict[str, Any]]) -> None:
+    """Mark the rows that ran on fewer worlds than the most any row ran on (``partial``) and set each
+    row's displayed name (``strategy``, :func:`row_label`)."""
     all_worlds = max((r["worlds"] for r in rows), default=0)
     for r in rows:
         r["partial"] = 0 < r["worlds"] < all_worlds
         r["strategy"] = row_label(r["name"], stand_in=r["model"] if r["fallback"] else None,
                                   worlds=r["worlds"], all_worlds=all_worlds)
+
+
+def compute_table(store: Any, n_boot: int = 10_000) -> list[dict[str, Any]]:
+    """One dict per strategy (store order) with the numbers of the report's table."""
+    by_strategy: dict[str, list[dict[str, Any]]] = {}
+    for ep in store.episodes():
+        by_strategy.setdefault(ep["strategy"], []).append(ep)
+    rows = [strategy_row(srow, by_strategy.get(srow["name"], []), n_boot) for srow in store.strategies()]
+    _label_rows(rows)
     return rows
 
 
