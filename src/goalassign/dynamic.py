@@ -71,7 +71,16 @@ from .distance import Distances, agent_goal_matrix, distance_fields, field_dtype
 from .errors import InputError
 from .events import Event, stream_events
 from .policies.base import Policy
-from .simulate import EpisodeResult, _drop_lost_targets, _Episode, _finish, _Grid, _step_reference
+from .simulate import (
+    EpisodeResult,
+    _drop_lost_targets,
+    _Episode,
+    _finish,
+    _Grid,
+    _Outcome,
+    _step_reference,
+    episode_result,
+)
 from .state import EpisodeContext
 from .vocab import LostTarget, Navigation, ProtocolMode, RankingMode
 from .world import Scenario
@@ -156,6 +165,62 @@ def dynamic_stats(applied: int, goals_total: int, service: list[int], makespan: 
     }
 
 
+class _Service:
+    """Which goals appeared and were served when, and the finish rule of a task stream (module docstring, 5)."""
+
+    def __init__(self, ep: _Episode, events: Sequence[Event]) -> None:
+        k = ep.sc.k
+        self.ep = ep
+        self.adds_left = sum(ev.kind == "add_goal" for ev in events)
+        self.goals_total = k + self.adds_left
+        self.appeared: list[int] = [0] * k  # step each goal appeared, by goal id
+        self.served_at: dict[int, int] = {}
+        self.arrivals: list[int | None] = [None] * k
+        self.finished_on: list[int | None] = [None] * k
+
+    @property
+    def all_served(self) -> bool:
+        return len(self.served_at) == self.goals_total
+
+    def serve(self, agents: list[int], now: int) -> tuple[list[int], bool]:
+        """The finish rule; then agents that served a goal are free again or leave. Returns the agents on the
+        board and whether one became free again."""
+        st = self.ep.state
+        still = _finish(self.ep, agents, now, self.arrivals, self.finished_on, False)
+        done = sorted(set(agents) - set(still))
+        for i in done:
+            g = self.finished_on[i]
+            assert g is not None
+            self.served_at[g] = now
+        stay = len(done) if self.adds_left else max(0, len(st.remaining) - len(still))
+        freed = done[:stay]
+        for i in freed:
+            st.active[i] = True
+            st.targets[i] = -1
+        return sorted(still + freed), bool(freed)
+
+    def times(self) -> list[int]:
+        """Service times of the served goals, by goal id."""
+        return [self.served_at[g] - self.appeared[g] for g in sorted(self.served_at)]
+
+
+def _start(scenario: Scenario, policy: Policy, base: Distances, *, seed: int, trial: int, protocol: ProtocolMode,
+           record_steps: bool, rounds: int, message_tokens: int, view_radius: int | None,
+           goals_known: bool) -> tuple[_Episode, _World]:
+    """The episode and its changing world at t = 0: the agents see the world now, not the events to come."""
+    policy.start(EpisodeContext(scenario, base, seed, scenario.name, trial))
+    ep = _Episode(scenario, policy, base, protocol, record_steps)
+    ep.negotiation = (int(rounds), int(message_tokens))
+    ep.state.scenario = replace(scenario, events=())
+    world = _World(scenario, base, ep)
+    if view_radius is not None:  # partial observability (goalassign.views), told of every change of the world
+        from .views import Beliefs
+
+        ep.beliefs = Beliefs(ep.state.scenario, view_radius, goals_known)
+        ep.beliefs.dynamic = True
+    return ep, world
+
+
 def run_dynamic(
     scenario: Scenario,
     policy: Policy,
@@ -191,100 +256,49 @@ def run_dynamic(
         from .navigation import step_llm
 
         step = step_llm
-    k = scenario.k
     base = distances if distances is not None else Distances(scenario)
-    policy.start(EpisodeContext(scenario, base, seed, scenario.name, trial))
-    ep = _Episode(scenario, policy, base, protocol, record_steps)
-    ep.negotiation = (int(rounds), int(message_tokens))
-    st = ep.state
-    st.scenario = replace(scenario, events=())  # what the agents see: the world now, not the events to come
-    world = _World(scenario, base, ep)
-    if view_radius is not None:  # partial observability (goalassign.views), told of every change of the world
-        from .views import Beliefs
-
-        ep.beliefs = Beliefs(st.scenario, view_radius, goals_known)
-        ep.beliefs.dynamic = True
-
+    ep, world = _start(scenario, policy, base, seed=seed, trial=trial, protocol=protocol, record_steps=record_steps,
+                       rounds=rounds, message_tokens=message_tokens, view_radius=view_radius,
+                       goals_known=goals_known)
+    st, svc = ep.state, _Service(ep, events)
     pending = deque(events)
-    adds_left = sum(ev.kind == "add_goal" for ev in events)
-    goals_total = k + adds_left
-    appeared: list[int] = [0] * k  # step each goal appeared, by goal id
-    served_at: dict[int, int] = {}
-    arrivals: list[int | None] = [None] * k
-    finished_on: list[int | None] = [None] * k
     applied = collisions = t = 0
     rank = True  # whether the agents rank at this step under 'once'
     initial: list[int] | None = None
-
-    def serve(agents: list[int], now: int) -> tuple[list[int], bool]:
-        """The finish rule; then agents that served a goal are free again or leave (module docstring, 5)."""
-        still = _finish(ep, agents, now, arrivals, finished_on, False)
-        done = sorted(set(agents) - set(still))
-        for i in done:
-            g = finished_on[i]
-            assert g is not None
-            served_at[g] = now
-        stay = len(done) if adds_left else max(0, len(st.remaining) - len(still))
-        freed = done[:stay]
-        for i in freed:
-            st.active[i] = True
-            st.targets[i] = -1
-        return sorted(still + freed), bool(freed)
-
     agents = st.active_agents
     while t < max_steps:
         now: list[Event] = []
         while pending and pending[0].t == t:
             now.append(pending.popleft())
         if now:
-            adds_left -= sum(ev.kind == "add_goal" for ev in now)
-            world.apply(now, t, appeared)
+            svc.adds_left -= sum(ev.kind == "add_goal" for ev in now)
+            world.apply(now, t, svc.appeared)
             applied += len(now)
             rank = True
-            agents, _ = serve(st.active_agents, t)
-        if len(served_at) == goals_total or not agents:
+            agents, _ = svc.serve(st.active_agents, t)
+        if svc.all_served or not agents:
             break
         if rank or ranking == "every-step":
-            if st.remaining:
-                st.targets = ep.rank_and_resolve(agents)
-            else:  # nothing to rank: every agent stands until a goal appears
-                st.targets = np.full(k, -1, dtype=np.int64)
+            # With nothing to rank, every agent stands until a goal appears.
+            st.targets = ep.rank_and_resolve(agents) if st.remaining else np.full(scenario.k, -1, dtype=np.int64)
             rank = False
         if initial is None:
             initial = [int(g) for g in st.targets]
         collisions += step(ep, agents)
         t += 1
         st.t = t
-        agents, freed = serve(agents, t)
+        agents, freed = svc.serve(agents, t)
         rank = rank or freed
         if ranking == "once" and lost_target == "stand":
             _drop_lost_targets(st, agents)
-        if len(served_at) == goals_total:
+        if svc.all_served:
             break
 
-    failed = len(served_at) < goals_total
-    makespan = max_steps if failed else t
-    service = [served_at[g] - appeared[g] for g in sorted(served_at)]
-    stats: dict[str, Any] = {f"status_{k_}": v for k_, v in ep.statuses.items()}
-    stats.update(policy.stats())
-    stats.update(dynamic_stats(applied, goals_total, service, makespan))
-    return EpisodeResult(
-        world=scenario.name,
-        strategy=strategy or policy.name,
-        execution="reference",
-        ranking=ranking,
-        k=k,
-        makespan=int(makespan),
-        failed=bool(failed),
-        collisions=int(collisions),
-        arrivals=arrivals,
-        finished_on=finished_on,
-        initial_targets=initial if initial is not None else [-1] * k,
-        static_makespan=None,
-        optimal_makespan=None,
-        paths=ep.paths,
-        sum_of_costs=None if failed else int(sum(service)),
-        step_records=ep.steps,
-        stats=stats,
-        calls=policy.records(),
-    )
+    failed = not svc.all_served
+    service = svc.times()
+    out = _Outcome(max_steps if failed else t, failed, svc.arrivals, svc.finished_on, collisions,
+                   None if failed else int(sum(service)))
+    return episode_result(ep, out, strategy=strategy, execution="reference", ranking=ranking,
+                          initial=initial if initial is not None else [-1] * scenario.k, static_makespan=None,
+                          optimal_makespan=None,
+                          extra_stats=dynamic_stats(applied, svc.goals_total, service, out.makespan))

@@ -416,6 +416,133 @@ def _step_strict(ep: _Episode, agents: list[int]) -> int:
     return blocked
 
 
+def _check_options(execution: str, ranking: str, protocol: str, max_steps: int, lost_target: str,
+                   navigation: str) -> None:
+    """ValueError for an option outside the vocabulary (:mod:`goalassign.vocab`) or a combination that cannot run."""
+    check(execution, EXECUTIONS, "execution")
+    check(ranking, RANKINGS, "ranking")
+    check(protocol, PROTOCOLS, "protocol")
+    if max_steps < 1:
+        raise ValueError("max_steps must be >= 1")
+    check(lost_target, LOST_TARGETS, "lost_target")
+    check(navigation, NAVIGATIONS, "navigation")
+    if navigation == "llm" and execution != "reference":
+        raise ValueError("navigation 'llm' needs execution 'reference'")
+
+
+@dataclass
+class _Outcome:
+    """How an execution model ended an episode (0-based agents and goals, as in :class:`EpisodeResult`)."""
+
+    makespan: int
+    failed: bool
+    arrivals: list[int | None]
+    finished_on: list[int | None]
+    collisions: int = 0
+    sum_of_costs: int | None = None
+    error: str | None = None
+
+
+def _walked(t: int, failed: bool, max_steps: int, arrivals: list[int | None], finished_on: list[int | None],
+            collisions: int) -> _Outcome:
+    """The outcome of a step simulation that stopped at step ``t``: a failure counts ``max_steps``."""
+    soc = None if failed else int(sum(a for a in arrivals if a is not None))
+    return _Outcome(max_steps if failed else t, failed, arrivals, finished_on, collisions, soc)
+
+
+def _run_static(ep: _Episode, initial: list[int], static_mk: int | None, static_sum: int | None,
+                max_steps: int) -> _Outcome:
+    """Execution ``static``: every agent walks its BFS shortest path to its t=0 target, not simulated."""
+    dist, k = ep.dist, ep.sc.k
+    arrivals: list[int | None] = [None] * k
+    finished_on: list[int | None] = [None] * k
+    for i, g in enumerate(initial):
+        if g >= 0 and dist.matrix[i, g] != UNREACHABLE:
+            arrivals[i] = int(dist.matrix[i, g])
+            finished_on[i] = g
+            ep.paths[i] = _bfs_path(dist.fields[g], ep.paths[i][0], ep.sc.size)
+    failed = static_mk is None
+    return _Outcome(max_steps if failed else int(static_mk or 0), failed, arrivals, finished_on, 0, static_sum)
+
+
+def _run_mapf(ep: _Episode, initial: list[int], solver: MapfSolver, max_steps: int) -> _Outcome:
+    """Execution ``mapf``: conflict-free paths for the t=0 targets (:mod:`goalassign.mapf`)."""
+    from .mapf import plan_paths
+
+    plan = plan_paths(ep.sc, initial, ep.dist, solver=solver, max_steps=max_steps)
+    ep.paths = plan.paths
+    ep.policy.count("mapf_expanded", plan.expanded)
+    arrivals = list(plan.arrivals)
+    finished_on = [g if a is not None else None for g, a in zip(initial, arrivals, strict=True)]
+    # A planner's error goes in the result's error, not in its steps.
+    return _Outcome(max_steps if plan.failed else plan.makespan, plan.failed, arrivals, finished_on, 0,
+                    plan.sum_of_costs, plan.error)
+
+
+def _run_compiled(ep: _Episode, ranking: RankingMode, max_steps: int, lost_target: LostTarget) -> _Outcome:
+    """The reference loop of :func:`_run_steps`, compiled (:mod:`goalassign.simkernel`: classical policies)."""
+    sim = simkernel.run_reference(ep, ep.policy, ranking=ranking, max_steps=max_steps, lost_target=lost_target)
+    ep.paths = sim.paths
+    ep.statuses["ok"] += sim.ranked
+    return _walked(sim.t, sim.failed, max_steps, sim.arrivals, sim.finished_on, sim.collisions)
+
+
+def _run_steps(ep: _Episode, execution: Execution, ranking: RankingMode, max_steps: int, lost_target: LostTarget,
+               navigation: Navigation) -> _Outcome:
+    """Executions ``reference`` and ``strict``, step by step in Python (every policy, step records)."""
+    step = _step_reference if execution == "reference" else _step_strict
+    if navigation == "llm":  # the agents' models pick the moves, under the same rules
+        from .navigation import step_llm
+
+        step = step_llm
+    st, k = ep.state, ep.sc.k
+    own_only = execution == "strict"
+    arrivals: list[int | None] = [None] * k
+    finished_on: list[int | None] = [None] * k
+    collisions = t = 0
+    agents = st.active_agents
+    while agents and t < max_steps:
+        if t > 0 and ranking == "every-step":
+            st.targets = ep.rank_and_resolve(agents)
+        collisions += step(ep, agents)
+        t += 1
+        st.t = t
+        agents = _finish(ep, agents, t, arrivals, finished_on, own_only)
+        if ranking == "once" and lost_target == "stand":
+            _drop_lost_targets(st, agents)
+    return _walked(t, bool(agents), max_steps, arrivals, finished_on, collisions)
+
+
+def episode_result(ep: _Episode, out: _Outcome, *, strategy: str | None, execution: str, ranking: str,
+                   initial: list[int], static_makespan: int | None, optimal_makespan: int | None,
+                   extra_stats: dict[str, Any] | None = None) -> EpisodeResult:
+    """The :class:`EpisodeResult` of a finished episode: its outcome, paths, steps, counters and calls."""
+    stats = {f"status_{k_}": v for k_, v in ep.statuses.items()}
+    stats.update(ep.policy.stats())
+    stats.update(extra_stats or {})
+    return EpisodeResult(
+        world=ep.sc.name,
+        strategy=strategy or ep.policy.name,
+        execution=execution,
+        ranking=ranking,
+        k=ep.sc.k,
+        makespan=int(out.makespan),
+        failed=bool(out.failed),
+        collisions=int(out.collisions),
+        arrivals=out.arrivals,
+        finished_on=out.finished_on,
+        initial_targets=initial,
+        static_makespan=static_makespan,
+        optimal_makespan=optimal_makespan,
+        paths=ep.paths,
+        sum_of_costs=out.sum_of_costs,
+        step_records=ep.steps,
+        stats=stats,
+        calls=ep.policy.records(),
+        error=out.error,
+    )
+
+
 def run_episode(
     scenario: Scenario,
     policy: Policy,
@@ -448,15 +575,7 @@ def run_episode(
     ``stream_goals``, ``stream_rate``: a seeded task stream; it, or events in ``scenario``, make the
     episode a dynamic one (:mod:`goalassign.dynamic`).
     """
-    check(execution, EXECUTIONS, "execution")
-    check(ranking, RANKINGS, "ranking")
-    check(protocol, PROTOCOLS, "protocol")
-    if max_steps < 1:
-        raise ValueError("max_steps must be >= 1")
-    check(lost_target, LOST_TARGETS, "lost_target")
-    check(navigation, NAVIGATIONS, "navigation")
-    if navigation == "llm" and execution != "reference":
-        raise ValueError("navigation 'llm' needs execution 'reference'")
+    _check_options(execution, ranking, protocol, max_steps, lost_target, navigation)
     if scenario.events or stream_goals is not None:  # the world changes during the episode
         from .dynamic import run_dynamic
 
@@ -466,106 +585,31 @@ def run_episode(
             lost_target=lost_target, rounds=rounds, message_tokens=message_tokens, navigation=navigation,
             view_radius=view_radius, goals_known=goals_known, stream_goals=stream_goals, stream_rate=stream_rate)
     dist = distances if distances is not None else Distances(scenario)
-    k = scenario.k
     optimal_makespan = dist.optimal_makespan
     policy.start(EpisodeContext(scenario, dist, seed, scenario.name, trial))
     ep = _Episode(scenario, policy, dist, protocol, record_steps)
-    st = ep.state
     if view_radius is not None:  # per-agent beliefs; the compiled kernel never runs them
         from .views import Beliefs
 
         ep.beliefs = Beliefs(scenario, view_radius, goals_known)
     ep.negotiation = (int(rounds), int(message_tokens))
 
-    # greedy: compiled; else None
+    # greedy, optimal, min-sum: resolved in the kernel; else None
     targets0 = simkernel.first_targets(ep, policy, protocol, record_steps) if ep.beliefs is None else None
     if targets0 is None:
-        targets0 = ep.rank_and_resolve(st.active_agents)
-    st.targets = targets0.copy()
+        targets0 = ep.rank_and_resolve(ep.state.active_agents)
+    ep.state.targets = targets0.copy()
     initial = [int(g) for g in targets0]
-    # None when some agent has no target or cannot reach it.
-    static_mk, static_sum = assignment_cost(dist.matrix, targets0)
-
-    arrivals: list[int | None] = [None] * k
-    finished_on: list[int | None] = [None] * k
-    collisions = 0
-    sum_of_costs: int | None = None
-    error: str | None = None
+    static_mk, static_sum = assignment_cost(dist.matrix, targets0)  # None when some agent has no reachable target
 
     if execution == "static":
-        failed = static_mk is None
-        makespan = max_steps if failed else int(static_mk or 0)
-        for i, g in enumerate(initial):
-            if g >= 0 and dist.matrix[i, g] != UNREACHABLE:
-                arrivals[i] = int(dist.matrix[i, g])
-                finished_on[i] = g
-                ep.paths[i] = _bfs_path(dist.fields[g], ep.paths[i][0], scenario.size)
-        sum_of_costs = static_sum
+        out = _run_static(ep, initial, static_mk, static_sum, max_steps)
     elif execution == "mapf":
-        from .mapf import plan_paths
-
-        plan = plan_paths(scenario, initial, dist, solver=mapf_solver, max_steps=max_steps)
-        failed = plan.failed
-        makespan = plan.makespan if not failed else max_steps
-        ep.paths = plan.paths
-        arrivals = list(plan.arrivals)
-        finished_on = [g if a is not None else None for g, a in zip(initial, arrivals, strict=True)]
-        sum_of_costs = plan.sum_of_costs
-        policy.count("mapf_expanded", plan.expanded)
-        error = plan.error  # in the result's error, not in its steps
+        out = _run_mapf(ep, initial, mapf_solver, max_steps)
     elif ep.beliefs is None and navigation == "bfs" and simkernel.covers(policy, execution, ranking, protocol,
                                                                          record_steps):
-        # The same reference loop as below, compiled (classical policies, no step records).
-        sim = simkernel.run_reference(ep, policy, ranking=ranking, max_steps=max_steps, lost_target=lost_target)
-        ep.paths, arrivals, finished_on, collisions = sim.paths, sim.arrivals, sim.finished_on, sim.collisions
-        ep.statuses["ok"] += sim.ranked
-        failed = sim.failed
-        makespan = max_steps if failed else sim.t
-        if not failed:
-            sum_of_costs = int(sum(a for a in arrivals if a is not None))
+        out = _run_compiled(ep, ranking, max_steps, lost_target)
     else:
-        step = _step_reference if execution == "reference" else _step_strict
-        if navigation == "llm":  # the agents' models pick the moves, under the same rules
-            from .navigation import step_llm
-
-            step = step_llm
-        own_only = execution == "strict"
-        t = 0
-        agents = st.active_agents
-        while agents and t < max_steps:
-            if t > 0 and ranking == "every-step":
-                st.targets = ep.rank_and_resolve(agents)
-            collisions += step(ep, agents)
-            t += 1
-            st.t = t
-            agents = _finish(ep, agents, t, arrivals, finished_on, own_only)
-            if ranking == "once" and lost_target == "stand":
-                _drop_lost_targets(st, agents)
-        failed = bool(agents)
-        makespan = max_steps if failed else t
-        if not failed:
-            sum_of_costs = int(sum(a for a in arrivals if a is not None))
-
-    stats = {f"status_{k_}": v for k_, v in ep.statuses.items()}
-    stats.update(policy.stats())
-    return EpisodeResult(
-        world=scenario.name,
-        strategy=strategy or policy.name,
-        execution=execution,
-        ranking=ranking,
-        k=k,
-        makespan=int(makespan),
-        failed=bool(failed),
-        collisions=int(collisions),
-        arrivals=arrivals,
-        finished_on=finished_on,
-        initial_targets=initial,
-        static_makespan=static_mk,
-        optimal_makespan=optimal_makespan,
-        paths=ep.paths,
-        sum_of_costs=sum_of_costs,
-        step_records=ep.steps,
-        stats=stats,
-        calls=policy.records(),
-        error=error,
-    )
+        out = _run_steps(ep, execution, ranking, max_steps, lost_target, navigation)
+    return episode_result(ep, out, strategy=strategy, execution=execution, ranking=ranking, initial=initial,
+                          static_makespan=static_mk, optimal_makespan=optimal_makespan)
