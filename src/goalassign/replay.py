@@ -239,9 +239,15 @@ def _ring(x: float, y: float, colour: str) -> Any:
 # ------------------------------------------------------------------------------- HTML
 
 
-def write_html(sc: Scenario, ep: dict[str, Any], out: Path, fps: float = 2.0) -> None:
+def html_cell(n: int) -> int:
+    """The side of a grid cell in the HTML replay's SVG, in pixels (8 to 32, about 640 px in all)."""
+    return max(8, min(32, 640 // n))
+
+
+def _svg_board(sc: Scenario, cell: int) -> list[str]:
+    """The SVG elements of the fixed board: white ground, grid lines, obstacles (``O``) and, on cells
+    of 16 px or more, each free cell's 1-based index (row-major from the bottom row) in grey."""
     n = sc.size
-    cell = max(8, min(32, 640 // n))
     side = n * cell
 
     def y(r: int) -> int:
@@ -267,10 +273,20 @@ def write_html(sc: Scenario, ep: dict[str, Any], out: Path, fps: float = 2.0) ->
                     parts.append(f'<text x="{c * cell + cell / 2}" y="{y(r) + cell / 2}" font-size="{ifs:.1f}" '
                                  f'fill="#9a9a9a" text-anchor="middle" dominant-baseline="central">'
                                  f'{r * n + c + 1:0{width}d}</text>')
+    return parts
+
+
+def _svg_pieces(sc: Scenario, cell: int) -> list[str]:
+    """The SVG elements the page's script moves or hides per step: each goal (``goal{g}``), each agent's
+    trail (``trail{i}``), target ring (``ring{i}``) and disc (``agent{i}``)."""
+    n = sc.size
+    fs = cell * 0.5
+    parts = []
     for g in range(sc.k):
         r, c = (int(v) for v in sc.goals[g])
-        parts.append(f'<g id="goal{g}"><rect x="{c * cell + 2}" y="{y(r) + 2}" width="{cell - 4}" height="{cell - 4}" '
-                     f'fill="#d62728"/><text x="{c * cell + cell / 2}" y="{y(r) + cell / 2}" font-size="{fs:.1f}" '
+        y = (n - 1 - r) * cell
+        parts.append(f'<g id="goal{g}"><rect x="{c * cell + 2}" y="{y + 2}" width="{cell - 4}" height="{cell - 4}" '
+                     f'fill="#d62728"/><text x="{c * cell + cell / 2}" y="{y + cell / 2}" font-size="{fs:.1f}" '
                      f'fill="white" font-weight="bold" text-anchor="middle" dominant-baseline="central">'
                      f'{goal_label(g)}</text></g>')
     for i in range(sc.k):
@@ -281,29 +297,46 @@ def write_html(sc: Scenario, ep: dict[str, Any], out: Path, fps: float = 2.0) ->
     for i in range(sc.k):
         parts.append(f'<g id="agent{i}"><circle r="{cell * 0.42:.1f}" fill="#1f5fd6"/><text font-size="{fs:.1f}" '
                      f'fill="white" font-weight="bold" text-anchor="middle" dominant-baseline="central">{i + 1}</text></g>')
+    return parts
+
+
+def svg_grid(sc: Scenario, cell: int) -> str:
+    """The replay's ``<svg id="grid">``: the board, the moving pieces, and the paper's coloured borders
+    (green top, orange bottom, yellow left, blue right)."""
+    side = sc.size * cell
     b = max(3, cell // 5)
     borders = (f'<rect x="{-b}" y="{-b}" width="{side + 2 * b}" height="{b}" fill="#2e9d3a"/>'
                f'<rect x="{-b}" y="{side}" width="{side + 2 * b}" height="{b}" fill="#f08c00"/>'
                f'<rect x="{-b}" y="0" width="{b}" height="{side}" fill="#f2d600"/>'
                f'<rect x="{side}" y="0" width="{b}" height="{side}" fill="#1f5fd6"/>')
-    svg = (f'<svg id="grid" xmlns="http://www.w3.org/2000/svg" viewBox="{-b} {-b} {side + 2 * b} {side + 2 * b}" '
-           f'width="{side + 2 * b}" height="{side + 2 * b}">{"".join(parts)}{borders}</svg>')
-    frs = frames(sc, ep)
-    payload = {
-        "n": n, "cell": cell, "k": sc.k, "paths": ep.get("paths") or [], "goals": sc.goals.tolist(),
+    return (f'<svg id="grid" xmlns="http://www.w3.org/2000/svg" viewBox="{-b} {-b} {side + 2 * b} {side + 2 * b}" '
+            f'width="{side + 2 * b}" height="{side + 2 * b}">{"".join(_svg_board(sc, cell) + _svg_pieces(sc, cell))}'
+            f'{borders}</svg>')
+
+
+def html_payload(sc: Scenario, ep: dict[str, Any], frs: list[dict[str, Any]], cell: int) -> dict[str, Any]:
+    """The data the page's script animates: grid geometry, paths, goals and per step the side text,
+    active agents, remaining goals, positions and targets (agent keys as strings)."""
+    return {
+        "n": sc.size, "cell": cell, "k": sc.k, "paths": ep.get("paths") or [], "goals": sc.goals.tolist(),
         "frames": [{"t": f["t"], "lines": _agent_lines(sc, ep, f, width=400), "active": f["active"],
                     "remaining": f["remaining"], "positions": f["positions"],
                     "targets": {str(i): g for i, g in f["targets"].items()}} for f in frs],
     }
-    title = html.escape(_header(sc, ep))
+
+
+def html_page(title: str, svg: str, payload: dict[str, Any], n_frames: int, fps: float) -> str:
+    """The self-contained replay page: ``title`` (HTML-escaped here), play button and step slider, the
+    SVG and the side text, and the script that shows step j of ``payload`` (embedded as JSON)."""
+    title = html.escape(title)
     data = json.dumps(payload).replace("</", "<\\/")
-    page = f"""<!DOCTYPE html>
+    return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{title}</title>
 <style>body{{font-family:system-ui,sans-serif;margin:1em}} #wrap{{display:flex;gap:1.5em;align-items:flex-start}}
 #side{{font-family:ui-monospace,monospace;font-size:12px;white-space:pre-wrap;max-width:560px}}
 #controls{{margin:.6em 0}}</style></head><body>
 <h3>{title}</h3>
-<div id="controls"><button id="play">play</button> <input id="slider" type="range" min="0" max="{len(frs) - 1}" value="0">
+<div id="controls"><button id="play">play</button> <input id="slider" type="range" min="0" max="{n_frames - 1}" value="0">
  <span id="tlabel">t = 0</span></div>
 <div id="wrap">{svg}<div id="side"></div></div>
 <script>
@@ -339,6 +372,13 @@ document.getElementById('play').onclick = () => {{
 show(0);
 </script></body></html>
 """
+
+
+def write_html(sc: Scenario, ep: dict[str, Any], out: Path, fps: float = 2.0) -> None:
+    """Write the episode as a self-contained HTML page (an SVG grid animated by a short script) to ``out``."""
+    cell = html_cell(sc.size)
+    frs = frames(sc, ep)
+    page = html_page(_header(sc, ep), svg_grid(sc, cell), html_payload(sc, ep, frs, cell), len(frs), fps)
     write_atomic(out, page)
 
 
