@@ -199,16 +199,23 @@ def _tie_heavy(rng: np.random.Generator, max_k: int = 14) -> np.ndarray:
     return m
 
 
+def _plain_lsa(m: np.ndarray) -> list[int]:
+    """The LSA uncompiled, as tiny matrices run it before numba is loaded."""
+    out = np.empty(m.shape[0], dtype=np.int64)
+    assert solvers._lsa_arrays(np.ascontiguousarray(m, dtype=np.int64), out)
+    return out.tolist()
+
+
 def test_python_lsa_is_scipys_assignment_ties_included() -> None:
     """The plain-Python LSA of tiny matrices returns exactly scipy's columns, not just an optimal sum."""
     rng = np.random.default_rng(12)
     ties = 0
     for _ in range(3000):
         m = np.abs(_tie_heavy(rng))
-        assert solvers._lsa_python(m).tolist() == linear_sum_assignment(m)[1].tolist(), m
+        assert _plain_lsa(m) == linear_sum_assignment(m)[1].tolist(), m
         ties += len(np.unique(m)) < m.size
     assert ties > 2000
-    assert solvers._lsa_python(np.zeros((3, 3), dtype=np.int64)).tolist() == [0, 1, 2]  # scipy's identity
+    assert _plain_lsa(np.zeros((3, 3), dtype=np.int64)) == [0, 1, 2]  # scipy's identity
 
 
 def test_compiled_lsa_is_scipys_assignment_ties_included() -> None:

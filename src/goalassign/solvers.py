@@ -20,11 +20,11 @@ exception.
 
 numba is imported on first use, scipy never. The linear sum assignment is
 ``scipy.optimize.linear_sum_assignment``'s algorithm step for step in integers
-(:func:`_lsa_python`, compiled as :func:`_lsa_arrays`): the same assignment,
+(:func:`_lsa_arrays`, compiled on first use): the same assignment,
 ties included, without the 0.3-0.6 s of importing ``scipy.optimize``. A small
 matrix (at most :data:`TINY_CELLS` entries) in a process that has not loaded
 numba yet is solved in plain Python (the same matching code uncompiled, and
-:func:`_lsa_python`), sparing a small ``goalassign solve`` numba's 0.5 s start.
+:func:`_lsa_arrays` uncompiled), sparing a small ``goalassign solve`` numba's 0.5 s start.
 ``tests/test_solvers.py`` checks all three against scipy and each other.
 """
 
@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import functools
 import itertools
-import math
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -223,80 +222,22 @@ def _infeasible(finite: np.ndarray, solver: str) -> Assignment:
     return Assignment(_matching(finite), None, None, False, solver)
 
 
-def _lsa_python(cost: np.ndarray) -> np.ndarray:
-    """``linear_sum_assignment(cost)[1]`` for integer ``cost`` with rows <= columns, in plain Python.
+#: Larger than any reduced cost of :func:`_lsa_arrays` (scipy's INFINITY).
+_LSA_INF = 1 << 62
+
+
+def _lsa_arrays(cost: np.ndarray, col4row: np.ndarray) -> bool:  # pragma: no cover - compiled
+    """``linear_sum_assignment(cost)[1]`` for an int64 ``cost`` with rows <= columns, into ``col4row``;
+    False if infeasible. Compiled by :func:`_compiled_lsa`; tiny matrices run this plain-Python original.
 
     scipy's algorithm (``rectangular_lsap.cpp``: Crouse's shortest augmenting
     path, one row at a time, columns scanned from the last, a tie for the
     lowest reduced cost going to a free column) step for step, in exact integer
     arithmetic where scipy uses float64 (exact too on these costs; scipy's
     shift by the smallest entry changes no comparison), so the assignment is
-    the same one, ties included. O(rows^2 x columns): for tiny matrices only.
+    the same one, ties included. Costs must be below 2**61 in absolute value
+    (they are distances, and a bound on their sum).
     """
-    nr, nc = cost.shape
-    c: list[list[int]] = cost.tolist()
-    u: list[float] = [0] * nr  # ints in fact: every reduced cost below is a finite integer
-    v: list[float] = [0] * nc
-    path = [-1] * nc
-    col4row = [-1] * nr
-    row4col = [-1] * nc
-    for cur in range(nr):
-        # augmenting_path(): the shortest augmenting path from row ``cur``.
-        spc: list[float] = [math.inf] * nc
-        seen_rows = [False] * nr
-        seen_cols = [False] * nc
-        remaining = list(range(nc - 1, -1, -1))
-        min_val: float = 0
-        i, sink = cur, -1
-        while sink == -1:
-            index, lowest = -1, math.inf
-            seen_rows[i] = True
-            ci, ui = c[i], u[i]
-            for it, j in enumerate(remaining):
-                r = min_val + ci[j] - ui - v[j]
-                if r < spc[j]:
-                    path[j] = i
-                    spc[j] = r
-                if spc[j] < lowest or (spc[j] == lowest and row4col[j] == -1):
-                    lowest = spc[j]
-                    index = it
-            min_val = lowest
-            if min_val == math.inf:
-                raise ValueError("cost matrix is infeasible")
-            j = remaining[index]
-            if row4col[j] == -1:
-                sink = j
-            else:
-                i = row4col[j]
-            seen_cols[j] = True
-            remaining[index] = remaining[-1]
-            remaining.pop()
-        # The dual update, then the augmentation along ``path``.
-        u[cur] += min_val
-        for r_ in range(nr):
-            if seen_rows[r_] and r_ != cur:
-                u[r_] += min_val - spc[col4row[r_]]
-        for j in range(nc):
-            if seen_cols[j]:
-                v[j] -= min_val - spc[j]
-        j = sink
-        while True:
-            r_ = path[j]
-            row4col[j] = r_
-            col4row[r_], j = j, col4row[r_]
-            if r_ == cur:
-                break
-    return np.asarray(col4row, dtype=np.int64)
-
-
-#: Larger than any reduced cost of :func:`_lsa_arrays` (scipy's INFINITY).
-_LSA_INF = 1 << 62
-
-
-def _lsa_arrays(cost: np.ndarray, col4row: np.ndarray) -> bool:  # pragma: no cover - compiled
-    """:func:`_lsa_python` over int64 arrays, compiled by :func:`_compiled_lsa`: the same steps, so the
-    same assignment as ``scipy.optimize.linear_sum_assignment`` (into ``col4row``); False if infeasible.
-    Costs must be below 2**61 in absolute value (they are distances, and a bound on their sum)."""
     nr, nc = cost.shape
     u = np.zeros(nr, dtype=np.int64)
     v = np.zeros(nc, dtype=np.int64)
@@ -372,10 +313,9 @@ def _compiled_lsa() -> Any:
 def _lsa(cost: np.ndarray) -> np.ndarray:
     """Column of each row of the min-sum assignment of ``cost`` (int, rows <= columns), exactly as
     ``scipy.optimize.linear_sum_assignment`` assigns it, without importing scipy (0.3-0.6 s)."""
-    if _tiny(cost.size):
-        return _lsa_python(cost)
     goal_of = np.empty(cost.shape[0], dtype=np.int64)
-    if not _compiled_lsa()(np.ascontiguousarray(cost, dtype=np.int64), goal_of):
+    run = _lsa_arrays if _tiny(cost.size) else _compiled_lsa()
+    if not run(np.ascontiguousarray(cost, dtype=np.int64), goal_of):
         raise ValueError("cost matrix is infeasible")
     return goal_of
 
