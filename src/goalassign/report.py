@@ -502,10 +502,7 @@ def fig_gap_by_agents(rows: list[dict[str, Any]]) -> bytes:
     ax.grid(axis="y", alpha=0.3)
     if shown:
         ax.legend(fontsize=8, ncol=3, frameon=False, loc="upper center", bbox_to_anchor=(0.5, -0.13))
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", metadata={"Software": None})
-    return buf.getvalue()
+    return _png(fig)
 
 
 def fig_gap_distribution(rows: list[dict[str, Any]]) -> bytes:
@@ -543,10 +540,7 @@ def fig_gap_distribution(rows: list[dict[str, Any]]) -> bytes:
     ax.set_xlabel("makespan minus Optimal (steps, per world; step-limit failures counted at the right)")
     ax.set_title("Distribution of the gap to Optimal (box: quartiles, diamond: mean)")
     ax.grid(axis="x", alpha=0.3)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", metadata={"Software": None})
-    return buf.getvalue()
+    return _png(fig)
 
 
 #: Options that make a row's place on the view-radius and the negotiation-rounds figures; the others
@@ -570,6 +564,7 @@ def _yerr(rs: list[dict[str, Any]]) -> list[list[float]]:
 
 
 def _png(fig: Any) -> bytes:
+    """A figure's PNG bytes, laid out tight, with no Software tag (the same bytes on every run)."""
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", metadata={"Software": None})
