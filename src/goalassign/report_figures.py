@@ -1,0 +1,278 @@
+"""The report's figures, as PNG bytes (matplotlib, imported only when a figure is drawn).
+
+* :func:`fig_gap_by_agents`: mean steps above Optimal by number of agents (the paper's figure);
+* :func:`fig_gap_distribution`: the distribution of the per-world gap to Optimal per strategy;
+* :func:`fig_view_radius`, :func:`fig_negotiation_rounds`, :func:`fig_service_time`: makespan against
+  view radius, makespan and messages against negotiation rounds, and the mean service time of the
+  dynamic-world rows; each has a ``has_*_rows`` test of whether the rows give it something to draw.
+
+Each takes report rows (:func:`goalassign.report.compute_table`'s dicts). The bytes are the same on
+every run: no timestamp or Software tag is written.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+from typing import Any
+
+import numpy as np
+
+from .report_settings import group_by_setting, served_text
+
+FIG_BY_AGENTS = "fig-gap-by-agents.png"
+FIG_DISTRIBUTION = "fig-gap-distribution.png"
+FIG_VIEW_RADIUS = "fig-view-radius.png"
+FIG_ROUNDS = "fig-negotiation-rounds.png"
+FIG_SERVICE = "fig-service-time.png"
+
+
+
+def _figure_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    # The static Optimal row is the reference (its gap is 0 by definition).
+    return [r for r in rows if r["episodes"] and not (r["policy"] == "optimal" and r["column"] == "static")]
+
+
+def fig_gap_by_agents(rows: list[dict[str, Any]]) -> bytes:
+    """Grouped bars: mean steps above Optimal by number of agents, one bar per strategy."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    shown = _figure_rows(rows)
+    ks = sorted({k for r in shown for k in r["gap_by_agents"]})
+    fig = Figure(figsize=(9, 5.2 + 0.18 * max(0, len(shown) - 3)), dpi=110)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    n = max(1, len(shown))
+    width = 0.8 / n
+    cmap = _colours(n)
+    for j, r in enumerate(shown):
+        xs = [i + (j - (n - 1) / 2) * width for i in range(len(ks))]
+        ys = [r["gap_by_agents"].get(k, np.nan) for k in ks]
+        ax.bar(xs, ys, width=width, label=r["strategy"], color=cmap[j])
+    ax.set_xticks(range(len(ks)), [str(k) for k in ks])
+    ax.set_xlabel("number of agents")
+    ax.set_ylabel("mean steps above Optimal")
+    ax.set_title("Mean makespan gap to Optimal by number of agents")
+    ax.axhline(0, color="black", linewidth=0.8)
+    ax.grid(axis="y", alpha=0.3)
+    if shown:
+        ax.legend(fontsize=8, ncol=3, frameon=False, loc="upper center", bbox_to_anchor=(0.5, -0.13))
+    return _png(fig)
+
+
+def fig_gap_distribution(rows: list[dict[str, Any]]) -> bytes:
+    """Box plots of the per-world makespan gap to Optimal, one per strategy."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    shown = [r for r in _figure_rows(rows) if r["gaps"]]
+    fig = Figure(figsize=(9, 0.9 + 0.5 * max(1, len(shown))), dpi=110)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    # Step-limit failures (counted as the limit) would stretch the axis and squash every box: they
+    # are left out of the boxes and counted at the right edge instead.
+    kept = [[g for g, f in zip(r["gaps"], r.get("gap_failed") or [False] * len(r["gaps"]), strict=True) if not f]
+            for r in shown]
+    n_failed = [len(r["gaps"]) - len(k) for r, k in zip(shown, kept, strict=True)]
+    if shown:
+        data = [k or [math.nan] for k in kept][::-1]
+        labels = [f"{r['strategy']} (n={len(k)})" for r, k in zip(shown, kept, strict=True)][::-1]
+        bp = ax.boxplot(data, orientation="horizontal", patch_artist=True, showmeans=True,
+                        medianprops={"color": "black"},
+                        meanprops={"marker": "D", "markerfacecolor": "white", "markeredgecolor": "black",
+                                   "markersize": 5})
+        ax.set_yticks(range(1, len(labels) + 1), labels)
+        for patch, colour in zip(bp["boxes"], _colours(len(shown))[::-1], strict=True):
+            patch.set_facecolor(colour)
+            patch.set_alpha(0.75)
+    if any(n_failed):
+        right = max((max(k) for k in kept if k), default=0.0) + 1.0
+        ax.set_xlim(right=right + 0.25 * max(1.0, right))
+        for y, n in zip(range(len(shown), 0, -1), n_failed, strict=True):
+            if n:
+                ax.annotate(f"+{n} failed", (1.0, y), xycoords=("axes fraction", "data"), xytext=(-4, 0),
+                            textcoords="offset points", ha="right", va="center", fontsize=8, color="#b00")
+    ax.set_xlabel("makespan minus Optimal (steps, per world; step-limit failures counted at the right)")
+    ax.set_title("Distribution of the gap to Optimal (box: quartiles, diamond: mean)")
+    ax.grid(axis="x", alpha=0.3)
+    return _png(fig)
+
+
+#: Options that make a row's place on the view-radius and the negotiation-rounds figures; the others
+#: (policy, ranking, model, ...) make its line.
+VIEW_KEYS = ("view_radius", "goals_known")
+ROUND_KEYS = ("protocol", "rounds", "message_tokens")
+
+
+def _family(r: dict[str, Any], drop: tuple[str, ...]) -> str:
+    opts = {k: v for k, v in (r.get("options") or {}).items() if k not in drop}
+    return json.dumps(opts, sort_keys=True, default=str)
+
+
+def _plotted(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    return [r for r in rows if r.get("options") is not None and r.get("setting") is not None and r["episodes"]
+            and not math.isnan(r["mean"])]
+
+
+def _yerr(rs: list[dict[str, Any]]) -> list[list[float]]:
+    return [[r["mean"] - r["ci_low"] for r in rs], [r["ci_high"] - r["mean"] for r in rs]]
+
+
+def _png(fig: Any) -> bytes:
+    """A figure's PNG bytes, laid out tight, with no Software tag (the same bytes on every run)."""
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", metadata={"Software": None})
+    return buf.getvalue()
+
+
+def has_view_rows(rows: list[dict[str, Any]]) -> bool:
+    """Whether :func:`fig_view_radius` has something to draw (a row with a view radius)."""
+    return any(r["setting"].view_radius is not None for r in _plotted(rows))
+
+
+def fig_view_radius(rows: list[dict[str, Any]], size: int) -> bytes:
+    """Mean makespan (95% CI) against view radius, one line per strategy family (greedy, each LLM
+    configuration; goals known or not). The family's full-information row is the point at R = N - 1
+    (there an agent sees the whole grid), and Optimal is a dashed reference line."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    shown = _plotted(rows)
+    full: dict[str, dict[str, Any]] = {}
+    lines: dict[tuple[str, bool], list[dict[str, Any]]] = {}
+    for r in shown:
+        st = r["setting"]
+        if st.view_radius is None:
+            full.setdefault(_family(r, VIEW_KEYS), r)
+        else:
+            lines.setdefault((_family(r, VIEW_KEYS), st.goals_known), []).append(r)
+    x_full = max(1, size - 1)
+    fig = Figure(figsize=(8.5, 5.2), dpi=110)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    colours = _colours(max(1, len(lines)))
+    xs_all: set[int] = {x_full}
+    for j, ((fam, known), rs) in enumerate(lines.items()):
+        rs = sorted(rs, key=lambda r: r["setting"].view_radius)
+        xs = [min(x_full, int(r["setting"].view_radius)) for r in rs]
+        base = full.get(fam)
+        if base is not None:
+            rs, xs = [*rs, base], [*xs, x_full]
+        xs_all.update(xs)
+        name = base["strategy"] if base is not None else f"{rs[0].get('policy')}, rank {rs[0]['options'].get('ranking')}"
+        label = name + (", goals known" if known else ", goals seen")
+        ax.errorbar(xs, [r["mean"] for r in rs], yerr=_yerr(rs), marker="o", capsize=3, color=colours[j],
+                    label=label)
+    for r in shown:
+        if r.get("policy") == "optimal" and r["setting"].paper:
+            ax.axhline(r["mean"], color="black", linestyle="--", linewidth=1,
+                       label=f"{r['strategy']} (full information)")
+            break
+    ticks = sorted(xs_all)
+    ax.set_xticks(ticks, [f"{x}\n(full)" if x == x_full else str(x) for x in ticks])
+    ax.set_xlabel(f"view radius R (Chebyshev; R = {x_full} = N - 1 is full information)")
+    ax.set_ylabel("mean makespan [95% CI]")
+    ax.set_title("Makespan against view radius")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, frameon=False)
+    return _png(fig)
+
+
+def has_round_rows(rows: list[dict[str, Any]]) -> bool:
+    """Whether :func:`fig_negotiation_rounds` has something to draw (a negotiate row)."""
+    return any(r["setting"].negotiate for r in _plotted(rows))
+
+
+def fig_negotiation_rounds(rows: list[dict[str, Any]]) -> bytes:
+    """Mean makespan (95% CI) and messages per episode against negotiation rounds, one line per strategy
+    family; the family's one-round row is the point at 0 rounds."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    shown = _plotted(rows)
+    lines: dict[str, list[tuple[int, dict[str, Any]]]] = {}
+    for r in shown:
+        if r["setting"].negotiate:
+            lines.setdefault(_family(r, ROUND_KEYS), []).append((int(r["setting"].rounds), r))
+    for r in shown:
+        fam = _family(r, ROUND_KEYS)
+        if (r["options"].get("protocol", "one-round") == "one-round" and fam in lines
+                and all(x != 0 for x, _ in lines[fam])):
+            lines[fam].append((0, r))
+    fig = Figure(figsize=(11, 4.8), dpi=110)
+    FigureCanvasAgg(fig)
+    ax, ax2 = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+    colours = _colours(max(1, len(lines)))
+    xs_all: set[int] = set()
+    for j, pts in enumerate(lines.values()):
+        pts = sorted(pts, key=lambda p: p[0])
+        xs, rs = [x for x, _ in pts], [r for _, r in pts]
+        xs_all.update(xs)
+        base = next((r for x, r in pts if x == 0), None)
+        label = (base or rs[0])["strategy"]
+        ax.errorbar(xs, [r["mean"] for r in rs], yerr=_yerr(rs), marker="o", capsize=3, color=colours[j],
+                    label=label)
+        ax2.plot(xs, [0.0 if x == 0 else (r.get("messages") or 0.0) for x, r in pts], marker="o",
+                 color=colours[j], label=label)
+    ticks = sorted(xs_all)
+    for a in (ax, ax2):
+        a.set_xticks(ticks, ["0\n(one round)" if x == 0 else str(x) for x in ticks])
+        a.set_xlabel("negotiation rounds R before each ranking step")
+        a.grid(alpha=0.3)
+    ax.set_ylabel("mean makespan [95% CI]")
+    ax.set_title("Makespan against negotiation rounds")
+    ax2.set_ylabel("messages per episode")
+    ax2.set_title("Message budget")
+    ax.legend(fontsize=8, frameon=False)
+    return _png(fig)
+
+
+def has_service_rows(rows: list[dict[str, Any]]) -> bool:
+    """Whether :func:`fig_service_time` has something to draw (a row with service times)."""
+    return any(r.get("service_mean") is not None for r in rows)
+
+
+def fig_service_time(rows: list[dict[str, Any]]) -> bytes:
+    """Mean service time per goal (steps from its appearance to the arrival that serves it), 95% CI over
+    worlds, one bar per row with service times (the dynamic settings), grouped by setting."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    shown = [r for _, group in group_by_setting([r for r in rows if r.get("service_mean") is not None])
+             for r in group]
+    settings = {r.get("setting") for r in shown}
+    fig = Figure(figsize=(9, 1.2 + 0.45 * max(1, len(shown))), dpi=110)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    ys = list(range(len(shown), 0, -1))
+    labels = [r["strategy"] + (f" - {r['setting'].label()}" if len(settings) > 1 else "") for r in shown]
+    means = [r["service_mean"] for r in shown]
+    err = [[r["service_mean"] - r["service_mean_low"] for r in shown],
+           [r["service_mean_high"] - r["service_mean"] for r in shown]]
+    ax.barh(ys, means, xerr=err, color=_colours(max(1, len(shown)))[: len(shown)], alpha=0.8, capsize=3)
+    for y, r in zip(ys, shown, strict=True):
+        extra = []
+        if r.get("goals_served") is not None:
+            extra.append(f"served {served_text(r)}")
+        if r.get("throughput_100") is not None:
+            extra.append(f"{r['throughput_100']:.1f} / 100 steps")
+        if extra:
+            ax.annotate(", ".join(extra), (r["service_mean_high"], y), xytext=(6, 0), textcoords="offset points",
+                        va="center", fontsize=7)
+    if shown:
+        ax.set_xlim(0, 1.45 * max(r["service_mean_high"] for r in shown))
+    ax.set_yticks(ys, labels, fontsize=8)
+    ax.set_xlabel("mean service time per goal (steps from appearance to arrival), 95% CI over worlds")
+    ax.set_title("Service time in the dynamic settings")
+    ax.grid(axis="x", alpha=0.3)
+    return _png(fig)
+
+
+def _colours(n: int) -> list[Any]:
+    from matplotlib import colormaps
+
+    cmap = colormaps["tab10" if n <= 10 else "tab20"]
+    return [cmap(i % cmap.N) for i in range(n)]
