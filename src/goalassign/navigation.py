@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import json
 import re
-import time
 from dataclasses import asdict, dataclass
 from functools import lru_cache
 from importlib import resources
@@ -292,9 +291,9 @@ def move_variables(ep: _Episode, i: int, neighbours: list[Neighbour], occupant: 
 def _ask_move(policy: LLMPolicy, ep: _Episode, i: int, neighbours: list[Neighbour],
               occupant: dict[tuple[int, int], int], f: Any) -> tuple[str | None, dict[str, Any]]:
     """One move call of agent ``i``: (the parsed move or None, the call record)."""
-    from .errors import InputError
-    from .llm.backends import BackendError, Reply, Request
+    from .llm.backends import Request
     from .llm.cache import cache_key
+    from .llm.calls import complete_cached
 
     tpl = move_template()
     prompt = tpl.render(move_variables(ep, i, neighbours, occupant, f, memory=policy.options.memory))
@@ -325,33 +324,10 @@ def _ask_move(policy: LLMPolicy, ep: _Episode, i: int, neighbours: list[Neighbou
     if "base_url" in ident:
         record["base_url"] = ident["base_url"]
     key = cache_key(ident, params, messages)
-    cache = policy._cache
-    hit = cache.get(key) if cache is not None else None
-    if hit is not None and hit.get("finish_reason") == "length":
-        hit = None  # a truncated answer is never an answer to reuse
-    reply: Reply | None = None
-    error: str | None = None
-    retries = 0
-    latency = 0.0
-    if hit is not None:
-        reply = Reply(text=str(hit.get("text", "")), prompt_tokens=int(hit.get("prompt_tokens", 0)),
-                      completion_tokens=int(hit.get("completion_tokens", 0)), model=hit.get("model"),
-                      finish_reason=hit.get("finish_reason"))
-    else:
-        t0 = time.perf_counter()
-        try:
-            reply = backend.complete(Request(messages, dec.temperature, seed, dec.max_tokens, schema,
-                                             dec.structured, schema_name="move"))
-            retries = reply.retries
-        except BackendError as exc:
-            if exc.fatal:
-                raise InputError(f"LLM backend {policy.backend_name}: {exc}") from None
-            error, retries = str(exc), exc.retries
-        latency = time.perf_counter() - t0
-        if reply is not None and cache is not None and reply.finish_reason != "length":
-            cache.put(key, {"text": reply.text, "prompt_tokens": reply.prompt_tokens,
-                            "completion_tokens": reply.completion_tokens, "model": reply.model,
-                            "finish_reason": reply.finish_reason})
+    done = complete_cached(backend, policy._cache, key,
+                           Request(messages, dec.temperature, seed, dec.max_tokens, schema, dec.structured,
+                                   schema_name="move"), backend_name=policy.backend_name)
+    reply, error, retries, latency = done.reply, done.error, done.retries, done.latency
     move = parse_move(reply.text) if reply is not None else None
     if reply is not None and reply.adapted:
         record["adapted"] = dict(reply.adapted)
@@ -359,7 +335,7 @@ def _ask_move(policy: LLMPolicy, ep: _Episode, i: int, neighbours: list[Neighbou
         response=None if reply is None else reply.text,
         response_model=None if reply is None else reply.model,
         finish_reason=None if reply is None else reply.finish_reason,
-        error=error, retries=retries, cache_hit=hit is not None, cache_key=key, latency_s=round(latency, 4),
+        error=error, retries=retries, cache_hit=done.cache_hit, cache_key=key, latency_s=round(latency, 4),
         prompt_tokens=0 if reply is None else reply.prompt_tokens,
         completion_tokens=0 if reply is None else reply.completion_tokens,
     )

@@ -29,7 +29,6 @@ the same footing as the auction's and CBAA's message counts.
 from __future__ import annotations
 
 import copy
-import time
 import weakref
 from dataclasses import dataclass
 from functools import lru_cache
@@ -146,9 +145,9 @@ def _llm_messages(policy: LLMPolicy, views: list[AgentView], exchange: list[Mess
 
 def _llm_message(policy: LLMPolicy, view: AgentView, exchange: list[Message], r: int, rounds: int,
                  cap: int) -> tuple[str, int]:
-    from .errors import InputError
-    from .llm.backends import BackendError, Reply, Request
+    from .llm.backends import Request
     from .llm.cache import cache_key
+    from .llm.calls import complete_cached
     from .policies.llm import LLMRequestError
 
     variables = _variables(policy, view, exchange)
@@ -175,32 +174,13 @@ def _llm_message(policy: LLMPolicy, view: AgentView, exchange: list[Message], r:
     record["identity"] = ident
     record["model"] = ident.get("model")
     key = cache_key(ident, params, messages)
-    cache = policy._cache
-    hit = cache.get(key) if cache is not None else None
-    reply: Reply | None = None
-    error = None
-    retries = 0
-    t0 = time.perf_counter()
-    if hit is not None:
-        reply = Reply(text=str(hit.get("text", "")), prompt_tokens=int(hit.get("prompt_tokens", 0)),
-                      completion_tokens=int(hit.get("completion_tokens", 0)), model=hit.get("model"),
-                      finish_reason=hit.get("finish_reason"))
-    else:
-        try:
-            reply = backend.complete(Request(messages, policy.temperature, seed, cap, None, "none"))
-            retries = reply.retries
-        except BackendError as exc:
-            if exc.fatal:
-                raise InputError(f"LLM backend {policy.backend_name}: {exc}") from None
-            error, retries = str(exc), exc.retries
-        if reply is not None and cache is not None:
-            cache.put(key, {"text": reply.text, "prompt_tokens": reply.prompt_tokens,
-                            "completion_tokens": reply.completion_tokens, "model": reply.model,
-                            "finish_reason": reply.finish_reason})
-    latency = time.perf_counter() - t0 if hit is None else 0.0
+    # A message is capped at message_tokens on purpose: a truncated one is still the message.
+    done = complete_cached(backend, policy._cache, key, Request(messages, policy.temperature, seed, cap, None, "none"),
+                           backend_name=policy.backend_name, keep_truncated=True)
+    reply, error, retries, latency = done.reply, done.error, done.retries, done.latency
     text = _one_line(reply.text) if reply is not None else ""
     record.update(response=None if reply is None else text, status="message",
-                  cache_hit=hit is not None, retries=retries, error=error, cache_key=key,
+                  cache_hit=done.cache_hit, retries=retries, error=error, cache_key=key,
                   prompt_tokens=0 if reply is None else reply.prompt_tokens,
                   completion_tokens=0 if reply is None else reply.completion_tokens, latency_s=round(latency, 4))
     policy._note(record)

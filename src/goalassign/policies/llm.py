@@ -36,7 +36,6 @@ from __future__ import annotations
 import hashlib
 import json
 import re
-import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -48,13 +47,12 @@ from ..errors import InputError, RequestFailed
 from ..llm.backends import (
     DEFAULT_MODEL,
     Backend,
-    BackendError,
-    Reply,
     Request,
     make_backend,
     resolve_backend,
 )
 from ..llm.cache import Cache, cache_key
+from ..llm.calls import complete_cached
 from ..llm.decoding import resolve_decoding
 from ..llm.parse import parse_answer
 from ..llm.pricing import cost_usd, load_prices, price_of
@@ -309,32 +307,10 @@ class LLMPolicy(Policy):
         if "base_url" in ident:
             record["base_url"] = ident["base_url"]
         key = cache_key(ident, params, messages)
-        reply: Reply | None = None
-        error: str | None = None
-        retries = 0
-        latency = 0.0
-        hit = self._cache.get(key) if self._cache is not None else None
-        if hit is not None and hit.get("finish_reason") == "length":
-            hit = None  # a truncated answer is never an answer to reuse
-        if hit is not None:
-            reply = Reply(text=str(hit.get("text", "")), prompt_tokens=int(hit.get("prompt_tokens", 0)),
-                          completion_tokens=int(hit.get("completion_tokens", 0)), model=hit.get("model"),
-                          finish_reason=hit.get("finish_reason"))
-        else:
-            t0 = time.perf_counter()
-            try:
-                reply = backend.complete(Request(messages, self.temperature, seed, self.max_tokens,
-                                                 schema, self.structured))
-                retries = reply.retries
-            except BackendError as exc:
-                if exc.fatal:
-                    raise InputError(f"LLM backend {self.backend_name}: {exc}") from None
-                error, retries = str(exc), exc.retries
-            latency = time.perf_counter() - t0
-            if reply is not None and self._cache is not None and reply.finish_reason != "length":
-                self._cache.put(key, {"text": reply.text, "prompt_tokens": reply.prompt_tokens,
-                                      "completion_tokens": reply.completion_tokens, "model": reply.model,
-                                      "finish_reason": reply.finish_reason})
+        done = complete_cached(backend, self._cache, key, Request(messages, self.temperature, seed, self.max_tokens,
+                                                                 schema, self.structured),
+                               backend_name=self.backend_name)
+        reply, error, retries, latency = done.reply, done.error, done.retries, done.latency
         if reply is not None:
             ranking = parse_answer(reply.text, st.remaining, len(st.scenario.goals), fallback,
                                    truncated=reply.finish_reason == "length", bad_answer=bad_answer)
@@ -357,7 +333,7 @@ class LLMPolicy(Policy):
             completion_tokens=0 if reply is None else reply.completion_tokens,
             latency_s=round(latency, 4),
             retries=retries,
-            cache_hit=hit is not None,
+            cache_hit=done.cache_hit,
             cache_key=key,
         )
         return ranking, record
