@@ -36,13 +36,9 @@ def _figure_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def fig_gap_by_agents(rows: list[dict[str, Any]]) -> bytes:
     """Grouped bars: mean steps above Optimal by number of agents, one bar per strategy."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
     shown = _figure_rows(rows)
     ks = sorted({k for r in shown for k in r["gap_by_agents"]})
-    fig = Figure(figsize=(9, 5.2 + 0.18 * max(0, len(shown) - 3)), dpi=110)
-    FigureCanvasAgg(fig)
+    fig = _new_figure(9, 5.2 + 0.18 * max(0, len(shown) - 3))
     ax = fig.add_subplot(1, 1, 1)
     n = max(1, len(shown))
     width = 0.8 / n
@@ -64,12 +60,8 @@ def fig_gap_by_agents(rows: list[dict[str, Any]]) -> bytes:
 
 def fig_gap_distribution(rows: list[dict[str, Any]]) -> bytes:
     """Box plots of the per-world makespan gap to Optimal, one per strategy."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
     shown = [r for r in _figure_rows(rows) if r["gaps"]]
-    fig = Figure(figsize=(9, 0.9 + 0.5 * max(1, len(shown))), dpi=110)
-    FigureCanvasAgg(fig)
+    fig = _new_figure(9, 0.9 + 0.5 * max(1, len(shown)))
     ax = fig.add_subplot(1, 1, 1)
     # Step-limit failures (counted as the limit) would stretch the axis and squash every box: they
     # are left out of the boxes and counted at the right edge instead.
@@ -120,6 +112,16 @@ def _yerr(rs: list[dict[str, Any]]) -> list[list[float]]:
     return [[r["mean"] - r["ci_low"] for r in rs], [r["ci_high"] - r["mean"] for r in rs]]
 
 
+def _new_figure(width: float, height: float) -> Any:
+    """An empty matplotlib figure of ``width`` x ``height`` inches at 110 dpi on the Agg canvas."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), dpi=110)
+    FigureCanvasAgg(fig)
+    return fig
+
+
 def _png(fig: Any) -> bytes:
     """A figure's PNG bytes, laid out tight, with no Software tag (the same bytes on every run)."""
     fig.tight_layout()
@@ -137,9 +139,6 @@ def fig_view_radius(rows: list[dict[str, Any]], size: int) -> bytes:
     """Mean makespan (95% CI) against view radius, one line per strategy family (greedy, each LLM
     configuration; goals known or not). The family's full-information row is the point at R = N - 1
     (there an agent sees the whole grid), and Optimal is a dashed reference line."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
     shown = _plotted(rows)
     full: dict[str, dict[str, Any]] = {}
     lines: dict[tuple[str, bool], list[dict[str, Any]]] = {}
@@ -150,8 +149,7 @@ def fig_view_radius(rows: list[dict[str, Any]], size: int) -> bytes:
         else:
             lines.setdefault((_family(r, VIEW_KEYS), st.goals_known), []).append(r)
     x_full = max(1, size - 1)
-    fig = Figure(figsize=(8.5, 5.2), dpi=110)
-    FigureCanvasAgg(fig)
+    fig = _new_figure(8.5, 5.2)
     ax = fig.add_subplot(1, 1, 1)
     colours = _colours(max(1, len(lines)))
     xs_all: set[int] = {x_full}
@@ -189,9 +187,6 @@ def has_round_rows(rows: list[dict[str, Any]]) -> bool:
 def fig_negotiation_rounds(rows: list[dict[str, Any]]) -> bytes:
     """Mean makespan (95% CI) and messages per episode against negotiation rounds, one line per strategy
     family; the family's one-round row is the point at 0 rounds."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
     shown = _plotted(rows)
     lines: dict[str, list[tuple[int, dict[str, Any]]]] = {}
     for r in shown:
@@ -202,8 +197,7 @@ def fig_negotiation_rounds(rows: list[dict[str, Any]]) -> bytes:
         if (r["options"].get("protocol", "one-round") == "one-round" and fam in lines
                 and all(x != 0 for x, _ in lines[fam])):
             lines[fam].append((0, r))
-    fig = Figure(figsize=(11, 4.8), dpi=110)
-    FigureCanvasAgg(fig)
+    fig = _new_figure(11, 4.8)
     ax, ax2 = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
     colours = _colours(max(1, len(lines)))
     xs_all: set[int] = set()
@@ -238,14 +232,10 @@ def has_service_rows(rows: list[dict[str, Any]]) -> bool:
 def fig_service_time(rows: list[dict[str, Any]]) -> bytes:
     """Mean service time per goal (steps from its appearance to the arrival that serves it), 95% CI over
     worlds, one bar per row with service times (the dynamic settings), grouped by setting."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
     shown = [r for _, group in group_by_setting([r for r in rows if r.get("service_mean") is not None])
              for r in group]
     settings = {r.get("setting") for r in shown}
-    fig = Figure(figsize=(9, 1.2 + 0.45 * max(1, len(shown))), dpi=110)
-    FigureCanvasAgg(fig)
+    fig = _new_figure(9, 1.2 + 0.45 * max(1, len(shown)))
     ax = fig.add_subplot(1, 1, 1)
     ys = list(range(len(shown), 0, -1))
     labels = [r["strategy"] + (f" - {r['setting'].label()}" if len(settings) > 1 else "") for r in shown]
