@@ -397,21 +397,15 @@ def step_llm(ep: _Episode, agents: list[int]) -> int:
     The same blocking and collision rules as :func:`goalassign.simulate._step_reference`: cells occupied
     at the start of the step are blocked, and on a same-cell proposal the lower-numbered agent moves.
     """
+    from .simulate import collide
+
     occupant = {ep.cells[i]: i for i in agents}  # cells occupied at the start of the step
     fields = {i: walk_field(ep, i) for i in agents}
     moves = ask_moves(ep, {i: f for i, f in fields.items() if f is not None}, occupant)
-    proposed: set[tuple[int, int]] = set()
-    collisions = 0
-    for i in agents:  # index order, so on a same-cell proposal the lower-numbered agent moves
+    proposals: dict[int, tuple[tuple[int, int], int]] = {}
+    for i in agents:
         move = moves.get(i, "stay")  # nothing to walk toward: stand still, as the reference rule
-        m = MOVE_NAMES.index(move) if move != "stay" else -1
-        cell = None if m < 0 else (ep.cells[i][0] + MOVES[m][0], ep.cells[i][1] + MOVES[m][1])
-        if cell is not None and cell in proposed:
-            collisions += 1  # a lower-numbered agent proposed this cell: stay
-            cell = None
-        if cell is None:
-            ep.stay(i)
-        else:
-            proposed.add(cell)
-            ep.move(i, cell, m)
-    return collisions
+        if move != "stay":
+            m = MOVE_NAMES.index(move)
+            proposals[i] = ((ep.cells[i][0] + MOVES[m][0], ep.cells[i][1] + MOVES[m][1]), m)
+    return collide(ep, agents, proposals)

@@ -326,13 +326,31 @@ def _drop_lost_targets(st: EpisodeState, agents: list[int]) -> None:
             st.targets[i] = -1
 
 
+def collide(ep: _Episode, agents: list[int], proposals: dict[int, tuple[tuple[int, int], int]]) -> int:
+    """Step 4 of the reference rules: in index order, each agent of ``agents`` moves to its proposed
+    ``(cell, move index)`` unless a lower-numbered agent proposed that cell this step (a collision: it
+    stays, as does an agent with no proposal). Returns the collisions counted."""
+    proposed: set[tuple[int, int]] = set()
+    collisions = 0
+    for i in agents:
+        prop = proposals.get(i)
+        if prop is not None and prop[0] in proposed:
+            collisions += 1
+            prop = None
+        if prop is None:
+            ep.stay(i)
+        else:
+            proposed.add(prop[0])
+            ep.move(i, prop[0], prop[1])
+    return collisions
+
+
 def _step_reference(ep: _Episode, agents: list[int]) -> int:
     """Move and collide (steps 3 and 4 of the reference rules); returns the collisions counted."""
     targets = ep.state.targets.tolist()
     occupied = {ep.cells[i] for i in agents}  # cells occupied at the start of the step
-    proposed: set[tuple[int, int]] = set()
-    collisions = 0
-    for i in agents:  # index order, so on a same-cell proposal the lower-numbered agent moves
+    proposals: dict[int, tuple[tuple[int, int], int]] = {}
+    for i in agents:
         g = targets[i]
         best: tuple[int, int] | None = None
         best_d = best_m = 0
@@ -351,15 +369,9 @@ def _step_reference(ep: _Episode, agents: list[int]) -> int:
                     continue
                 if best is None or d < best_d:
                     best, best_d, best_m = cell, d, m
-        if best is not None and best in proposed:
-            collisions += 1  # a lower-numbered agent proposed this cell: stay
-            best = None
-        if best is None:
-            ep.stay(i)
-        else:
-            proposed.add(best)
-            ep.move(i, best, best_m)
-    return collisions
+        if best is not None:
+            proposals[i] = (best, best_m)
+    return collide(ep, agents, proposals)
 
 
 def _step_strict(ep: _Episode, agents: list[int]) -> int:
