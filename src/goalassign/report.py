@@ -46,6 +46,9 @@ from typing import Any
 import numpy as np
 
 from .fileio import write_atomic
+
+# The figure and setting names are also importable from here, as they were before their modules split off
+# (goalassign.study.report and the tests import them from goalassign.report).
 from .report_figures import (
     FIG_BY_AGENTS,
     FIG_DISTRIBUTION,
@@ -654,4 +657,5 @@ def write_report(outdir: str | Path, *, n_boot: int = 10_000,
 
 
 def _fig_id(name: str) -> str:
+    """The ``id`` attribute of a setting figure's ``<figure>`` (its file stem, the contents' anchor)."""
     return f' id="{Path(name).stem}"'
