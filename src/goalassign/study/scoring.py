@@ -130,7 +130,7 @@ def scored_episodes(store: StudyStore) -> list[Scored]:
 def _row(name: str, column: str, eps: list[dict[str, Any]], n_boot: int, *, policy: str,
          participants: int | None = None, decision_s: float | None = None, note: str = "") -> dict[str, Any]:
     """A report row (the keys of goalassign.report.compute_table) from per-episode values."""
-    from ..stats import bootstrap_ci
+    from ..report import paired_stats
 
     per_world: dict[str, list[tuple[float, float]]] = {}
     agents: dict[str, int] = {}
@@ -138,17 +138,8 @@ def _row(name: str, column: str, eps: list[dict[str, Any]], n_boot: int, *, poli
         per_world.setdefault(ep["world"], []).append(
             (float(ep["value"]), math.nan if ep["optimal"] is None else float(ep["optimal"])))
         agents[ep["world"]] = int(ep["agents"])
-    worlds = sorted(per_world)
-    values = np.array([np.mean([v for v, _ in per_world[w]]) for w in worlds], dtype=float)
-    opts = np.array([np.mean([o for _, o in per_world[w]]) for w in worlds], dtype=float)
-    gaps = values - opts
-    ok = ~np.isnan(gaps)
-    mean_ci = bootstrap_ci(values, n_boot=n_boot)
-    gap_ci = bootstrap_ci(gaps[ok], n_boot=n_boot)
-    by_k: dict[int, list[float]] = {}
-    for w, g in zip(worlds, gaps, strict=True):
-        if not math.isnan(g):
-            by_k.setdefault(agents[w], []).append(float(g))
+    ps = paired_stats(per_world, agents, n_boot)
+    mean_ci, gap_ci, gaps, ok, opts = ps.mean_ci, ps.gap_ci, ps.gaps, ps.ok, ps.opts
     n_opt = sum(1 for ep in eps if ep["optimal"] is not None and float(ep["value"]) == float(ep["optimal"]))
     return {
         "strategy": name, "column": column,
@@ -158,10 +149,10 @@ def _row(name: str, column: str, eps: list[dict[str, Any]], n_boot: int, *, poli
         "optimal_same_worlds": float(np.nanmean(opts)) if ok.any() else math.nan,
         "failures": sum(1 for ep in eps if ep["failed"]), "collisions": 0,
         "calls": None, "tokens": None, "cost_usd": None, "paper": None, "paper_row": None,
-        "model": "people" if participants is not None else "-", "worlds": len(worlds), "episodes": len(eps),
+        "model": "people" if participants is not None else "-", "worlds": len(ps.worlds), "episodes": len(eps),
         "note": note, "skipped": False, "fallback": False, "policy": policy,
         "gaps": [float(g) for g in gaps[ok]],
-        "gap_by_agents": {k: float(np.mean(v)) for k, v in sorted(by_k.items())},
+        "gap_by_agents": ps.gap_by_agents,
         "participants": participants, "decision_s": decision_s,
     }
 
