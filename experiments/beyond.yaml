@@ -6,8 +6,9 @@
 # prompt, rank once) on a few worlds only: it takes seconds per call on 2 cores and ranks at chance
 # (benchmarks/README.md), so these rows show the mechanisms and their costs (calls, tokens, messages),
 # not what a capable model would do. Point them at a real model with backend/base_url/model.
-# Without an API key the whole file took 14 min 23 s on the 2-core development machine (2026-12-13),
-# 7 of them for the navigation stand-in's 84 calls (docs/beyond.md has the numbers).
+# Without an API key the whole file took 8 min 46 s (14 min 23 s while other jobs shared it) on the 2-core
+# development machine (2026-12-13), about 7 of them for the navigation stand-in's 84 calls
+# (docs/beyond.md has the numbers).
 # The report groups the rows by setting (full information or a view radius, one round or negotiate with
 # R rounds, a static world or a task stream, BFS or LLM navigation): compare rows only within a section.
 # See docs/beyond.md.
