@@ -165,7 +165,7 @@ def test_option_errors() -> None:
             run_episode(sc, Fixed([[A, B], [B, A]]), **kw)  # type: ignore[arg-type]
 
 
-# --- the reference rules, re-implemented plainly from docs/reference-semantics.md ---------------
+# --- the reference rules, re-implemented plainly from the rules in docs/semantics.md ---------------
 
 
 def _bfs(sc: Scenario, goal: tuple[int, int]) -> dict[tuple[int, int], int]:
