@@ -92,12 +92,6 @@ def shared(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return {"cache": d / "cache.sqlite", "dir": d}
 
 
-@pytest.fixture(autouse=True)
-def _no_proxy(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("NO_PROXY", "127.0.0.1,localhost")
-    monkeypatch.setenv("no_proxy", "127.0.0.1,localhost")
-
-
 def world() -> Scenario:
     return Scenario.from_cells(5, agents=[[0, 0], [4, 4]], goals=[[2, 1], [3, 3]], obstacles=[[2, 2], [1, 3]],
                                name="tiny")

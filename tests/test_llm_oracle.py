@@ -43,11 +43,6 @@ def optimal_server() -> Iterator[OracleServer]:
     s.close()
 
 
-@pytest.fixture(autouse=True)
-def _no_proxy(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("NO_PROXY", "127.0.0.1,localhost")
-
-
 def outcome(res: ga.EpisodeResult) -> tuple[Any, ...]:
     return res.makespan, res.failed, res.collisions, res.arrivals, res.finished_on, res.initial_targets
 

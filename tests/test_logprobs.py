@@ -31,11 +31,6 @@ from logprob_server import LogprobServer
 N_WORLDS = 100
 
 
-@pytest.fixture(autouse=True)
-def _no_proxy(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("NO_PROXY", "127.0.0.1,localhost")
-
-
 @pytest.fixture(scope="module")
 def worlds() -> list[tuple[ga.Scenario, ga.Distances]]:
     return [(w, ga.Distances(w)) for w in ga.generate("paper", count=N_WORLDS, seed=77).scenarios]
