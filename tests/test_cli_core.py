@@ -10,20 +10,12 @@ from pathlib import Path
 
 import pytest
 
+from clihelp import run_main
 from goalassign import load_scenario, run_strategy
-from goalassign.cli import main
 from goalassign.distance import Distances
 from goalassign.solvers import optimal
 
 SCRIPT = Path(sys.executable).with_name("goalassign")
-
-
-def run_main(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
-    with pytest.raises(SystemExit) as info:
-        main(args)
-    out, err = capsys.readouterr()
-    code = info.value.code
-    return (code if isinstance(code, int) else 0), out, err
 
 
 def one_line_error(code: int, err: str) -> str:

@@ -22,7 +22,8 @@ import pytest
 from click.testing import CliRunner
 
 import goalassign as ga
-from goalassign.cli import cli, main
+from clihelp import run_main
+from goalassign.cli import cli
 from goalassign.llm.logprobs import letter_scores, rank_by_scores
 from goalassign.policies.base import AgentView, EpisodeState
 from goalassign.runtime import Runtime
@@ -129,14 +130,6 @@ def test_letter_spellings_add_up_and_other_tokens_are_ignored() -> None:
                          ("The", -0.01), ("Z", -0.2), ("B", float("-inf"))], ["A", "B", "C"])
     assert set(got) == {"A", "B"}
     assert got["A"] == pytest.approx(math.log(0.3)) and got["B"] == pytest.approx(math.log(0.3))
-
-
-def run_main(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
-    with pytest.raises(SystemExit) as info:
-        main(args)
-    out, err = capsys.readouterr()
-    code = info.value.code
-    return (code if isinstance(code, int) else 0), out, err
 
 
 def test_options_validate_with_one_line_errors(world_file: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -24,8 +24,8 @@ from typing import Any
 import pytest
 
 import goalassign as ga
+from clihelp import run_main
 from fakeopenai import Loopback, QuietHandler, completion, read_request, send
-from goalassign.cli import main
 from goalassign.errors import InputError
 from goalassign.navigation import MOVE_WORDS, parse_move
 from goalassign.policies.llm import LLMRequestError
@@ -333,14 +333,6 @@ def test_parse_move() -> None:
     assert parse_move('{"move": "north"}') is None
     assert parse_move("go up") is None
     assert parse_move("") is None
-
-
-def run_main(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
-    with pytest.raises(SystemExit) as info:
-        main(args)
-    out, err = capsys.readouterr()
-    code = info.value.code
-    return (code if isinstance(code, int) else 0), out, err
 
 
 @pytest.mark.parametrize(("args", "message"), [

@@ -20,8 +20,8 @@ from typing import Any
 import pytest
 
 import goalassign as ga
+from clihelp import run_main
 from fakeopenai import Loopback, QuietHandler, completion, read_request, send
-from goalassign.cli import main
 from goalassign.runtime import Runtime
 from oracles import greedy_order, read_table
 
@@ -124,14 +124,6 @@ def test_classical_declare_then_rank_counts_messages_and_keeps_the_assignment() 
             active = sum(len(s.agents) for s in want.step_records)  # agents asked over the episode
             assert got.stats["messages"] - want.stats.get("messages", 0) == rounds * active
             assert got.stats["message_tokens"] == rounds * active
-
-
-def run_main(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
-    with pytest.raises(SystemExit) as info:
-        main(args)
-    out, err = capsys.readouterr()
-    code = info.value.code
-    return (code if isinstance(code, int) else 0), out, err
 
 
 def test_cli_counts_messages_and_validates(world_file: Path, capsys: pytest.CaptureFixture[str]) -> None:

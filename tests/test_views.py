@@ -18,7 +18,7 @@ from typing import Any
 import pytest
 
 import goalassign as ga
-from goalassign.cli import main
+from clihelp import run_main
 from goalassign.runtime import Runtime
 from oracles import OracleServer
 
@@ -114,14 +114,6 @@ def test_the_prompt_shows_only_what_the_agent_sees() -> None:
     assert "Obstacles (row: cols): 9: 9." in second and "Goals: B at (10, 10)." in second
     full = ga.run_strategy(sc, spec.model_copy(update={"view_radius": None}), runtime=Runtime(dry_run=True))
     assert "Goals: A at (1, 1); B at (10, 10)." in full.calls[0]["messages"][0]["content"]
-
-
-def run_main(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
-    with pytest.raises(SystemExit) as info:
-        main(args)
-    out, err = capsys.readouterr()
-    code = info.value.code
-    return (code if isinstance(code, int) else 0), out, err
 
 
 @pytest.mark.parametrize(("args", "message"), [
