@@ -173,24 +173,12 @@ class Scenario:
         for r0, c0, r1, c1 in rects:
             mask[r0 : r1 + 1, c0 : c1 + 1] = True
         if rects:
-            for kind, cells in groups:
-                inside = np.flatnonzero(mask[cells[:, 0], cells[:, 1]])
-                if len(inside):
-                    i = int(inside[0])
-                    r, c = cells[i].tolist()
-                    what = f"{kind} {goal_label(i) if kind == 'goal' else i + 1}"
-                    raise ScenarioError(f"cell [{r}, {c}] of {what} is inside an obstacle_rects rectangle", source)
+            _refuse_covered(groups, mask, "is inside an obstacle_rects rectangle", source)
         if obstacle_mask is not None:  # the compact form (goalassign.gridmask): no cell listed twice either
             from .gridmask import decode_mask
 
             packed = decode_mask(obstacle_mask, size, source, ScenarioError)
-            for kind, cells in groups:
-                inside = np.flatnonzero(packed[cells[:, 0], cells[:, 1]])
-                if len(inside):
-                    i = int(inside[0])
-                    r, c = cells[i].tolist()
-                    what = f"{kind} {goal_label(i) if kind == 'goal' else i + 1}"
-                    raise ScenarioError(f"cell [{r}, {c}] of {what} is an obstacle of obstacle_mask", source)
+            _refuse_covered(groups, packed, "is an obstacle of obstacle_mask", source)
             mask |= packed
         mask[o[:, 0], o[:, 1]] = True
         return cls(
@@ -305,6 +293,17 @@ def plain_meta(meta: dict[Any, Any]) -> dict[str, Any]:
     out = plain(meta)
     assert isinstance(out, dict)
     return out
+
+
+def _refuse_covered(groups: Any, mask: np.ndarray, problem: str, source: str | Path | None) -> None:
+    """ScenarioError for the first agent or goal (``groups``: ``(kind, cells)`` pairs) on a ``mask`` cell."""
+    for kind, cells in groups:
+        inside = np.flatnonzero(mask[cells[:, 0], cells[:, 1]])
+        if len(inside):
+            i = int(inside[0])
+            r, c = cells[i].tolist()
+            what = f"{kind} {goal_label(i) if kind == 'goal' else i + 1}"
+            raise ScenarioError(f"cell [{r}, {c}] of {what} {problem}", source)
 
 
 def _cells(value: Any, key: str, size: int, source: str | Path | None) -> np.ndarray:
