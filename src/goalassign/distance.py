@@ -125,26 +125,14 @@ def _bfs_block(template: np.ndarray, n_cols: int, sources: np.ndarray, out: np.n
             while head < end:
                 p = queue[head]
                 head += 1
-                q = p + width
-                if dist[q] == _UNSEEN:
-                    dist[q] = d
+                for q in (p + width, p - width, p - 1, p + 1):
+                    # Branch-free push: always write, advance only for an unseen cell. Whether a
+                    # neighbour is new is a coin flip to the branch predictor; a select is not.
+                    v = dist[q]
+                    new = v == _UNSEEN
+                    dist[q] = d if new else v
                     queue[tail] = q
-                    tail += 1
-                q = p - width
-                if dist[q] == _UNSEEN:
-                    dist[q] = d
-                    queue[tail] = q
-                    tail += 1
-                q = p - 1
-                if dist[q] == _UNSEEN:
-                    dist[q] = d
-                    queue[tail] = q
-                    tail += 1
-                q = p + 1
-                if dist[q] == _UNSEEN:
-                    dist[q] = d
-                    queue[tail] = q
-                    tail += 1
+                    tail += new
         for r in range(n_rows):
             base = (r + 1) * width + 1
             for c in range(n_cols):
@@ -176,11 +164,12 @@ def _longest_bound(template: np.ndarray, n_cols: int) -> int:  # pragma: no cove
             while head < end:
                 p = queue[head]
                 head += 1
-                for q in (p + width, p - width, p - 1, p + 1):
-                    if dist[q] == _UNSEEN:
-                        dist[q] = d + 1
-                        queue[tail] = q
-                        tail += 1
+                for q in (p + width, p - width, p - 1, p + 1):  # branch-free push, as in _bfs_block
+                    v = dist[q]
+                    new = v == _UNSEEN
+                    dist[q] = d + 1 if new else v
+                    queue[tail] = q
+                    tail += new
             if tail > end:
                 d += 1
         bound = max(bound, min(2 * d, tail - 1))
@@ -220,15 +209,16 @@ def _bfs_rows(template: np.ndarray, sources: np.ndarray, lo: int, hi: int, width
             while head < end:
                 p = queue[head]
                 head += 1
-                for q in (p + width, p - width, p - 1, p + 1):
-                    if dist[q] == _UNSEEN:
-                        dist[q] = d
-                        queue[tail] = q
-                        tail += 1
-                        a = agent_at[q]
-                        if a >= 0:
-                            row[a] = d
-                            found += 1
+                for q in (p + width, p - width, p - 1, p + 1):  # branch-free push, as in _bfs_block
+                    v = dist[q]
+                    new = v == _UNSEEN
+                    dist[q] = d if new else v
+                    queue[tail] = q
+                    tail += new
+                    a = agent_at[q]
+                    if a >= 0 and new:  # agents are few: the first test is the predictable one
+                        row[a] = d
+                        found += 1
         for x in range(tail):
             dist[queue[x]] = _UNSEEN
 
@@ -253,11 +243,12 @@ def _nearest(template: np.ndarray, width: int, sources: np.ndarray,
         while head < end:
             p = queue[head]
             head += 1
-            for q in (p + width, p - width, p - 1, p + 1):
-                if dist[q] == _UNSEEN:
-                    dist[q] = d
-                    queue[tail] = q
-                    tail += 1
+            for q in (p + width, p - width, p - 1, p + 1):  # branch-free push, as in _bfs_block
+                v = dist[q]
+                new = v == _UNSEEN
+                dist[q] = d if new else v
+                queue[tail] = q
+                tail += new
     worst = 0
     for p in targets:
         if dist[p] < 0:
