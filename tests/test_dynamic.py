@@ -21,7 +21,7 @@ from goalassign.events import stream_events
 from goalassign.generate import generate_one, get_preset
 from goalassign.policies import make_policy
 from goalassign.runtime import Runtime
-from goalassign.simulate import EpisodeResult
+from goalassign.simulate import EpisodeOptions, EpisodeResult
 from goalassign.world import goal_label
 from oracles import OracleServer
 
@@ -237,7 +237,7 @@ def test_without_events_the_dynamic_loop_is_todays_simulation(paper_worlds: Any,
     for the classical policies): the rules between events are the reference ones."""
     spec = ga.StrategySpec(policy=policy, ranking=ranking, execution="reference")
     for w, d in paper_worlds:
-        res = run_dynamic(w, make_policy(spec, None), ranking=ranking, distances=d)  # type: ignore[arg-type]
+        res = run_dynamic(w, make_policy(spec, None), EpisodeOptions(ranking=ranking), distances=d)  # type: ignore[arg-type]
         ref = ga.run_strategy(w, spec, distances=d)
         assert outcome(res)[:6] == outcome(ref)[:6], (w.name, policy, ranking)
         if not ref.failed:

@@ -10,7 +10,7 @@ import pytest
 from goalassign import StrategySpec, generate, run_strategy
 from goalassign.distance import Distances
 from goalassign.policies.base import AgentView, Policy, Ranking
-from goalassign.simulate import EpisodeResult, run_episode
+from goalassign.simulate import EpisodeOptions, EpisodeResult, run_episode
 from goalassign.world import Scenario
 
 A, B = 0, 1
@@ -160,9 +160,12 @@ def test_result_json_shape() -> None:
 
 def test_option_errors() -> None:
     sc = plus_world()
-    for kw in ({"execution": "x"}, {"ranking": "x"}, {"protocol": "x"}, {"max_steps": 0}):
+    for kw in ({"execution": "x"}, {"ranking": "x"}, {"protocol": "x"}, {"max_steps": 0},
+               {"navigation": "llm", "execution": "static"}):
         with pytest.raises(ValueError):
             run_episode(sc, Fixed([[A, B], [B, A]]), **kw)  # type: ignore[arg-type]
+        with pytest.raises(ValueError):  # the options are checked where they are built, before any episode
+            EpisodeOptions(**kw)  # type: ignore[arg-type]
 
 
 # --- the reference rules, re-implemented plainly from the rules in docs/semantics.md ---------------

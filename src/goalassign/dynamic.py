@@ -72,6 +72,7 @@ from .errors import InputError
 from .events import Event, stream_events
 from .policies.base import Policy
 from .simulate import (
+    EpisodeOptions,
     EpisodeResult,
     _drop_lost_targets,
     _Episode,
@@ -82,7 +83,6 @@ from .simulate import (
     episode_result,
 )
 from .state import EpisodeContext
-from .vocab import LostTarget, Navigation, ProtocolMode, RankingMode
 from .world import Scenario
 
 __all__ = ["dynamic_stats", "run_dynamic"]
@@ -204,62 +204,41 @@ class _Service:
         return [self.served_at[g] - self.appeared[g] for g in sorted(self.served_at)]
 
 
-def _start(scenario: Scenario, policy: Policy, base: Distances, *, seed: int, trial: int, protocol: ProtocolMode,
-           record_steps: bool, rounds: int, message_tokens: int, view_radius: int | None,
-           goals_known: bool) -> tuple[_Episode, _World]:
+def _start(scenario: Scenario, policy: Policy, base: Distances, opts: EpisodeOptions) -> tuple[_Episode, _World]:
     """The episode and its changing world at t = 0: the agents see the world now, not the events to come."""
-    policy.start(EpisodeContext(scenario, base, seed, scenario.name, trial))
-    ep = _Episode(scenario, policy, base, protocol, record_steps)
-    ep.negotiation = (int(rounds), int(message_tokens))
+    policy.start(EpisodeContext(scenario, base, opts.seed, scenario.name, opts.trial))
+    ep = _Episode(scenario, policy, base, opts.protocol, opts.record_steps)
+    ep.negotiation = (int(opts.rounds), int(opts.message_tokens))
     ep.state.scenario = replace(scenario, events=())
     world = _World(scenario, base, ep)
-    if view_radius is not None:  # partial observability (goalassign.views), told of every change of the world
+    if opts.view_radius is not None:  # partial observability (goalassign.views), told of every change of the world
         from .views import Beliefs
 
-        ep.beliefs = Beliefs(ep.state.scenario, view_radius, goals_known)
+        ep.beliefs = Beliefs(ep.state.scenario, opts.view_radius, opts.goals_known)
         ep.beliefs.dynamic = True
     return ep, world
 
 
-def run_dynamic(
-    scenario: Scenario,
-    policy: Policy,
-    *,
-    execution: str = "reference",
-    ranking: RankingMode = "every-step",
-    protocol: ProtocolMode = "one-round",
-    max_steps: int = 100,
-    seed: int = 0,
-    strategy: str | None = None,
-    trial: int = 0,
-    distances: Distances | None = None,
-    record_steps: bool = False,
-    lost_target: LostTarget = "stand",
-    rounds: int = 1,
-    message_tokens: int = 64,
-    navigation: Navigation = "bfs",
-    view_radius: int | None = None,
-    goals_known: bool = False,
-    stream_goals: int | None = None,
-    stream_rate: float | None = None,
-) -> EpisodeResult:
-    """Run one episode of ``scenario`` with its events, plus a task stream of ``stream_goals`` goals at
-    ``stream_rate`` goals per step (:func:`goalassign.events.poisson_stream`, seeded by ``seed``), under
-    the reference rules (module docstring). ``distances``: the world's fields at t = 0 before its events
-    (what :class:`~goalassign.distance.Distances` computes for ``scenario``), if at hand."""
+def run_dynamic(scenario: Scenario, policy: Policy, opts: EpisodeOptions | None = None, *,
+                distances: Distances | None = None) -> EpisodeResult:
+    """Run one episode of ``scenario`` with its events, plus the task stream of ``opts`` (``stream_goals``
+    goals at ``stream_rate`` goals per step, :func:`goalassign.events.poisson_stream`, seeded by ``seed``),
+    under the reference rules (module docstring). ``distances``: the world's fields at t = 0 before its
+    events (what :class:`~goalassign.distance.Distances` computes for ``scenario``), if at hand.
+    :func:`goalassign.simulate.run_episode` comes here for a world that changes."""
+    opts = opts if opts is not None else EpisodeOptions()
     what = f"world {scenario.name or '(unnamed)'} changes during the episode (events or a task stream)"
-    if execution != "reference":
-        raise InputError(f"{what}: it runs under execution 'reference' only, not {execution!r}")
-    events = stream_events(scenario, stream_goals, stream_rate, seed)
+    if opts.execution != "reference":
+        raise InputError(f"{what}: it runs under execution 'reference' only, not {opts.execution!r}")
+    events = stream_events(scenario, opts.stream_goals, opts.stream_rate, opts.seed)
     step = _step_reference
-    if navigation == "llm":
+    if opts.navigation == "llm":
         from .navigation import step_llm
 
         step = step_llm
     base = distances if distances is not None else Distances(scenario)
-    ep, world = _start(scenario, policy, base, seed=seed, trial=trial, protocol=protocol, record_steps=record_steps,
-                       rounds=rounds, message_tokens=message_tokens, view_radius=view_radius,
-                       goals_known=goals_known)
+    ep, world = _start(scenario, policy, base, opts)
+    ranking, max_steps, lost_target = opts.ranking, opts.max_steps, opts.lost_target
     st, svc = ep.state, _Service(ep, events)
     pending = deque(events)
     applied = collisions = t = 0
@@ -298,7 +277,6 @@ def run_dynamic(
     service = svc.times()
     out = _Outcome(max_steps if failed else t, failed, svc.arrivals, svc.finished_on, collisions,
                    None if failed else int(sum(service)))
-    return episode_result(ep, out, strategy=strategy, execution="reference", ranking=ranking,
-                          initial=initial if initial is not None else [-1] * scenario.k, static_makespan=None,
-                          optimal_makespan=None,
+    return episode_result(ep, out, opts, initial=initial if initial is not None else [-1] * scenario.k,
+                          static_makespan=None, optimal_makespan=None,
                           extra_stats=dynamic_stats(applied, svc.goals_total, service, out.makespan))

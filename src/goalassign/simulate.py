@@ -64,8 +64,8 @@ from .world import MOVE_NAMES, MOVES, Scenario
 if TYPE_CHECKING:
     from .views import Beliefs
 
-__all__ = ["EXECUTIONS", "PROTOCOLS", "RANKINGS", "EpisodeResult", "Execution", "LostTarget", "ProtocolMode",
-           "RankingMode", "run_episode"]
+__all__ = ["EXECUTIONS", "PROTOCOLS", "RANKINGS", "EpisodeOptions", "EpisodeResult", "Execution", "LostTarget",
+           "ProtocolMode", "RankingMode", "run_episode"]
 
 
 @dataclass
@@ -428,18 +428,50 @@ def _step_strict(ep: _Episode, agents: list[int]) -> int:
     return blocked
 
 
-def _check_options(execution: str, ranking: str, protocol: str, max_steps: int, lost_target: str,
-                   navigation: str) -> None:
-    """ValueError for an option outside the vocabulary (:mod:`goalassign.vocab`) or a combination that cannot run."""
-    check(execution, EXECUTIONS, "execution")
-    check(ranking, RANKINGS, "ranking")
-    check(protocol, PROTOCOLS, "protocol")
-    if max_steps < 1:
-        raise ValueError("max_steps must be >= 1")
-    check(lost_target, LOST_TARGETS, "lost_target")
-    check(navigation, NAVIGATIONS, "navigation")
-    if navigation == "llm" and execution != "reference":
-        raise ValueError("navigation 'llm' needs execution 'reference'")
+@dataclass(frozen=True)
+class EpisodeOptions:
+    """How one episode runs: every argument of :func:`run_episode` but the world, the policy and its distances.
+
+    Built once by :func:`run_episode` and handed to the execution model that runs the episode (here, or
+    :func:`goalassign.dynamic.run_dynamic`). Construction raises ValueError for an option outside the
+    vocabulary (:mod:`goalassign.vocab`) or a combination that cannot run.
+    """
+
+    execution: Execution = "reference"
+    ranking: RankingMode = "every-step"
+    protocol: ProtocolMode = "one-round"
+    #: Step limit; not finishing within it is a failure, counted as ``max_steps``.
+    max_steps: int = 100
+    #: Seed of the policy's randomness and of a task stream.
+    seed: int = 0
+    #: Display name of the strategy (the policy's name when None).
+    strategy: str | None = None
+    trial: int = 0
+    record_steps: bool = False
+    mapf_solver: MapfSolver = "lacam"
+    lost_target: LostTarget = "stand"
+    #: Partial observability (:mod:`goalassign.views`); None is full information.
+    view_radius: int | None = None
+    goals_known: bool = False
+    #: Protocol ``negotiate`` (:mod:`goalassign.negotiation`): rounds and tokens per message.
+    rounds: int = 1
+    message_tokens: int = 64
+    #: ``"llm"`` asks every agent's model for its moves (:mod:`goalassign.navigation`).
+    navigation: Navigation = "bfs"
+    #: A seeded task stream (:func:`goalassign.events.poisson_stream`): goals and goals per step.
+    stream_goals: int | None = None
+    stream_rate: float | None = None
+
+    def __post_init__(self) -> None:
+        check(self.execution, EXECUTIONS, "execution")
+        check(self.ranking, RANKINGS, "ranking")
+        check(self.protocol, PROTOCOLS, "protocol")
+        if self.max_steps < 1:
+            raise ValueError("max_steps must be >= 1")
+        check(self.lost_target, LOST_TARGETS, "lost_target")
+        check(self.navigation, NAVIGATIONS, "navigation")
+        if self.navigation == "llm" and self.execution != "reference":
+            raise ValueError("navigation 'llm' needs execution 'reference'")
 
 
 @dataclass
@@ -491,24 +523,26 @@ def _run_mapf(ep: _Episode, initial: list[int], solver: MapfSolver, max_steps: i
                     plan.sum_of_costs, plan.error)
 
 
-def _run_compiled(ep: _Episode, ranking: RankingMode, max_steps: int, lost_target: LostTarget) -> _Outcome:
+def _run_compiled(ep: _Episode, opts: EpisodeOptions) -> _Outcome:
     """The reference loop of :func:`_run_steps`, compiled (:mod:`goalassign.simkernel`: classical policies)."""
-    sim = simkernel.run_reference(ep, ep.policy, ranking=ranking, max_steps=max_steps, lost_target=lost_target)
+    max_steps = opts.max_steps
+    sim = simkernel.run_reference(ep, ep.policy, ranking=opts.ranking, max_steps=max_steps,
+                                  lost_target=opts.lost_target)
     ep.paths = sim.paths
     ep.statuses["ok"] += sim.ranked
     return _walked(sim.t, sim.failed, max_steps, sim.arrivals, sim.finished_on, sim.collisions)
 
 
-def _run_steps(ep: _Episode, execution: Execution, ranking: RankingMode, max_steps: int, lost_target: LostTarget,
-               navigation: Navigation) -> _Outcome:
+def _run_steps(ep: _Episode, opts: EpisodeOptions) -> _Outcome:
     """Executions ``reference`` and ``strict``, step by step in Python (every policy, step records)."""
-    step = _step_reference if execution == "reference" else _step_strict
-    if navigation == "llm":  # the agents' models pick the moves, under the same rules
+    step = _step_reference if opts.execution == "reference" else _step_strict
+    if opts.navigation == "llm":  # the agents' models pick the moves, under the same rules
         from .navigation import step_llm
 
         step = step_llm
     st, k = ep.state, ep.sc.k
-    own_only = execution == "strict"
+    ranking, max_steps, lost_target = opts.ranking, opts.max_steps, opts.lost_target
+    own_only = opts.execution == "strict"
     arrivals: list[int | None] = [None] * k
     finished_on: list[int | None] = [None] * k
     collisions = t = 0
@@ -525,8 +559,8 @@ def _run_steps(ep: _Episode, execution: Execution, ranking: RankingMode, max_ste
     return _walked(t, bool(agents), max_steps, arrivals, finished_on, collisions)
 
 
-def episode_result(ep: _Episode, out: _Outcome, *, strategy: str | None, execution: str, ranking: str,
-                   initial: list[int], static_makespan: int | None, optimal_makespan: int | None,
+def episode_result(ep: _Episode, out: _Outcome, opts: EpisodeOptions, *, initial: list[int],
+                   static_makespan: int | None, optimal_makespan: int | None,
                    extra_stats: dict[str, Any] | None = None) -> EpisodeResult:
     """The :class:`EpisodeResult` of a finished episode: its outcome, paths, steps, counters and calls."""
     stats = {f"status_{k_}": v for k_, v in ep.statuses.items()}
@@ -534,9 +568,9 @@ def episode_result(ep: _Episode, out: _Outcome, *, strategy: str | None, executi
     stats.update(extra_stats or {})
     return EpisodeResult(
         world=ep.sc.name,
-        strategy=strategy or ep.policy.name,
-        execution=execution,
-        ranking=ranking,
+        strategy=opts.strategy or ep.policy.name,
+        execution=opts.execution,
+        ranking=opts.ranking,
         k=ep.sc.k,
         makespan=int(out.makespan),
         failed=bool(out.failed),
@@ -587,41 +621,47 @@ def run_episode(
     ``stream_goals``, ``stream_rate``: a seeded task stream; it, or events in ``scenario``, make the
     episode a dynamic one (:mod:`goalassign.dynamic`).
     """
-    _check_options(execution, ranking, protocol, max_steps, lost_target, navigation)
+    opts = EpisodeOptions(
+        execution=execution, ranking=ranking, protocol=protocol, max_steps=max_steps, seed=seed, strategy=strategy,
+        trial=trial, record_steps=record_steps, mapf_solver=mapf_solver, lost_target=lost_target,
+        view_radius=view_radius, goals_known=goals_known, rounds=rounds, message_tokens=message_tokens,
+        navigation=navigation, stream_goals=stream_goals, stream_rate=stream_rate)
     if scenario.events or stream_goals is not None:  # the world changes during the episode
         from .dynamic import run_dynamic
 
-        return run_dynamic(
-            scenario, policy, execution=execution, ranking=ranking, protocol=protocol, max_steps=max_steps,
-            seed=seed, strategy=strategy, trial=trial, distances=distances, record_steps=record_steps,
-            lost_target=lost_target, rounds=rounds, message_tokens=message_tokens, navigation=navigation,
-            view_radius=view_radius, goals_known=goals_known, stream_goals=stream_goals, stream_rate=stream_rate)
+        return run_dynamic(scenario, policy, opts, distances=distances)
+    return _run_fixed(scenario, policy, opts, distances)
+
+
+def _run_fixed(scenario: Scenario, policy: Policy, opts: EpisodeOptions, distances: Distances | None) -> EpisodeResult:
+    """:func:`run_episode` in a world that does not change: rank at t=0, then the execution model runs."""
     dist = distances if distances is not None else Distances(scenario)
     optimal_makespan = dist.optimal_makespan
-    policy.start(EpisodeContext(scenario, dist, seed, scenario.name, trial))
-    ep = _Episode(scenario, policy, dist, protocol, record_steps)
-    if view_radius is not None:  # per-agent beliefs; the compiled kernel never runs them
+    policy.start(EpisodeContext(scenario, dist, opts.seed, scenario.name, opts.trial))
+    ep = _Episode(scenario, policy, dist, opts.protocol, opts.record_steps)
+    if opts.view_radius is not None:  # per-agent beliefs; the compiled kernel never runs them
         from .views import Beliefs
 
-        ep.beliefs = Beliefs(scenario, view_radius, goals_known)
-    ep.negotiation = (int(rounds), int(message_tokens))
+        ep.beliefs = Beliefs(scenario, opts.view_radius, opts.goals_known)
+    ep.negotiation = (int(opts.rounds), int(opts.message_tokens))
 
     # greedy, optimal, min-sum: resolved in the kernel; else None
-    targets0 = simkernel.first_targets(ep, policy, protocol, record_steps) if ep.beliefs is None else None
+    targets0 = (simkernel.first_targets(ep, policy, opts.protocol, opts.record_steps) if ep.beliefs is None
+                else None)
     if targets0 is None:
         targets0 = ep.rank_and_resolve(ep.state.active_agents)
     ep.state.targets = targets0.copy()
     initial = [int(g) for g in targets0]
     static_mk, static_sum = assignment_cost(dist.matrix, targets0)  # None when some agent has no reachable target
 
-    if execution == "static":
-        out = _run_static(ep, initial, static_mk, static_sum, max_steps)
-    elif execution == "mapf":
-        out = _run_mapf(ep, initial, mapf_solver, max_steps)
-    elif ep.beliefs is None and navigation == "bfs" and simkernel.covers(policy, execution, ranking, protocol,
-                                                                         record_steps):
-        out = _run_compiled(ep, ranking, max_steps, lost_target)
+    if opts.execution == "static":
+        out = _run_static(ep, initial, static_mk, static_sum, opts.max_steps)
+    elif opts.execution == "mapf":
+        out = _run_mapf(ep, initial, opts.mapf_solver, opts.max_steps)
+    elif ep.beliefs is None and opts.navigation == "bfs" and simkernel.covers(
+            policy, opts.execution, opts.ranking, opts.protocol, opts.record_steps):
+        out = _run_compiled(ep, opts)
     else:
-        out = _run_steps(ep, execution, ranking, max_steps, lost_target, navigation)
-    return episode_result(ep, out, strategy=strategy, execution=execution, ranking=ranking, initial=initial,
-                          static_makespan=static_mk, optimal_makespan=optimal_makespan)
+        out = _run_steps(ep, opts)
+    return episode_result(ep, out, opts, initial=initial, static_makespan=static_mk,
+                          optimal_makespan=optimal_makespan)
