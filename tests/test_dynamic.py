@@ -371,8 +371,8 @@ def test_llm_agents_on_a_task_stream_equal_greedy(lifelong: list[ga.Scenario], o
                 continue
             shown: set[int] = set()
             for call in res.calls:  # compact lists the free goals as "B at (12, 1)"
-                prompt = call["messages"][0]["content"]
-                appeared = w.k + sum(e.t <= call["step"] for e in w.events)
+                prompt = call.messages[0]["content"]
+                appeared = w.k + sum(e.t <= call.step for e in w.events)
                 assert f" {goal_label(appeared)} at (" not in prompt  # the next goal to come is not shown
                 shown |= {g for g in range(appeared) if f" {goal_label(g)} at (" in prompt}
             assert max(shown) >= w.k + 10  # letters well beyond the agent count
@@ -396,7 +396,7 @@ def test_llm_prompt_letters_beyond_z() -> None:
                                 "events": [{"t": 0, "add_goal": [r, c]} for r in range(1, 7) for c in range(5)][:28]})
     res = ga.run_strategy(sc, ga.StrategySpec(policy="llm", template="paper", ranking="once", max_steps=3),
                           runtime=Runtime(dry_run=True))
-    prompt = res.calls[0]["messages"][0]["content"]
+    prompt = res.calls[0].messages[0]["content"]
     assert "AD" in prompt and "AB" in prompt and res.stats["goals_total"] == 30
 
 

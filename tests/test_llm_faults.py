@@ -18,6 +18,7 @@ import pytest
 
 from fakeopenai import Loopback, QuietHandler, completion, letters_of, send
 from goalassign.errors import InputError
+from goalassign.llm.callrecord import ModelCall
 from goalassign.policies.llm import LLMPolicy, LLMRequestError
 from goalassign.runtime import Runtime
 from goalassign.simulate import run_episode
@@ -124,8 +125,8 @@ def run(server: ScriptedServer, tmp: Path, k: int = 2, runtime: Runtime | None =
         policy.close()
 
 
-def by_agent(res: Any) -> dict[int, dict[str, Any]]:
-    return {c["agent"]: c for c in res.calls}
+def by_agent(res: Any) -> dict[int, ModelCall]:
+    return {c.agent: c for c in res.calls}
 
 
 def test_429_with_retry_after_and_5xx_are_retried(server: ScriptedServer, tmp_path: Path) -> None:
@@ -133,8 +134,8 @@ def test_429_with_retry_after_and_5xx_are_retried(server: ScriptedServer, tmp_pa
                       2: [("status", 500), ("status", 503), ("ok",)]}
     res = run(server, tmp_path)
     calls = by_agent(res)
-    assert calls[1]["retries"] == 1 and calls[1]["status"] == "ok" and calls[1]["error"] is None
-    assert calls[2]["retries"] == 2 and calls[2]["status"] == "ok"
+    assert calls[1].retries == 1 and calls[1].status == "ok" and calls[1].error is None
+    assert calls[2].retries == 2 and calls[2].status == "ok"
     assert res.stats["retries"] == 3 and res.stats["calls"] == 2 and res.stats["status_ok"] == 2
     t1 = [r["time"] for r in server.requests if r["agent"] == 1]
     assert len(t1) == 2 and t1[1] - t1[0] >= 0.9  # Retry-After: 1 honoured
@@ -195,8 +196,8 @@ def test_truncated_answers_are_counted_and_never_cached(server: ScriptedServer, 
     rt = Runtime(cache_path=tmp_path / "cache.sqlite", records_dir=tmp_path / "records")
     res = run(server, tmp_path, runtime=rt)
     calls = by_agent(res)
-    assert calls[1]["status"] == "truncated" and calls[1]["ranking"] == ["A", "B"]  # distance order
-    assert calls[2]["status"] == "truncated" and calls[2]["ranking"] == ["A", "B"]  # what was readable
+    assert calls[1].status == "truncated" and calls[1].ranking == ("A", "B")  # distance order
+    assert calls[2].status == "truncated" and calls[2].ranking == ("A", "B")  # what was readable
     assert res.stats["status_truncated"] == 2 and res.stats["calls"] == 2
     again = run(server, tmp_path, runtime=rt)
     assert again.stats["cache_hits"] == 0 and again.stats["calls"] == 2 and len(server.requests) == 4
@@ -209,8 +210,8 @@ def test_random_goal_on_a_bad_answer_is_seeded(server: ScriptedServer, tmp_path:
     for _ in range(2):
         res = run(server, tmp_path, on_bad_answer="random")
         calls = by_agent(res)
-        assert calls[1]["status"] == "fallback" and len(calls[1]["ranking"]) == 1
-        picks.append((calls[1]["ranking"], calls[2]["ranking"]))
+        assert calls[1].status == "fallback" and len(calls[1].ranking) == 1
+        picks.append((calls[1].ranking, calls[2].ranking))
     assert picks[0] == picks[1]
 
 
@@ -221,7 +222,7 @@ def test_paper_template_decodes_as_the_paper(server: ScriptedServer, tmp_path: P
     res = run(server, tmp_path, template="paper")
     body = server.requests[0]["body"]
     assert body["temperature"] == 1e-7 and "response_format" not in body and "max_tokens" not in body
-    assert [c["status"] for c in res.calls] == ["ok", "ok"] and res.calls[0]["ranking"] == ["B", "A"]
+    assert [c.status for c in res.calls] == ["ok", "ok"] and res.calls[0].ranking == ("B", "A")
 
 
 def test_rejected_tiny_temperature_is_sent_as_zero_and_recorded(server: ScriptedServer, tmp_path: Path) -> None:
@@ -230,16 +231,16 @@ def test_rejected_tiny_temperature_is_sent_as_zero_and_recorded(server: Scripted
     res = run(server, tmp_path, template="paper", model="min-temp-model")
     bodies = [r["body"] for r in server.requests]
     assert bodies[0]["temperature"] == 1e-7 and bodies[1]["temperature"] == 0.0
-    assert res.calls[0]["adapted"] == {"temperature": 0.0} and res.stats["adapted"] == 2
+    assert res.calls[0].adapted == {"temperature": 0.0} and res.stats["adapted"] == 2
 
 
 def test_malformed_answers_never_stop_a_run(server: ScriptedServer, tmp_path: Path) -> None:
     server.scripts = {1: [("content", "[[[[" * 3000)], 2: [("content", "I would go to B, I think {not json")]}
     res = run(server, tmp_path)
     calls = by_agent(res)
-    assert calls[1]["status"] == "fallback" and calls[1]["error"] is None
-    assert calls[2]["status"] == "fallback" and calls[2]["error"] is None
-    assert calls[2]["response"].startswith("I would go")
+    assert calls[1].status == "fallback" and calls[1].error is None
+    assert calls[2].status == "fallback" and calls[2].error is None
+    assert str(calls[2].response).startswith("I would go")
     assert not res.failed
     sent = server.requests[0]["body"]["messages"][0]["content"]
     assert isinstance(sent, str)
@@ -258,8 +259,8 @@ def test_unknown_letters_are_repaired(server: ScriptedServer, tmp_path: Path) ->
                       2: [("content", '```json\n{"ranking": ["goal a", "B)"]}\n```')]}
     res = run(server, tmp_path)
     calls = by_agent(res)
-    assert calls[1]["status"] == "repaired" and calls[1]["ranking"] == ["B", "A"]
-    assert calls[2]["status"] == "ok" and calls[2]["ranking"] == ["A", "B"]
+    assert calls[1].status == "repaired" and calls[1].ranking == ("B", "A")
+    assert calls[2].status == "ok" and calls[2].ranking == ("A", "B")
     assert res.stats["status_repaired"] == 1 and res.stats["status_ok"] == 1
     assert res.initial_targets == [1, 0]
 
@@ -277,7 +278,7 @@ def test_concurrency_caps_requests_in_flight(server: ScriptedServer, tmp_path: P
     res = run(server, tmp_path, k=3, concurrency=cap)
     assert server.max_in_flight == cap
     assert res.stats["calls"] == 3
-    assert [c["agent"] for c in res.calls] == [1, 2, 3]  # records in agent order
+    assert [c.agent for c in res.calls] == [1, 2, 3]  # records in agent order
     if cap == 2:
         assert time.monotonic() - t0 < 1.1  # 2 + 1 in parallel, not 3 in a row
 
@@ -367,8 +368,8 @@ def test_every_step_prompts_carry_memory_and_previous_targets(server: ScriptedSe
     finally:
         policy.close()
     assert not res.failed and res.stats["calls"] == len(res.calls) > 2
-    later = [c for c in res.calls if c["step"] == 1 and c["agent"] == 1][0]
-    text = later["messages"][0]["content"]
+    later = [c for c in res.calls if c.step == 1 and c.agent == 1][0]
+    text = later.messages[0]["content"]
     assert "Goals the other agents declared at the previous step: agent 2 -> " in text
     assert "Your last moves: (0, 0) -> " in text  # from-cell -> to-cell
     assert "Your earlier goal selections: step 0: goal " in text and "(letter order)" in text
@@ -383,10 +384,10 @@ def test_two_round_protocol_shows_provisional_choices(server: ScriptedServer, tm
         res = run_episode(world(2), policy, ranking="once", protocol="two-round", max_steps=30)
     finally:
         policy.close()
-    assert [(c["agent"], c["round"]) for c in res.calls] == [(1, 1), (2, 1), (1, 2), (2, 2)]
-    r2 = res.calls[2]["messages"][0]["content"]
+    assert [(c.agent, c.round) for c in res.calls] == [(1, 1), (2, 1), (1, 2), (2, 2)]
+    r2 = res.calls[2].messages[0]["content"]
     assert "(round 2)" in r2 and "provisional first-round choices: agent 2 -> B" in r2
-    assert "provisional" not in res.calls[0]["messages"][0]["content"]
+    assert "provisional" not in res.calls[0].messages[0]["content"]
 
 
 def test_cli_runtime_options(server: ScriptedServer, tmp_path: Path) -> None:

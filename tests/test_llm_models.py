@@ -109,13 +109,13 @@ def check_plumbing(res: Any, calls: int, hits: int) -> None:
     assert res.stats["status_ok"] + res.stats["status_repaired"] + res.stats["status_fallback"] == 2
     assert len(res.calls) == 2
     for rec in res.calls:
-        assert rec["error"] is None
-        answer = json.loads(rec["response"])  # the schema grammar makes every answer valid JSON
+        assert rec.kind == "rank" and rec.error is None and rec.response is not None
+        answer = json.loads(rec.response)  # the schema grammar makes every answer valid JSON
         assert set(answer) == {"reasoning", "explanation", "ranking"}
         assert set(answer["ranking"]) <= {"A", "B"}
-        assert rec["status"] in ("ok", "repaired") and sorted(rec["ranking"]) == ["A", "B"]
-        assert rec["prompt_tokens"] > 100 and 0 < rec["completion_tokens"] <= MAX_TOKENS
-        assert rec["cache_hit"] is (hits > 0)
+        assert rec.status in ("ok", "repaired") and sorted(rec.ranking) == ["A", "B"]
+        assert rec.prompt_tokens > 100 and 0 < rec.completion_tokens <= MAX_TOKENS
+        assert rec.cache_hit is (hits > 0)
     assert not res.failed
 
 
@@ -124,16 +124,16 @@ def test_llama_cpp_in_process(shared: dict[str, Path]) -> None:
     s = spec(backend="llama-cpp")
     first = run_strategy(world(), s, runtime=rt)
     check_plumbing(first, calls=2, hits=0)
-    assert first.calls[0]["backend"] == "llama-cpp" and first.calls[0]["model"].endswith(".gguf")
+    assert first.calls[0].backend == "llama-cpp" and str(first.calls[0].model).endswith(".gguf")
     second = run_strategy(world(), s, runtime=rt)
     check_plumbing(second, calls=0, hits=2)
-    assert [c["response"] for c in second.calls] == [c["response"] for c in first.calls]
+    assert [c.response for c in second.calls] == [c.response for c in first.calls]
     assert second.initial_targets == first.initial_targets
     assert len(list((shared["dir"] / "records-inproc").glob("*.jsonl"))) == 1
     # Deterministic: the same request without the cache gives the same answers.
     third = run_strategy(world(), s, runtime=Runtime(use_cache=False))
     check_plumbing(third, calls=2, hits=0)
-    assert [c["response"] for c in third.calls] == [c["response"] for c in first.calls]
+    assert [c.response for c in third.calls] == [c.response for c in first.calls]
 
 
 def test_openai_backend_against_llama_cpp_server(llama_server: str, shared: dict[str, Path]) -> None:
@@ -141,8 +141,8 @@ def test_openai_backend_against_llama_cpp_server(llama_server: str, shared: dict
     s = spec(base_url=llama_server, model="smollm2", concurrency=2)
     first = run_strategy(world(), s, runtime=rt)
     check_plumbing(first, calls=2, hits=0)
-    assert first.calls[0]["backend"] == "openai" and first.calls[0]["base_url"] == llama_server
-    assert first.calls[0]["parameters"]["structured"] == "json_object"
+    assert first.calls[0].backend == "openai" and first.calls[0].to_record()["base_url"] == llama_server
+    assert first.calls[0].parameters["structured"] == "json_object"
     second = run_strategy(world(), s, runtime=rt)
     check_plumbing(second, calls=0, hits=2)
     assert second.stats["prompt_tokens"] == first.stats["prompt_tokens"]
@@ -208,8 +208,8 @@ def test_prefix_reuse_never_changes_an_answer(monkeypatch: pytest.MonkeyPatch) -
     worlds = generate("paper", count=84, seed=0).scenarios
     s = spec(backend="llama-cpp")  # rank once: agent 2 reuses agent 1's prompt prefix
 
-    def answers() -> list[list[str]]:
-        return [[c["response"] for c in run_strategy(w, s, runtime=Runtime(use_cache=False)).calls]
+    def answers() -> list[list[str | None]]:
+        return [[c.response for c in run_strategy(w, s, runtime=Runtime(use_cache=False)).calls]
                 for w in (worlds[11], worlds[83], worlds[11])]
 
     reused = answers()

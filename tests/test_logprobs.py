@@ -85,9 +85,10 @@ def test_the_request_asks_for_one_token_and_its_alternatives(server: LogprobServ
     ends = sorted(b["messages"][0]["content"].rsplit("\n", 1)[-1] for b in bodies)
     assert ends == sorted(f"Agent {i}, your first choice is goal" for i in range(1, w.k + 1))
     call = res.calls[-1]
-    assert call["ranking_method"] == "logprobs" and call["status"] == "ok"
+    assert call.kind == "logprobs" and call.to_record()["ranking_method"] == "logprobs" and call.status == "ok"
     # the two letters the server named carry their log-probabilities, the others are absent
-    assert sum(v is not None for v in call["logprobs"].values()) == min(2, len(call["logprobs"]))
+    assert call.logprobs is not None
+    assert sum(v is not None for v in call.logprobs.values()) == min(2, len(call.logprobs))
 
 
 def test_cached_answers_give_the_same_result(server: LogprobServer, worlds: Any, tmp_path: Path) -> None:
@@ -189,9 +190,11 @@ def test_llama_cpp_scores_every_letter_and_reuses_its_prefix_exactly(tmp_path: P
     res = ga.run_strategy(sc, spec, runtime=rt)
     assert res.stats["status_ok"] == res.stats["calls"] == 2
     for call in res.calls:
-        assert set(call["logprobs"]) == {"A", "B"} and all(v < 0 for v in call["logprobs"].values())
-        order = sorted(call["logprobs"], key=lambda lab: -call["logprobs"][lab])
-        assert call["ranking"][0] == order[0]
+        scores = call.logprobs
+        assert scores is not None and set(scores) == {"A", "B"}
+        assert all(v is not None and v < 0 for v in scores.values())
+        order = sorted(scores, key=lambda lab: -(scores[lab] or 0.0))
+        assert call.ranking[0] == order[0]
     again = ga.run_strategy(sc, spec, runtime=rt)
     assert again.stats["cache_hits"] == 2 and outcome(again) == outcome(res)
     # A prompt evaluated after another (prefix kept in the KV cache) gives the logits of a fresh evaluation.

@@ -147,9 +147,9 @@ def test_scripted_bfs_navigator_reproduces_the_reference_simulation(navigator: N
         asked = navigator.moves - before
         assert res.stats["nav_calls"] == asked == len(navigator.prompts) > 0
         assert res.stats["invalid_moves"] == 0
-        kinds = [c.get("kind") for c in res.calls]
-        assert kinds.count("move") == asked and all(c["status"] == "move" for c in res.calls if c.get("kind") == "move")
-        assert res.stats["calls"] == asked + kinds.count(None)
+        kinds = [c.kind for c in res.calls]
+        assert kinds.count("move") == asked and all(c.status == "move" for c in res.calls if c.kind == "move")
+        assert res.stats["calls"] == asked + kinds.count("rank")
         assert navigator.formats == {("json_object", None, MOVE_WORDS, 32)}
         moved += asked
     assert moved > 20 * count  # many move calls, not a vacuous run
@@ -221,12 +221,12 @@ def test_garbage_and_illegal_moves_become_counted_stays(navigator: Navigator) ->
         [(0, 0), (0, 0), (1, 0), (1, 0), (1, 0), (0, 0), (0, 1), (0, 1), (0, 2)],
         [(2, 0), (2, 0), (2, 0), (2, 0), (2, 1), (2, 2)],
     ]
-    moves = {(c["agent"], c["step"]): c for c in res.calls if c.get("kind") == "move"}
-    invalid = sorted(k for k, c in moves.items() if c["status"] == "invalid_move")
+    moves = {(c.agent, c.step): c for c in res.calls if c.kind == "move"}
+    invalid = sorted(k for k, c in moves.items() if c.status == "invalid_move")
     assert invalid == [(1, 0), (1, 2), (1, 3), (2, 0), (2, 2)]
-    assert moves[(1, 3)]["move"] is None and moves[(1, 3)]["notes"] == ["unparsable move"]
-    assert moves[(1, 2)]["move"] == "right" and moves[(1, 2)]["notes"] == ["illegal move right"]
-    assert moves[(2, 1)]["legal"] is True and moves[(1, 6)]["move"] == "stay"
+    assert moves[(1, 3)].move is None and moves[(1, 3)].notes == ("unparsable move",)
+    assert moves[(1, 2)].move == "right" and moves[(1, 2)].notes == ("illegal move right",)
+    assert moves[(2, 1)].legal is True and moves[(1, 6)].move == "stay"
 
 
 def test_move_prompt_shows_the_window_the_moves_and_their_legality(navigator: Navigator) -> None:
@@ -443,9 +443,9 @@ def test_embedded_model_navigates_a_tiny_world(tmp_path: Path) -> None:
     spec = ga.StrategySpec(policy="llm", template="compact", ranking="once", ranking_method="logprobs",
                            navigation="llm", max_steps=3)
     res = ga.run_strategy(sc, spec, runtime=Runtime(cache_path=tmp_path / "c.sqlite"))
-    moves = [c for c in res.calls if c.get("kind") == "move"]
+    moves = [c for c in res.calls if c.kind == "move"]
     assert len(moves) == res.stats["nav_calls"] > 0
-    assert all(c["move"] in MOVE_WORDS for c in moves)  # the grammar allows nothing else
-    assert res.stats["invalid_moves"] == sum(not c["legal"] for c in moves)
+    assert all(c.move in MOVE_WORDS for c in moves)  # the grammar allows nothing else
+    assert res.stats["invalid_moves"] == sum(not c.legal for c in moves)
     for path in res.paths:  # one cell per step at most, never onto the obstacle
         assert all(abs(a[0] - b[0]) + abs(a[1] - b[1]) <= 1 and b != (1, 1) for a, b in zip(path, path[1:], strict=False))

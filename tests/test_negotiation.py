@@ -109,7 +109,7 @@ def test_scripted_negotiator_sees_every_message_in_the_next_prompt(negotiator: N
         assert res.stats["messages"] == rounds * ranked == len(negotiator.said)
         assert res.stats["message_tokens"] == 12 * res.stats["messages"]
         assert res.stats["calls"] == ranked + res.stats["messages"]
-        kinds = [c.get("kind") for c in res.calls]
+        kinds = [c.kind for c in res.calls]
         assert kinds.count("message") == res.stats["messages"]
 
 
@@ -156,12 +156,12 @@ def test_embedded_model_negotiates_and_its_messages_reach_the_ranking_prompt(tmp
     spec = ga.StrategySpec(policy="llm", template="compact", ranking="once", protocol="negotiate", rounds=1,
                            message_tokens=12, ranking_method="logprobs")
     res = ga.run_strategy(sc, spec, runtime=Runtime(cache_path=tmp_path / "c.sqlite"))
-    messages = [c for c in res.calls if c.get("kind") == "message"]
-    rankings = [c for c in res.calls if c.get("kind") != "message"]
+    messages = [c for c in res.calls if c.kind == "message"]
+    rankings = [c for c in res.calls if c.kind != "message"]
     assert len(messages) == res.stats["messages"] == 2 and len(rankings) == 2
     assert 0 < res.stats["message_tokens"] <= 24
     for call in rankings:
-        prompt = call["messages"][0]["content"]
+        prompt = call.messages[0]["content"]
         for m in messages:
-            assert f"round 1, agent {m['agent']}: {m['response']}" in prompt
+            assert f"round 1, agent {m.agent}: {m.response}" in prompt
         assert prompt.endswith("your first choice is goal")

@@ -14,7 +14,11 @@ from goalassign import StrategySpec, generate, run_strategy
 from goalassign.bench import run_bench, write_outputs
 from goalassign.experiment import Store
 from goalassign.experiment.runner import run_cpu_task
+from goalassign.llm.backends import Reply
+from goalassign.llm.callrecord import ModelCall
+from goalassign.llm.calls import Completion
 from goalassign.records import CallRecord, EpisodeDone, EpisodeFailed, EpisodeRecord, StepRecord
+from goalassign.state import Ranking
 from goalassign.world import Scenario
 
 
@@ -80,15 +84,28 @@ def test_episode_record_is_plain_and_matches_every_output(tmp_path: Path) -> Non
     assert tuple(StepRecord.from_row(s) for s in ep["steps"]) == rec.steps
 
 
-def test_call_records_read_the_policy_keys_and_number_agents_from_one(tmp_path: Path) -> None:
-    rec = {"agent": 2, "step": 4, "model": "gpt-4.1", "status": "ok", "cache_hit": True, "prompt_tokens": 100,
-           "completion_tokens": np.int64(20), "latency_s": 0.25, "backend": "openai",
-           "messages": [{"role": "user", "content": "rank"}]}
-    call = CallRecord.from_policy(rec, world="w1", strategy="LLM", trial=0, seq=3)
-    assert (call.agent, call.step, call.cached, call.completion_tokens) == (1, 4, True, 20)
+def test_call_records_read_the_typed_record_and_number_agents_from_one(tmp_path: Path) -> None:
+    head = ModelCall(kind="rank", world="w1", trial=0, strategy="LLM", fingerprint="f", agent=2, step=4, round=1,
+                     backend="openai", parameters={"temperature": 0.0}, messages=({"role": "user", "content": "rank"},),
+                     template="compact", template_sha="abc")
+    reply = Reply(text='{"ranking": ["B", "A"]}', prompt_tokens=100, completion_tokens=20, model="gpt-4.1-2025",
+                  finish_reason="stop")
+    typed = head.answered(Completion(reply, None, 0, 0.0, True), identity={"backend": "openai", "model": "gpt-4.1"},
+                          cache_key="k").ranked(Ranking([1, 0], "ok", {"notes": []}))
+    call = CallRecord.from_policy(typed, world="w1", strategy="LLM", trial=0, seq=3)
+    assert (call.agent, call.step, call.cached, call.completion_tokens, call.model) == (1, 4, True, 20, "gpt-4.1")
+    assert (call.status, call.latency_s, call.cost_usd) == ("ok", 0.0, None)
     row = call.to_row()
     assert (row["agent"], row["t"], row["cached"], row["seq"]) == (2, 4, 1, 3)
-    assert json.loads(row["record"])["completion_tokens"] == 20
+    assert json.loads(row["record"]) == typed.to_record() == call.record
+    assert call.record["ranking"] == ["B", "A"] and call.record["response_model"] == "gpt-4.1-2025"
+    # A record as plain JSON data (EpisodeResult.to_dict's, an older caller's) reads by key, as before.
+    plain = {"agent": 2, "step": 4, "model": "gpt-4.1", "status": "ok", "cache_hit": True, "prompt_tokens": 100,
+             "completion_tokens": np.int64(20), "latency_s": 0.25, "backend": "openai",
+             "messages": [{"role": "user", "content": "rank"}]}
+    old = CallRecord.from_json(plain, world="w1", strategy="LLM", trial=0, seq=3)
+    assert (old.agent, old.step, old.cached, old.completion_tokens, old.latency_s) == (1, 4, True, 20, 0.25)
+    assert json.loads(old.to_row()["record"])["completion_tokens"] == 20
     # Through the store: the calls row, and its cost from the price table (no cost_usd in the record).
     sc = Scenario.from_cells(4, [[0, 0]], [[3, 3]])
     base = EpisodeRecord.from_result(run_strategy(sc, "greedy"), trial=0, seed=0)

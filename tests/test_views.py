@@ -69,7 +69,7 @@ def test_radius_n_is_full_information_for_llm_prompts_included(worlds: Any, orac
             view = ga.run_strategy(w, ga.StrategySpec(**base, view_radius=w.size), distances=d,
                                    runtime=Runtime(use_cache=False))
             assert outcome(view) == outcome(full) == outcome(ga.run_strategy(w, "greedy", distances=d))
-            assert [c["messages"] for c in view.calls] == [c["messages"] for c in full.calls]
+            assert [c.messages for c in view.calls] == [c.messages for c in full.calls]
 
 
 CORRIDOR = {"size": 5, "agents": [[0, 2]], "goals": [[0, 4]],
@@ -107,13 +107,13 @@ def test_the_prompt_shows_only_what_the_agent_sees() -> None:
                                 "obstacles": [[2, 1], [9, 9]]})
     spec = ga.StrategySpec(policy="llm", template="compact", ranking="once", view_radius=2)
     res = ga.run_strategy(sc, spec, runtime=Runtime(dry_run=True))
-    first, second = (c["messages"][0]["content"] for c in res.calls)
+    first, second = (c.messages[0]["content"] for c in res.calls)
     assert "Obstacles (row: cols): 2: 1." in first and "9: 9" not in first
     assert "Goals: A at (1, 1)." in first and "(10, 10)" not in first
     assert "Agents: 1 at (0, 0)." in first and "(11, 11)" not in first
     assert "Obstacles (row: cols): 9: 9." in second and "Goals: B at (10, 10)." in second
     full = ga.run_strategy(sc, spec.model_copy(update={"view_radius": None}), runtime=Runtime(dry_run=True))
-    assert "Goals: A at (1, 1); B at (10, 10)." in full.calls[0]["messages"][0]["content"]
+    assert "Goals: A at (1, 1); B at (10, 10)." in full.calls[0].messages[0]["content"]
 
 
 @pytest.mark.parametrize(("args", "message"), [

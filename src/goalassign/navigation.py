@@ -49,6 +49,7 @@ from .distance import UNREACHABLE
 from .world import MOVE_NAMES, MOVES, goal_label
 
 if TYPE_CHECKING:
+    from .llm.callrecord import ModelCall
     from .llm.prompt import PromptTemplate
     from .policies.llm import LLMPolicy
     from .simulate import _Episode
@@ -289,8 +290,8 @@ def move_variables(ep: _Episode, i: int, neighbours: list[Neighbour], occupant: 
 
 
 def _ask_move(policy: LLMPolicy, ep: _Episode, i: int, neighbours: list[Neighbour],
-              occupant: dict[tuple[int, int], int], f: Any) -> tuple[str | None, dict[str, Any]]:
-    """One move call of agent ``i``: (the parsed move or None, the call record)."""
+              occupant: dict[tuple[int, int], int], f: Any) -> tuple[str | None, ModelCall]:
+    """One move call of agent ``i``: (the parsed move or None, the call record, its legality not yet judged)."""
     from .llm.backends import Request
     from .llm.cache import cache_key
     from .llm.calls import complete_cached
@@ -304,42 +305,20 @@ def _ask_move(policy: LLMPolicy, ep: _Episode, i: int, neighbours: list[Neighbou
     seed = policy._seed()
     params: dict[str, Any] = {"kind": "move", "temperature": dec.temperature, "seed": seed,
                               "max_tokens": dec.max_tokens, "structured": dec.structured, "schema": schema}
-    ctx = policy.ctx
-    record: dict[str, Any] = {
-        "kind": "move", "world": ctx.world_id if ctx else "", "trial": ctx.trial if ctx else 0,
-        "strategy": policy.spec.display_name, "fingerprint": policy.fingerprint, "agent": i + 1,
-        "step": int(ep.state.t), "round": 1, "template": tpl.name, "template_sha": tpl.sha,
-        "backend": policy.backend_name, "parameters": {k: v for k, v in params.items() if k != "schema"},
-        "messages": messages,
-    }
+    call = policy.call_record("move", agent=i, step=int(ep.state.t), round=1,
+                              parameters={k: v for k, v in params.items() if k != "schema"}, messages=messages,
+                              template=tpl)
     if policy.runtime.dry_run:
         rule = bfs_move(neighbours)
-        record.update(dry_run=True, response=json.dumps({"move": rule}), cache_hit=False, retries=0,
-                      prompt_tokens=0, completion_tokens=0, latency_s=0.0, error=None, notes=["dry run"])
-        return rule, record
+        return rule, call.dry(response=json.dumps({"move": rule}), notes=("dry run",))
     backend = policy.backend
     ident = backend.identity()
-    record["identity"] = ident
-    record["model"] = ident.get("model")
-    if "base_url" in ident:
-        record["base_url"] = ident["base_url"]
     key = cache_key(ident, params, messages)
     done = complete_cached(backend, policy._cache, key,
                            Request(messages, dec.temperature, seed, dec.max_tokens, schema, dec.structured,
                                    schema_name="move"), backend_name=policy.backend_name)
-    reply, error, retries, latency = done.reply, done.error, done.retries, done.latency
-    move = parse_move(reply.text) if reply is not None else None
-    if reply is not None and reply.adapted:
-        record["adapted"] = dict(reply.adapted)
-    record.update(
-        response=None if reply is None else reply.text,
-        response_model=None if reply is None else reply.model,
-        finish_reason=None if reply is None else reply.finish_reason,
-        error=error, retries=retries, cache_hit=done.cache_hit, cache_key=key, latency_s=round(latency, 4),
-        prompt_tokens=0 if reply is None else reply.prompt_tokens,
-        completion_tokens=0 if reply is None else reply.completion_tokens,
-    )
-    return move, record
+    move = parse_move(done.reply.text) if done.reply is not None else None
+    return move, call.answered(done, identity=ident, cache_key=key)
 
 
 def ask_moves(ep: _Episode, fields: dict[int, Any], occupant: dict[tuple[int, int], int]) -> dict[int, str]:
@@ -360,7 +339,7 @@ def ask_moves(ep: _Episode, fields: dict[int, Any], occupant: dict[tuple[int, in
         _ = policy.backend  # made here, once (as rank_many does)
     hoods = {i: neighbourhood(ep, i, occupant, fields[i]) for i in agents}
 
-    def one(i: int) -> tuple[str | None, dict[str, Any]]:
+    def one(i: int) -> tuple[str | None, ModelCall]:
         return _ask_move(policy, ep, i, hoods[i], occupant, fields[i])
 
     if len(agents) == 1 or policy.concurrency == 1:
@@ -371,23 +350,21 @@ def ask_moves(ep: _Episode, fields: dict[int, Any], occupant: dict[tuple[int, in
         results = list(policy._pool.map(one, agents))
     out: dict[int, str] = {}
     failed = []
-    for i, (move, record) in zip(agents, results, strict=True):  # agent order: records are deterministic
+    for i, (move, call) in zip(agents, results, strict=True):  # agent order: records are deterministic
         legal = move is not None and (move == "stay" or hoods[i][MOVE_NAMES.index(move)].legal)
-        notes = [] if legal else [("illegal move " + str(move)) if move is not None else "unparsable move"]
-        record.update(move=move, legal=legal, status="move" if legal else "invalid_move",
-                      notes=record.get("notes", []) + notes)
-        policy._note(record)
+        call = call.moved(move, legal)
+        policy._note(call)
         policy.count("nav_calls")
-        if record.get("error") is not None:
-            failed.append(record)
+        if call.error is not None:
+            failed.append(call)
             continue
         if not legal:
             policy.count("invalid_moves")
         out[i] = "stay" if move is None or not legal else move
     if failed:
         first = failed[0]
-        raise LLMRequestError(f"{len(failed)} move request(s) failed at t={first['step']} (agent {first['agent']}, "
-                              f"{policy.backend_name}): {first['error']}")
+        raise LLMRequestError(f"{len(failed)} move request(s) failed at t={first.step} (agent {first.agent}, "
+                              f"{policy.backend_name}): {first.error}")
     return out
 
 

@@ -156,35 +156,23 @@ def _llm_message(policy: LLMPolicy, view: AgentView, exchange: list[Message], r:
     messages = [{"role": "user", "content": prompt}]
     seed = policy._seed()
     params = {"kind": "message", "temperature": policy.temperature, "seed": seed, "max_tokens": cap}
-    ctx = policy.ctx
-    record: dict[str, Any] = {
-        "kind": "message", "world": ctx.world_id if ctx else "", "trial": ctx.trial if ctx else 0,
-        "strategy": policy.spec.display_name, "fingerprint": policy.fingerprint, "agent": view.index + 1,
-        "step": int(view.state.t), "round": r, "backend": policy.backend_name, "parameters": dict(params),
-        "messages": messages,
-    }
+    call = policy.call_record("message", agent=view.index, step=int(view.state.t), round=r, parameters=params,
+                              messages=messages)
     if policy.runtime.dry_run:
         text = f"goal {goal_label(view.by_distance()[0])}" if view.remaining else "no goal"
-        record.update(dry_run=True, response=text, status="message", cache_hit=False, retries=0, prompt_tokens=0,
-                      completion_tokens=0, latency_s=0.0, error=None)
-        policy._note(record)
+        policy._note(call.dry(response=text))
         return text, 0
     backend = policy.backend
     ident = backend.identity()
-    record["identity"] = ident
-    record["model"] = ident.get("model")
     key = cache_key(ident, params, messages)
     # A message is capped at message_tokens on purpose: a truncated one is still the message.
     done = complete_cached(backend, policy._cache, key, Request(messages, policy.temperature, seed, cap, None, "none"),
                            backend_name=policy.backend_name, keep_truncated=True)
-    reply, error, retries, latency = done.reply, done.error, done.retries, done.latency
+    reply = done.reply
     text = _one_line(reply.text) if reply is not None else ""
-    record.update(response=None if reply is None else text, status="message",
-                  cache_hit=done.cache_hit, retries=retries, error=error, cache_key=key,
-                  prompt_tokens=0 if reply is None else reply.prompt_tokens,
-                  completion_tokens=0 if reply is None else reply.completion_tokens, latency_s=round(latency, 4))
-    policy._note(record)
-    if error is not None:
-        raise LLMRequestError(f"message request failed at t={record['step']} (agent {record['agent']}, "
-                              f"round {r}): {error}")
+    call = call.answered(done, identity=ident, cache_key=key, response=text)
+    policy._note(call)
+    if call.error is not None:
+        raise LLMRequestError(f"message request failed at t={call.step} (agent {call.agent}, "
+                              f"round {r}): {call.error}")
     return text, 0 if reply is None else int(reply.completion_tokens)

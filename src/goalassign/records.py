@@ -12,7 +12,8 @@ store's ``episodes`` and ``calls`` tables), so they cannot drift apart:
     them back.
 :class:`CallRecord`
     One LLM call: step, agent, model, status, cache hit, tokens, cost, latency,
-    plus the full record the policy wrote (prompt, response, parameters).
+    plus the call's full record as stored (prompt, response, parameters: the
+    plain JSON of :meth:`goalassign.llm.callrecord.ModelCall.to_record`).
 :class:`EpisodeRecord`
     One episode of one strategy on one world in one trial, with its steps and
     calls. :meth:`EpisodeRecord.to_row` is the flat row (scalar columns and the
@@ -37,6 +38,7 @@ from typing import TYPE_CHECKING, Any
 from .world import goal_index, goal_label
 
 if TYPE_CHECKING:
+    from .llm.callrecord import ModelCall
     from .simulate import EpisodeResult
 
 Cell = tuple[int, int]
@@ -196,15 +198,26 @@ class CallRecord:
     completion_tokens: int | None
     cost_usd: float | None
     latency_s: float | None
-    #: The record as the policy wrote it (prompt, response, parameters, ...), plain JSON data.
+    #: The call's record as stored (prompt, response, parameters, ...), plain JSON data.
     record: Mapping[str, Any] = field(default_factory=dict)
 
     @classmethod
-    def from_policy(cls, record: Mapping[str, Any], *, world: str, strategy: str, trial: int,
-                    seq: int) -> CallRecord:
-        """From one record of :meth:`goalassign.policies.base.Policy.records` (keys ``step``, ``agent``
-        (a number from 1), ``model``, ``status``, ``cache_hit``, ``prompt_tokens``,
-        ``completion_tokens``, ``cost_usd``, ``latency_s``; any may be missing)."""
+    def from_policy(cls, call: ModelCall, *, world: str, strategy: str, trial: int, seq: int) -> CallRecord:
+        """From one typed record of :meth:`goalassign.policies.base.Policy.records` (its ``agent`` is a
+        number from 1); ``record`` is its :meth:`~goalassign.llm.callrecord.ModelCall.to_record`."""
+        return cls(
+            world=world, strategy=strategy, trial=trial, seq=seq, step=call.step, agent=call.agent - 1,
+            model=call.model, status=call.status, cached=call.cache_hit, prompt_tokens=call.prompt_tokens,
+            completion_tokens=call.completion_tokens, cost_usd=None, latency_s=call.latency_s,
+            record=plain(call.to_record()),
+        )
+
+    @classmethod
+    def from_json(cls, record: Mapping[str, Any], *, world: str, strategy: str, trial: int,
+                  seq: int) -> CallRecord:
+        """From a call's record as plain JSON data (:meth:`ModelCall.to_record`'s keys ``step``, ``agent``
+        (a number from 1), ``model``, ``status``, ``cache_hit``, ``prompt_tokens``, ``completion_tokens``,
+        ``cost_usd``, ``latency_s``; any may be missing), as :meth:`EpisodeRecord.from_dict` gets them."""
         rec = plain(dict(record))
         agent = _int(rec.get("agent"))
         cached = rec.get("cache_hit")
@@ -229,6 +242,14 @@ class CallRecord:
             "cost_usd": self.cost_usd, "latency_s": self.latency_s,
             "record": json.dumps(self.record, default=str),
         }
+
+
+def _call_record(call: ModelCall | Mapping[str, Any], *, world: str, strategy: str, trial: int,
+                 seq: int) -> CallRecord:
+    """A typed call record (a simulated episode's) or one as plain JSON data (a dict form's)."""
+    if isinstance(call, Mapping):
+        return CallRecord.from_json(call, world=world, strategy=strategy, trial=trial, seq=seq)
+    return CallRecord.from_policy(call, world=world, strategy=strategy, trial=trial, seq=seq)
 
 
 #: The ``calls`` table's columns, in :meth:`CallRecord.to_row` order.
@@ -307,7 +328,8 @@ class EpisodeRecord:
                ranking: str, makespan: Any, failed: Any, collisions: Any, static_makespan: Any,
                optimal_makespan: Any, sum_of_costs: Any, initial_targets: Sequence[Any],
                arrivals: Sequence[Any], finished_on: Sequence[Any], paths: Sequence[Sequence[Sequence[Any]]],
-               steps: tuple[StepRecord, ...], calls: Sequence[Mapping[str, Any]], stats: Mapping[str, Any],
+               steps: tuple[StepRecord, ...], calls: Sequence[ModelCall | Mapping[str, Any]],
+               stats: Mapping[str, Any],
                error: Any, wall_s: float | None) -> EpisodeRecord:
         world, strategy = str(world), str(strategy)
         return cls(
@@ -319,7 +341,7 @@ class EpisodeRecord:
             arrivals=tuple(_int(a) for a in arrivals), finished_on=tuple(_int(g) for g in finished_on),
             paths=tuple(_cells(p) for p in paths),
             steps=steps,
-            calls=tuple(CallRecord.from_policy(rec, world=world, strategy=strategy, trial=int(trial), seq=seq)
+            calls=tuple(_call_record(rec, world=world, strategy=strategy, trial=int(trial), seq=seq)
                         for seq, rec in enumerate(calls)),
             stats=_plain_dict(stats), error=None if error is None else str(error),
             wall_s=None if wall_s is None else float(wall_s),

@@ -62,6 +62,7 @@ from .vocab import (
 from .world import MOVE_NAMES, MOVES, Scenario
 
 if TYPE_CHECKING:
+    from .llm.callrecord import ModelCall
     from .views import Beliefs
 
 __all__ = ["EXECUTIONS", "PROTOCOLS", "RANKINGS", "EpisodeOptions", "EpisodeResult", "Execution", "LostTarget",
@@ -95,8 +96,9 @@ class EpisodeResult:
     #: One record per ranking step (with ``record_steps``), 0-based; :attr:`steps` labels them.
     step_records: list[StepRecord] = field(default_factory=list)
     stats: dict[str, Any] = field(default_factory=dict)
-    #: Per-call records of LLM policies (``Policy.records()``), empty for classical policies.
-    calls: list[dict[str, Any]] = field(default_factory=list)
+    #: Per-call records of LLM policies (``Policy.records()``: typed, one per model call; ``to_record()`` is
+    #: the stored JSON), empty for classical policies.
+    calls: list[ModelCall] = field(default_factory=list)
     error: str | None = None
 
     @property

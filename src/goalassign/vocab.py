@@ -64,6 +64,9 @@ RankingMethod = Literal["generate", "logprobs"]
 #: Who picks each move of the reference execution: the BFS rule (the paper's) or the agent's language
 #: model, under the same blocking, collision and finishing rules (:mod:`goalassign.navigation`).
 Navigation = Literal["bfs", "llm"]
+#: What one model call asked for (:class:`goalassign.llm.callrecord.ModelCall`): a ranking, a ranking
+#: read from log-probabilities, a move (navigation ``llm``) or a negotiation message.
+CallKind = Literal["rank", "logprobs", "move", "message"]
 
 POLICY_NAMES: tuple[str, ...] = get_args(PolicyName)
 RANKINGS: tuple[str, ...] = get_args(RankingMode)
@@ -82,6 +85,7 @@ RANK_STATUSES: tuple[str, ...] = get_args(RankStatus)
 EXECUTORS: tuple[str, ...] = get_args(ExecutorName)
 RANKING_METHODS: tuple[str, ...] = get_args(RankingMethod)
 NAVIGATIONS: tuple[str, ...] = get_args(Navigation)
+CALL_KINDS: tuple[str, ...] = get_args(CallKind)
 
 #: Task streams of dynamic worlds (:mod:`goalassign.events`): the arrival rate (goals per step) when
 #: none is given, the largest rate, and the most goals one stream may add.

@@ -34,7 +34,7 @@ def render(file: str, out: str, size_px: int) -> None:
 
 def print_dry_run(name: str, result: Any, records_dir: Path | None, as_json: bool) -> None:
     """Print the prompts the agents got at t=0 (first round) of a dry-run episode."""
-    for rec in result.calls:
+    for rec in (call.to_record() for call in result.calls):
         if rec.get("step") != 0 or rec.get("round") != 1:
             continue
         content = rec["messages"][0]["content"]

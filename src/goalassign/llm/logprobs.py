@@ -43,11 +43,14 @@ from .backends import (
     BackendError,
     LlamaCppBackend,
     OpenAIBackend,
+    Reply,
     call_with_retries,
     is_retryable,
     is_unreachable,
 )
 from .cache import cache_key
+from .callrecord import ModelCall
+from .calls import Completion
 from .prompt import PromptTemplate, build_prompt, user_message
 
 if TYPE_CHECKING:
@@ -228,8 +231,8 @@ def llama_letter_logprobs(backend: LlamaCppBackend, messages: list[dict[str, Any
 # --------------------------------------------------------------------------- the policy's branch
 
 
-def ask_logprobs(policy: LLMPolicy, view: AgentView, image: tuple[bytes, str] | None) -> tuple[Ranking, dict[str, Any]]:
-    """One agent's ranking by next-token log-probabilities, and its call record (the policy's format)."""
+def ask_logprobs(policy: LLMPolicy, view: AgentView, image: tuple[bytes, str] | None) -> tuple[Ranking, ModelCall]:
+    """One agent's ranking by next-token log-probabilities, and its call record (kind ``logprobs``)."""
     st = view.state
     exchange = ""
     if policy.spec.protocol == "negotiate":
@@ -243,26 +246,15 @@ def ask_logprobs(policy: LLMPolicy, view: AgentView, image: tuple[bytes, str] | 
     params: dict[str, Any] = {"method": "logprobs", "temperature": 0.0, "seed": seed, "max_tokens": 1,
                               "top_logprobs": TOP_LOGPROBS if policy.backend_name == "openai" else None}
     fallback = view.by_distance()
-    ctx = policy.ctx
-    record: dict[str, Any] = {
-        "world": ctx.world_id if ctx else "", "trial": ctx.trial if ctx else 0,
-        "strategy": policy.spec.display_name, "fingerprint": policy.fingerprint,
-        "agent": view.index + 1, "step": int(st.t), "round": 2 if st.provisional is not None else 1,
-        "template": policy.template.name, "template_sha": policy.template.sha, "backend": policy.backend_name,
-        "ranking_method": "logprobs", "parameters": dict(params), "messages": [{"role": "user", "content": shown}],
-    }
+    call = policy.call_record("logprobs", agent=view.index, step=int(st.t),
+                              round=2 if st.provisional is not None else 1, parameters=params,
+                              messages=[{"role": "user", "content": shown}], template=policy.template)
     if policy.runtime.dry_run:
-        record.update(dry_run=True, response=None, ranking=[goal_label(g) for g in fallback], status="fallback",
-                      notes=["dry run"], cache_hit=False, retries=0, prompt_tokens=0, completion_tokens=0,
-                      latency_s=0.0, error=None, logprobs=None)
-        return Ranking(fallback, "fallback", {"reasoning": None, "explanation": None, "notes": ["dry run"]}), record
+        ranking = Ranking(fallback, "fallback", {"reasoning": None, "explanation": None, "notes": ["dry run"]})
+        return ranking, call.dry(response=None).ranked(ranking)
 
     backend = policy.backend
     ident = backend.identity()
-    record["model"] = ident.get("model")
-    record["identity"] = ident
-    if "base_url" in ident:
-        record["base_url"] = ident["base_url"]
     key = cache_key(ident, params, messages)
     cache = policy._cache
     hit = cache.get(key) if cache is not None else None
@@ -306,17 +298,13 @@ def ask_logprobs(policy: LLMPolicy, view: AgentView, image: tuple[bytes, str] | 
         scores = {}
         ranking = Ranking(list(fallback), "fallback", {"reasoning": None, "explanation": None,
                                                        "notes": ["request failed"]})
-    record.update(
-        response=None if top is None else meta.get("text", ""),
-        response_model=None if top is None else meta.get("model"),
-        finish_reason=None if top is None else "length",
-        logprobs=None if top is None else {lab: round(scores[lab], 6) if lab in scores else None
-                                           for lab in letters},
-        ranking=[goal_label(g) for g in ranking.goals], status=ranking.status,
-        notes=ranking.info.get("notes", []), reasoning=None, explanation=None, error=error,
-        prompt_tokens=int(meta.get("prompt_tokens") or 0) if top is not None else 0,
-        completion_tokens=int(meta.get("completion_tokens") or 0) if top is not None else 0,
-        latency_s=round(latency, 4), retries=int(meta.get("retries") or 0),
-        cache_hit=hit is not None, cache_key=key,
-    )
-    return ranking, record
+    # One token was asked for, so the answer always stops at its cap ("length").
+    reply = None if top is None else Reply(
+        text=meta.get("text", ""), prompt_tokens=int(meta.get("prompt_tokens") or 0),
+        completion_tokens=int(meta.get("completion_tokens") or 0), model=meta.get("model"),
+        finish_reason="length")
+    done = Completion(reply, error, int(meta.get("retries") or 0), latency, hit is not None)
+    call = call.answered(done, identity=ident, cache_key=key).ranked(ranking)
+    if top is not None:
+        call = call.scored({lab: round(scores[lab], 6) if lab in scores else None for lab in letters})
+    return ranking, call

@@ -14,10 +14,13 @@ below the policies; this module re-exports it, so
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from ..state import AgentView, EpisodeContext, EpisodeState, Ranking
 from ..vocab import RANK_STATUSES, Information, RankStatus
+
+if TYPE_CHECKING:
+    from ..llm.callrecord import ModelCall
 
 __all__ = ["RANK_STATUSES", "AgentView", "EpisodeContext", "EpisodeState", "Information", "Policy", "RankStatus",
            "Ranking"]
@@ -54,8 +57,9 @@ class Policy:
         """Per-episode counters (LLM calls, tokens, messages, ...), merged into the result."""
         return dict(self.counters)
 
-    def records(self) -> list[dict[str, Any]]:
-        """Per-call records of this episode (LLM policies); empty for classical ones."""
+    def records(self) -> list[ModelCall]:
+        """Per-call records of this episode, one typed :class:`~goalassign.llm.callrecord.ModelCall` per
+        model call (LLM policies); empty for classical ones."""
         return []
 
     def close(self) -> None:

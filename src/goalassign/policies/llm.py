@@ -14,8 +14,9 @@ which stops a run.
 
 The agents of one step ask in parallel (a thread pool of ``concurrency``
 workers; calls to an embedded model are serialised). Answers are cached
-(:mod:`goalassign.llm.cache`), every call is recorded (``records()``; JSONL
-under ``Runtime.records_dir`` with images once under ``images/<sha256>.png``).
+(:mod:`goalassign.llm.cache`), every call is recorded (``records()``: one typed
+:class:`~goalassign.llm.callrecord.ModelCall` per call; JSONL under
+``Runtime.records_dir`` with images once under ``images/<sha256>.png``).
 
 Defaults: template ``paper``, distances shown, no image, others' targets from
 the previous step (their provisional choices under the two-round protocol),
@@ -36,7 +37,7 @@ from __future__ import annotations
 import hashlib
 import json
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
@@ -52,6 +53,7 @@ from ..llm.backends import (
     resolve_backend,
 )
 from ..llm.cache import Cache, cache_key
+from ..llm.callrecord import ModelCall
 from ..llm.calls import complete_cached
 from ..llm.decoding import resolve_decoding
 from ..llm.parse import parse_answer
@@ -62,8 +64,10 @@ from ..world import goal_label
 from .base import AgentView, EpisodeContext, Policy, Ranking
 
 if TYPE_CHECKING:
+    from ..llm.prompt import PromptTemplate
     from ..navigation import MoveDecoding
     from ..spec import StrategySpec
+    from ..vocab import CallKind
 
 
 class LLMRequestError(RequestFailed):
@@ -117,7 +121,7 @@ class LLMPolicy(Policy):
         self._cache: Cache | None = None
         self._pool: ThreadPoolExecutor | None = None
         self._prices = load_prices()
-        self._records: list[dict[str, Any]] = []
+        self._records: list[ModelCall] = []
         self._file: IO[str] | None = None
         self._images: dict[bytes, tuple[bytes, str]] = {}
         self._saved: set[str] = set()
@@ -174,7 +178,7 @@ class LLMPolicy(Policy):
             self._cache.close()
             self._cache = None
 
-    def records(self) -> list[dict[str, Any]]:
+    def records(self) -> list[ModelCall]:
         return list(self._records)
 
     def stats(self) -> dict[str, Any]:
@@ -206,15 +210,15 @@ class LLMPolicy(Policy):
             results = list(self._pool.map(lambda v: self._ask(v, image), views))
         out = []
         failed = []
-        for ranking, record in results:  # agent order: records are deterministic
-            self._note(record)
+        for ranking, call in results:  # agent order: records are deterministic
+            self._note(call)
             out.append(ranking)
-            if record.get("error") is not None:
-                failed.append(record)
+            if call.error is not None:
+                failed.append(call)
         if failed:
             first = failed[0]
-            raise LLMRequestError(f"{len(failed)} request(s) failed at t={first['step']} (agent {first['agent']}, "
-                                  f"{self.backend_name}): {first['error']}")
+            raise LLMRequestError(f"{len(failed)} request(s) failed at t={first.step} (agent {first.agent}, "
+                                  f"{self.backend_name}): {first.error}")
         return out
 
     def _seed(self) -> int:
@@ -252,7 +256,19 @@ class LLMPolicy(Policy):
             self._saved.add(sha)
         return hit
 
-    def _ask(self, view: AgentView, image: tuple[bytes, str] | None) -> tuple[Ranking, dict[str, Any]]:
+    def call_record(self, kind: CallKind, *, agent: int, step: int, round: int, parameters: Mapping[str, Any],
+                    messages: list[dict[str, Any]], template: PromptTemplate | None = None) -> ModelCall:
+        """The head of one call's record (who asked what): ``agent`` is 0-based here, a number from 1 in
+        the record; ``parameters`` as recorded (no schema); ``template``: the prompt's (None for a
+        message)."""
+        ctx = self.ctx
+        return ModelCall(kind=kind, world=ctx.world_id if ctx else "", trial=ctx.trial if ctx else 0,
+                         strategy=self.spec.display_name, fingerprint=self.fingerprint, agent=agent + 1,
+                         step=step, round=round, backend=self.backend_name, parameters=dict(parameters),
+                         messages=tuple(messages), template=None if template is None else template.name,
+                         template_sha=None if template is None else template.sha)
+
+    def _ask(self, view: AgentView, image: tuple[bytes, str] | None) -> tuple[Ranking, ModelCall]:
         if self.spec.ranking_method == "logprobs":  # next-token probabilities of the letters, not an answer
             from ..llm.logprobs import ask_logprobs
 
@@ -276,84 +292,48 @@ class LLMPolicy(Policy):
                                   "structured": self.structured, "schema": schema}
         fallback = view.by_distance()
         bad_answer = self._random_goal(view) if self.decoding.on_bad_answer == "random" else None
-        record: dict[str, Any] = {
-            "world": self.ctx.world_id if self.ctx else "",
-            "trial": self.ctx.trial if self.ctx else 0,
-            "strategy": self.spec.display_name,
-            "fingerprint": self.fingerprint,
-            "agent": view.index + 1,
-            "step": int(st.t),
-            "round": 2 if st.provisional is not None else 1,
-            "template": self.template.name,
-            "template_sha": self.template.sha,
-            "backend": self.backend_name,
-            "parameters": {k: v for k, v in params.items() if k != "schema"},
-            "messages": [{"role": "user", "content": shown}],
-        }
+        recorded = {k: v for k, v in params.items() if k != "schema"}
+        if self.backend_name == "openai" and not self.runtime.dry_run:
+            recorded.update(timeout=self.spec.timeout or 120.0,
+                            max_retries=3 if self.spec.max_retries is None else self.spec.max_retries)
+        call = self.call_record("rank", agent=view.index, step=int(st.t),
+                                round=2 if st.provisional is not None else 1, parameters=recorded,
+                                messages=[{"role": "user", "content": shown}], template=self.template)
         if self.runtime.dry_run:
             ranking = Ranking(fallback, "fallback", {"reasoning": None, "explanation": None, "notes": ["dry run"]})
-            record.update(dry_run=True, response=None, ranking=[goal_label(g) for g in fallback],
-                          status="fallback", notes=["dry run"], cache_hit=False, retries=0,
-                          prompt_tokens=0, completion_tokens=0, latency_s=0.0, error=None)
-            return ranking, record
+            return ranking, call.dry(response=None).ranked(ranking)
 
         backend = self.backend
-        ident = backend.identity()
-        record["model"] = ident.get("model")
-        record["identity"] = ident  # what answered (part of the cache key); never a secret
-        if self.backend_name == "openai":
-            record["parameters"].update(timeout=self.spec.timeout or 120.0,
-                                        max_retries=3 if self.spec.max_retries is None else self.spec.max_retries)
-        if "base_url" in ident:
-            record["base_url"] = ident["base_url"]
+        ident = backend.identity()  # what answered (part of the cache key); never a secret
         key = cache_key(ident, params, messages)
         done = complete_cached(backend, self._cache, key, Request(messages, self.temperature, seed, self.max_tokens,
                                                                  schema, self.structured),
                                backend_name=self.backend_name)
-        reply, error, retries, latency = done.reply, done.error, done.retries, done.latency
+        reply = done.reply
         if reply is not None:
             ranking = parse_answer(reply.text, st.remaining, len(st.scenario.goals), fallback,
                                    truncated=reply.finish_reason == "length", bad_answer=bad_answer)
         else:  # never used: rank_many raises LLMRequestError for this step
             ranking = Ranking(list(fallback), "fallback",
                               {"reasoning": None, "explanation": None, "notes": ["request failed"]})
-        if reply is not None and reply.adapted:
-            record["adapted"] = dict(reply.adapted)
-        record.update(
-            response=None if reply is None else reply.text,
-            response_model=None if reply is None else reply.model,
-            finish_reason=None if reply is None else reply.finish_reason,
-            ranking=[goal_label(g) for g in ranking.goals],
-            status=ranking.status,
-            notes=ranking.info.get("notes", []),
-            reasoning=ranking.info.get("reasoning"),
-            explanation=ranking.info.get("explanation"),
-            error=error,
-            prompt_tokens=0 if reply is None else reply.prompt_tokens,
-            completion_tokens=0 if reply is None else reply.completion_tokens,
-            latency_s=round(latency, 4),
-            retries=retries,
-            cache_hit=done.cache_hit,
-            cache_key=key,
-        )
-        return ranking, record
+        return ranking, call.answered(done, identity=ident, cache_key=key).ranked(ranking)
 
-    def _note(self, record: dict[str, Any]) -> None:
-        """Count and store one call record (main thread only)."""
-        if not record.get("dry_run"):
-            if record["cache_hit"]:
+    def _note(self, call: ModelCall) -> None:
+        """Count and store one call record, of any kind (main thread only)."""
+        if not call.dry_run:
+            if call.cache_hit:
                 self.count("cache_hits")
-            elif record["response"] is not None or record["error"] is not None:
+            elif call.response is not None or call.error is not None:
                 self.count("calls")
-            if record["error"] is not None:
+            if call.error is not None:
                 self.count("errors")
-            if record.get("adapted"):
+            if call.adapted:
                 self.count("adapted")
-            self.count("retries", int(record["retries"]))
-            self.count("prompt_tokens", int(record["prompt_tokens"]))
-            self.count("completion_tokens", int(record["completion_tokens"]))
-            self._seconds += float(record["latency_s"])
-        self._records.append(record)
+            self.count("retries", call.retries)
+            self.count("prompt_tokens", call.prompt_tokens)
+            self.count("completion_tokens", call.completion_tokens)
+            self._seconds += call.latency_s
+        self._records.append(call)
         if self._file is not None:
-            self._file.write(json.dumps(record, ensure_ascii=False, sort_keys=True) + "\n")
+            self._file.write(json.dumps(call.to_record(), ensure_ascii=False, sort_keys=True) + "\n")
             self._file.flush()
