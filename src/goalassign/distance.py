@@ -288,8 +288,11 @@ def _place_kernel() -> Any:
     return numba.njit(cache=True, nogil=True)(_place)
 
 
-def _template(blocked: np.ndarray) -> np.ndarray:
-    """The flattened padded grid of the kernels: -1 on obstacles and the border, :data:`_UNSEEN` on free cells."""
+def padded_grid(blocked: np.ndarray) -> np.ndarray:
+    """The flattened padded grid every BFS kernel here starts from (and :mod:`goalassign.views`' one).
+
+    ``blocked`` is ``(rows, cols)`` bool; the result is ``(rows + 2) * (cols + 2)`` int32: -1 on obstacles
+    and the one-cell border around the grid (so no kernel checks bounds), -2 on free cells (unseen)."""
     n_rows, n_cols = blocked.shape
     template = np.full((n_rows + 2, n_cols + 2), -1, dtype=np.int32)
     template[1:-1, 1:-1][~blocked] = _UNSEEN
@@ -307,7 +310,7 @@ def field_dtype(obstacles: np.ndarray) -> np.dtype[Any]:
     blocked = np.asarray(obstacles, dtype=bool)
     longest = int(blocked.size - np.count_nonzero(blocked)) - 1
     if longest > np.iinfo(np.int8).max:
-        longest = min(longest, int(_kernels()[1](_template(blocked), blocked.shape[1])))
+        longest = min(longest, int(_kernels()[1](padded_grid(blocked), blocked.shape[1])))
     for dt in (np.int8, np.int16):
         if longest <= np.iinfo(dt).max:
             return np.dtype(dt)
@@ -325,7 +328,7 @@ def distance_fields(obstacles: np.ndarray, sources: np.ndarray, dtype: Any = np.
     """
     blocked = np.asarray(obstacles, dtype=bool)
     n_rows, n_cols = blocked.shape
-    template = _template(blocked)
+    template = padded_grid(blocked)
     src = np.asarray(sources, dtype=np.int64).reshape(-1, 2)
     padded = np.ascontiguousarray((src[:, 0] + 1) * (n_cols + 2) + src[:, 1] + 1)
     out = np.empty((src.shape[0], n_rows, n_cols), dtype=dtype)
@@ -358,7 +361,7 @@ def cell_major_fields(obstacles: np.ndarray, sources: np.ndarray, dtype: Any = n
     """
     blocked = np.asarray(obstacles, dtype=bool)
     n_rows, n_cols = blocked.shape
-    template = _template(blocked)
+    template = padded_grid(blocked)
     src = np.asarray(sources, dtype=np.int64).reshape(-1, 2)
     padded = np.ascontiguousarray((src[:, 0] + 1) * (n_cols + 2) + src[:, 1] + 1)
     m = src.shape[0]
@@ -405,7 +408,7 @@ def goal_rows(obstacles: np.ndarray, goals: np.ndarray, agents: np.ndarray, limi
     blocked = np.asarray(obstacles, dtype=bool)
     n_rows, n_cols = blocked.shape
     width = n_cols + 2
-    template = _template(blocked)
+    template = padded_grid(blocked)
     g = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
     a = np.asarray(agents, dtype=np.int64).reshape(-1, 2)
     sources = np.ascontiguousarray((g[:, 0] + 1) * width + g[:, 1] + 1)
@@ -452,7 +455,7 @@ def bottleneck_lower_bound(obstacles: np.ndarray, goals: np.ndarray, agents: np.
         m[m == UNREACHABLE] = np.iinfo(np.int64).max
         lb = max(int(m.min(axis=1).max()), int(m.min(axis=0).max()))
         return None if lb == np.iinfo(np.int64).max else lb
-    template = _template(blocked)
+    template = padded_grid(blocked)
     gp = np.ascontiguousarray((g[:, 0] + 1) * width + g[:, 1] + 1)
     ap = np.ascontiguousarray((a[:, 0] + 1) * width + a[:, 1] + 1)
     nearest = _kernels()[3]

@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from .distance import UNREACHABLE, Distances, _template, distance_fields, field_dtype
+from .distance import UNREACHABLE, Distances, distance_fields, field_dtype, padded_grid
 from .state import EpisodeState
 from .world import Scenario
 
@@ -171,7 +171,7 @@ class Beliefs:
         at = self._at[i]
         if unseen.size and at is not None:
             n = self.sc.size
-            template = _template(self.walls[i])
+            template = padded_grid(self.walls[i])
             sources = np.ascontiguousarray((unseen[:, 0] + 1) * (n + 2) + unseen[:, 1] + 1)
             dist = np.empty((n, n), dtype=np.int32)
             _kernel()(template, n, sources, dist)
@@ -212,7 +212,7 @@ def _nearest_unseen(template: np.ndarray, n_cols: int, sources: np.ndarray,
                     out: np.ndarray) -> None:  # pragma: no cover - compiled
     """``out[r, c]``: BFS distance from ``(r, c)`` to the nearest padded cell of ``sources``, -1 where none.
 
-    ``template`` is :func:`goalassign.distance._template` of the belief walls (-1 on walls and the border,
+    ``template`` is :func:`goalassign.distance.padded_grid` of the belief walls (-1 on walls and the border,
     -2 on free cells); the BFS starts from every source at once.
     """
     width = n_cols + 2
