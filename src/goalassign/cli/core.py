@@ -16,10 +16,9 @@ import click
 from ..errors import InputError
 from .options import (
     LazyChoice,
-    _first_error,
-    _stack,
     build_runtime,
     build_spec,
+    first_error,
     llm_options,
     load_inputs,
     map_options,
@@ -27,6 +26,7 @@ from .options import (
     policy_names,
     run_options,
     runtime_options,
+    stack_options,
 )
 
 if TYPE_CHECKING:
@@ -73,7 +73,7 @@ def _generator(preset: str, size: int | None, agents: str | None, obstacles: str
     try:
         return GeneratorSpec.model_validate({**base.model_dump(), **upd})
     except ValidationError as exc:
-        raise InputError(_first_error(exc)) from None
+        raise InputError(first_error(exc)) from None
 
 
 def optimal_by_threshold(sc: Scenario) -> Assignment:
@@ -126,7 +126,7 @@ def _range(text: str, opt: str) -> tuple[int, int]:
     raise click.BadParameter(f"expected N or LO..HI, got {text!r}", param_hint=opt)
 
 
-generator_options = _stack(
+generator_options = stack_options(
     click.option("--preset", type=LazyChoice(_preset_names), default="paper", show_default=True,
                  help="World distribution (paper: N=20, k in 2..6, 15..30 obstacles)."),
     click.option("--size", type=click.IntRange(2), default=None, help="Override the grid side N."),

@@ -54,7 +54,9 @@ def _choice(literal: Any) -> click.Choice:  # type: ignore[type-arg,unused-ignor
     return click.Choice(get_args(literal))
 
 
-def _stack(*decorators: Callable[[F], F]) -> Callable[[F], F]:
+def stack_options(*decorators: Callable[[F], F]) -> Callable[[F], F]:
+    """One decorator applying ``decorators`` in the order written (a group of click options shared by commands)."""
+
     def apply(fn: F) -> F:
         for dec in reversed(decorators):
             fn = dec(fn)
@@ -64,7 +66,7 @@ def _stack(*decorators: Callable[[F], F]) -> Callable[[F], F]:
 
 
 #: Options of how a strategy runs (all policies).
-run_options = _stack(
+run_options = stack_options(
     click.option("--ranking", type=_choice(vocab.RankingMode), default=None,
                  help="Rank at t=0 only, or re-rank every timestep. [default: per policy; greedy and llm every-step]"),
     click.option("--execution", type=_choice(vocab.Execution), default=None,
@@ -104,7 +106,7 @@ run_options = _stack(
 )
 
 #: Options of LLM strategies (ignored unless the policy is llm).
-llm_options = _stack(
+llm_options = stack_options(
     click.option("--backend", type=_choice(vocab.Backend), default=None,
                  help="openai: any OpenAI-compatible endpoint (--base-url); llama-cpp: embedded GGUF model. "
                       "[default: llama-cpp with SmolLM2-135M, or openai when --base-url is given]"),
@@ -150,7 +152,7 @@ llm_options = _stack(
 
 
 #: Where LLM strategies cache and record (these never change results).
-runtime_options = _stack(
+runtime_options = stack_options(
     click.option("--dry-run", is_flag=True,
                  help="LLM strategies build every prompt (and image) but call no model: simulate prints "
                       "the t=0 prompts; answers are the distance order, recorded as fallback."),
@@ -202,10 +204,11 @@ def build_spec(policy: str, **opts: Any) -> StrategySpec:
     try:
         return StrategySpec(**data)
     except ValidationError as exc:
-        raise InputError(_first_error(exc)) from None
+        raise InputError(first_error(exc)) from None
 
 
-def _first_error(exc: ValidationError) -> str:
+def first_error(exc: ValidationError) -> str:
+    """The first error of a pydantic validation as one line, ``field: message`` (for an InputError)."""
     err = exc.errors()[0]
     where = ".".join(str(x) for x in err.get("loc", ()))
     msg = str(err.get("msg", "invalid value")).removeprefix("Value error, ")
@@ -226,7 +229,7 @@ def parse_policies(text: str) -> list[str]:
 
 
 #: --map/--scen/--agents: read MovingAI benchmark files instead of scenario files.
-map_options = _stack(
+map_options = stack_options(
     click.option("--map", "map_file", type=click.Path(dir_okay=False), default=None,
                  help="MovingAI .map file (with --scen and --agents) instead of scenario files."),
     click.option("--scen", "scen_file", type=click.Path(dir_okay=False), default=None,
