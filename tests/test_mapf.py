@@ -14,7 +14,7 @@ from goalassign import Scenario, StrategySpec, run_strategy, save_scenario
 from goalassign.cli import cli
 from goalassign.distance import Distances
 from goalassign.generate import generate
-from goalassign.mapf import check_plan, from_pymapf, plan_paths, to_pymapf
+from goalassign.mapf import MAX_PROBLEMS, check_plan, from_pymapf, plan_paths, to_pymapf
 
 
 def corridor() -> Scenario:
@@ -77,6 +77,27 @@ def test_checker_rejects_jump_obstacle_offgrid_start_and_end() -> None:
     assert check_plan(sc, [1, 0], [[(0, 0), (1, 0), (2, 0)], [(0, 2), (1, 2), (2, 2)]]) != []
     assert "paths for 2 agents" in check_plan(sc, [0, 1], [[(0, 0)]])[0]
     assert "empty" in check_plan(sc, [0, 1], [[], [(0, 2)]])[0]
+
+
+def test_checker_lists_vertex_then_swap_conflicts_up_to_the_cap() -> None:
+    # Columns 0-5: agents on rows 0 and 1 trade cells every step for 12 steps (66 swaps);
+    # agents 13-16 meet two by two on (4, 0) and (4, 1) and stay there (22 vertex conflicts).
+    sc = Scenario.from_cells(6, [[r, c] for r in (0, 1) for c in range(6)] + [[3, 0], [3, 1], [5, 0], [5, 1]],
+                             [[2, c] for c in range(6)] + [[4, c] for c in range(2, 6)]
+                             + [[5, c] for c in range(2, 6)] + [[3, 4], [3, 5]])
+    paths = ([[(0, c), (1, c)] * 6 for c in range(6)] + [[(1, c), (0, c)] * 6 for c in range(6)]
+             + [[(3, 0), (4, 0)], [(3, 1), (4, 1)], [(5, 0), (4, 0)], [(5, 1), (4, 1)]])
+    problems = check_plan(sc, [p[-1] for p in paths], paths)
+    assert len(problems) == MAX_PROBLEMS
+    vertex = [p for p in problems if p.endswith("(vertex conflict)")]
+    assert len(vertex) == 22 and problems[:22] == vertex  # every vertex conflict, before the swaps
+    assert problems[0] == "agents 13 and 15 are both at [4, 0] at t=1 (vertex conflict)"
+    assert problems[22] == "agents 1 and 7 swap [0, 0] <-> [1, 0] between t=0 and t=1 (swap conflict)"
+    assert all(p.endswith("(swap conflict)") for p in problems[22:])
+    # a path broken on its own hides the conflicts: only its own problems are listed
+    paths[0] = [(0, 0), (2, 0), (1, 0)]
+    assert check_plan(sc, [p[-1] for p in paths], paths) == [
+        "agent 1 jumps from [0, 0] to [2, 0] between t=0 and t=1"]
 
 
 def test_coordinate_conversion_roundtrip() -> None:

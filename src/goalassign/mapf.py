@@ -37,6 +37,7 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from itertools import chain, islice
 from typing import Any
 
 import numpy as np
@@ -101,22 +102,58 @@ def check_plan(
     step a wait or a move to a 4-neighbour, never off the grid or onto an
     obstacle, ending on the agent's goal, no vertex conflict and no swap
     conflict at any timestep (including the padded tail).
+
+    The rules run in that order and each stage returns before the next when it
+    found something: a malformed plan is not checked for moves, and conflicts
+    are looked for only in a plan whose every path is valid on its own. At most
+    :data:`MAX_PROBLEMS` problems are listed.
     """
-    k, n = scenario.k, scenario.size
-    problems: list[str] = []
+    shape = _plan_shape_problems(scenario, goals_per_agent, paths)
+    if shape:
+        return shape
+    arrs, problems = _path_arrays(paths)
+    if problems:
+        return problems
+    goals = _goal_cells(scenario, goals_per_agent)
+    per_agent = chain.from_iterable(_path_problems(scenario, i, a, goals[i]) for i, a in enumerate(arrs))
+    problems = list(islice(per_agent, MAX_PROBLEMS))
+    if problems:
+        return problems
+    ids = _padded_cell_ids(arrs, scenario.size)
+    conflicts = chain(_vertex_conflicts(ids, scenario.size), _swap_conflicts(ids, scenario.size))
+    return list(islice(conflicts, MAX_PROBLEMS))
+
+
+def _plan_shape_problems(
+    scenario: Scenario, goals_per_agent: Sequence[int | Sequence[int]], paths: Sequence[Sequence[Sequence[int]]]
+) -> list[str]:
+    """The first of: not one path per agent, not one goal per agent, a goal index out of range."""
+    k = scenario.k
     if len(paths) != k:
         return [f"the plan has {len(paths)} paths for {k} agents"]
     if len(goals_per_agent) != k:
         return [f"{len(goals_per_agent)} goals given for {k} agents"]
-    goals: list[Cell] = []
     for i, g in enumerate(goals_per_agent):
+        if isinstance(g, int | np.integer) and not 0 <= int(g) < k:
+            return [f"agent {i + 1}: no such goal index {int(g)}"]
+    return []
+
+
+def _goal_cells(scenario: Scenario, goals_per_agent: Sequence[int | Sequence[int]]) -> list[Cell]:
+    """Each agent's goal as a cell: a goal index looked up in ``scenario.goals``, a cell as it is."""
+    goals: list[Cell] = []
+    for g in goals_per_agent:
         if isinstance(g, int | np.integer):
-            if not 0 <= int(g) < k:
-                return [f"agent {i + 1}: no such goal index {int(g)}"]
             goals.append((int(scenario.goals[int(g)][0]), int(scenario.goals[int(g)][1])))
         else:
             goals.append((int(g[0]), int(g[1])))
+    return goals
+
+
+def _path_arrays(paths: Sequence[Sequence[Sequence[int]]]) -> tuple[list[np.ndarray], list[str]]:
+    """Each path as an int64 ``(T, 2)`` array with T >= 1, and one problem per path that is not one."""
     arrs: list[np.ndarray] = []
+    problems: list[str] = []
     for i, p in enumerate(paths):
         try:
             a = np.asarray(p, dtype=np.int64)
@@ -127,75 +164,103 @@ def check_plan(
             problems.append(f"agent {i + 1}: the path is empty or not a list of [row, col] cells")
             continue
         arrs.append(a)
-    if problems:
-        return problems
+    return arrs, problems
 
-    def add(msg: str) -> bool:
-        problems.append(msg)
-        return len(problems) < MAX_PROBLEMS
 
-    for i, a in enumerate(arrs):
-        start = scenario.agents[i]
-        if (a[0, 0] != start[0] or a[0, 1] != start[1]) and not add(
-            f"agent {i + 1} starts at {_cell_text(a[0])}, not on its start {_cell_text(start)}"
-        ):
-            return problems
-        inside = (a[:, 0] >= 0) & (a[:, 0] < n) & (a[:, 1] >= 0) & (a[:, 1] < n)
-        for t in np.nonzero(~inside)[0][:3]:
-            if not add(f"agent {i + 1} is outside the {n}x{n} grid at {_cell_text(a[t])} at t={t}"):
-                return problems
-        ok = np.nonzero(inside)[0]
-        on_obs = ok[scenario.obstacles[a[ok, 0], a[ok, 1]]]
-        for t in on_obs[:3]:
-            if not add(f"agent {i + 1} is on an obstacle {_cell_text(a[t])} at t={t}"):
-                return problems
-        step = np.abs(np.diff(a, axis=0)).sum(axis=1)
-        for t in np.nonzero(step > 1)[0][:3]:
-            if not add(f"agent {i + 1} jumps from {_cell_text(a[t])} to {_cell_text(a[t + 1])} "
-                       f"between t={t} and t={t + 1}"):
-                return problems
-        if (int(a[-1, 0]), int(a[-1, 1])) != goals[i] and not add(
-            f"agent {i + 1} ends at {_cell_text(a[-1])}, not on its goal {_cell_text(goals[i])}"
-        ):
-            return problems
-    if problems:
-        return problems
-    # Conflicts over the padded joint plan: cell ids, one column per timestep.
+def _path_problems(scenario: Scenario, i: int, a: np.ndarray, goal: Cell) -> Iterator[str]:
+    """Agent i's path on its own: its start, the grid, the obstacles, its steps, its end (in that order)."""
+    yield from _start_problems(i, a, scenario.agents[i])
+    yield from _off_grid_problems(i, a, scenario.size)
+    yield from _obstacle_problems(i, a, scenario.obstacles)
+    yield from _jump_problems(i, a)
+    yield from _end_problems(i, a, goal)
+
+
+def _start_problems(i: int, a: np.ndarray, start: Sequence[int]) -> Iterator[str]:
+    """The path must begin on the agent's start cell."""
+    if a[0, 0] != start[0] or a[0, 1] != start[1]:
+        yield f"agent {i + 1} starts at {_cell_text(a[0])}, not on its start {_cell_text(start)}"
+
+
+def _inside(a: np.ndarray, n: int) -> np.ndarray:
+    """Which cells of path ``a`` lie on the ``n`` x ``n`` grid."""
+    return np.asarray((a[:, 0] >= 0) & (a[:, 0] < n) & (a[:, 1] >= 0) & (a[:, 1] < n))
+
+
+def _off_grid_problems(i: int, a: np.ndarray, n: int) -> Iterator[str]:
+    """The first three timesteps at which the path is off the grid."""
+    for t in np.nonzero(~_inside(a, n))[0][:3]:
+        yield f"agent {i + 1} is outside the {n}x{n} grid at {_cell_text(a[t])} at t={t}"
+
+
+def _obstacle_problems(i: int, a: np.ndarray, obstacles: np.ndarray) -> Iterator[str]:
+    """The first three timesteps at which the path stands on an obstacle (cells off the grid skipped)."""
+    ok = np.nonzero(_inside(a, obstacles.shape[0]))[0]
+    for t in ok[obstacles[a[ok, 0], a[ok, 1]]][:3]:
+        yield f"agent {i + 1} is on an obstacle {_cell_text(a[t])} at t={t}"
+
+
+def _jump_problems(i: int, a: np.ndarray) -> Iterator[str]:
+    """The first three steps that are neither a wait nor a move to a 4-neighbour."""
+    step = np.abs(np.diff(a, axis=0)).sum(axis=1)
+    for t in np.nonzero(step > 1)[0][:3]:
+        yield f"agent {i + 1} jumps from {_cell_text(a[t])} to {_cell_text(a[t + 1])} between t={t} and t={t + 1}"
+
+
+def _end_problems(i: int, a: np.ndarray, goal: Cell) -> Iterator[str]:
+    """The path must end on the agent's goal (where the agent then stays)."""
+    if (int(a[-1, 0]), int(a[-1, 1])) != goal:
+        yield f"agent {i + 1} ends at {_cell_text(a[-1])}, not on its goal {_cell_text(goal)}"
+
+
+def _padded_cell_ids(arrs: Sequence[np.ndarray], n: int) -> np.ndarray:
+    """The joint plan as cell ids ``row * n + col``, one row per agent, one column per timestep.
+
+    Shorter paths are padded with their last cell up to the longest one.
+    """
     horizon = max(a.shape[0] for a in arrs)
-    ids = np.empty((k, horizon), dtype=np.int64)
+    ids = np.empty((len(arrs), horizon), dtype=np.int64)
     for i, a in enumerate(arrs):
         cid = a[:, 0] * n + a[:, 1]
         ids[i, : len(cid)] = cid
         ids[i, len(cid):] = cid[-1]
+    return ids
+
+
+def _vertex_conflicts(ids: np.ndarray, n: int) -> Iterator[str]:
+    """Two agents on one cell at one timestep (from the cell ids sorted per timestep; each pair once)."""
     order = np.argsort(ids, axis=0, kind="stable")
     srt = np.take_along_axis(ids, order, axis=0)
     dup_r, dup_t = np.nonzero(srt[1:] == srt[:-1])
     for r, t in zip(dup_r.tolist(), dup_t.tolist(), strict=True):
         i, j = sorted((int(order[r, t]), int(order[r + 1, t])))
         cell = divmod(int(ids[i, t]), n)
-        if not add(f"agents {i + 1} and {j + 1} are both at {_cell_text(cell)} at t={t} (vertex conflict)"):
-            return problems
-    if horizon > 1:
-        a_, b_ = ids[:, :-1], ids[:, 1:]
-        moving = a_ != b_
-        cells = np.int64(n * n)
-        ts = np.broadcast_to(np.arange(horizon - 1, dtype=np.int64), a_.shape)
-        fwd = (ts * cells + a_) * cells + b_
-        rev = (ts * cells + b_) * cells + a_
-        hit = moving & np.isin(rev, fwd[moving])
-        seen: set[tuple[int, int, int]] = set()
-        for i, t in zip(*np.nonzero(hit), strict=True):
-            i, t = int(i), int(t)
-            j = int(np.nonzero((ids[:, t] == ids[i, t + 1]) & (ids[:, t + 1] == ids[i, t]))[0][0])
-            key = (min(i, j), max(i, j), t)
-            if key in seen:
-                continue
-            seen.add(key)
-            ci, cj = divmod(int(ids[i, t]), n), divmod(int(ids[j, t]), n)
-            if not add(f"agents {key[0] + 1} and {key[1] + 1} swap {_cell_text(ci)} <-> {_cell_text(cj)} "
-                       f"between t={t} and t={t + 1} (swap conflict)"):
-                return problems
-    return problems
+        yield f"agents {i + 1} and {j + 1} are both at {_cell_text(cell)} at t={t} (vertex conflict)"
+
+
+def _swap_conflicts(ids: np.ndarray, n: int) -> Iterator[str]:
+    """Two agents trading cells in one step (each pair once per step)."""
+    horizon = ids.shape[1]
+    if horizon <= 1:
+        return
+    a_, b_ = ids[:, :-1], ids[:, 1:]
+    moving = a_ != b_
+    cells = np.int64(n * n)
+    ts = np.broadcast_to(np.arange(horizon - 1, dtype=np.int64), a_.shape)
+    fwd = (ts * cells + a_) * cells + b_
+    rev = (ts * cells + b_) * cells + a_
+    hit = moving & np.isin(rev, fwd[moving])
+    seen: set[tuple[int, int, int]] = set()
+    for i, t in zip(*np.nonzero(hit), strict=True):
+        i, t = int(i), int(t)
+        j = int(np.nonzero((ids[:, t] == ids[i, t + 1]) & (ids[:, t + 1] == ids[i, t]))[0][0])
+        key = (min(i, j), max(i, j), t)
+        if key in seen:
+            continue
+        seen.add(key)
+        ci, cj = divmod(int(ids[i, t]), n), divmod(int(ids[j, t]), n)
+        yield (f"agents {key[0] + 1} and {key[1] + 1} swap {_cell_text(ci)} <-> {_cell_text(cj)} "
+               f"between t={t} and t={t + 1} (swap conflict)")
 
 
 # -- fast distances for pymapf's PIBT / LaCAM ---------------------------------------------
