@@ -5,10 +5,12 @@ One scripted OpenAI-compatible server on 127.0.0.1 answers every kind of call
 negotiation messages) and fails or rejects a parameter on demand. Real
 episodes against it, live, dry run and failing, give the records that
 ``res.calls``, the JSONL records file and the store's ``calls`` table hold.
-``golden/call-records.json`` is what the code wrote for exactly these
-episodes before the records were typed (the dicts of commit 78d37a0, captured
-by ``python tests/test_call_records.py --capture``): every key and value of
-every record, the counters and the stored rows must still be the same. Only
+Each is a typed :class:`~goalassign.llm.callrecord.ModelCall`, the episode's
+counters are sums over them, and ``golden/call-records.json`` is what the code
+wrote for exactly these episodes before the records were typed (the dicts of
+commit 78d37a0, captured by ``python tests/test_call_records.py --capture``):
+every key and value of every record, the counters, the JSONL lines and the
+stored rows must still be the same. Only
 what differs between runs is masked: the server's port, latency, the cache key
 and fingerprint (they hash the port), and the prompts, as their sha256 (the
 prompt texts have their own golden files).
@@ -30,11 +32,13 @@ import pytest
 
 from fakeopenai import Loopback, QuietHandler, completion, read_request, send
 from goalassign.experiment import Store
+from goalassign.llm.callrecord import ModelCall
 from goalassign.policies.llm import LLMPolicy, LLMRequestError
 from goalassign.records import EpisodeRecord
 from goalassign.runtime import Runtime
 from goalassign.simulate import EpisodeResult, run_episode
 from goalassign.spec import StrategySpec
+from goalassign.vocab import CALL_KINDS
 from goalassign.world import Scenario
 from logprob_server import logprob_completion
 from oracles import greedy_order, read_table
@@ -166,10 +170,28 @@ CASES: dict[str, tuple[dict[str, Any], dict[str, Any], str | None, dict[str, Any
 }
 
 
-def as_json(call: Any) -> dict[str, Any]:
-    """One call record as the plain JSON data it is stored as."""
-    out: dict[str, Any] = call.to_record() if hasattr(call, "to_record") else dict(call)
+def as_json(call: ModelCall) -> dict[str, Any]:
+    """One call record as the plain JSON data it is stored as (checked to be that already)."""
+    assert isinstance(call, ModelCall)
+    out = call.to_record()
+    assert json.loads(json.dumps(out)) == out
     return out
+
+
+def check_counters(calls: list[ModelCall], stats: dict[str, Any]) -> None:
+    """The episode's counters are the sums over its typed records."""
+    asked = [c for c in calls if not c.dry_run]
+    assert stats["cache_hits"] == sum(c.cache_hit for c in asked)
+    assert stats["calls"] == sum(not c.cache_hit for c in asked)
+    assert stats["errors"] == sum(c.error is not None for c in asked) == 0
+    assert stats["adapted"] == sum(bool(c.adapted) for c in asked)
+    for key in ("retries", "prompt_tokens", "completion_tokens"):
+        assert stats[key] == sum(getattr(c, key) for c in asked), key
+    moves = [c for c in calls if c.kind == "move"]
+    assert stats.get("nav_calls", 0) == len(moves)
+    assert stats.get("invalid_moves", 0) == sum(not c.legal for c in moves)
+    assert stats.get("messages", 0) == sum(c.kind == "message" for c in calls)
+    assert {c.kind for c in calls} <= set(CALL_KINDS)
 
 
 def _mask(value: Any, url: str, key: str | None = None) -> Any:
@@ -189,8 +211,7 @@ def _mask(value: Any, url: str, key: str | None = None) -> Any:
     return value
 
 
-def run_case(server: AllKinds, tmp: Path, name: str) -> tuple[list[dict[str, Any]], EpisodeResult | None,
-                                                              list[str]]:
+def run_case(server: AllKinds, tmp: Path, name: str) -> tuple[list[ModelCall], EpisodeResult | None, list[str]]:
     """One case's records (``res.calls``, or the policy's records when the episode failed), its result,
     and the lines of its JSONL records file."""
     opts, rt_opts, fail, ep_opts = CASES[name]
@@ -206,10 +227,10 @@ def run_case(server: AllKinds, tmp: Path, name: str) -> tuple[list[dict[str, Any
     res: EpisodeResult | None = None
     try:
         res = run_episode(world(), policy, max_steps=12, seed=5, strategy="LLM kinds", **ep_opts)
-        calls = [as_json(c) for c in res.calls]
+        calls = list(res.calls)
     except LLMRequestError:
         assert fail, name
-        calls = [as_json(c) for c in policy.records()]
+        calls = policy.records()
     finally:
         server.fail = None
         policy.close()
@@ -240,12 +261,13 @@ def capture(server: AllKinds, tmp: Path) -> dict[str, Any]:
     """Every case's masked records, counters, JSONL records and (for the first) stored rows."""
     out: dict[str, Any] = {}
     for name in CASES:
-        calls, res, lines = run_case(server, tmp, name)
-        for line in lines:  # the file is written with sorted keys, one record a line
-            assert line == json.dumps(json.loads(line), ensure_ascii=False, sort_keys=True)
-        assert [json.loads(line) for line in lines] == calls, name
+        typed, res, lines = run_case(server, tmp, name)
+        calls = [as_json(c) for c in typed]
+        # The file is the records' JSON with sorted keys, one record a line.
+        assert lines == [json.dumps(c, ensure_ascii=False, sort_keys=True) for c in calls], name
         case: dict[str, Any] = {"calls": _mask(calls, server.url)}
         if res is not None:
+            check_counters(typed, res.stats)
             case["stats"] = {k: v for k, v in res.stats.items() if k != "llm_seconds"}
             if name in ("rank", "move", "message", "logprobs"):
                 case["rows"] = _mask(_store_rows(tmp / name, res), server.url)
