@@ -152,3 +152,20 @@ def test_replay_reads_the_stored_steps(tmp_path: Path) -> None:
     assert fr[0]["targets"] == {0: 0, 1: 1} and fr[0]["ranked_at"] == 0
     assert fr[1]["targets"] == {0: 1, 1: 0} and fr[1]["rankings"][0][0] == "B"
     assert fr[0]["status"] == {0: "ok", 1: "ok"} and fr[0]["reasoning"] == {}
+
+
+def test_an_llm_episode_in_its_dict_form_keeps_its_call_records() -> None:
+    """EpisodeResult.to_dict (dataclasses.asdict of the typed records) reads back to the stored records."""
+    from goalassign.runtime import Runtime
+
+    sc = Scenario.from_cells(5, [[0, 0], [4, 4]], [[2, 1], [3, 3]])
+    spec = StrategySpec(policy="llm", template="compact", ranking="once", protocol="negotiate", rounds=1,
+                        navigation="llm")
+    res = run_strategy(sc, spec, runtime=Runtime(dry_run=True), record_steps=True)
+    assert {c.kind for c in res.calls} == {"rank", "message", "move"} and all(c.dry_run for c in res.calls)
+    direct = EpisodeRecord.from_result(res, trial=0, seed=0)
+    via_dict = EpisodeRecord.from_dict(res.to_dict(), trial=0, seed=0)
+    assert via_dict.calls == direct.calls
+    assert [c.record for c in direct.calls] == [c.to_record() for c in res.calls]
+    assert [(c.seq, c.agent, c.step, c.status) for c in direct.calls] == \
+        [(i, c.agent - 1, c.step, c.status) for i, c in enumerate(res.calls)]

@@ -32,13 +32,13 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import TYPE_CHECKING, Any
 
+from .llm.callrecord import ModelCall
 from .world import goal_index, goal_label
 
 if TYPE_CHECKING:
-    from .llm.callrecord import ModelCall
     from .simulate import EpisodeResult
 
 Cell = tuple[int, int]
@@ -244,9 +244,16 @@ class CallRecord:
         }
 
 
+_MODEL_CALL_FIELDS = frozenset(f.name for f in fields(ModelCall))
+
+
 def _call_record(call: ModelCall | Mapping[str, Any], *, world: str, strategy: str, trial: int,
                  seq: int) -> CallRecord:
-    """A typed call record (a simulated episode's) or one as plain JSON data (a dict form's)."""
+    """A typed call record (a simulated episode's), one as ``dataclasses.asdict`` made it
+    (:meth:`goalassign.simulate.EpisodeResult.to_dict`: exactly the typed record's fields), or one as plain
+    JSON data (its stored form)."""
+    if isinstance(call, Mapping) and set(call) == _MODEL_CALL_FIELDS:
+        call = ModelCall(**call)
     if isinstance(call, Mapping):
         return CallRecord.from_json(call, world=world, strategy=strategy, trial=trial, seq=seq)
     return CallRecord.from_policy(call, world=world, strategy=strategy, trial=trial, seq=seq)
