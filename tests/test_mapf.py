@@ -181,6 +181,32 @@ def test_fast_distance_oracle_restored() -> None:
     assert pibt_mod._DistanceOracle is before and lacam_mod._DistanceOracle is before
 
 
+def test_fast_distances_answer_from_our_fields_for_their_goals_only() -> None:
+    import pymapf
+    import pymapf.algorithms.lacam as lacam_mod
+    import pymapf.algorithms.pibt as pibt_mod
+
+    from goalassign.mapf import _fast_distances
+
+    sc = corridor()
+    d = Distances(sc)
+    n = sc.size
+    goals = {"a1": to_pymapf(sc.goals[0], n), "a2": to_pymapf(sc.goals[1], n)}
+    fields = {"a1": d.fields[0][::-1, :], "a2": d.fields[1][::-1, :]}
+    grid = pymapf.GridMap(sc.obstacles[::-1, :])
+    own = pibt_mod._DistanceOracle(grid, goals)
+    with _fast_distances(fields, goals):
+        ours = lacam_mod._DistanceOracle(grid, goals)  # what LaCAM and PIBT now build
+        other = pibt_mod._DistanceOracle(grid, {"a1": goals["a2"], "a2": goals["a1"]})
+    assert type(ours).__name__ == "_FieldOracle" and type(other) is type(own)
+    for name in goals:
+        for r in range(n):
+            for c in range(n):
+                cell = to_pymapf((r, c), n)
+                assert ours(name, cell) == own(name, cell) and ours.reachable(name, cell) == own.reachable(name, cell)
+    assert ours("a1", to_pymapf(sc.agents[0], n)) == 3.0
+
+
 # -- through the simulator and the CLI -----------------------------------------------------
 
 @pytest.mark.parametrize("policy", ["optimal", "greedy", "auction"])

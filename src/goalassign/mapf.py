@@ -281,36 +281,67 @@ class _FieldOracle:
 
 _PATCH_LOCK = threading.Lock()
 
+#: The factory pymapf's PIBT and LaCAM call for their distance tables: ``(grid, goals_by_name, allow_diagonals)``.
+_OracleFactory = Callable[..., Any]
+
 
 @contextmanager
-def _fast_distances(fields: dict[str, np.ndarray], goals: dict[str, Cell]) -> Iterator[None]:
+def _replace_pymapf_distance_oracle(make: Callable[[_OracleFactory], _OracleFactory]) -> Iterator[bool]:
+    """While the block runs, pymapf's PIBT and LaCAM build their distance tables with ``make(original)``.
+
+    The one place where we touch a private name of pymapf, on purpose: pymapf 0.9's
+    ``PIBT`` and ``LaCAM`` take no public argument for a distance oracle or for
+    precomputed tables; both build one backward Dijkstra table per agent (pure
+    Python, the bulk of their time at hundreds of agents on 256x256) by calling the
+    module attribute ``_DistanceOracle`` of ``pymapf.algorithms.pibt``, which
+    ``pymapf.algorithms.lacam`` imports under the same name. Replacing that attribute
+    in both modules is the only way to give them our BFS fields. If the attribute
+    is missing or the two modules disagree (a pymapf we do not know), nothing is
+    replaced and pymapf's own tables are used. Yields whether the replacement is in
+    place; one solve at a time holds it, and the original is always restored.
+    """
     try:
         import pymapf.algorithms.lacam as lacam_mod
         import pymapf.algorithms.pibt as pibt_mod
     except ImportError:  # pragma: no cover - layout of another pymapf version
-        yield
+        yield False
         return
     original = getattr(pibt_mod, "_DistanceOracle", None)
     if original is None or getattr(lacam_mod, "_DistanceOracle", None) is not original:
-        yield  # pragma: no cover - not the pymapf we know: use its own oracle
+        yield False  # pragma: no cover - not the pymapf we know: use its own oracle
         return
     assert original is not None
-    fallback: Callable[..., Any] = original
+    factory = make(original)
+    with _PATCH_LOCK:
+        pibt_mod._DistanceOracle = factory
+        lacam_mod._DistanceOracle = factory
+        try:
+            yield True
+        finally:
+            pibt_mod._DistanceOracle = original
+            lacam_mod._DistanceOracle = original
+
+
+def _field_oracle_factory(fields: dict[str, np.ndarray], goals: dict[str, Cell],
+                          fallback: _OracleFactory) -> _OracleFactory:
+    """pymapf's oracle factory with our fields for exactly ``goals`` (4-neighbour moves), else ``fallback``."""
 
     def factory(grid: Any, goals_by_name: dict[str, Cell], allow_diagonals: bool = False) -> Any:
         if allow_diagonals or dict(goals_by_name) != goals:
             return fallback(grid, goals_by_name, allow_diagonals)
         return _FieldOracle(fields)
 
-    with _PATCH_LOCK:
-        pibt_mod._DistanceOracle = factory
-        lacam_mod._DistanceOracle = factory
-        try:
-            yield
-        finally:
-            pibt_mod._DistanceOracle = original
-            lacam_mod._DistanceOracle = original
+    return factory
 
+
+@contextmanager
+def _fast_distances(fields: dict[str, np.ndarray], goals: dict[str, Cell]) -> Iterator[None]:
+    """pymapf's PIBT / LaCAM read goal distances from ``fields`` (pymapf coordinates, keyed by agent name)."""
+    with _replace_pymapf_distance_oracle(lambda original: _field_oracle_factory(fields, goals, original)):
+        yield
+
+
+# -- plan_paths and its phases ---------------------------------------------------------------
 
 class _Timeout(Exception):
     pass
@@ -318,9 +349,142 @@ class _Timeout(Exception):
 
 def _failed(scenario: Scenario, solver: MapfSolver, error: str, max_steps: int, runtime: float = 0.0,
             expanded: int = 0, problems: list[str] | None = None) -> MapfPlan:
+    """A failed plan: every agent on its start, no arrivals, ``error`` says why."""
     starts = [[(int(r), int(c))] for r, c in scenario.agents]
     return MapfPlan(True, max_steps, starts, [None] * scenario.k, None, expanded, error, solver, runtime,
                     problems or [])
+
+
+@dataclass(frozen=True)
+class _Instance:
+    """A pymapf instance of one assignment, with the goal fields its PIBT / LaCAM read instead of Dijkstra."""
+
+    problem: Any  # pymapf.MAPFProblem
+    names: list[str]  # agent i is names[i] = "a{i + 1}"
+    goal_cells: dict[str, Cell]  # pymapf coordinates
+    fields: dict[str, np.ndarray]  # each agent's goal field, flipped to pymapf's rows
+
+
+def _target_error(scenario: Scenario, targets: Sequence[int]) -> str | None:
+    """Why the targets are not an assignment (a goal index out of range, two agents on one goal), or None."""
+    k = scenario.k
+    for i, g in enumerate(targets):
+        if not 0 <= g < k:
+            return f"agent {i + 1} has no target"
+    if len(set(targets)) != k:
+        return "two agents share a target"
+    return None
+
+
+def _unreachable_error(dist: Distances, targets: Sequence[int]) -> str | None:
+    """The first agent that cannot reach its target, as an error, or None."""
+    for i, g in enumerate(targets):
+        if dist.matrix[i, g] == UNREACHABLE:
+            return f"agent {i + 1} cannot reach goal {goal_label(g)}"
+    return None
+
+
+def _build_instance(scenario: Scenario, targets: Sequence[int], dist: Distances) -> _Instance:
+    """The pymapf problem (its row 0 is our top row) and the goal fields in its coordinates."""
+    import pymapf
+
+    k, n = scenario.k, scenario.size
+    grid = pymapf.GridMap(scenario.obstacles[::-1, :])  # pymapf row 0 = our top row
+    names = [f"a{i + 1}" for i in range(k)]
+    goal_cells = {names[i]: to_pymapf(scenario.goals[g], n) for i, g in enumerate(targets)}
+    agents = [pymapf.Agent(names[i], to_pymapf(scenario.agents[i], n), goal_cells[names[i]]) for i in range(k)]
+    fields = {names[i]: dist.fields[g][::-1, :] for i, g in enumerate(targets)}
+    return _Instance(pymapf.MAPFProblem(grid, agents), names, goal_cells, fields)
+
+
+def _make_solver(solver: MapfSolver, *, max_steps: int, time_limit: float, seed: int,
+                 started: float) -> tuple[Any, Callable[[Any], None] | None]:
+    """pymapf's solver with our limits, and the observer that enforces prioritized planning's deadline."""
+    import pymapf
+
+    if solver == "lacam":
+        return pymapf.get_solver("lacam", time_limit=time_limit, seed=seed, max_expansions=200_000), None
+    if solver == "pibt":
+        return pymapf.get_solver("pibt", max_timestep=max_steps, seed=seed, time_limit=time_limit), None
+    if solver == "cbs":
+        return pymapf.get_solver("cbs", time_limit=time_limit, max_expansions=100_000), None
+
+    def _deadline(event: Any) -> None:  # prioritized planning has no time limit of its own
+        if time.perf_counter() - started > time_limit:
+            raise _Timeout
+
+    return pymapf.get_solver("prioritized"), _deadline
+
+
+def _no_plan_reason(solver: MapfSolver, runtime: float, *, max_steps: int, time_limit: float) -> str:
+    """Why a solver that returned no solution found none (the end of "{solver} found no plan ...")."""
+    if runtime >= time_limit:
+        return f"within {time_limit:g} s"
+    if solver == "lacam":
+        return "within its 200000 expansions (LaCAM is complete only without limits)"
+    if solver == "pibt":
+        return f"within {max_steps} steps (PIBT is incomplete: a livelock or a dead end)"
+    if solver == "prioritized":
+        return "(prioritized planning is incomplete: a lower-priority agent is blocked)"
+    return "within its limits"
+
+
+def _arrivals(scenario: Scenario, targets: Sequence[int], paths: Sequence[Sequence[Cell]]) -> list[int | None]:
+    """Each agent's arrival: the time from which it stays on its goal."""
+    arrivals: list[int | None] = []
+    for i, p in enumerate(paths):
+        goal = (int(scenario.goals[targets[i]][0]), int(scenario.goals[targets[i]][1]))
+        t = len(p) - 1
+        while t > 0 and p[t - 1] == goal:
+            t -= 1
+        arrivals.append(t)
+    return arrivals
+
+
+def _plan_of_solution(scenario: Scenario, targets: Sequence[int], names: Sequence[str], solution: Any, *,
+                      solver: MapfSolver, max_steps: int, runtime: float) -> MapfPlan:
+    """A pymapf solution in our coordinates, checked by :func:`check_plan`, padded to its makespan."""
+    n = scenario.size
+    raw: list[list[Cell]] = []
+    for name in names:
+        p = solution.paths.get(name)
+        raw.append([from_pymapf(c, n) for c in p] if p else [])
+    expanded = int(solution.expansions)
+    problems = check_plan(scenario, targets, raw)
+    if problems:
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        return _failed(scenario, solver, f"invalid plan from {solver}: {problems[0]}{more}", max_steps,
+                       runtime, expanded, problems)
+    arrivals = _arrivals(scenario, targets, raw)
+    makespan = max((a for a in arrivals if a is not None), default=0)
+    if makespan > max_steps:
+        return _failed(scenario, solver, f"the {solver} plan takes {makespan} steps, more than max_steps "
+                       f"{max_steps}", max_steps, runtime, expanded)
+    paths = [(p + [p[-1]] * (makespan + 1 - len(p)))[: makespan + 1] for p in raw]
+    soc = int(sum(a for a in arrivals if a is not None))
+    return MapfPlan(False, makespan, paths, arrivals, soc, expanded, None, solver, runtime)
+
+
+def _solve(scenario: Scenario, targets: Sequence[int], inst: _Instance, *, solver: MapfSolver, max_steps: int,
+           time_limit: float, seed: int) -> MapfPlan:
+    """Run the solver on the instance (our fields as PIBT / LaCAM distances); its failures become plans."""
+    started = time.perf_counter()
+    algo, observer = _make_solver(solver, max_steps=max_steps, time_limit=time_limit, seed=seed, started=started)
+    try:
+        with _fast_distances(inst.fields, inst.goal_cells):
+            solution = algo.solve(inst.problem, observer=observer)
+    except _Timeout:
+        return _failed(scenario, solver, f"{solver} found no plan within {time_limit:g} s", max_steps,
+                       time.perf_counter() - started)
+    except (MemoryError, RecursionError) as exc:
+        return _failed(scenario, solver, f"{solver} gave up: {type(exc).__name__}", max_steps,
+                       time.perf_counter() - started)
+    runtime = time.perf_counter() - started
+    if solution is None:
+        why = _no_plan_reason(solver, runtime, max_steps=max_steps, time_limit=time_limit)
+        return _failed(scenario, solver, f"{solver} found no plan {why}", max_steps, runtime)
+    return _plan_of_solution(scenario, targets, inst.names, solution, solver=solver, max_steps=max_steps,
+                             runtime=runtime)
 
 
 def plan_paths(
@@ -340,91 +504,15 @@ def plan_paths(
     than ``max_steps`` all give ``failed=True`` with ``error`` set.
     """
     check(solver, MAPF_SOLVERS, "MAPF solver")
-    import pymapf
-
-    k, n = scenario.k, scenario.size
     targets = [int(g) for g in targets]
-    if len(targets) != k:
-        raise ValueError(f"{len(targets)} targets for {k} agents")
-    for i, g in enumerate(targets):
-        if not 0 <= g < k:
-            return _failed(scenario, solver, f"agent {i + 1} has no target", max_steps)
-    if len(set(targets)) != k:
-        return _failed(scenario, solver, "two agents share a target", max_steps)
-    dist = dist if dist is not None else Distances(scenario)
-    for i, g in enumerate(targets):
-        if dist.matrix[i, g] == UNREACHABLE:
-            return _failed(scenario, solver, f"agent {i + 1} cannot reach goal {goal_label(g)}", max_steps)
-
-    grid = pymapf.GridMap(scenario.obstacles[::-1, :])  # pymapf row 0 = our top row
-    names = [f"a{i + 1}" for i in range(k)]
-    goal_cells = {names[i]: to_pymapf(scenario.goals[g], n) for i, g in enumerate(targets)}
-    agents = [pymapf.Agent(names[i], to_pymapf(scenario.agents[i], n), goal_cells[names[i]]) for i in range(k)]
-    problem = pymapf.MAPFProblem(grid, agents)
-    fields = {names[i]: dist.fields[g][::-1, :] for i, g in enumerate(targets)}
-
-    started = time.perf_counter()
-    observer: Callable[[Any], None] | None = None
-    if solver == "lacam":
-        algo = pymapf.get_solver("lacam", time_limit=time_limit, seed=seed, max_expansions=200_000)
-    elif solver == "pibt":
-        algo = pymapf.get_solver("pibt", max_timestep=max_steps, seed=seed, time_limit=time_limit)
-    elif solver == "cbs":
-        algo = pymapf.get_solver("cbs", time_limit=time_limit, max_expansions=100_000)
-    else:
-        algo = pymapf.get_solver("prioritized")
-
-        def _deadline(event: Any) -> None:
-            if time.perf_counter() - started > time_limit:
-                raise _Timeout
-
-        observer = _deadline
-
-    try:
-        with _fast_distances(fields, goal_cells):
-            solution = algo.solve(problem, observer=observer)
-    except _Timeout:
-        return _failed(scenario, solver, f"{solver} found no plan within {time_limit:g} s", max_steps,
-                       time.perf_counter() - started)
-    except (MemoryError, RecursionError) as exc:
-        return _failed(scenario, solver, f"{solver} gave up: {type(exc).__name__}", max_steps,
-                       time.perf_counter() - started)
-    runtime = time.perf_counter() - started
-    if solution is None:
-        if runtime >= time_limit:
-            why = f"within {time_limit:g} s"
-        elif solver == "lacam":
-            why = "within its 200000 expansions (LaCAM is complete only without limits)"
-        elif solver == "pibt":
-            why = f"within {max_steps} steps (PIBT is incomplete: a livelock or a dead end)"
-        elif solver == "prioritized":
-            why = "(prioritized planning is incomplete: a lower-priority agent is blocked)"
-        else:
-            why = "within its limits"
-        return _failed(scenario, solver, f"{solver} found no plan {why}", max_steps, runtime)
-
-    raw: list[list[Cell]] = []
-    for name in names:
-        p = solution.paths.get(name)
-        raw.append([from_pymapf(c, n) for c in p] if p else [])
-    expanded = int(solution.expansions)
-    problems = check_plan(scenario, targets, raw)
-    if problems:
-        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
-        return _failed(scenario, solver, f"invalid plan from {solver}: {problems[0]}{more}", max_steps,
-                       runtime, expanded, problems)
-    # Arrival = the time from which the agent stays on its goal.
-    arrivals: list[int | None] = []
-    for i, p in enumerate(raw):
-        goal = (int(scenario.goals[targets[i]][0]), int(scenario.goals[targets[i]][1]))
-        t = len(p) - 1
-        while t > 0 and p[t - 1] == goal:
-            t -= 1
-        arrivals.append(t)
-    makespan = max((a for a in arrivals if a is not None), default=0)
-    if makespan > max_steps:
-        return _failed(scenario, solver, f"the {solver} plan takes {makespan} steps, more than max_steps "
-                       f"{max_steps}", max_steps, runtime, expanded)
-    paths = [(p + [p[-1]] * (makespan + 1 - len(p)))[: makespan + 1] for p in raw]
-    soc = int(sum(a for a in arrivals if a is not None))
-    return MapfPlan(False, makespan, paths, arrivals, soc, expanded, None, solver, runtime)
+    if len(targets) != scenario.k:
+        raise ValueError(f"{len(targets)} targets for {scenario.k} agents")
+    error = _target_error(scenario, targets)
+    if error is None:
+        dist = dist if dist is not None else Distances(scenario)
+        error = _unreachable_error(dist, targets)
+    if error is not None:
+        return _failed(scenario, solver, error, max_steps)
+    assert dist is not None
+    inst = _build_instance(scenario, targets, dist)
+    return _solve(scenario, targets, inst, solver=solver, max_steps=max_steps, time_limit=time_limit, seed=seed)
