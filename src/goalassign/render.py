@@ -20,6 +20,7 @@ from __future__ import annotations
 import io
 import threading
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -73,19 +74,51 @@ def draw_state(
     ``positions`` (k, 2) default to the scenario's start cells, ``active`` to
     all agents, ``remaining`` to all goals. Only active agents and remaining
     goals are drawn. Font sizes scale with the axes' size in pixels.
-    """
-    from matplotlib.patches import Circle, Rectangle
 
+    The phases draw in a fixed order (the PNG bytes depend on it): the white
+    board, the grid lines, the obstacles, the corner bars, the goals, the
+    agents, the cell indices, the borders.
+    """
     n = scenario.size
     pos = np.asarray(scenario.agents if positions is None else positions, dtype=np.int64).reshape(-1, 2)
     act = np.ones(scenario.k, dtype=bool) if active is None else np.asarray(active, dtype=bool)
     rem = list(range(scenario.k)) if remaining is None else [int(g) for g in remaining]
 
+    lay = _layout(ax, n, borders)
+    _draw_board(ax, n, lay.margin)
+    _draw_grid_lines(ax, n, lay.cell_pt)
+    label_fs = lay.cell_pt * 0.55
+    used = _draw_obstacles(ax, scenario, label_fs)
+    _draw_corner_bars(ax, scenario.obstacles, lay.cell_pt)
+    used |= _draw_goals(ax, scenario, rem, label_fs)
+    used |= _draw_agents(ax, pos, act, label_fs)
+    if indices:
+        _draw_indices(ax, n, lay.cell_pt, used)
+    if borders:
+        _draw_borders(ax, n, lay.margin)
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """Sizes of one drawing: ``margin`` is the border thickness in cells, ``cell_pt`` one cell in points."""
+
+    margin: float
+    cell_pt: float
+
+
+def _layout(ax: Any, n: int, borders: bool) -> _Layout:
+    """The border thickness and the cell size of an ``n`` x ``n`` grid on ``ax`` (from its size in pixels)."""
     fig = ax.figure
     width_px = ax.get_position().width * fig.get_figwidth() * fig.dpi
     border_px = max(3.0, width_px * BORDER_FRACTION) if borders else 0.0
     margin = border_px * n / (width_px - 2 * border_px)  # border thickness in cells
     cell_pt = (width_px - 2 * border_px) / n * 72.0 / fig.dpi  # one cell, in points
+    return _Layout(margin, cell_pt)
+
+
+def _draw_board(ax: Any, n: int, margin: float) -> None:
+    """Limits (the grid plus the borders), equal aspect, no axes, and the white board under the grid."""
+    from matplotlib.patches import Rectangle
 
     ax.set_xlim(-margin, n + margin)
     ax.set_ylim(-margin, n + margin)
@@ -93,60 +126,100 @@ def draw_state(
     ax.set_axis_off()
     ax.add_patch(Rectangle((0, 0), n, n, facecolor="white", edgecolor="none", zorder=0))
 
+
+def _draw_grid_lines(ax: Any, n: int, cell_pt: float) -> None:
+    """Thin grey lines between the cells (thinner on small cells)."""
     grid_lw = max(0.3, min(1.0, cell_pt * 0.03))
     lines = np.arange(n + 1)
     ax.vlines(lines, 0, n, colors=GRID_COLOUR, linewidth=grid_lw, zorder=1)
     ax.hlines(lines, 0, n, colors=GRID_COLOUR, linewidth=grid_lw, zorder=1)
 
+
+def _cell_label(ax: Any, r: int, c: int, text: str, fontsize: float, zorder: float) -> None:
+    """White bold text centred on cell ``(r, c)``."""
+    ax.text(c + 0.5, r + 0.5, text, color="white", ha="center", va="center",
+            fontsize=fontsize, fontweight="bold", zorder=zorder)
+
+
+def _draw_obstacles(ax: Any, scenario: Scenario, label_fs: float) -> set[tuple[int, int]]:
+    """Black cells with a white "O"; returns the cells drawn."""
+    from matplotlib.patches import Rectangle
+
     used: set[tuple[int, int]] = set()
-    label_fs = cell_pt * 0.55
     for r, c in scenario.obstacle_cells:
         used.add((r, c))
         ax.add_patch(Rectangle((c, r), 1, 1, facecolor="black", edgecolor="none", zorder=2))
-        ax.text(c + 0.5, r + 0.5, "O", color="white", ha="center", va="center",
-                fontsize=label_fs * 0.8, fontweight="bold", zorder=3)
+        _cell_label(ax, r, c, "O", label_fs * 0.8, 3)
+    return used
 
+
+def _draw_corner_bars(ax: Any, obstacles: np.ndarray, cell_pt: float) -> None:
+    """A thick black diagonal bar across each corner where two obstacles touch only there."""
     bar_lw = max(1.5, cell_pt * 0.22)
-    for (r1, c1), (r2, c2) in corner_touches(scenario.obstacles):
+    for (r1, c1), (r2, c2) in corner_touches(obstacles):
         # centre to centre: only the part across the shared corner shows on white
         ax.plot([c1 + 0.5, c2 + 0.5], [r1 + 0.5, r2 + 0.5], color="black", linewidth=bar_lw,
                 solid_capstyle="butt", zorder=2.5)
 
+
+def _label_size(label_fs: float, label: str) -> float:
+    """Font size of a goal letter or agent number: smaller as the label gets longer."""
+    return float(label_fs / max(1, len(label)) ** 0.5)
+
+
+def _draw_goals(ax: Any, scenario: Scenario, remaining: Sequence[int], label_fs: float) -> set[tuple[int, int]]:
+    """Red squares with the white letters of the remaining goals; returns the cells drawn."""
+    from matplotlib.patches import Rectangle
+
+    used: set[tuple[int, int]] = set()
     inset = 0.08
-    for g in rem:
+    for g in remaining:
         r, c = int(scenario.goals[g][0]), int(scenario.goals[g][1])
         used.add((r, c))
         ax.add_patch(Rectangle((c + inset, r + inset), 1 - 2 * inset, 1 - 2 * inset,
                                facecolor=GOAL_COLOUR, edgecolor="none", zorder=2))
         label = goal_label(g)
-        ax.text(c + 0.5, r + 0.5, label, color="white", ha="center", va="center",
-                fontsize=label_fs / max(1, len(label)) ** 0.5, fontweight="bold", zorder=3)
+        _cell_label(ax, r, c, label, _label_size(label_fs, label), 3)
+    return used
 
-    for i in np.nonzero(act)[0]:
-        r, c = int(pos[i][0]), int(pos[i][1])
+
+def _draw_agents(ax: Any, positions: np.ndarray, active: np.ndarray, label_fs: float) -> set[tuple[int, int]]:
+    """Blue circles with the white numbers (1-based) of the active agents; returns the cells drawn."""
+    from matplotlib.patches import Circle
+
+    used: set[tuple[int, int]] = set()
+    for i in np.nonzero(active)[0]:
+        r, c = int(positions[i][0]), int(positions[i][1])
         used.add((r, c))
         ax.add_patch(Circle((c + 0.5, r + 0.5), 0.42, facecolor=AGENT_COLOUR, edgecolor="none", zorder=5))
         label = str(int(i) + 1)
-        ax.text(c + 0.5, r + 0.5, label, color="white", ha="center", va="center",
-                fontsize=label_fs / max(1, len(label)) ** 0.5, fontweight="bold", zorder=6)
+        _cell_label(ax, r, c, label, _label_size(label_fs, label), 6)
+    return used
 
-    if indices:
-        width = len(str(n * n))
-        idx_fs = min(cell_pt * 0.9 / max(2, width) * 0.95, cell_pt * 0.32)
-        if idx_fs >= 2.0:  # unreadably small on very large grids: leave them out
-            for r in range(n):
-                for c in range(n):
-                    if (r, c) in used:
-                        continue
-                    ax.text(c + 0.5, r + 0.5, f"{r * n + c + 1:0{width}d}", color=INDEX_COLOUR,
-                            ha="center", va="center", fontsize=idx_fs, zorder=1)
 
-    if borders:
-        b = margin
-        ax.add_patch(Rectangle((-b, n), n + 2 * b, b, facecolor=BORDER_COLOURS["top"], edgecolor="none", zorder=7))
-        ax.add_patch(Rectangle((-b, -b), n + 2 * b, b, facecolor=BORDER_COLOURS["bottom"], edgecolor="none", zorder=7))
-        ax.add_patch(Rectangle((-b, 0), b, n, facecolor=BORDER_COLOURS["left"], edgecolor="none", zorder=7))
-        ax.add_patch(Rectangle((n, 0), b, n, facecolor=BORDER_COLOURS["right"], edgecolor="none", zorder=7))
+def _draw_indices(ax: Any, n: int, cell_pt: float, used: set[tuple[int, int]]) -> None:
+    """The grey index ``r*N + c + 1`` (zero-padded) of every cell not in ``used``, unless it would be unreadable."""
+    width = len(str(n * n))
+    idx_fs = min(cell_pt * 0.9 / max(2, width) * 0.95, cell_pt * 0.32)
+    if idx_fs < 2.0:  # unreadably small on very large grids: leave them out
+        return
+    for r in range(n):
+        for c in range(n):
+            if (r, c) in used:
+                continue
+            ax.text(c + 0.5, r + 0.5, f"{r * n + c + 1:0{width}d}", color=INDEX_COLOUR,
+                    ha="center", va="center", fontsize=idx_fs, zorder=1)
+
+
+def _draw_borders(ax: Any, n: int, margin: float) -> None:
+    """The thick coloured borders: top green, bottom orange, left yellow, right blue."""
+    from matplotlib.patches import Rectangle
+
+    b = margin
+    ax.add_patch(Rectangle((-b, n), n + 2 * b, b, facecolor=BORDER_COLOURS["top"], edgecolor="none", zorder=7))
+    ax.add_patch(Rectangle((-b, -b), n + 2 * b, b, facecolor=BORDER_COLOURS["bottom"], edgecolor="none", zorder=7))
+    ax.add_patch(Rectangle((-b, 0), b, n, facecolor=BORDER_COLOURS["left"], edgecolor="none", zorder=7))
+    ax.add_patch(Rectangle((n, 0), b, n, facecolor=BORDER_COLOURS["right"], edgecolor="none", zorder=7))
 
 
 def render_state(
