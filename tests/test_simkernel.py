@@ -1,6 +1,6 @@
 """The compiled reference simulation (goalassign.simkernel) against the Python step loop, world by world.
 
-A run that records its steps always takes the Python path (``simulate._step_reference``),
+A run that records its steps always takes the Python path (``episode.step_reference``),
 so the same strategy with and without ``record_steps`` compares the two implementations.
 """
 

@@ -264,7 +264,7 @@ def test_reference_is_deterministic_and_paths_are_legal() -> None:
 def test_big_grids_read_fields_from_their_arrays(monkeypatch: pytest.MonkeyPatch) -> None:
     """Above LIST_MAX_CELLS the step loops read the numpy fields directly (no 600 MB nested-list copy
     per goal on a 4096x4096 grid): same episodes, world by world."""
-    from goalassign.simulate import _Grid
+    from goalassign.episode import Grid
 
     worlds = generate("paper", 40, seed=5).scenarios
     specs = [StrategySpec(policy="greedy", ranking=r, execution=e) for r in ("every-step", "once")
@@ -276,5 +276,5 @@ def test_big_grids_read_fields_from_their_arrays(monkeypatch: pytest.MonkeyPatch
                 for r in [run_strategy(sc, s, distances=Distances(sc), record_steps=True)]]
 
     lists = outcomes()
-    monkeypatch.setattr(_Grid, "LIST_MAX_CELLS", 0)
+    monkeypatch.setattr(Grid, "LIST_MAX_CELLS", 0)
     assert outcomes() == lists

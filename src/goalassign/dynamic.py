@@ -1,8 +1,8 @@
 """Dynamic worlds: an episode whose world changes during the run (:mod:`goalassign.events`).
 
-The episode runs the ``reference`` execution model of :mod:`goalassign.simulate`
-with its own functions (``_Episode``, ``_step_reference``, ``_finish``,
-``_drop_lost_targets``), so between events every rule is the reference one.
+The episode runs the ``reference`` execution model with the state and rules of
+:mod:`goalassign.episode` (``Episode``, ``step_reference``, ``finish``,
+``drop_lost_targets``), so between events every rule is the reference one.
 Each step ``t``:
 
 1. **Events.** The events of step ``t`` apply in file order: ``add_goal`` adds a
@@ -68,20 +68,11 @@ from typing import Any
 import numpy as np
 
 from .distance import Distances, agent_goal_matrix, distance_fields, field_dtype
+from .episode import Episode, Grid, drop_lost_targets, finish, step_reference
 from .errors import InputError
 from .events import Event, stream_events
 from .policies.base import Policy
-from .simulate import (
-    EpisodeOptions,
-    EpisodeResult,
-    _drop_lost_targets,
-    _Episode,
-    _finish,
-    _Grid,
-    _Outcome,
-    _step_reference,
-    episode_result,
-)
+from .simulate import EpisodeOptions, EpisodeResult, Outcome, episode_result
 from .state import EpisodeContext
 from .world import Scenario
 
@@ -100,13 +91,13 @@ class _WorldDistances(Distances):
 class _World:
     """The changing world of one episode: obstacles, the goals so far, their fields, and the step loop's grid."""
 
-    def __init__(self, scenario: Scenario, distances: Distances, ep: _Episode) -> None:
+    def __init__(self, scenario: Scenario, distances: Distances, ep: Episode) -> None:
         self.base = scenario
         self.ep = ep
         self.obstacles = scenario.obstacles.copy()
         self.goals: list[tuple[int, int]] = [(int(r), int(c)) for r, c in scenario.goals.tolist()]
         self.fields = distances.fields
-        self.grid = _Grid(distances)
+        self.grid = Grid(distances)
         ep.field, ep.neighbours = self.grid.field, self.grid.neighbours
 
     def apply(self, events: Sequence[Event], t: int, appeared: list[int]) -> None:
@@ -141,7 +132,7 @@ class _World:
             self.fields = np.concatenate([self.fields, new])
         dist = _WorldDistances(sc, self.fields)
         if reshaped:
-            self.grid = _Grid(dist)
+            self.grid = Grid(dist)
             self.ep.field, self.ep.neighbours = self.grid.field, self.grid.neighbours
         else:  # same obstacles: the old fields' list copies and the neighbour lists stay valid
             self.grid.arrays = self.fields
@@ -168,7 +159,7 @@ def dynamic_stats(applied: int, goals_total: int, service: list[int], makespan: 
 class _Service:
     """Which goals appeared and were served when, and the finish rule of a task stream (module docstring, 5)."""
 
-    def __init__(self, ep: _Episode, events: Sequence[Event]) -> None:
+    def __init__(self, ep: Episode, events: Sequence[Event]) -> None:
         k = ep.sc.k
         self.ep = ep
         self.adds_left = sum(ev.kind == "add_goal" for ev in events)
@@ -186,7 +177,7 @@ class _Service:
         """The finish rule; then agents that served a goal are free again or leave. Returns the agents on the
         board and whether one became free again."""
         st = self.ep.state
-        still = _finish(self.ep, agents, now, self.arrivals, self.finished_on, False)
+        still = finish(self.ep, agents, now, self.arrivals, self.finished_on, False)
         done = sorted(set(agents) - set(still))
         for i in done:
             g = self.finished_on[i]
@@ -204,10 +195,10 @@ class _Service:
         return [self.served_at[g] - self.appeared[g] for g in sorted(self.served_at)]
 
 
-def _start(scenario: Scenario, policy: Policy, base: Distances, opts: EpisodeOptions) -> tuple[_Episode, _World]:
+def _start(scenario: Scenario, policy: Policy, base: Distances, opts: EpisodeOptions) -> tuple[Episode, _World]:
     """The episode and its changing world at t = 0: the agents see the world now, not the events to come."""
     policy.start(EpisodeContext(scenario, base, opts.seed, scenario.name, opts.trial))
-    ep = _Episode(scenario, policy, base, opts.protocol, opts.record_steps)
+    ep = Episode(scenario, policy, base, opts.protocol, opts.record_steps)
     ep.negotiation = (int(opts.rounds), int(opts.message_tokens))
     ep.state.scenario = replace(scenario, events=())
     world = _World(scenario, base, ep)
@@ -231,7 +222,7 @@ def run_dynamic(scenario: Scenario, policy: Policy, opts: EpisodeOptions | None 
     if opts.execution != "reference":
         raise InputError(f"{what}: it runs under execution 'reference' only, not {opts.execution!r}")
     events = stream_events(scenario, opts.stream_goals, opts.stream_rate, opts.seed)
-    step = _step_reference
+    step = step_reference
     if opts.navigation == "llm":
         from .navigation import step_llm
 
@@ -269,13 +260,13 @@ def run_dynamic(scenario: Scenario, policy: Policy, opts: EpisodeOptions | None 
         agents, freed = svc.serve(agents, t)
         rank = rank or freed
         if ranking == "once" and lost_target == "stand":
-            _drop_lost_targets(st, agents)
+            drop_lost_targets(st, agents)
         if svc.all_served:
             break
 
     failed = not svc.all_served
     service = svc.times()
-    out = _Outcome(max_steps if failed else t, failed, svc.arrivals, svc.finished_on, collisions,
+    out = Outcome(max_steps if failed else t, failed, svc.arrivals, svc.finished_on, collisions,
                    None if failed else int(sum(service)))
     return episode_result(ep, out, opts, initial=initial if initial is not None else [-1] * scenario.k,
                           static_makespan=None, optimal_makespan=None,

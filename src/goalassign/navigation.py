@@ -11,7 +11,7 @@ target, and the answer format ``{"move": "up"}``. The agents of a step ask at
 the same time (in parallel with ``concurrency`` > 1); no agent sees another's
 answer.
 
-Legality is exactly the reference step's (:func:`goalassign.simulate._step_reference`):
+Legality is exactly the reference step's (:func:`goalassign.episode.step_reference`):
 
 * a move onto an obstacle, off the grid, or onto a cell occupied by an agent
   at the start of the step is **illegal**; ``stay`` is always legal;
@@ -49,10 +49,10 @@ from .distance import UNREACHABLE
 from .world import MOVE_NAMES, MOVES, goal_label
 
 if TYPE_CHECKING:
+    from .episode import Episode
     from .llm.callrecord import ModelCall
     from .llm.prompt import PromptTemplate
     from .policies.llm import LLMPolicy
-    from .simulate import _Episode
     from .spec import StrategySpec
 
 __all__ = ["MOVE_MAX_TOKENS", "MOVE_WORDS", "WINDOW", "MoveDecoding", "Neighbour", "bfs_move", "move_schema",
@@ -127,7 +127,7 @@ class Neighbour:
         return self.blocked is None
 
 
-def walk_field(ep: _Episode, i: int) -> Any:
+def walk_field(ep: Episode, i: int) -> Any:
     """The distance field agent ``i`` walks down this step, as the reference step takes it: its target's;
     under ``view_radius`` its belief field of the target, or without a target the distance to the nearest
     cell it has not seen (:meth:`goalassign.views.Beliefs.field`, which also lets the agent look around).
@@ -139,7 +139,7 @@ def walk_field(ep: _Episode, i: int) -> Any:
     return f
 
 
-def neighbourhood(ep: _Episode, i: int, occupant: dict[tuple[int, int], int], f: Any) -> list[Neighbour]:
+def neighbourhood(ep: Episode, i: int, occupant: dict[tuple[int, int], int], f: Any) -> list[Neighbour]:
     """Agent ``i``'s four moves, in MOVES order, under the reference blocking rule.
 
     ``occupant``: the cell of every active agent at the start of the step -> that agent (0-based);
@@ -207,7 +207,7 @@ def _steps(d: int | None) -> str:
     return "unreachable" if d is None else f"{d} step" + ("" if d == 1 else "s")
 
 
-def move_variables(ep: _Episode, i: int, neighbours: list[Neighbour], occupant: dict[tuple[int, int], int],
+def move_variables(ep: Episode, i: int, neighbours: list[Neighbour], occupant: dict[tuple[int, int], int],
                    f: Any, memory: bool = True) -> dict[str, Any]:
     """The variables of agent ``i``'s move prompt (see ``templates/move.j2``); ``f``: :func:`walk_field`."""
     st = ep.state
@@ -289,7 +289,7 @@ def move_variables(ep: _Episode, i: int, neighbours: list[Neighbour], occupant: 
 # ----------------------------------------------------------------------------- the calls
 
 
-def _ask_move(policy: LLMPolicy, ep: _Episode, i: int, neighbours: list[Neighbour],
+def _ask_move(policy: LLMPolicy, ep: Episode, i: int, neighbours: list[Neighbour],
               occupant: dict[tuple[int, int], int], f: Any) -> tuple[str | None, ModelCall]:
     """One move call of agent ``i``: (the parsed move or None, the call record, its legality not yet judged)."""
     from .llm.backends import Request
@@ -321,7 +321,7 @@ def _ask_move(policy: LLMPolicy, ep: _Episode, i: int, neighbours: list[Neighbou
     return move, call.answered(done, identity=ident, cache_key=key)
 
 
-def ask_moves(ep: _Episode, fields: dict[int, Any], occupant: dict[tuple[int, int], int]) -> dict[int, str]:
+def ask_moves(ep: Episode, fields: dict[int, Any], occupant: dict[tuple[int, int], int]) -> dict[int, str]:
     """Each agent of ``fields`` (active, with a field to walk down: :func:`walk_field`) asks its model for a
     move; returns agent -> the move it makes, an illegal or unparsable answer already turned into ``stay``
     (and counted)."""
@@ -368,13 +368,13 @@ def ask_moves(ep: _Episode, fields: dict[int, Any], occupant: dict[tuple[int, in
     return out
 
 
-def step_llm(ep: _Episode, agents: list[int]) -> int:
+def step_llm(ep: Episode, agents: list[int]) -> int:
     """Steps 3 and 4 of the reference rules with the moves from the agents' models; returns the collisions.
 
-    The same blocking and collision rules as :func:`goalassign.simulate._step_reference`: cells occupied
+    The same blocking and collision rules as :func:`goalassign.episode.step_reference`: cells occupied
     at the start of the step are blocked, and on a same-cell proposal the lower-numbered agent moves.
     """
-    from .simulate import collide
+    from .episode import collide
 
     occupant = {ep.cells[i]: i for i in agents}  # cells occupied at the start of the step
     fields = {i: walk_field(ep, i) for i in agents}

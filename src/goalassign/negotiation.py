@@ -39,10 +39,10 @@ from .state import AgentView
 from .world import goal_label
 
 if TYPE_CHECKING:
+    from .episode import Episode
     from .llm.prompt import PromptTemplate
     from .policies.base import Policy
     from .policies.llm import LLMPolicy
-    from .simulate import _Episode
 
 __all__ = ["Message", "current_exchange", "exchange_section", "negotiate"]
 
@@ -102,7 +102,7 @@ def _one_line(text: str) -> str:
     return " ".join(text.split())
 
 
-def negotiate(ep: _Episode, agents: list[int], rounds: int, message_tokens: int) -> list[Message]:
+def negotiate(ep: Episode, agents: list[int], rounds: int, message_tokens: int) -> list[Message]:
     """Run the rounds of one ranking step for the active ``agents``; returns the exchange."""
     from .policies.llm import LLMPolicy
 

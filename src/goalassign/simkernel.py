@@ -1,7 +1,7 @@
 """The ``reference`` step simulation of the classical policies, compiled.
 
-Same rules as :mod:`goalassign.simulate` (``_step_reference``, ``_finish`` and
-the loop of ``run_episode``), over arrays instead of Python objects, with no
+Same rules as :mod:`goalassign.episode` (``step_reference``, ``finish``) and
+:mod:`goalassign.simulate` (the loop of ``run_episode``), over arrays instead of Python objects, with no
 Python per agent per step:
 
 * every step, active agents (index order) move to the free neighbour not
@@ -46,8 +46,8 @@ import numpy as np
 
 if TYPE_CHECKING:
     from .distance import Distances
+    from .episode import Episode
     from .policies.base import Policy
-    from .simulate import _Episode
 
 #: Whether the kernels run at all (False: every strategy takes the Python path; for comparisons).
 #: The environment variable ``GOALASSIGN_SIMKERNEL=0`` turns them off in a new process.
@@ -319,7 +319,7 @@ def prefers_cell_major(spec: Any, record_steps: bool = False) -> bool:
             and spec.information == "full")
 
 
-def first_targets(ep: _Episode, policy: Policy, protocol: str, record_steps: bool) -> np.ndarray | None:
+def first_targets(ep: Episode, policy: Policy, protocol: str, record_steps: bool) -> np.ndarray | None:
     """The t=0 targets (k,), -1 = none, of greedy, optimal and min-sum, resolved in the kernel.
 
     The same targets as ``ep.rank_and_resolve`` (the policy's rankings, serial
@@ -400,7 +400,7 @@ def _board(dist: Distances) -> _Board:
     return board
 
 
-def run_reference(ep: _Episode, policy: Policy, *, ranking: str, max_steps: int, lost_target: str) -> KernelRun:
+def run_reference(ep: Episode, policy: Policy, *, ranking: str, max_steps: int, lost_target: str) -> KernelRun:
     """The reference step loop of ``run_episode`` for a strategy :func:`covers` accepts.
 
     ``ep.state.targets`` holds the t=0 targets the policy's own ranking gave.
