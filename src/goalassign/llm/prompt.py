@@ -180,34 +180,112 @@ def _cell(r: int, c: int, n: int) -> str:
 
 
 def prompt_variables(view: AgentView, opts: PromptOptions) -> dict[str, Any]:
-    """Every template variable of one agent's prompt (see the module docstring)."""
+    """Every template variable of one agent's prompt (see the module docstring).
+
+    One group of variables per helper, merged in the order the module docstring lists them.
+    """
+    letters = [goal_label(g) for g in view.state.remaining]
+    return {
+        **_self_variables(view, opts),
+        **_goal_variables(view),
+        **_agent_variables(view),
+        **_obstacle_variables(view, opts),
+        **_distance_variables(view, opts, letters),
+        **_declared_variables(view, opts),
+        **_memory_variables(view, opts),
+        "reference_defects": bool(opts.reference_defects),
+        "image": bool(opts.image),
+        "answer_format": ANSWER_FORMAT,
+        "restricted": _restricted(view),
+    }
+
+
+def _restricted(view: AgentView) -> bool:
+    """Restricted information: the prompt shows only the agent's own data."""
+    return view.information != "full"
+
+
+def _self_variables(view: AgentView, opts: PromptOptions) -> dict[str, Any]:
+    """Who and where the agent is, the board's counts and the clock."""
     st = view.state
     sc = st.scenario
-    n = sc.size
-    me = view.index
-    restricted = view.information != "full"
     r0, c0 = view.position
+    return {
+        "agent": view.index + 1,
+        "size": sc.size,
+        "n_agents": len(st.active_agents),
+        "n_goals": len(st.remaining),
+        "n_agents_total": sc.k,
+        "n_goals_total": len(sc.goals),
+        "t": int(st.t),
+        "round": 2 if st.provisional is not None else 1,
+        "ranking_mode": opts.ranking,
+        "position": _pos(r0, c0),
+        "row": r0,
+        "col": c0,
+        "cell": _cell(r0, c0, sc.size),
+    }
+
+
+def _goal_variables(view: AgentView) -> dict[str, Any]:
+    """The unclaimed goals (letters, cells) and the letters of the claimed ones."""
+    st = view.state
+    sc = st.scenario
     remaining = list(st.remaining)
     letters = [goal_label(g) for g in remaining]
     goals = []
     for g in remaining:
         r, c = int(sc.goals[g][0]), int(sc.goals[g][1])
-        goals.append({"letter": goal_label(g), "row": r, "col": c, "pos": _pos(r, c), "cell": _cell(r, c, n)})
+        goals.append({"letter": goal_label(g), "row": r, "col": c, "pos": _pos(r, c), "cell": _cell(r, c, sc.size)})
     unclaimed = set(remaining)
     claimed = [goal_label(g) for g in range(len(sc.goals)) if g not in unclaimed]  # more than k in a dynamic world
+    return {
+        "letters": letters,
+        "letters_text": ", ".join(letters),
+        "goals": goals,
+        "goals_text": "; ".join(f"{g['letter']} at {g['pos']}" for g in goals),
+        "claimed_text": ", ".join(claimed),
+    }
 
+
+def _agent_variables(view: AgentView) -> dict[str, Any]:
+    """The other active agents (hidden under restricted information) and every active agent's cell."""
+    st = view.state
+    n = st.scenario.size
+    restricted = _restricted(view)
     others = []
     for i in st.active_agents:
-        if i == me:
+        if i == view.index:
             continue
         r, c = int(st.positions[i][0]), int(st.positions[i][1])
         others.append({"number": i + 1, "row": r, "col": c, "pos": _pos(r, c), "cell": _cell(r, c, n)})
-    obstacles = list(REFERENCE_OBSTACLES) if opts.reference_defects else sc.obstacle_cells
+    return {
+        "others": [] if restricted else others,
+        "agents_text": "; ".join(
+            f"{i + 1} at {_pos(int(st.positions[i][0]), int(st.positions[i][1]))}" for i in st.active_agents),
+        "others_text": "none" if restricted or not others else "; ".join(f"agent {o['number']} at {o['pos']}" for o in others),
+    }
 
-    # Distance table: current cells, around obstacles, other agents ignored.
-    rows_agents = [me] if restricted else st.active_agents
+
+def _obstacle_variables(view: AgentView, opts: PromptOptions) -> dict[str, Any]:
+    """The world's obstacle cells (the reference code's fixed list with ``reference_defects``)."""
+    obstacles = list(REFERENCE_OBSTACLES) if opts.reference_defects else view.state.scenario.obstacle_cells
+    return {
+        "obstacles": obstacles,
+        "obstacles_text": ", ".join(_pos(r, c) for r, c in obstacles) or "none",
+        "obstacle_rows_text": _by_row(obstacles),
+        "n_obstacles": len(obstacles),
+    }
+
+
+def _distance_variables(view: AgentView, opts: PromptOptions, letters: list[str]) -> dict[str, Any]:
+    """The distance tables: current cells, around obstacles, other agents ignored."""
+    st = view.state
+    me = view.index
+    restricted = _restricted(view)
+    remaining = list(st.remaining)
     distance_rows = []
-    for i in rows_agents:
+    for i in ([me] if restricted else st.active_agents):
         r, c = int(st.positions[i][0]), int(st.positions[i][1])
         d: Any = st.distances.fields[remaining, r, c] if remaining else []
         distance_rows.append({
@@ -216,7 +294,19 @@ def prompt_variables(view: AgentView, opts: PromptOptions) -> dict[str, Any]:
             "distances": {lab: (None if int(v) == UNREACHABLE else int(v)) for lab, v in zip(letters, d, strict=True)},
         })
     table = _distance_table(distance_rows, letters)
+    return {
+        "show_distances": bool(opts.distances),
+        "distance_table": table,
+        "distance_rows": distance_rows,
+        "full_distance_table": _full_table(st, me, restricted),
+        "team_distance_table": _distance_table(
+            [{**row, "is_self": False} for row in distance_rows], letters) if not restricted else table,
+    }
 
+
+def _declared_variables(view: AgentView, opts: PromptOptions) -> dict[str, Any]:
+    """The other agents' declared targets: the previous step's, or the two-round protocol's provisional ones."""
+    st = view.state
     declared: list[dict[str, Any]] = []
     declared_kind = ""
     source = None
@@ -226,56 +316,29 @@ def prompt_variables(view: AgentView, opts: PromptOptions) -> dict[str, Any]:
         source, declared_kind = st.provisional, "provisional first-round choices"
     if source is not None:
         for i in st.active_agents:
-            if i == me:
+            if i == view.index:
                 continue
             g = int(source[i])
             declared.append({"agent": i + 1, "goal": goal_label(g) if g >= 0 else None})
-    declared_text = "; ".join(f"agent {d['agent']} -> {d['goal'] or 'none'}" for d in declared)
+    return {
+        "others_mode": opts.others,
+        "declared": declared,
+        "declared_text": "; ".join(f"agent {d['agent']} -> {d['goal'] or 'none'}" for d in declared),
+        "declared_kind": declared_kind,
+    }
 
+
+def _memory_variables(view: AgentView, opts: PromptOptions) -> dict[str, Any]:
+    """The memory variant: this agent's last :data:`MEMORY` moves, cells, answers and assigned targets."""
+    st = view.state
+    me = view.index
     moves = list(st.moves[me][-MEMORY:]) if st.moves and opts.memory else []
     cells = st.trail[me][-(MEMORY + 1):] if st.trail and opts.memory else []
     trail = [f"{_pos(*a)} -> {_pos(*b)}" for a, b in zip(cells, cells[1:], strict=False)]
     selections = [{"step": t_, "goal": goal_label(g) if g >= 0 else "none", "explanation": e}
                   for t_, g, e in (st.answers[me][-MEMORY:] if st.answers and opts.memory else [])]
     choices = [goal_label(g) if g >= 0 else "none" for g in (st.choices[me][-MEMORY:] if st.choices and opts.memory else [])]
-
     return {
-        "agent": me + 1,
-        "size": n,
-        "n_agents": len(st.active_agents),
-        "n_goals": len(remaining),
-        "n_agents_total": sc.k,
-        "n_goals_total": len(sc.goals),
-        "t": int(st.t),
-        "round": 2 if st.provisional is not None else 1,
-        "ranking_mode": opts.ranking,
-        "position": _pos(r0, c0),
-        "row": r0,
-        "col": c0,
-        "cell": _cell(r0, c0, n),
-        "letters": letters,
-        "letters_text": ", ".join(letters),
-        "goals": goals,
-        "goals_text": "; ".join(f"{g['letter']} at {g['pos']}" for g in goals),
-        "claimed_text": ", ".join(claimed),
-        "others": [] if restricted else others,
-        "agents_text": "; ".join(
-            f"{i + 1} at {_pos(int(st.positions[i][0]), int(st.positions[i][1]))}" for i in st.active_agents),
-        "others_text": "none" if restricted or not others else "; ".join(f"agent {o['number']} at {o['pos']}" for o in others),
-        "obstacles": obstacles,
-        "obstacles_text": ", ".join(_pos(r, c) for r, c in obstacles) or "none",
-        "obstacle_rows_text": _by_row(obstacles),
-        "n_obstacles": len(obstacles),
-        "show_distances": bool(opts.distances),
-        "distance_table": table,
-        "distance_rows": distance_rows,
-        "full_distance_table": _full_table(st, me, restricted),
-        "team_distance_table": _distance_table(
-            [{**row, "is_self": False} for row in distance_rows], letters) if not restricted else table,
-        "others_mode": opts.others,
-        "declared": declared,
-        "declared_text": declared_text,
-        "declared_kind": declared_kind,
         "memory": bool(opts.memory),
         "last_moves": moves,
         "last_choices": choices,
@@ -287,10 +350,6 @@ def prompt_variables(view: AgentView, opts: PromptOptions) -> dict[str, Any]:
         "selections_text": "; ".join(
             f"step {x['step']}: goal {x['goal']}" + (f" ({_one_line(x['explanation'])})" if x["explanation"] else "")
             for x in selections) or "none yet",
-        "reference_defects": bool(opts.reference_defects),
-        "image": bool(opts.image),
-        "answer_format": ANSWER_FORMAT,
-        "restricted": restricted,
     }
 
 
