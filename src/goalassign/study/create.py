@@ -85,10 +85,23 @@ def _order(cfg: StudyConfig, index: int, n: int) -> list[int]:
     return [int(i) for i in np.random.default_rng([cfg.seed, 11, index]).permutation(n)]
 
 
+#: One task row before it is stored: (world, agent or None in planner mode, team, practice 0/1).
+_TaskRow = tuple[str, int | None, str, int]
+
+
+@dataclass(frozen=True)
+class _Roster:
+    """The participants as dealt: ids, conditions, link tokens, world orders (indices) and teams."""
+
+    pids: list[str]
+    conds: list[str]
+    tokens: list[str]
+    orders: list[list[int]]
+    teams: dict[str, list[str]]
+
+
 def create_study(cfg: StudyConfig, out: str | Path, *, force_base_url: str | None = None) -> CreatedStudy:
     """Create the study folder ``out`` (refused if it already holds a study)."""
-    from ..render import render_state
-
     folder = Path(out)
     if (folder / STUDY_DB).exists():
         raise InputError("already holds a study; choose a new --out", folder)
@@ -96,44 +109,71 @@ def create_study(cfg: StudyConfig, out: str | Path, *, force_base_url: str | Non
         cfg = cfg.model_copy(update={"base_url": force_base_url})
     worlds = study_worlds(cfg)
     practice = practice_world(cfg) if cfg.practice else None
-    base = cfg.base_url.rstrip("/")
+    roster = _roster(cfg, len(worlds))
+    tasks = _tasks(cfg, roster, worlds, practice)
+    _write_images(folder, ([practice] if practice is not None else []) + worlds)
+    admin = new_token()
+    _write_store(folder, cfg, admin, roster, worlds, practice, tasks)
+    write_atomic(folder / "study.yaml", yaml.safe_dump(json.loads(cfg.model_dump_json()), sort_keys=False))
+    csv_path, admin_url = _write_links(folder, cfg.base_url.rstrip("/"), roster, admin)
+    n_tasks = sum(len(ts) for ts in tasks.values())
+    return CreatedStudy(folder, csv_path, admin_url, len(roster.pids), n_tasks, len(worlds))
 
+
+def _roster(cfg: StudyConfig, n_worlds: int) -> _Roster:
+    """Deal the participants: ids ``P001``..., conditions, fresh tokens, world orders and teams."""
     width = max(3, len(str(cfg.participants)))
     pids = [f"P{i + 1:0{width}d}" for i in range(cfg.participants)]
     conds = _conditions(cfg)
     tokens = [new_token() for _ in pids]
-    orders = [_order(cfg, i, len(worlds)) for i in range(len(pids))]
-    teams = _teams(cfg, pids, conds)
+    orders = [_order(cfg, i, n_worlds) for i in range(len(pids))]
+    return _Roster(pids, conds, tokens, orders, _teams(cfg, pids, conds))
 
-    # tasks: (participant, world, agent, team, practice), in each participant's order
-    tasks: dict[str, list[tuple[str, int | None, str, int]]] = {p: [] for p in pids}
-    for pid in pids:
+
+def _tasks(cfg: StudyConfig, roster: _Roster, worlds: list[Scenario], practice: Scenario | None) -> dict[str, list[_TaskRow]]:
+    """Each participant's tasks in their order: the practice world first, then the scored worlds."""
+    tasks: dict[str, list[_TaskRow]] = {p: [] for p in roster.pids}
+    for pid in roster.pids:
         if practice is not None:
             tasks[pid].append((PRACTICE, 1 if cfg.mode == "agent" else None, pid, 1))
     if cfg.mode == "planner":
-        for i, pid in enumerate(pids):
-            tasks[pid] += [(worlds[j].name, None, pid, 0) for j in orders[i]]
-    else:
-        plays: dict[tuple[str, str], list[int]] = {}  # (participant, world) -> agents
-        for members in teams.values():
-            for j, sc in enumerate(worlds):
-                for a in range(sc.k):
-                    # rotate the deal per world, so members play different agent numbers
-                    who = members[(a + j) % len(members)]
-                    plays.setdefault((who, sc.name), []).append(a + 1)
-        team_of = {m: t for t, ms in teams.items() for m in ms}
-        for i, pid in enumerate(pids):
-            for j in orders[i]:
-                for a in plays.get((pid, worlds[j].name), []):
-                    tasks[pid].append((worlds[j].name, a, team_of[pid], 0))
+        for i, pid in enumerate(roster.pids):
+            tasks[pid] += [(worlds[j].name, None, pid, 0) for j in roster.orders[i]]
+        return tasks
+    plays = _plays(roster.teams, worlds)
+    team_of = {m: t for t, ms in roster.teams.items() for m in ms}
+    for i, pid in enumerate(roster.pids):
+        for j in roster.orders[i]:
+            for a in plays.get((pid, worlds[j].name), []):
+                tasks[pid].append((worlds[j].name, a, team_of[pid], 0))
+    return tasks
+
+
+def _plays(teams: dict[str, list[str]], worlds: list[Scenario]) -> dict[tuple[str, str], list[int]]:
+    """Agent mode: (participant, world) -> the agent numbers that participant plays."""
+    plays: dict[tuple[str, str], list[int]] = {}
+    for members in teams.values():
+        for j, sc in enumerate(worlds):
+            for a in range(sc.k):
+                # rotate the deal per world, so members play different agent numbers
+                who = members[(a + j) % len(members)]
+                plays.setdefault((who, sc.name), []).append(a + 1)
+    return plays
+
+
+def _write_images(folder: Path, worlds: list[Scenario]) -> None:
+    """``images/WORLD.png``: the paper-style image of each world."""
+    from ..render import render_state
 
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "images").mkdir(exist_ok=True)
-    for sc in ([practice] if practice is not None else []) + worlds:
+    for sc in worlds:
         write_atomic(folder / "images" / f"{sc.name}.png", render_state(sc))
 
-    admin = new_token()
-    n_tasks = 0
+
+def _write_store(folder: Path, cfg: StudyConfig, admin: str, roster: _Roster, worlds: list[Scenario],
+                 practice: Scenario | None, tasks: dict[str, list[_TaskRow]]) -> None:
+    """``study.sqlite``: the study file, worlds, participants and tasks, in one transaction."""
     store = StudyStore(folder, create=True)
     try:
         with store.transaction() as db:
@@ -149,26 +189,28 @@ def create_study(cfg: StudyConfig, out: str | Path, *, force_base_url: str | Non
             db.executemany(
                 "INSERT INTO participants (id, token, condition, team, world_order, source, position) "
                 "VALUES (?, ?, ?, ?, ?, 'link', ?)",
-                [(pid, tok, cond, _team_of(teams, pid), json.dumps([worlds[j].name for j in order]), i)
-                 for i, (pid, tok, cond, order) in enumerate(zip(pids, tokens, conds, orders, strict=True))])
-            for pid in pids:
+                [(pid, tok, cond, _team_of(roster.teams, pid), json.dumps([worlds[j].name for j in order]), i)
+                 for i, (pid, tok, cond, order)
+                 in enumerate(zip(roster.pids, roster.tokens, roster.conds, roster.orders, strict=True))])
+            for pid in roster.pids:
                 db.executemany(
                     "INSERT INTO tasks (participant, position, world, agent, team, practice) VALUES (?, ?, ?, ?, ?, ?)",
                     [(pid, pos, w, a, team, pr) for pos, (w, a, team, pr) in enumerate(tasks[pid])])
-                n_tasks += len(tasks[pid])
     finally:
         store.close()
 
-    write_atomic(folder / "study.yaml", yaml.safe_dump(json.loads(cfg.model_dump_json()), sort_keys=False))
+
+def _write_links(folder: Path, base: str, roster: _Roster, admin: str) -> tuple[Path, str]:
+    """``participants.csv`` (the links to send out) and ``admin.txt``; returns the CSV's path and the admin URL."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["participant", "condition", "token", "url"])
-    for pid, cond, tok in zip(pids, conds, tokens, strict=True):
+    for pid, cond, tok in zip(roster.pids, roster.conds, roster.tokens, strict=True):
         w.writerow([pid, cond, tok, f"{base}/p/{tok}"])
     csv_path = write_atomic(folder / "participants.csv", buf.getvalue())
     admin_url = f"{base}/admin/{admin}"
     write_atomic(folder / "admin.txt", admin_url + "\n")
-    return CreatedStudy(folder, csv_path, admin_url, len(pids), n_tasks, len(worlds))
+    return csv_path, admin_url
 
 
 def _teams(cfg: StudyConfig, pids: list[str], conds: list[str]) -> dict[str, list[str]]:
