@@ -8,6 +8,7 @@ entered, and `goalassign report STUDY` must show the Human row with the right me
 from __future__ import annotations
 
 import csv
+import os
 import shutil
 import sqlite3
 from collections.abc import Iterator
@@ -23,6 +24,9 @@ from goalassign.world import Scenario, goal_index
 from studyhelp import links, run_main, serving
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
+#: Set to 1 to refresh the docs' screenshot (docs/study-participant.png); otherwise it goes to the test's folder,
+#: so that running the tests never changes a tracked file.
+UPDATE_DOCS = os.environ.get("GOALASSIGN_UPDATE_DOCS") == "1"
 
 
 def _binaries() -> tuple[str, str] | None:
@@ -179,9 +183,9 @@ def test_planner_study_by_click_and_keyboard(driver: Any, tmp_path: Path) -> Non
                 if n == 0 and task["progress"]["done"] == 1 and not task["practice"]:
                     for letter in answer[:2]:  # a half-entered answer, for the docs
                         driver.find_element("css selector", f'#letters button[data-letter="{letter}"]').click()
-                    DOCS.mkdir(exist_ok=True)
-                    driver.save_screenshot(str(DOCS / "study-participant.png"))
-                    assert (DOCS / "study-participant.png").read_bytes()[:4] == b"\x89PNG"
+                    shot = (DOCS if UPDATE_DOCS else tmp_path) / "study-participant.png"
+                    driver.save_screenshot(str(shot))
+                    assert shot.read_bytes()[:4] == b"\x89PNG"
                 if n == 0:
                     _answer_by_clicking(driver, answer)
                 else:
