@@ -391,108 +391,162 @@ def run_experiment(
     return summary
 
 
-def _drive(store: Store, run_id: int, cpu_jobs: list[CpuJob],
-           llm_jobs: list[tuple[WorldRef, StrategySpec, int, int]], exp: Experiment, outdir: Path,
-           workers: int, executor: Executor, ray_address: str | None, total: int,
-           progress: bool | None, summary: RunSummary) -> None:
-    remaining = total
-    bar = _Progress(total, progress)
-    executors: list[TaskExecutor] = []
+def _make_executor(kind: str, *, llm: bool, workers: int, ray_address: str | None,
+                   llm_concurrency: int) -> TaskExecutor:
+    """The executor of one kind of work: CPU tasks (``llm=False``) or LLM episodes.
 
-    def _make(kind: str, *, llm: bool) -> TaskExecutor:
-        if kind == "ray":  # LLM episodes wait on a server: no CPU reserved, llm_concurrency at once
-            return RayExecutor(workers, ray_address, cpus=0.0 if llm else 1.0,
-                               limit=exp.llm_concurrency if llm else None)
-        if llm:
-            return ThreadExecutor(exp.llm_concurrency)
-        if kind == "inline":
-            return InlineExecutor()
-        if kind == "process":
-            return ProcessExecutor(workers)
-        raise InputError(f"unknown executor {kind!r}")
+    LLM episodes wait on a server: under Ray they reserve no CPU, ``llm_concurrency`` at
+    once; otherwise they run in that many driver threads.
+    """
+    if kind == "ray":
+        return RayExecutor(workers, ray_address, cpus=0.0 if llm else 1.0,
+                           limit=llm_concurrency if llm else None)
+    if llm:
+        return ThreadExecutor(llm_concurrency)
+    if kind == "inline":
+        return InlineExecutor()
+    if kind == "process":
+        return ProcessExecutor(workers)
+    raise InputError(f"unknown executor {kind!r}")
 
-    def _handle(item: Done | Lost) -> None:
-        nonlocal remaining
+
+def _stop_all(executors: Sequence[TaskExecutor]) -> None:
+    """Stop every executor (running CPU tasks are abandoned)."""
+    for ex in executors:
+        ex.stop()
+
+
+class _Recorder:
+    """Stores each outcome as it arrives and keeps the run's progress.
+
+    Finished episodes go to the store (and the summary's counts), failed ones to the
+    store's errors and the summary's; ``remaining`` counts the episodes still awaited.
+    """
+
+    def __init__(self, store: Store, run_id: int, summary: RunSummary, bar: _Progress, remaining: int) -> None:
+        self.store, self.run_id, self.summary, self.bar = store, run_id, summary, bar
+        self.remaining = remaining
+
+    def handle(self, item: Done | Lost) -> None:
+        """One finished task: each of its outcomes, or one lost task whose episodes stay pending."""
         if isinstance(item, Lost):  # a whole task died (a worker crashed): its episodes stay pending
             outcomes: list[TaskOutcome] = [TaskFailed(item.message, int(item.tag))]
         else:
             outcomes = item.value
         for outcome in outcomes:
-            _outcome(outcome)
+            self.take(outcome)
 
-    def _outcome(outcome: TaskOutcome) -> None:
-        nonlocal remaining
+    def take(self, outcome: TaskOutcome) -> None:
+        """Record one outcome; a fatal episode failure raises :class:`InputError` (the run stops)."""
         if isinstance(outcome, TaskFailed):
-            summary.errors.append(outcome.error)
-            remaining -= outcome.episodes
-            for _ in range(outcome.episodes):
-                bar.update(None)
+            self._task_failed(outcome)
             return
-        remaining -= 1
+        self.remaining -= 1
         if isinstance(outcome, EpisodeFailed):
-            if outcome.fatal:
-                summary.errors.append(outcome.error)
-                raise InputError(f"strategy {outcome.name!r}: {outcome.error}")
-            summary.errors.append(f"{outcome.world}/{outcome.name}: {outcome.error}")
-            store.add_error(world=outcome.world, strategy=outcome.name, trial=outcome.trial, run_id=run_id,
-                            error=outcome.error)
-            bar.update(None)
+            self._episode_failed(outcome)
             return
         rec = outcome.record
-        if store.add_episode(rec, run_id=run_id):
-            summary.written += 1
-            summary.per_strategy[rec.strategy] = summary.per_strategy.get(rec.strategy, 0) + 1
-        bar.update(rec)
+        if self.store.add_episode(rec, run_id=self.run_id):
+            self.summary.written += 1
+            self.summary.per_strategy[rec.strategy] = self.summary.per_strategy.get(rec.strategy, 0) + 1
+        self.bar.update(rec)
 
-    def _stop() -> None:
-        for ex in executors:
-            ex.stop()
+    def _task_failed(self, outcome: TaskFailed) -> None:
+        self.summary.errors.append(outcome.error)
+        self.remaining -= outcome.episodes
+        for _ in range(outcome.episodes):
+            self.bar.update(None)
 
-    def _keep_finished() -> None:
+    def _episode_failed(self, outcome: EpisodeFailed) -> None:
+        if outcome.fatal:
+            self.summary.errors.append(outcome.error)
+            raise InputError(f"strategy {outcome.name!r}: {outcome.error}")
+        self.summary.errors.append(f"{outcome.world}/{outcome.name}: {outcome.error}")
+        self.store.add_error(world=outcome.world, strategy=outcome.name, trial=outcome.trial, run_id=self.run_id,
+                             error=outcome.error)
+        self.bar.update(None)
+
+    def keep_finished(self, executors: Sequence[TaskExecutor]) -> None:
         """Stop the workers and commit the episodes that finished before the stop."""
-        _stop()
+        _stop_all(executors)
         for item in drain(executors):
             if isinstance(item, Done):
                 for outcome in item.value:
                     if isinstance(outcome, EpisodeDone):
-                        _outcome(outcome)
+                        self.take(outcome)
 
-    # Ctrl-C sets a flag that the loop checks between tasks, so an interrupt never lands inside
-    # a store write; a second Ctrl-C raises KeyboardInterrupt at once.
+
+def _trap_sigint(interrupted: threading.Event) -> Any:
+    """Make Ctrl-C set ``interrupted`` (main thread only); returns the handler it replaced, or None.
+
+    The driver loop checks the flag between tasks, so an interrupt never lands inside a
+    store write; a second Ctrl-C raises KeyboardInterrupt at once.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def _on_sigint(signum: int, frame: Any) -> None:
+        if interrupted.is_set():
+            raise KeyboardInterrupt
+        interrupted.set()
+
+    return signal.signal(signal.SIGINT, _on_sigint)
+
+
+def _start_executors(executors: list[TaskExecutor], cpu_jobs: Sequence[CpuJob],
+                     llm_jobs: Sequence[tuple[WorldRef, StrategySpec, int, int]], exp: Experiment, outdir: Path,
+                     workers: int, executor: Executor, ray_address: str | None) -> None:
+    """Start the executors the pending work needs and submit it: the CPU tasks, then the LLM episodes.
+
+    Each executor joins ``executors`` as soon as it exists, so that a failure later on still stops it.
+    """
+    def make(llm: bool) -> TaskExecutor:
+        return _make_executor(executor, llm=llm, workers=workers, ray_address=ray_address,
+                              llm_concurrency=exp.llm_concurrency)
+
+    if cpu_jobs:
+        cpu = make(False)
+        executors.append(cpu)
+        for job in cpu_jobs:
+            cpu.submit(run_cpu_task, job, len(job[2]))  # tag: the episodes a lost task leaves pending
+    if llm_jobs:
+        cache = exp.llm_cache if exp.llm_cache is not None else outdir / "llm-cache.sqlite"
+        runtime = Runtime(cache_path=Path(cache), records_dir=outdir / "llm-records")
+        llm = make(True)
+        executors.append(llm)
+        steps = exp.record_steps != "none"
+        for w, spec, trial, seed in llm_jobs:
+            llm.submit(run_llm_task, (w.data, w.wid, spec.model_dump_json(), trial, seed, steps, runtime), 1)
+
+
+def _drive(store: Store, run_id: int, cpu_jobs: list[CpuJob],
+           llm_jobs: list[tuple[WorldRef, StrategySpec, int, int]], exp: Experiment, outdir: Path,
+           workers: int, executor: Executor, ray_address: str | None, total: int,
+           progress: bool | None, summary: RunSummary) -> None:
+    """Run the ``total`` pending episodes and store each outcome as it arrives.
+
+    Ctrl-C (or KeyboardInterrupt) keeps the episodes that finished and sets
+    ``summary.interrupted``; a fatal LLM misconfiguration keeps them too, then raises.
+    """
+    bar = _Progress(total, progress)
+    recorder = _Recorder(store, run_id, summary, bar, total)
+    executors: list[TaskExecutor] = []
     interrupted = threading.Event()
-    previous: Any = None
-    if threading.current_thread() is threading.main_thread():
-        def _on_sigint(signum: int, frame: Any) -> None:
-            if interrupted.is_set():
-                raise KeyboardInterrupt
-            interrupted.set()
-
-        previous = signal.signal(signal.SIGINT, _on_sigint)
+    previous = _trap_sigint(interrupted)
     try:
-        if cpu_jobs:
-            cpu = _make(executor, llm=False)
-            executors.append(cpu)
-            for job in cpu_jobs:
-                cpu.submit(run_cpu_task, job, len(job[2]))  # tag: the episodes a lost task leaves pending
-        if llm_jobs:
-            cache = exp.llm_cache if exp.llm_cache is not None else outdir / "llm-cache.sqlite"
-            runtime = Runtime(cache_path=Path(cache), records_dir=outdir / "llm-records")
-            llm = _make(executor, llm=True)
-            executors.append(llm)
-            steps = exp.record_steps != "none"
-            for w, spec, trial, seed in llm_jobs:
-                llm.submit(run_llm_task, (w.data, w.wid, spec.model_dump_json(), trial, seed, steps, runtime), 1)
-        drive(executors, _handle, until=lambda: remaining <= 0 or interrupted.is_set(), idle=bar.tick)
+        _start_executors(executors, cpu_jobs, llm_jobs, exp, outdir, workers, executor, ray_address)
+        drive(executors, recorder.handle, until=lambda: recorder.remaining <= 0 or interrupted.is_set(),
+              idle=bar.tick)
         if interrupted.is_set():
             raise KeyboardInterrupt
     except KeyboardInterrupt:
         summary.interrupted = True
-        _keep_finished()
+        recorder.keep_finished(executors)
     except InputError:  # a fatal LLM misconfiguration: keep the other episodes that finished, then stop
-        _keep_finished()
+        recorder.keep_finished(executors)
         raise
     finally:
-        _stop()
+        _stop_all(executors)
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
         bar.close()
