@@ -302,7 +302,7 @@ def _ask_move(policy: LLMPolicy, ep: Episode, i: int, neighbours: list[Neighbour
     dec = policy.move_decoding
     assert dec is not None, "the strategy's navigation is not 'llm'"
     schema = None if dec.structured == "none" else move_schema()
-    seed = policy._seed()
+    seed = policy.call_seed()
     params: dict[str, Any] = {"kind": "move", "temperature": dec.temperature, "seed": seed,
                               "max_tokens": dec.max_tokens, "structured": dec.structured, "schema": schema}
     call = policy.call_record("move", agent=i, step=int(ep.state.t), round=1,
@@ -314,7 +314,7 @@ def _ask_move(policy: LLMPolicy, ep: Episode, i: int, neighbours: list[Neighbour
     backend = policy.backend
     ident = backend.identity()
     key = cache_key(ident, params, messages)
-    done = complete_cached(backend, policy._cache, key,
+    done = complete_cached(backend, policy.cache, key,
                            Request(messages, dec.temperature, seed, dec.max_tokens, schema, dec.structured,
                                    schema_name="move"), backend_name=policy.backend_name)
     move = parse_move(done.reply.text) if done.reply is not None else None
@@ -325,8 +325,6 @@ def ask_moves(ep: Episode, fields: dict[int, Any], occupant: dict[tuple[int, int
     """Each agent of ``fields`` (active, with a field to walk down: :func:`walk_field`) asks its model for a
     move; returns agent -> the move it makes, an illegal or unparsable answer already turned into ``stay``
     (and counted)."""
-    from concurrent.futures import ThreadPoolExecutor
-
     from .policies.llm import LLMPolicy, LLMRequestError
 
     policy = ep.policy
@@ -342,18 +340,13 @@ def ask_moves(ep: Episode, fields: dict[int, Any], occupant: dict[tuple[int, int
     def one(i: int) -> tuple[str | None, ModelCall]:
         return _ask_move(policy, ep, i, hoods[i], occupant, fields[i])
 
-    if len(agents) == 1 or policy.concurrency == 1:
-        results = [one(i) for i in agents]
-    else:
-        if policy._pool is None:
-            policy._pool = ThreadPoolExecutor(max_workers=policy.concurrency, thread_name_prefix="llm")
-        results = list(policy._pool.map(one, agents))
+    results = policy.map_agents(one, agents)
     out: dict[int, str] = {}
     failed = []
     for i, (move, call) in zip(agents, results, strict=True):  # agent order: records are deterministic
         legal = move is not None and (move == "stay" or hoods[i][MOVE_NAMES.index(move)].legal)
         call = call.moved(move, legal)
-        policy._note(call)
+        policy.note(call)
         policy.count("nav_calls")
         if call.error is not None:
             failed.append(call)

@@ -154,24 +154,24 @@ def _llm_message(policy: LLMPolicy, view: AgentView, exchange: list[Message], r:
     variables.update(negotiation_round=r, rounds=rounds, message_tokens=cap)
     prompt = template("negotiate-message.j2").render(variables)
     messages = [{"role": "user", "content": prompt}]
-    seed = policy._seed()
+    seed = policy.call_seed()
     params = {"kind": "message", "temperature": policy.temperature, "seed": seed, "max_tokens": cap}
     call = policy.call_record("message", agent=view.index, step=int(view.state.t), round=r, parameters=params,
                               messages=messages)
     if policy.runtime.dry_run:
         text = f"goal {goal_label(view.by_distance()[0])}" if view.remaining else "no goal"
-        policy._note(call.dry(response=text))
+        policy.note(call.dry(response=text))
         return text, 0
     backend = policy.backend
     ident = backend.identity()
     key = cache_key(ident, params, messages)
     # A message is capped at message_tokens on purpose: a truncated one is still the message.
-    done = complete_cached(backend, policy._cache, key, Request(messages, policy.temperature, seed, cap, None, "none"),
+    done = complete_cached(backend, policy.cache, key, Request(messages, policy.temperature, seed, cap, None, "none"),
                            backend_name=policy.backend_name, keep_truncated=True)
     reply = done.reply
     text = _one_line(reply.text) if reply is not None else ""
     call = call.answered(done, identity=ident, cache_key=key, response=text)
-    policy._note(call)
+    policy.note(call)
     if call.error is not None:
         raise LLMRequestError(f"message request failed at t={call.step} (agent {call.agent}, "
                               f"round {r}): {call.error}")

@@ -242,7 +242,7 @@ def ask_logprobs(policy: LLMPolicy, view: AgentView, image: tuple[bytes, str] | 
     text = logprob_prompt(view, policy.template, policy.options, exchange)
     messages, shown = user_message(text, image)
     letters = [goal_label(g) for g in st.remaining]
-    seed = policy._seed()
+    seed = policy.call_seed()
     params: dict[str, Any] = {"method": "logprobs", "temperature": 0.0, "seed": seed, "max_tokens": 1,
                               "top_logprobs": TOP_LOGPROBS if policy.backend_name == "openai" else None}
     fallback = view.by_distance()
@@ -256,7 +256,7 @@ def ask_logprobs(policy: LLMPolicy, view: AgentView, image: tuple[bytes, str] | 
     backend = policy.backend
     ident = backend.identity()
     key = cache_key(ident, params, messages)
-    cache = policy._cache
+    cache = policy.cache
     hit = cache.get(key) if cache is not None else None
     top: list[tuple[str, float]] | None = None
     meta: dict[str, Any] = {}

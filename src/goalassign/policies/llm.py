@@ -37,10 +37,10 @@ from __future__ import annotations
 import hashlib
 import json
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import IO, TYPE_CHECKING, Any
+from typing import IO, TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
@@ -70,6 +70,10 @@ if TYPE_CHECKING:
     from ..vocab import CallKind
 
 
+T = TypeVar("T")
+R = TypeVar("R")
+
+
 class LLMRequestError(RequestFailed):
     """A model request failed for good: the episode is an error, not a result."""
 
@@ -79,7 +83,13 @@ def _slug(text: str) -> str:
 
 
 class LLMPolicy(Policy):
-    """Goal rankings from a language model (see the module docstring)."""
+    """Goal rankings from a language model (see the module docstring).
+
+    The other kinds of call (moves: :mod:`goalassign.navigation`; messages:
+    :mod:`goalassign.negotiation`; log-probabilities: :mod:`goalassign.llm.logprobs`) go through
+    the same public surface as the ranking calls: :meth:`call_record`, :meth:`call_seed`,
+    :attr:`cache`, :meth:`map_agents` and :meth:`note`.
+    """
 
     name = "llm"
 
@@ -202,16 +212,11 @@ class LLMPolicy(Policy):
         image = self._image(views[0]) if self.options.image else None
         if not self.runtime.dry_run:
             _ = self.backend  # made here, once: the pool's threads would race to make one each
-        if len(views) == 1 or self.concurrency == 1:
-            results = [self._ask(v, image) for v in views]
-        else:
-            if self._pool is None:
-                self._pool = ThreadPoolExecutor(max_workers=self.concurrency, thread_name_prefix="llm")
-            results = list(self._pool.map(lambda v: self._ask(v, image), views))
+        results = self.map_agents(lambda v: self._ask(v, image), views)
         out = []
         failed = []
         for ranking, call in results:  # agent order: records are deterministic
-            self._note(call)
+            self.note(call)
             out.append(ranking)
             if call.error is not None:
                 failed.append(call)
@@ -221,12 +226,32 @@ class LLMPolicy(Policy):
                                   f"{self.backend_name}): {first.error}")
         return out
 
-    def _seed(self) -> int:
+    # ------------------------------------- shared by every call kind (rank, logprobs, move, message)
+
+    @property
+    def cache(self) -> Cache | None:
+        """The answer cache of this policy's calls (None: caching off, a dry run, or before :meth:`start`)."""
+        return self._cache
+
+    def call_seed(self) -> int:
+        """The seed every model call of the episode sends: ``llm_seed`` if the strategy sets one, else one
+        derived from the episode's seed and trial (the same for every agent, step and call kind)."""
         if self.spec.llm_seed is not None:
             return int(self.spec.llm_seed)
         assert self.ctx is not None
         ss = np.random.SeedSequence([abs(int(self.ctx.seed)), int(self.ctx.trial), 7])
         return int(ss.generate_state(1)[0] % (2**31))
+
+    def map_agents(self, fn: Callable[[T], R], items: Sequence[T]) -> list[R]:
+        """``[fn(item) for item in items]``, in order; the calls run in parallel on the policy's thread
+        pool (``concurrency`` workers, made at the first parallel call, shut down by :meth:`close`) unless
+        there is one item or ``concurrency`` is 1. ``fn`` must not touch the counters or records: pass its
+        results to :meth:`note` afterwards, on this thread."""
+        if len(items) == 1 or self.concurrency == 1:
+            return [fn(item) for item in items]
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=self.concurrency, thread_name_prefix="llm")
+        return list(self._pool.map(fn, items))
 
     def _random_goal(self, view: AgentView) -> list[int]:
         """The reference code's answer to a bad answer: one random unclaimed goal (seeded here)."""
@@ -287,7 +312,7 @@ class LLMPolicy(Policy):
             grammar = self.structured == "json_object" or self.backend_name == "llama-cpp"
             budget = max(16, self.max_tokens - 24 - 4 * len(letters)) if grammar and self.max_tokens else None
             schema = answer_schema(letters, max_chars=budget, exact_items=grammar)
-        seed = self._seed()
+        seed = self.call_seed()
         params: dict[str, Any] = {"temperature": self.temperature, "seed": seed, "max_tokens": self.max_tokens,
                                   "structured": self.structured, "schema": schema}
         fallback = view.by_distance()
@@ -318,8 +343,10 @@ class LLMPolicy(Policy):
                               {"reasoning": None, "explanation": None, "notes": ["request failed"]})
         return ranking, call.answered(done, identity=ident, cache_key=key).ranked(ranking)
 
-    def _note(self, call: ModelCall) -> None:
-        """Count and store one call record, of any kind (main thread only)."""
+    def note(self, call: ModelCall) -> None:
+        """Count one call record of any kind in the counters (``calls``, ``cache_hits``, ``errors``,
+        ``adapted``, ``retries``, the tokens and ``llm_seconds``; nothing for a dry run), keep it for
+        :meth:`records` and write it to the episode's JSONL file. Main thread only, in agent order."""
         if not call.dry_run:
             if call.cache_hit:
                 self.count("cache_hits")
