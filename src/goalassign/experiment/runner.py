@@ -40,7 +40,15 @@ from ..runtime import Runtime
 from ..spec import StrategySpec
 from ..vocab import ExecutorName
 from ..world import Scenario, load_scenario
-from .config import Experiment, Plan, Worlds, experiment_hash, load_experiment, resolve_plan
+from .config import (
+    Experiment,
+    Plan,
+    PlannedStrategy,
+    Worlds,
+    experiment_hash,
+    load_experiment,
+    resolve_plan,
+)
 from .executors import (
     Done,
     InlineExecutor,
@@ -198,52 +206,223 @@ def run_llm_task(job: LlmJob) -> list[TaskOutcome]:
                               wall_s=time.perf_counter() - t0)]
 
 
-# ----------------------------------------------------------------- driver
+# ----------------------------------------------------------------- plan: the episodes of a run
+
+#: An episode's key in the store: ``(world id, strategy name, trial)``.
+EpisodeKey = tuple[str, str, int]
 
 
-class _Progress:
-    def __init__(self, total: int, enabled: bool | None) -> None:
-        from tqdm import tqdm
+@dataclass(frozen=True)
+class LlmEpisode:
+    """One pending LLM episode: its world, its strategy, the trial and the policy seed."""
 
-        self.bar = tqdm(total=total, desc="run", unit="ep", dynamic_ncols=True, smoothing=0.1,
-                        disable=(not sys.stderr.isatty()) if enabled is None else not enabled)
-        self.failed = self.calls = self.tokens = self.errors = 0
-        self.total, self.done = total, 0
-        #: Without a bar (output not a terminal), a plain progress line at least every LINE_EVERY seconds.
-        self.lines = bool(self.bar.disable) and enabled is not False and total > 0
-        self.t0 = self.last = time.perf_counter()
+    world: WorldRef
+    spec: StrategySpec
+    trial: int
+    seed: int
 
-    LINE_EVERY = 10.0
+    def job(self, record_steps: bool, runtime: Runtime) -> LlmJob:
+        """The task :func:`run_llm_task` runs for this episode."""
+        return (self.world.data, self.world.wid, self.spec.model_dump_json(), self.trial, self.seed,
+                record_steps, runtime)
 
-    def tick(self, *, force: bool = False) -> None:
-        """Print the plain progress line if it is due (no-op with a bar)."""
-        now = time.perf_counter()
-        if self.lines and (force or now - self.last >= self.LINE_EVERY):
-            self.last = now
-            err = f", {self.errors} errors" if self.errors else ""
-            print(f"progress: {self.done}/{self.total} episodes, {self.calls} LLM calls, {self.failed} failed{err}, "
-                  f"{now - self.t0:.0f} s", file=sys.stderr, flush=True)
 
-    def update(self, result: EpisodeRecord | None) -> None:
-        if result is None:
-            self.errors += 1
-        else:
-            stats = result.stats
-            self.failed += int(result.failed)
-            self.calls += int(stats.get("calls") or 0)
-            self.tokens += int(stats.get("prompt_tokens") or 0) + int(stats.get("completion_tokens") or 0)
-        post = {"fail": self.failed, "calls": self.calls, "tok": self.tokens}
-        if self.errors:
-            post["err"] = self.errors
-        self.bar.set_postfix(post, refresh=False)
-        self.bar.update(1)
-        self.done += 1
-        self.tick()
+@dataclass(frozen=True)
+class EpisodePlan:
+    """The episodes of one run: every planned key, how many the store already had, and the work left.
 
-    def close(self) -> None:
-        if self.done:
-            self.tick(force=True)
-        self.bar.close()
+    CPU work is one task per (world, trial) with that world's pending classical
+    episodes; LLM episodes come world by world, so that a partial run has whole worlds
+    for every LLM row.
+    """
+
+    keys: tuple[EpisodeKey, ...]
+    skipped: int
+    cpu_jobs: tuple[CpuJob, ...]
+    llm_jobs: tuple[LlmEpisode, ...]
+
+    @property
+    def planned(self) -> int:
+        return len(self.keys)
+
+    @property
+    def pending(self) -> int:
+        """Episodes to run: those of the CPU tasks plus the LLM episodes."""
+        return sum(len(job[2]) for job in self.cpu_jobs) + len(self.llm_jobs)
+
+
+def runs_on(ps: PlannedStrategy, pos: int, wid: str) -> bool:
+    """Whether strategy ``ps`` runs on world ``wid``, at position ``pos`` of the experiment's worlds."""
+    return (ps.worlds is None or pos < ps.worlds) and (ps.subset is None or wid in ps.subset)
+
+
+def active_strategies(plan: Plan) -> list[PlannedStrategy]:
+    """The strategies that run (not skipped), in the plan's order."""
+    return [ps for ps in plan.strategies if not ps.skipped]
+
+
+def _already_stored(key: EpisodeKey, seed: int, done: dict[EpisodeKey, int | None], outdir: Path) -> bool:
+    """Whether the store has episode ``key``; :class:`InputError` if it was run with another policy seed."""
+    if key not in done:
+        return False
+    if done[key] is not None and done[key] != seed:
+        wid, name, trial = key
+        raise InputError(f"episode {wid}/{name}/trial {trial} was run with another policy seed; "
+                         "use a new out folder", outdir)
+    return True
+
+
+def plan_episodes(exp: Experiment, active: Sequence[PlannedStrategy], worlds: Sequence[WorldRef],
+                  done: dict[EpisodeKey, int | None], outdir: Path) -> EpisodePlan:
+    """Every episode of ``active`` on ``worlds`` x trials; those in ``done`` (the store's keys and seeds) are skipped.
+
+    Raises :class:`InputError` for a stored episode whose policy seed differs (``outdir`` names the store).
+    """
+    policy_seed = exp.seed if exp.seed is not None else exp.worlds.seed
+    cpu = [ps for ps in active if not ps.is_llm]
+    llm = [ps for ps in active if ps.is_llm]
+    steps_cpu = exp.record_steps == "all"
+    keys: list[EpisodeKey] = []
+    cpu_jobs: list[CpuJob] = []
+    llm_jobs: list[LlmEpisode] = []
+    skipped = 0
+    for pos, w in enumerate(worlds):
+        for trial in range(exp.trials):
+            seed = episode_seed(policy_seed, w.index, trial)
+            todo: list[tuple[str, int, int]] = []
+            for ps in cpu + llm:
+                if not runs_on(ps, pos, w.wid):
+                    continue
+                key = (w.wid, ps.name, trial)
+                keys.append(key)
+                if _already_stored(key, seed, done, outdir):
+                    skipped += 1
+                elif ps.is_llm:
+                    llm_jobs.append(LlmEpisode(w, ps.spec, trial, seed))
+                else:
+                    todo.append((ps.name, trial, seed))
+            if todo:
+                cpu_jobs.append((w.data, w.index, todo, [ps.spec.model_dump_json() for ps in cpu], steps_cpu))
+    return EpisodePlan(tuple(keys), skipped, tuple(cpu_jobs), tuple(llm_jobs))
+
+
+# ----------------------------------------------------------------- run: check, register, announce, drive, finish
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """How this call runs the experiment: the results folder, the executor and its workers, the options."""
+
+    outdir: Path
+    executor: Executor
+    workers: int
+    ray_address: str | None
+    full: bool
+    progress: bool | None
+
+
+def _settings(exp: Experiment, *, out: str | Path | None, workers: int | None, executor: Executor,
+              ray_address: str | None, full: bool, progress: bool | None) -> RunSettings:
+    """The call's settings after defaults: ``out`` or the file's folder, the machine's cores, inline for one worker."""
+    outdir = Path(out) if out is not None else exp.out
+    if workers is None:
+        from ..bench import default_workers
+
+        workers = default_workers()
+    if workers == 1 and executor == "process":
+        executor = "inline"
+    return RunSettings(outdir, executor, workers, ray_address, full, progress)
+
+
+def _check_subsets(plan: Plan, worlds: Sequence[WorldRef], source: str | None) -> None:
+    """:class:`InputError` if a strategy's ``fallback.subset`` names a world the experiment does not have."""
+    known = {w.wid for w in worlds}
+    for ps in plan.strategies:
+        missing = sorted((ps.subset or frozenset()) - known)
+        if missing:
+            raise InputError(f"strategy {ps.name!r}: fallback.subset names world {missing[0]!r}, "
+                             "which is not among the experiment's worlds", source)
+
+
+def _register(store: Store, plan: Plan, worlds: Sequence[WorldRef]) -> None:
+    """Check every strategy against the store (same name, same options), then record the worlds and strategies."""
+    idents = {ps.name: (ps.spec.fingerprint(), ps.spec.options()) for ps in plan.strategies}
+    for name, (fingerprint, options) in idents.items():
+        store.check_strategy(name, fingerprint, options)
+    store.register_worlds((w.wid, w.data) for w in worlds)
+    for ps in plan.strategies:
+        fingerprint, options = idents[ps.name]
+        store.register_strategy(
+            name=ps.name, fingerprint=fingerprint, policy=ps.spec.policy, options=options,
+            configured=ps.configured.model_dump(exclude_none=True), model_used=ps.model_used,
+            fallback=ps.fallback, note=ps.note, position=ps.position, world_limit=ps.worlds,
+            skipped=ps.skipped,
+        )
+
+
+def subset_notes(active: Sequence[PlannedStrategy], worlds: Sequence[WorldRef], full: bool) -> list[str]:
+    """One ``note: subset:`` line per world selection that some strategies run on instead of every world."""
+    by_limit: dict[str, list[str]] = {}
+    for ps in active:
+        ids = [w.wid for pos, w in enumerate(worlds) if runs_on(ps, pos, w.wid)]
+        if len(ids) < len(worlds):
+            what = (f"the first {len(ids)}" if ps.subset is None else ", ".join(ids[:10])
+                    + (" ..." if len(ids) > 10 else ""))
+            by_limit.setdefault(f"{what} ({len(ids)} of {len(worlds)} worlds)", []).append(repr(ps.name))
+    return [f"note: subset: {', '.join(names)} run on {what}" + ("" if full else "; --full runs all")
+            for what, names in by_limit.items()]
+
+
+def _announce(say: Callable[[str], None], exp: Experiment, plan: Plan, worlds: Sequence[WorldRef],
+              episodes: EpisodePlan, settings: RunSettings) -> None:
+    """Say the strategies' notes, the world subsets and what the run will do."""
+    for ps in plan.strategies:
+        if ps.note:
+            say(f"note: {ps.name}: {ps.note}")
+    active = active_strategies(plan)
+    for line in subset_notes(active, worlds, settings.full):
+        say(line)
+    say(f"{settings.outdir}: {episodes.planned} episodes planned, {episodes.skipped} already stored, "
+        f"{episodes.pending} to run ({len(worlds)} worlds x {len(active)} strategies x {exp.trials} trial(s); "
+        f"executor {settings.executor}, {settings.workers} worker(s))")
+
+
+def _execute(store: Store, exp: Experiment, plan: Plan, episodes: EpisodePlan, settings: RunSettings, *,
+             source: str | None, argv: Sequence[str] | None) -> RunSummary:
+    """Open a run in the store, drive its pending episodes, and close the run with its status."""
+    notes = [f"{ps.name}: {ps.note}" for ps in plan.strategies if ps.note]
+    run_id = store.start_run(
+        experiment_file=source, experiment_hash=experiment_hash(exp), experiment_json=exp.model_dump_json(),
+        argv=list(argv if argv is not None else sys.argv), executor=settings.executor, workers=settings.workers,
+        full=settings.full, notes=notes,
+    )
+    summary = RunSummary(settings.outdir, episodes.planned, episodes.skipped, 0, plan=plan)
+    try:
+        _drive(store, run_id, episodes, exp, settings, summary)
+    finally:
+        store.end_run(run_id, summary.status)
+    return summary
+
+
+def finished_lines(summary: RunSummary, stored: int) -> list[str]:
+    """The closing lines of a run, given how many of its planned episodes the store now holds (by any run)."""
+    by_others = stored - summary.skipped - summary.written
+    lines = [f"{summary.status}: {summary.written} episodes written in {summary.seconds:.1f}s "
+             f"({stored} of {summary.planned} stored" + (f", {by_others} by another run meanwhile)" if by_others > 0
+                                                         else ")")
+             + (f", {len(summary.errors)} errors (first: {mask_text(summary.errors[0])})" if summary.errors else "")]
+    if summary.interrupted:
+        lines.append("interrupted: finished episodes are kept; run the same command again to resume")
+    return lines
+
+
+def _write_report(outdir: Path, say: Callable[[str], None]) -> None:
+    """Write the report files and print the table."""
+    from ..report import write_report
+
+    paths = write_report(outdir)
+    say(f"report: {paths['md']} and {paths['html']}")
+    print(paths["text"], flush=True)
 
 
 def run_experiment(
@@ -273,122 +452,30 @@ def run_experiment(
         source = str(experiment)
         experiment = load_experiment(experiment)
     exp = experiment
-    outdir = Path(out) if out is not None else exp.out
     say = log or (lambda msg: print(msg, file=sys.stderr))
-    if workers is None:
-        from ..bench import default_workers
-
-        workers = default_workers()
-    if workers == 1 and executor == "process":
-        executor = "inline"
-
+    settings = _settings(exp, out=out, workers=workers, executor=executor, ray_address=ray_address, full=full,
+                         progress=progress)
     plan = resolve_plan(exp, full=full, env=env)
     worlds = build_worlds(exp)
-    policy_seed = exp.seed if exp.seed is not None else exp.worlds.seed
-    known = {w.wid for w in worlds}
-    for ps in plan.strategies:
-        missing = sorted((ps.subset or frozenset()) - known)
-        if missing:
-            raise InputError(f"strategy {ps.name!r}: fallback.subset names world {missing[0]!r}, "
-                             "which is not among the experiment's worlds", source)
-
+    _check_subsets(plan, worlds, source)
     # Everything is validated before the store is touched.
-    store = Store(outdir)
+    store = Store(settings.outdir)
     try:
-        idents = {ps.name: (ps.spec.fingerprint(), ps.spec.options()) for ps in plan.strategies}
-        for name, (fingerprint, options) in idents.items():
-            store.check_strategy(name, fingerprint, options)
-        store.register_worlds((w.wid, w.data) for w in worlds)
-        for ps in plan.strategies:
-            fingerprint, options = idents[ps.name]
-            store.register_strategy(
-                name=ps.name, fingerprint=fingerprint, policy=ps.spec.policy, options=options,
-                configured=ps.configured.model_dump(exclude_none=True), model_used=ps.model_used,
-                fallback=ps.fallback, note=ps.note, position=ps.position, world_limit=ps.worlds,
-                skipped=ps.skipped,
-            )
-        done = store.done_keys()
-        cpu_jobs: list[CpuJob] = []
-        llm_jobs: list[tuple[WorldRef, StrategySpec, int, int]] = []
-        planned = skipped = 0
-        planned_keys: list[tuple[str, str, int]] = []
-        active = [ps for ps in plan.strategies if not ps.skipped]
-        cpu = [ps for ps in active if not ps.is_llm]
-        llm = [ps for ps in active if ps.is_llm]
-        steps_cpu = exp.record_steps == "all"
-        for pos, w in enumerate(worlds):
-            for trial in range(exp.trials):
-                seed = episode_seed(policy_seed, w.index, trial)
-                todo: list[tuple[str, int, int]] = []
-                for ps in cpu + llm:
-                    if ps.worlds is not None and pos >= ps.worlds:
-                        continue
-                    if ps.subset is not None and w.wid not in ps.subset:
-                        continue
-                    planned += 1
-                    key = (w.wid, ps.name, trial)
-                    planned_keys.append(key)
-                    if key in done:
-                        if done[key] is not None and done[key] != seed:
-                            raise InputError(
-                                f"episode {w.wid}/{ps.name}/trial {trial} was run with another policy seed; "
-                                "use a new out folder", outdir)
-                        skipped += 1
-                        continue
-                    if ps.is_llm:
-                        llm_jobs.append((w, ps.spec, trial, seed))
-                    else:
-                        todo.append((ps.name, trial, seed))
-                if todo:
-                    cpu_jobs.append((w.data, w.index, todo, [ps.spec.model_dump_json() for ps in cpu], steps_cpu))
-        # LLM jobs world by world, so a partial run has whole worlds for every LLM row.
-        n_pending = sum(len(j[2]) for j in cpu_jobs) + len(llm_jobs)
-        for ps in plan.strategies:
-            if ps.note:
-                say(f"note: {ps.name}: {ps.note}")
-        by_limit: dict[str, list[str]] = {}
-        for ps in active:
-            ids = [w.wid for pos, w in enumerate(worlds) if (ps.worlds is None or pos < ps.worlds)
-                   and (ps.subset is None or w.wid in ps.subset)]
-            if len(ids) < len(worlds):
-                what = (f"the first {len(ids)}" if ps.subset is None else ", ".join(ids[:10])
-                        + (" ..." if len(ids) > 10 else ""))
-                by_limit.setdefault(f"{what} ({len(ids)} of {len(worlds)} worlds)", []).append(repr(ps.name))
-        for what, names in by_limit.items():
-            say(f"note: subset: {', '.join(names)} run on {what}" + ("" if full else "; --full runs all"))
-        say(f"{outdir}: {planned} episodes planned, {skipped} already stored, {n_pending} to run "
-            f"({len(worlds)} worlds x {len(active)} strategies x {exp.trials} trial(s); executor {executor}, "
-            f"{workers} worker(s))")
-        notes = [f"{ps.name}: {ps.note}" for ps in plan.strategies if ps.note]
-        run_id = store.start_run(
-            experiment_file=source, experiment_hash=experiment_hash(exp), experiment_json=exp.model_dump_json(),
-            argv=list(argv if argv is not None else sys.argv), executor=executor, workers=workers, full=full,
-            notes=notes,
-        )
-        summary = RunSummary(outdir, planned, skipped, 0, plan=plan)
-        try:
-            _drive(store, run_id, cpu_jobs, llm_jobs, exp, outdir, workers, executor, ray_address,
-                   n_pending, progress, summary)
-        finally:
-            store.end_run(run_id, summary.status)
+        _register(store, plan, worlds)
+        episodes = plan_episodes(exp, active_strategies(plan), worlds, store.done_keys(), settings.outdir)
+        _announce(say, exp, plan, worlds, episodes, settings)
+        summary = _execute(store, exp, plan, episodes, settings, source=source, argv=argv)
         summary.seconds = time.perf_counter() - t_start
-        stored = store.stored(planned_keys)  # read back: a concurrent run may have written some
-        by_others = stored - summary.skipped - summary.written
-        say(f"{summary.status}: {summary.written} episodes written in {summary.seconds:.1f}s "
-            f"({stored} of {summary.planned} stored" + (f", {by_others} by another run meanwhile)" if by_others > 0
-                                                        else ")")
-            + (f", {len(summary.errors)} errors (first: {mask_text(summary.errors[0])})" if summary.errors else ""))
-        if summary.interrupted:
-            say("interrupted: finished episodes are kept; run the same command again to resume")
+        for line in finished_lines(summary, store.stored(episodes.keys)):  # a concurrent run may have written some
+            say(line)
     finally:
         store.close()
     if report and not summary.interrupted:
-        from ..report import write_report
-
-        paths = write_report(outdir)
-        say(f"report: {paths['md']} and {paths['html']}")
-        print(paths["text"], flush=True)
+        _write_report(settings.outdir, say)
     return summary
+
+
+# ----------------------------------------------------------------- drive: start the executors, store each outcome
 
 
 def _make_executor(kind: str, *, llm: bool, workers: int, ray_address: str | None,
@@ -493,48 +580,46 @@ def _trap_sigint(interrupted: threading.Event) -> Any:
     return signal.signal(signal.SIGINT, _on_sigint)
 
 
-def _start_executors(executors: list[TaskExecutor], cpu_jobs: Sequence[CpuJob],
-                     llm_jobs: Sequence[tuple[WorldRef, StrategySpec, int, int]], exp: Experiment, outdir: Path,
-                     workers: int, executor: Executor, ray_address: str | None) -> None:
+def _start_executors(executors: list[TaskExecutor], episodes: EpisodePlan, exp: Experiment,
+                     settings: RunSettings) -> None:
     """Start the executors the pending work needs and submit it: the CPU tasks, then the LLM episodes.
 
     Each executor joins ``executors`` as soon as it exists, so that a failure later on still stops it.
     """
     def make(llm: bool) -> TaskExecutor:
-        return _make_executor(executor, llm=llm, workers=workers, ray_address=ray_address,
-                              llm_concurrency=exp.llm_concurrency)
+        return _make_executor(settings.executor, llm=llm, workers=settings.workers,
+                              ray_address=settings.ray_address, llm_concurrency=exp.llm_concurrency)
 
-    if cpu_jobs:
+    if episodes.cpu_jobs:
         cpu = make(False)
         executors.append(cpu)
-        for job in cpu_jobs:
+        for job in episodes.cpu_jobs:
             cpu.submit(run_cpu_task, job, len(job[2]))  # tag: the episodes a lost task leaves pending
-    if llm_jobs:
+    if episodes.llm_jobs:
+        outdir = settings.outdir
         cache = exp.llm_cache if exp.llm_cache is not None else outdir / "llm-cache.sqlite"
         runtime = Runtime(cache_path=Path(cache), records_dir=outdir / "llm-records")
         llm = make(True)
         executors.append(llm)
         steps = exp.record_steps != "none"
-        for w, spec, trial, seed in llm_jobs:
-            llm.submit(run_llm_task, (w.data, w.wid, spec.model_dump_json(), trial, seed, steps, runtime), 1)
+        for episode in episodes.llm_jobs:
+            llm.submit(run_llm_task, episode.job(steps, runtime), 1)
 
 
-def _drive(store: Store, run_id: int, cpu_jobs: list[CpuJob],
-           llm_jobs: list[tuple[WorldRef, StrategySpec, int, int]], exp: Experiment, outdir: Path,
-           workers: int, executor: Executor, ray_address: str | None, total: int,
-           progress: bool | None, summary: RunSummary) -> None:
-    """Run the ``total`` pending episodes and store each outcome as it arrives.
+def _drive(store: Store, run_id: int, episodes: EpisodePlan, exp: Experiment, settings: RunSettings,
+           summary: RunSummary) -> None:
+    """Run the pending episodes and store each outcome as it arrives.
 
     Ctrl-C (or KeyboardInterrupt) keeps the episodes that finished and sets
     ``summary.interrupted``; a fatal LLM misconfiguration keeps them too, then raises.
     """
-    bar = _Progress(total, progress)
-    recorder = _Recorder(store, run_id, summary, bar, total)
+    bar = _Progress(episodes.pending, settings.progress)
+    recorder = _Recorder(store, run_id, summary, bar, episodes.pending)
     executors: list[TaskExecutor] = []
     interrupted = threading.Event()
     previous = _trap_sigint(interrupted)
     try:
-        _start_executors(executors, cpu_jobs, llm_jobs, exp, outdir, workers, executor, ray_address)
+        _start_executors(executors, episodes, exp, settings)
         drive(executors, recorder.handle, until=lambda: recorder.remaining <= 0 or interrupted.is_set(),
               idle=bar.tick)
         if interrupted.is_set():
@@ -550,3 +635,53 @@ def _drive(store: Store, run_id: int, cpu_jobs: list[CpuJob],
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
         bar.close()
+
+
+# ----------------------------------------------------------------- progress
+
+
+class _Progress:
+    """The run's progress: a tqdm bar on a terminal, else a plain line every ``LINE_EVERY`` seconds (stderr)."""
+
+    def __init__(self, total: int, enabled: bool | None) -> None:
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=total, desc="run", unit="ep", dynamic_ncols=True, smoothing=0.1,
+                        disable=(not sys.stderr.isatty()) if enabled is None else not enabled)
+        self.failed = self.calls = self.tokens = self.errors = 0
+        self.total, self.done = total, 0
+        #: Without a bar (output not a terminal), a plain progress line at least every LINE_EVERY seconds.
+        self.lines = bool(self.bar.disable) and enabled is not False and total > 0
+        self.t0 = self.last = time.perf_counter()
+
+    LINE_EVERY = 10.0
+
+    def tick(self, *, force: bool = False) -> None:
+        """Print the plain progress line if it is due (no-op with a bar)."""
+        now = time.perf_counter()
+        if self.lines and (force or now - self.last >= self.LINE_EVERY):
+            self.last = now
+            err = f", {self.errors} errors" if self.errors else ""
+            print(f"progress: {self.done}/{self.total} episodes, {self.calls} LLM calls, {self.failed} failed{err}, "
+                  f"{now - self.t0:.0f} s", file=sys.stderr, flush=True)
+
+    def update(self, result: EpisodeRecord | None) -> None:
+        if result is None:
+            self.errors += 1
+        else:
+            stats = result.stats
+            self.failed += int(result.failed)
+            self.calls += int(stats.get("calls") or 0)
+            self.tokens += int(stats.get("prompt_tokens") or 0) + int(stats.get("completion_tokens") or 0)
+        post = {"fail": self.failed, "calls": self.calls, "tok": self.tokens}
+        if self.errors:
+            post["err"] = self.errors
+        self.bar.set_postfix(post, refresh=False)
+        self.bar.update(1)
+        self.done += 1
+        self.tick()
+
+    def close(self) -> None:
+        if self.done:
+            self.tick(force=True)
+        self.bar.close()
