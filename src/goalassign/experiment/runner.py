@@ -17,6 +17,13 @@ hand back :data:`~goalassign.records.TaskOutcome` values.
 
 Finished episodes are committed one by one; a re-run skips them. Ctrl-C stops
 cleanly: running CPU tasks are abandoned, finished ones are kept.
+
+The phases of :func:`run_experiment`, one function each: check the plan
+(:func:`_check_subsets`), register worlds and strategies (:func:`_register`),
+plan the episodes (:func:`plan_episodes`, what the store has is skipped), say
+what will run (:func:`_announce`), start the executors and store each outcome
+as it arrives (:func:`_execute`, :func:`_drive`, :class:`_Recorder`, progress
+in :class:`_Progress`), and finish (:func:`finished_lines`, the report).
 """
 
 from __future__ import annotations
