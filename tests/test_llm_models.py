@@ -217,7 +217,8 @@ def test_prefix_reuse_never_changes_an_answer(monkeypatch: pytest.MonkeyPatch) -
     complete = backends.LlamaCppBackend.complete
 
     def fresh(self: Any, request: Any) -> Any:
-        self._llm.reset()  # forget every held token: evaluate the whole prompt from token 0
+        with self.locked_model() as llm:
+            llm.reset()  # forget every held token: evaluate the whole prompt from token 0
         return complete(self, request)
 
     monkeypatch.setattr(backends.LlamaCppBackend, "complete", fresh)

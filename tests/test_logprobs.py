@@ -179,8 +179,7 @@ def _smollm2() -> str:
 def test_llama_cpp_scores_every_letter_and_reuses_its_prefix_exactly(tmp_path: Path) -> None:
     os.environ.setdefault("GOALASSIGN_LLAMA_THREADS", "1")
     path = _smollm2()
-    from goalassign.llm import logprobs as lp
-    from goalassign.llm.backends import LlamaCppBackend
+    from goalassign.llm.backends import LlamaCppBackend, chat_prompt_tokens, next_token_logits
 
     sc = ga.Scenario.from_dict({"size": 6, "agents": [[0, 0], [5, 5]], "goals": [[0, 3], [5, 1]],
                                 "obstacles": [[2, 2]]})
@@ -198,12 +197,11 @@ def test_llama_cpp_scores_every_letter_and_reuses_its_prefix_exactly(tmp_path: P
     again = ga.run_strategy(sc, spec, runtime=rt)
     assert again.stats["cache_hits"] == 2 and outcome(again) == outcome(res)
     # A prompt evaluated after another (prefix kept in the KV cache) gives the logits of a fresh evaluation.
-    b = LlamaCppBackend(path)
-    llm = b._llm
-    first = lp._chat_prompt_tokens(llm, [{"role": "user", "content": "Goals A, B. Your first choice is goal"}])
-    other = lp._chat_prompt_tokens(llm, [{"role": "user", "content": "Goals A, C. Your first choice is goal"}])
-    lp.next_token_logits(llm, first)
-    reused = lp.next_token_logits(llm, other).copy()
-    llm.reset()
-    fresh = lp.next_token_logits(llm, other).copy()
+    with LlamaCppBackend(path).locked_model() as llm:
+        first = chat_prompt_tokens(llm, [{"role": "user", "content": "Goals A, B. Your first choice is goal"}])
+        other = chat_prompt_tokens(llm, [{"role": "user", "content": "Goals A, C. Your first choice is goal"}])
+        next_token_logits(llm, first)
+        reused = next_token_logits(llm, other).copy()
+        llm.reset()
+        fresh = next_token_logits(llm, other).copy()
     assert np.allclose(reused, fresh, atol=1e-3)

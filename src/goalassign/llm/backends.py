@@ -43,7 +43,16 @@
     ``$GOALASSIGN_LLAMA_CACHE_MB``), so a prompt that shares a prefix with one of
     them evaluates only the rest. Each model is loaded
     once per process (keyed by path and ``n_ctx``); calls to one model are
-    serialised (a ``Llama`` is not thread-safe).
+    serialised (a ``Llama`` is not thread-safe: :meth:`LlamaCppBackend.locked_model`).
+    Only llama-cpp-python's public API is used (``Llama``'s methods and
+    attributes, ``Llama.ctx`` / ``Llama.model`` with the low-level ``llama_*``
+    functions).
+
+Next-token log-probabilities (``ranking_method: logprobs``,
+:mod:`goalassign.llm.logprobs`): :meth:`OpenAIBackend.top_logprobs` (the first
+token's top-k alternatives from the endpoint) and
+:meth:`LlamaCppBackend.next_token_logprobs` (given words' tokens, from the
+embedded model's logits).
 """
 
 from __future__ import annotations
@@ -56,6 +65,7 @@ import os
 import random
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -383,6 +393,55 @@ class OpenAIBackend(Backend):
             adapted=adapted,
         )
 
+    def top_logprobs(self, messages: list[dict[str, Any]], seed: int | None,
+                     top_k: int) -> tuple[list[tuple[str, float]], dict[str, Any]]:
+        """The first completion token's top-k ``(token, logprob)`` (``max_tokens: 1, logprobs: true,
+        top_logprobs: top_k`` at temperature 0), and ``{"text", "retries", "model", "prompt_tokens",
+        "completion_tokens"}`` of the reply.
+
+        Retries and the unreachable-endpoint rule are those of :meth:`complete`; so are the parameters
+        the endpoint is known to reject (``max_tokens``, ``temperature``, ``seed``), though none is
+        adapted here. An endpoint that gives the chosen token only gives it as the one alternative.
+        """
+        unsupported = self._unsupported
+        kwargs: dict[str, Any] = {"model": self.model, "messages": messages, "logprobs": True,
+                                  "top_logprobs": top_k}
+        kwargs["max_completion_tokens" if "max_tokens" in unsupported else "max_tokens"] = 1
+        if "temperature" not in unsupported:
+            kwargs["temperature"] = 0.0
+        if seed is not None and "seed" not in unsupported:
+            kwargs["seed"] = seed
+
+        def retryable(exc: BaseException) -> bool:
+            return is_retryable(exc) and (self.reached or not is_unreachable(exc))
+
+        try:
+            resp, retries, _ = call_with_retries(lambda: self._client.chat.completions.create(**kwargs),
+                                                 max_retries=self.max_retries, backoff=self.backoff,
+                                                 retryable=retryable)
+        except BackendError as exc:
+            if not self.reached and exc.__cause__ is not None and is_unreachable(exc.__cause__):
+                raise BackendError(f"cannot reach the endpoint {self.base_url}: {exc}", retries=exc.retries,
+                                   kind="unreachable", fatal=True) from exc.__cause__
+            raise
+        self.reached = True
+        try:
+            choice = resp.choices[0]
+            content = getattr(getattr(choice, "logprobs", None), "content", None) or []
+            first = content[0] if content else None
+            top = [(str(t.token), float(t.logprob)) for t in (first.top_logprobs or [])] if first is not None else []
+            if first is not None and not top:  # an endpoint that gives the chosen token only
+                top = [(str(first.token), float(first.logprob))]
+            text = choice.message.content or ""
+        except (AttributeError, IndexError, TypeError) as exc:
+            raise BackendError(f"malformed logprobs response: {type(exc).__name__}: {exc}", retries=retries,
+                               kind="malformed") from exc
+        usage = getattr(resp, "usage", None)
+        meta = {"text": text, "retries": retries, "model": getattr(resp, "model", None),
+                "prompt_tokens": int(getattr(usage, "prompt_tokens", 0) or 0),
+                "completion_tokens": int(getattr(usage, "completion_tokens", 0) or 0)}
+        return top, meta
+
     def close(self) -> None:
         self._client.close()
 
@@ -506,6 +565,68 @@ def _close_models() -> None:
         _MODELS.clear()
 
 
+def token_text(llm: Any, token: int) -> str:
+    """The text of vocabulary entry ``token`` (special tokens as written, e.g. ``<|im_end|>``), read with
+    llama.cpp's ``llama_vocab_get_text`` through the model's public pointer (``Llama.model``)."""
+    import llama_cpp
+
+    return llama_cpp.llama_vocab_get_text(llama_cpp.llama_model_get_vocab(llm.model), token).decode("utf-8")
+
+
+def chat_prompt_tokens(llm: Any, messages: list[dict[str, Any]]) -> list[int]:
+    """``messages`` formatted by the model's own chat template (generation prompt added), as tokens."""
+    from llama_cpp.llama_chat_format import Jinja2ChatFormatter
+
+    template = (llm.metadata or {}).get("tokenizer.chat_template")
+    if not template:
+        raise BackendError("the model file has no chat template (tokenizer.chat_template)", kind="unsupported",
+                           fatal=True)
+    eos, bos = llm.token_eos(), llm.token_bos()
+    fmt = Jinja2ChatFormatter(template=template,
+                              eos_token=token_text(llm, eos) if eos != -1 else "",
+                              bos_token=token_text(llm, bos) if bos != -1 else "")
+    result = fmt(messages=messages)  # type: ignore[arg-type]
+    return list(llm.tokenize(result.prompt.encode("utf-8"), add_bos=not result.added_special, special=True))
+
+
+def single_token_spellings(llm: Any, words: list[str]) -> dict[str, list[int]]:
+    """Each word's spellings ``"w"`` and ``" w"`` that are one token, as token ids (no duplicates)."""
+    out: dict[str, list[int]] = {}
+    for word in words:
+        ids = []
+        for spelling in (word, " " + word):
+            toks = llm.tokenize(spelling.encode("utf-8"), add_bos=False, special=False)
+            if len(toks) == 1 and toks[0] not in ids:
+                ids.append(int(toks[0]))
+        out[word] = ids
+    return out
+
+
+def next_token_logits(llm: Any, tokens: list[int]) -> Any:
+    """Evaluate ``tokens`` (reusing the prefix already in the KV cache) and return the next token's logits.
+
+    Public llama-cpp-python API only: the held tokens are ``input_ids[:n_tokens]``; the KV cache beyond
+    the reused prefix is dropped with ``llama_memory_seq_rm`` on the context's memory (sequence 0, what
+    ``Llama``'s own ``kv_cache_seq_rm(-1, ...)`` removes), else the model is ``reset()``.
+    """
+    import llama_cpp
+    import numpy as np
+
+    prefix = 0
+    for a, b in zip(llm.input_ids[: llm.n_tokens].tolist(), tokens, strict=False):
+        if a != b:
+            break
+        prefix += 1
+    prefix = min(prefix, len(tokens) - 1)  # evaluate at least one token: its logits are the answer
+    if prefix > 0 and llama_cpp.llama_memory_seq_rm(llama_cpp.llama_get_memory(llm.ctx), 0, prefix, -1):
+        llm.n_tokens = prefix
+    else:
+        llm.reset()
+    llm.eval(tokens[llm.n_tokens:])
+    ptr = llama_cpp.llama_get_logits_ith(llm.ctx, -1)
+    return np.ctypeslib.as_array(ptr, shape=(llm.n_vocab(),)).astype(np.float64)
+
+
 class LlamaCppBackend(Backend):
     """An in-process GGUF model through llama-cpp-python."""
 
@@ -556,6 +677,40 @@ class LlamaCppBackend(Backend):
             model=self.model,
             finish_reason=choice.get("finish_reason"),
         )
+
+    @contextlib.contextmanager
+    def locked_model(self) -> Iterator[Any]:
+        """The loaded :class:`llama_cpp.Llama`, held under its call lock for the ``with`` block (a ``Llama``
+        is not thread-safe; every call to it goes through here or :meth:`complete`)."""
+        with self._lock:
+            yield self._llm
+
+    def next_token_logprobs(self, messages: list[dict[str, Any]],
+                            words: list[str]) -> tuple[list[tuple[str, float]], dict[str, Any]]:
+        """The log-probability (log-softmax of the next token's logits) of every one-token spelling of each
+        word (``"w"``, ``" w"``) after ``messages`` in the model's chat template, as ``(word, logprob)``
+        pairs; and ``{"text" (the most likely token), "retries", "model", "prompt_tokens",
+        "completion_tokens"}``. The prefix held from the previous evaluation is reused
+        (:func:`next_token_logits`)."""
+        import numpy as np
+
+        with self.locked_model() as llm:
+            try:
+                tokens = chat_prompt_tokens(llm, messages)
+                if len(tokens) >= self.n_ctx:
+                    raise BackendError(f"prompt of {len(tokens)} tokens exceeds n_ctx {self.n_ctx}",
+                                       kind="ValueError")
+                logits = next_token_logits(llm, tokens)
+                ids = single_token_spellings(llm, words)
+            except (ValueError, RuntimeError) as exc:
+                raise BackendError(f"{type(exc).__name__}: {exc}", kind=type(exc).__name__) from exc
+        top = float(logits.max())
+        logz = top + float(np.log(np.exp(logits - top).sum()))
+        pairs = [(word, float(logits[i]) - logz) for word in words for i in ids[word]]
+        best = int(logits.argmax())
+        text = llm.detokenize([best]).decode("utf-8", errors="replace")
+        return pairs, {"text": text, "retries": 0, "model": self.model, "prompt_tokens": len(tokens),
+                       "completion_tokens": 1}
 
 
 def resolve_backend(backend: str | None, base_url: str | None) -> str:
