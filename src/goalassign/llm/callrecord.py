@@ -12,7 +12,7 @@ model asked), :meth:`ModelCall.answered` (what the cached completion gave),
 :meth:`ModelCall.ranked` (the ranking parsed from it),
 :meth:`ModelCall.scored` (the letters' log-probabilities) and
 :meth:`ModelCall.moved` (the move and its legality). The policy counts it
-(``LLMPolicy._note``), ``Policy.records()`` returns it,
+(``LLMPolicy.note``), ``Policy.records()`` returns it,
 :class:`goalassign.records.CallRecord` stores it.
 
 :meth:`ModelCall.to_record` is the plain JSON data of the JSONL records file
