@@ -59,6 +59,40 @@ def send(handler: BaseHTTPRequestHandler, status: int, data: bytes | dict[str, A
     handler.wfile.write(body)
 
 
+class ScriptedServer:
+    """An OpenAI-compatible server on 127.0.0.1 whose subclass scripts every POST in :meth:`answer`.
+
+    A subclass sets up its own state, then calls ``super().__init__()``, which starts serving at
+    :attr:`url` (ends in ``/v1``). :attr:`lock` guards what the handler threads record. It stops with
+    :meth:`close`, or as a context manager.
+    """
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        srv = self
+
+        class Handler(QuietHandler):
+            def do_POST(self) -> None:
+                body, text = read_request(self)
+                srv.answer(self, body, text)
+
+        self.loopback = Loopback(Handler)
+        self.url = self.loopback.url
+
+    def answer(self, handler: BaseHTTPRequestHandler, body: dict[str, Any], text: str) -> None:
+        """Send the response to one chat request (``body``, its prompt ``text``) with :func:`send`."""
+        raise NotImplementedError
+
+    def close(self) -> None:
+        self.loopback.close()
+
+    def __enter__(self) -> ScriptedServer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 class Loopback:
     """Serve ``handler`` on a free 127.0.0.1 port in a daemon thread; ``url`` ends in /v1."""
 

@@ -10,10 +10,10 @@ them last in distance order. A ranking by these numbers is Greedy's ranking.
 
 from __future__ import annotations
 
-import threading
+from http.server import BaseHTTPRequestHandler
 from typing import Any
 
-from fakeopenai import Loopback, QuietHandler, read_request, send
+from fakeopenai import ScriptedServer, send
 from oracles import greedy_order, read_table
 
 
@@ -30,32 +30,23 @@ def logprob_completion(model: Any, top: list[tuple[str, float]]) -> dict[str, An
     }
 
 
-class LogprobServer:
+class LogprobServer(ScriptedServer):
     """``/v1/chat/completions`` answered with Greedy's order as log-probabilities (``shown`` letters)."""
 
     def __init__(self, shown: int = 3) -> None:
         self.shown = shown
         self.count = 0
         self.bodies: list[dict[str, Any]] = []
-        self.lock = threading.Lock()
-        srv = self
+        super().__init__()
 
-        class Handler(QuietHandler):
-            def do_POST(self) -> None:
-                body, text = read_request(self)
-                _, letters, mine, _ = read_table(text)
-                order = greedy_order(letters, mine)[: srv.shown]
-                top: list[tuple[str, float]] = [("The", -0.05)]
-                for n, lab in enumerate(order):  # falling, and one letter twice ("B" and " B") adds up
-                    top.append((lab if n % 2 == 0 else " " + lab, -1.0 - n))
-                top.append(("\n", -9.0))
-                with srv.lock:
-                    srv.count += 1
-                    srv.bodies.append(body)
-                send(self, 200, logprob_completion(body.get("model"), top))
-
-        self.loopback = Loopback(Handler)
-        self.url = self.loopback.url
-
-    def close(self) -> None:
-        self.loopback.close()
+    def answer(self, handler: BaseHTTPRequestHandler, body: dict[str, Any], text: str) -> None:
+        _, letters, mine, _ = read_table(text)
+        order = greedy_order(letters, mine)[: self.shown]
+        top: list[tuple[str, float]] = [("The", -0.05)]
+        for n, lab in enumerate(order):  # falling, and one letter twice ("B" and " B") adds up
+            top.append((lab if n % 2 == 0 else " " + lab, -1.0 - n))
+        top.append(("\n", -9.0))
+        with self.lock:
+            self.count += 1
+            self.bodies.append(body)
+        send(handler, 200, logprob_completion(body.get("model"), top))

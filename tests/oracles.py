@@ -21,12 +21,12 @@ from __future__ import annotations
 
 import json
 import re
-import threading
+from http.server import BaseHTTPRequestHandler
 from typing import Any
 
 import numpy as np
 
-from fakeopenai import Loopback, QuietHandler, completion, read_request, send
+from fakeopenai import ScriptedServer, completion, send
 from goalassign.solvers import optimal
 
 _HEAD = re.compile(r"^agent\s*\|(.*)$", re.M)
@@ -82,31 +82,22 @@ def oracle_ranking(kind: str, text: str) -> list[str]:
     return [letters[col], *(lab for lab in order if lab != letters[col])]
 
 
-class OracleServer:
+class OracleServer(ScriptedServer):
     """/v1/chat/completions answered by :func:`oracle_ranking` (``kind`` greedy or optimal)."""
 
     def __init__(self, kind: str) -> None:
         self.kind = kind
         self.count = 0
         self.last: dict[str, Any] = {}
-        self.lock = threading.Lock()
-        srv = self
+        super().__init__()
 
-        class Handler(QuietHandler):
-            def do_POST(self) -> None:
-                body, text = read_request(self)
-                ranking = oracle_ranking(srv.kind, text)
-                answer = json.dumps({"reasoning": f"{srv.kind} from the table", "explanation": "read off",
-                                     "ranking": ranking})
-                if not body.get("response_format"):
-                    answer = f"Reading the table, step by step.\n```json\n{answer}\n```\nDone."
-                with srv.lock:
-                    srv.count += 1
-                    srv.last = body
-                send(self, 200, completion(answer, body.get("model"), 50, 20))
-
-        self.loopback = Loopback(Handler)
-        self.url = self.loopback.url
-
-    def close(self) -> None:
-        self.loopback.close()
+    def answer(self, handler: BaseHTTPRequestHandler, body: dict[str, Any], text: str) -> None:
+        ranking = oracle_ranking(self.kind, text)
+        answer = json.dumps({"reasoning": f"{self.kind} from the table", "explanation": "read off",
+                             "ranking": ranking})
+        if not body.get("response_format"):
+            answer = f"Reading the table, step by step.\n```json\n{answer}\n```\nDone."
+        with self.lock:
+            self.count += 1
+            self.last = body
+        send(handler, 200, completion(answer, body.get("model"), 50, 20))

@@ -23,14 +23,14 @@ import json
 import re
 import sqlite3
 import sys
-import threading
 from collections.abc import Iterator
+from http.server import BaseHTTPRequestHandler
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from fakeopenai import Loopback, QuietHandler, completion, read_request, send
+from fakeopenai import ScriptedServer, completion, send
 from goalassign.experiment import Store
 from goalassign.llm.callrecord import ModelCall
 from goalassign.policies.llm import LLMPolicy, LLMRequestError
@@ -62,7 +62,7 @@ def _rule_move(text: str) -> str:
     return move
 
 
-class AllKinds:
+class AllKinds(ScriptedServer):
     """Answers ranking, log-probability, move and message calls; ``fail`` makes every request (``"all"``)
     or every move request (``"move"``) a 500,
     ``reject_tiny_temperature`` answers a temperature below 0.01 with OpenAI's 400 once per request."""
@@ -70,53 +70,44 @@ class AllKinds:
     def __init__(self) -> None:
         self.fail: str | None = None
         self.requests = 0
-        self.lock = threading.Lock()
-        srv = self
+        super().__init__()
 
-        class Handler(QuietHandler):
-            def do_POST(self) -> None:
-                body, text = read_request(self)
-                with srv.lock:
-                    srv.requests += 1
-                model = body.get("model")
-                who = _WHO.search(text)
-                if srv.fail == "all" or (srv.fail == "move" and who is not None):
-                    send(self, 500, {"error": {"message": "scripted failure"}})
-                    return
-                temperature = body.get("temperature")
-                if model == "min-temp-model" and temperature is not None and 0 < temperature < 0.01:
-                    send(self, 400, {"error": {"message": "Invalid 'temperature': expected a value of 0 or at "
-                                                          "least 0.01.", "type": "test"}})
-                    return
-                if who is not None:  # a move call: agent 1 walks off the grid at t=0, agent 2 mumbles at t=1
-                    agent, t = int(who.group(1)), int(who.group(4))
-                    if (agent, t) == (1, 0):
-                        answer = '{"move": "down"}'
-                    elif (agent, t) == (2, 1):
-                        answer = "I am not sure"
-                    else:
-                        answer = json.dumps({"move": _rule_move(text)})
-                    send(self, 200, completion(answer, model, 40, 6))
-                    return
-                _, letters, mine, _ = read_table(text)
-                order = greedy_order(letters, mine)
-                if body.get("logprobs"):
-                    top = [("The", -0.05)] + [(lab if n % 2 == 0 else " " + lab, -1.0 - n)
-                                              for n, lab in enumerate(order[:1])]
-                    send(self, 200, logprob_completion(model, top))
-                    return
-                if "Negotiation at t=" in text:
-                    send(self, 200, completion(f"I take {order[0] if order else 'nothing'}\n\n  soon", model,
-                                               30, 12))
-                    return
-                answer = json.dumps({"reasoning": "nearest first", "explanation": "distance", "ranking": order})
-                send(self, 200, completion(answer, model, 50, 20))
-
-        self.loopback = Loopback(Handler)
-        self.url = self.loopback.url
-
-    def close(self) -> None:
-        self.loopback.close()
+    def answer(self, handler: BaseHTTPRequestHandler, body: dict[str, Any], text: str) -> None:
+        with self.lock:
+            self.requests += 1
+        model = body.get("model")
+        who = _WHO.search(text)
+        if self.fail == "all" or (self.fail == "move" and who is not None):
+            send(handler, 500, {"error": {"message": "scripted failure"}})
+            return
+        temperature = body.get("temperature")
+        if model == "min-temp-model" and temperature is not None and 0 < temperature < 0.01:
+            send(handler, 400, {"error": {"message": "Invalid 'temperature': expected a value of 0 or at "
+                                                  "least 0.01.", "type": "test"}})
+            return
+        if who is not None:  # a move call: agent 1 walks off the grid at t=0, agent 2 mumbles at t=1
+            agent, t = int(who.group(1)), int(who.group(4))
+            if (agent, t) == (1, 0):
+                answer = '{"move": "down"}'
+            elif (agent, t) == (2, 1):
+                answer = "I am not sure"
+            else:
+                answer = json.dumps({"move": _rule_move(text)})
+            send(handler, 200, completion(answer, model, 40, 6))
+            return
+        _, letters, mine, _ = read_table(text)
+        order = greedy_order(letters, mine)
+        if body.get("logprobs"):
+            top = [("The", -0.05)] + [(lab if n % 2 == 0 else " " + lab, -1.0 - n)
+                                      for n, lab in enumerate(order[:1])]
+            send(handler, 200, logprob_completion(model, top))
+            return
+        if "Negotiation at t=" in text:
+            send(handler, 200, completion(f"I take {order[0] if order else 'nothing'}\n\n  soon", model,
+                                       30, 12))
+            return
+        answer = json.dumps({"reasoning": "nearest first", "explanation": "distance", "ranking": order})
+        send(handler, 200, completion(answer, model, 50, 20))
 
 
 @pytest.fixture(scope="module")

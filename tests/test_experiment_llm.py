@@ -7,45 +7,36 @@ import os
 import sqlite3
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Iterator
+from http.server import BaseHTTPRequestHandler
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from fakeopenai import Loopback, QuietHandler, completion, letters_of, send
+from fakeopenai import ScriptedServer, completion, letters_of, send
 
 pytest.importorskip("goalassign.policies.llm")
 
 
-class FakeOpenAI:
+class FakeOpenAI(ScriptedServer):
     """Counts chat-completion requests and answers a valid JSON ranking (goals in letter order)."""
 
     def __init__(self, delay: float = 0.0) -> None:
         self.requests = 0
         self.delay = delay
-        self.lock = threading.Lock()
-        fake = self
+        super().__init__()
 
-        class Handler(QuietHandler):
-            def do_POST(self) -> None:
-                body = json.loads(self.rfile.read(int(self.headers.get("Content-Length", 0))) or b"{}")
-                with fake.lock:
-                    fake.requests += 1
-                if fake.delay:
-                    time.sleep(fake.delay)
-                letters = letters_of(body, default="ABCDEF")
-                answer = {"reasoning": f"I take {letters[0]} first.", "explanation": "closest first",
-                          "ranking": letters}
-                send(self, 200, completion(json.dumps(answer), body.get("model", "fake"), 50, 20))
-
-        self.loopback = Loopback(Handler)
-        self.url = self.loopback.url
-
-    def close(self) -> None:
-        self.loopback.close()
+    def answer(self, handler: BaseHTTPRequestHandler, body: dict[str, Any], text: str) -> None:
+        with self.lock:
+            self.requests += 1
+        if self.delay:
+            time.sleep(self.delay)
+        letters = letters_of(body, default="ABCDEF")
+        answer = {"reasoning": f"I take {letters[0]} first.", "explanation": "closest first",
+                  "ranking": letters}
+        send(handler, 200, completion(json.dumps(answer), body.get("model", "fake"), 50, 20))
 
 
 @pytest.fixture()

@@ -8,15 +8,15 @@ from __future__ import annotations
 
 import json
 import re
-import threading
 import time
 from collections.abc import Iterator
+from http.server import BaseHTTPRequestHandler
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from fakeopenai import Loopback, QuietHandler, completion, letters_of, send
+from fakeopenai import ScriptedServer, completion, letters_of, send
 from goalassign.errors import InputError
 from goalassign.llm.callrecord import ModelCall
 from goalassign.policies.llm import LLMPolicy, LLMRequestError
@@ -28,7 +28,7 @@ from goalassign.world import Scenario
 Action = tuple[Any, ...]
 
 
-class ScriptedServer:
+class FaultServer(ScriptedServer):
     """OpenAI-compatible /v1/chat/completions with per-agent scripts of actions.
 
     Actions: ("ok",) a valid ranking in letter order; ("content", text);
@@ -40,70 +40,59 @@ class ScriptedServer:
     def __init__(self) -> None:
         self.scripts: dict[int, list[Action]] = {}
         self.requests: list[dict[str, Any]] = []
-        self.lock = threading.Lock()
         self.in_flight = 0
         self.max_in_flight = 0
-        srv = self
+        super().__init__()
 
-        class Handler(QuietHandler):
-            def do_POST(self) -> None:
-                body = json.loads(self.rfile.read(int(self.headers.get("Content-Length", 0))) or b"{}")
-                content = body["messages"][0]["content"]
-                text = content if isinstance(content, str) else content[0]["text"]
-                m = re.search(r"You are agent (\d+)", text)
-                agent = int(m.group(1)) if m else 0
-                with srv.lock:
-                    srv.requests.append({"agent": agent, "time": time.monotonic(), "body": body,
-                                         "auth": self.headers.get("Authorization")})
-                    script = srv.scripts.get(agent) or [("ok",)]
-                    action = script.pop(0) if len(script) > 1 else script[0]
-                    srv.in_flight += 1
-                    srv.max_in_flight = max(srv.max_in_flight, srv.in_flight)
-                try:
-                    self.act(action, body)
-                except (BrokenPipeError, ConnectionResetError):
-                    pass
-                finally:
-                    with srv.lock:
-                        srv.in_flight -= 1
+    def answer(self, handler: BaseHTTPRequestHandler, body: dict[str, Any], text: str) -> None:
+        m = re.search(r"You are agent (\d+)", text)
+        agent = int(m.group(1)) if m else 0
+        with self.lock:
+            self.requests.append({"agent": agent, "time": time.monotonic(), "body": body,
+                                  "auth": handler.headers.get("Authorization")})
+            script = self.scripts.get(agent) or [("ok",)]
+            action = script.pop(0) if len(script) > 1 else script[0]
+            self.in_flight += 1
+            self.max_in_flight = max(self.max_in_flight, self.in_flight)
+        try:
+            _act(handler, action, body)
+        except (BrokenPipeError, ConnectionResetError):
+            pass
+        finally:
+            with self.lock:
+                self.in_flight -= 1
 
-            def act(self, action: Action, body: dict[str, Any]) -> None:
-                kind = action[0]
-                if kind == "hang":
-                    time.sleep(action[1])
-                    return
-                if kind == "status":
-                    message = action[3] if len(action) > 3 else f"scripted {action[1]}"
-                    send(self, action[1], {"error": {"message": message, "type": "test"}},
-                         action[2] if len(action) > 2 else None)
-                    return
-                if kind == "garbage":
-                    send(self, 200, b"<html>this is not json")
-                    return
-                if kind == "delay":
-                    time.sleep(action[1])
-                if kind in ("content", "length"):
-                    answer = action[1]
-                else:
-                    letters = letters_of(body, "AB")
-                    answer = json.dumps({"reasoning": "scripted", "explanation": "letter order", "ranking": letters})
-                send(self, 200, completion(answer, body.get("model"), 100, 10,
-                                           "length" if kind == "length" else "stop"))
 
-        self.loopback = Loopback(Handler)
-        self.url = self.loopback.url
-
-    def close(self) -> None:
-        self.loopback.close()
+def _act(handler: BaseHTTPRequestHandler, action: Action, body: dict[str, Any]) -> None:
+    """Carry out one scripted action (see :class:`FaultServer`)."""
+    kind = action[0]
+    if kind == "hang":
+        time.sleep(action[1])
+        return
+    if kind == "status":
+        message = action[3] if len(action) > 3 else f"scripted {action[1]}"
+        send(handler, action[1], {"error": {"message": message, "type": "test"}},
+             action[2] if len(action) > 2 else None)
+        return
+    if kind == "garbage":
+        send(handler, 200, b"<html>this is not json")
+        return
+    if kind == "delay":
+        time.sleep(action[1])
+    if kind in ("content", "length"):
+        answer = action[1]
+    else:
+        letters = letters_of(body, "AB")
+        answer = json.dumps({"reasoning": "scripted", "explanation": "letter order", "ranking": letters})
+    send(handler, 200, completion(answer, body.get("model"), 100, 10, "length" if kind == "length" else "stop"))
 
 
 @pytest.fixture()
-def server(monkeypatch: pytest.MonkeyPatch) -> Iterator[ScriptedServer]:
+def server(monkeypatch: pytest.MonkeyPatch) -> Iterator[FaultServer]:
     monkeypatch.setenv("NO_PROXY", "127.0.0.1,localhost")
     monkeypatch.setenv("no_proxy", "127.0.0.1,localhost")
-    s = ScriptedServer()
-    yield s
-    s.close()
+    with FaultServer() as s:
+        yield s
 
 
 def world(k: int = 2) -> Scenario:
@@ -112,7 +101,7 @@ def world(k: int = 2) -> Scenario:
     return Scenario.from_cells(5, agents=agents, goals=goals, obstacles=[[2, 2]], name=f"faults{k}")
 
 
-def run(server: ScriptedServer, tmp: Path, k: int = 2, runtime: Runtime | None = None, **opts: Any):
+def run(server: FaultServer, tmp: Path, k: int = 2, runtime: Runtime | None = None, **opts: Any):
     spec_opts: dict[str, Any] = {"policy": "llm", "base_url": server.url, "model": "scripted", "ranking": "once",
                                  "template": "compact", "timeout": 5.0, "max_retries": 3, "concurrency": 1}
     spec_opts.update(opts)
@@ -129,7 +118,7 @@ def by_agent(res: Any) -> dict[int, ModelCall]:
     return {c.agent: c for c in res.calls}
 
 
-def test_429_with_retry_after_and_5xx_are_retried(server: ScriptedServer, tmp_path: Path) -> None:
+def test_429_with_retry_after_and_5xx_are_retried(server: FaultServer, tmp_path: Path) -> None:
     server.scripts = {1: [("status", 429, {"Retry-After": "1"}), ("ok",)],
                       2: [("status", 500), ("status", 503), ("ok",)]}
     res = run(server, tmp_path)
@@ -148,7 +137,7 @@ def _records(tmp: Path) -> dict[int, dict[str, Any]]:
     return {r["agent"]: r for r in recs}
 
 
-def test_timeouts_are_retried_then_the_episode_is_an_error(server: ScriptedServer, tmp_path: Path) -> None:
+def test_timeouts_are_retried_then_the_episode_is_an_error(server: FaultServer, tmp_path: Path) -> None:
     """A request that still fails after its retries is never turned into a ranking."""
     server.scripts = {1: [("hang", 1.5), ("ok",)], 2: [("hang", 1.5)]}
     with pytest.raises(LLMRequestError, match=r"1 request\(s\) failed at t=0 \(agent 2.*Timeout"):
@@ -158,7 +147,7 @@ def test_timeouts_are_retried_then_the_episode_is_an_error(server: ScriptedServe
     assert calls[2]["retries"] == 1 and "Timeout" in calls[2]["error"] and calls[2]["response"] is None
 
 
-def test_retries_exhausted_on_500(server: ScriptedServer, tmp_path: Path) -> None:
+def test_retries_exhausted_on_500(server: FaultServer, tmp_path: Path) -> None:
     server.scripts = {2: [("status", 500)]}
     with pytest.raises(LLMRequestError, match="500"):
         run(server, tmp_path, max_retries=2)
@@ -190,7 +179,7 @@ def test_dead_endpoint_stops_at_once_naming_it(tmp_path: Path, monkeypatch: pyte
     assert "makespan" not in res.stdout
 
 
-def test_truncated_answers_are_counted_and_never_cached(server: ScriptedServer, tmp_path: Path) -> None:
+def test_truncated_answers_are_counted_and_never_cached(server: FaultServer, tmp_path: Path) -> None:
     server.scripts = {1: [("length", '{"reasoning": "I will think about B and then')],
                       2: [("length", '```json\n{"ranking": ["A", "B"], "reasoning": "cut')]}
     rt = Runtime(cache_path=tmp_path / "cache.sqlite", records_dir=tmp_path / "records")
@@ -203,7 +192,7 @@ def test_truncated_answers_are_counted_and_never_cached(server: ScriptedServer, 
     assert again.stats["cache_hits"] == 0 and again.stats["calls"] == 2 and len(server.requests) == 4
 
 
-def test_random_goal_on_a_bad_answer_is_seeded(server: ScriptedServer, tmp_path: Path) -> None:
+def test_random_goal_on_a_bad_answer_is_seeded(server: FaultServer, tmp_path: Path) -> None:
     """on_bad_answer=random: one random unclaimed goal, as the reference code did, but seeded."""
     server.scripts = {1: [("content", "no idea")], 2: [("content", "no idea")]}
     picks = []
@@ -215,7 +204,7 @@ def test_random_goal_on_a_bad_answer_is_seeded(server: ScriptedServer, tmp_path:
     assert picks[0] == picks[1]
 
 
-def test_paper_template_decodes_as_the_paper(server: ScriptedServer, tmp_path: Path) -> None:
+def test_paper_template_decodes_as_the_paper(server: FaultServer, tmp_path: Path) -> None:
     """Template 'paper': temperature 1e-7, no response_format, no token cap; JSON from the fenced block."""
     fenced = 'Let me think. {"1": "B"} is not it.\n```json\n{"reasoning": "r", "explanation": "e", "ranking": ["B", "A"]}\n```'
     server.scripts = {1: [("content", fenced)], 2: [("content", fenced)]}
@@ -225,7 +214,7 @@ def test_paper_template_decodes_as_the_paper(server: ScriptedServer, tmp_path: P
     assert [c.status for c in res.calls] == ["ok", "ok"] and res.calls[0].ranking == ("B", "A")
 
 
-def test_rejected_tiny_temperature_is_sent_as_zero_and_recorded(server: ScriptedServer, tmp_path: Path) -> None:
+def test_rejected_tiny_temperature_is_sent_as_zero_and_recorded(server: FaultServer, tmp_path: Path) -> None:
     msg = "Invalid 'temperature': expected a value of 0 or at least 0.01."
     server.scripts = {1: [("status", 400, {}, msg), ("ok",)]}
     res = run(server, tmp_path, template="paper", model="min-temp-model")
@@ -234,7 +223,7 @@ def test_rejected_tiny_temperature_is_sent_as_zero_and_recorded(server: Scripted
     assert res.calls[0].adapted == {"temperature": 0.0} and res.stats["adapted"] == 2
 
 
-def test_malformed_answers_never_stop_a_run(server: ScriptedServer, tmp_path: Path) -> None:
+def test_malformed_answers_never_stop_a_run(server: FaultServer, tmp_path: Path) -> None:
     server.scripts = {1: [("content", "[[[[" * 3000)], 2: [("content", "I would go to B, I think {not json")]}
     res = run(server, tmp_path)
     calls = by_agent(res)
@@ -246,7 +235,7 @@ def test_malformed_answers_never_stop_a_run(server: ScriptedServer, tmp_path: Pa
     assert isinstance(sent, str)
 
 
-def test_a_body_that_is_not_a_response_is_a_request_error(server: ScriptedServer, tmp_path: Path) -> None:
+def test_a_body_that_is_not_a_response_is_a_request_error(server: FaultServer, tmp_path: Path) -> None:
     server.scripts = {1: [("garbage",)]}
     with pytest.raises(LLMRequestError, match="agent 1"):
         run(server, tmp_path, image=True)
@@ -254,7 +243,7 @@ def test_a_body_that_is_not_a_response_is_a_request_error(server: ScriptedServer
     assert sent[1]["type"] == "image_url" and sent[1]["image_url"]["url"].startswith("data:image/png;base64,")
 
 
-def test_unknown_letters_are_repaired(server: ScriptedServer, tmp_path: Path) -> None:
+def test_unknown_letters_are_repaired(server: FaultServer, tmp_path: Path) -> None:
     server.scripts = {1: [("content", '{"reasoning": "r", "explanation": "e", "ranking": ["Z", "b", "B"]}')],
                       2: [("content", '```json\n{"ranking": ["goal a", "B)"]}\n```')]}
     res = run(server, tmp_path)
@@ -265,14 +254,14 @@ def test_unknown_letters_are_repaired(server: ScriptedServer, tmp_path: Path) ->
     assert res.initial_targets == [1, 0]
 
 
-def test_bad_key_stops_with_a_clear_error(server: ScriptedServer, tmp_path: Path) -> None:
+def test_bad_key_stops_with_a_clear_error(server: FaultServer, tmp_path: Path) -> None:
     server.scripts = {1: [("status", 401)]}
     with pytest.raises(InputError, match="AuthenticationError"):
         run(server, tmp_path)
 
 
 @pytest.mark.parametrize("cap", [1, 2])
-def test_concurrency_caps_requests_in_flight(server: ScriptedServer, tmp_path: Path, cap: int) -> None:
+def test_concurrency_caps_requests_in_flight(server: FaultServer, tmp_path: Path, cap: int) -> None:
     server.scripts = {i: [("delay", 0.4)] for i in (1, 2, 3)}
     t0 = time.monotonic()
     res = run(server, tmp_path, k=3, concurrency=cap)
@@ -283,7 +272,7 @@ def test_concurrency_caps_requests_in_flight(server: ScriptedServer, tmp_path: P
         assert time.monotonic() - t0 < 1.1  # 2 + 1 in parallel, not 3 in a row
 
 
-def test_records_cache_and_no_secret(server: ScriptedServer, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_records_cache_and_no_secret(server: FaultServer, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     secret = "sk-test-VERY-SECRET-0123456789"
     monkeypatch.setenv("GA_TEST_KEY", secret)
     rt = Runtime(cache_path=tmp_path / "cache.sqlite", records_dir=tmp_path / "records")
@@ -320,7 +309,7 @@ def test_records_cache_and_no_secret(server: ScriptedServer, tmp_path: Path, mon
     assert sent[1]["type"] == "image_url" and sent[1]["image_url"]["url"].startswith("data:image/png;base64,")
 
 
-def test_request_shapes(server: ScriptedServer, tmp_path: Path) -> None:
+def test_request_shapes(server: FaultServer, tmp_path: Path) -> None:
     run(server, tmp_path, temperature=0.3, llm_seed=42, max_tokens=77)  # template compact
     body = server.requests[0]["body"]
     assert isinstance(body["messages"][0]["content"], str)  # plain string without an image
@@ -359,7 +348,7 @@ def test_dry_run_prints_prompts_and_calls_nothing(tmp_path: Path) -> None:
     assert recs and all(r["dry_run"] and r["response"] is None for r in recs)
 
 
-def test_every_step_prompts_carry_memory_and_previous_targets(server: ScriptedServer, tmp_path: Path) -> None:
+def test_every_step_prompts_carry_memory_and_previous_targets(server: FaultServer, tmp_path: Path) -> None:
     spec = StrategySpec(policy="llm", base_url=server.url, model="scripted", ranking="every-step",
                         template="paper", concurrency=2)
     policy = LLMPolicy(spec, Runtime(use_cache=False), backoff=0.01)
@@ -376,7 +365,7 @@ def test_every_step_prompts_carry_memory_and_previous_targets(server: ScriptedSe
     assert res.steps[0]["reasoning"] == {"1": "scripted", "2": "scripted"}  # reasoning reaches the steps
 
 
-def test_two_round_protocol_shows_provisional_choices(server: ScriptedServer, tmp_path: Path) -> None:
+def test_two_round_protocol_shows_provisional_choices(server: FaultServer, tmp_path: Path) -> None:
     spec = StrategySpec(policy="llm", base_url=server.url, model="scripted", ranking="once", template="compact",
                         protocol="two-round", others="provisional")
     policy = LLMPolicy(spec, Runtime(use_cache=False), backoff=0.01)
@@ -390,7 +379,7 @@ def test_two_round_protocol_shows_provisional_choices(server: ScriptedServer, tm
     assert "provisional" not in res.calls[0].messages[0]["content"]
 
 
-def test_cli_runtime_options(server: ScriptedServer, tmp_path: Path) -> None:
+def test_cli_runtime_options(server: FaultServer, tmp_path: Path) -> None:
     from click.testing import CliRunner
 
     from goalassign.cli import cli
@@ -416,7 +405,7 @@ def test_cli_runtime_options(server: ScriptedServer, tmp_path: Path) -> None:
     assert first["assignment"] == second["assignment"] == third["assignment"]
 
 
-def test_unsupported_parameters_are_adapted(server: ScriptedServer, tmp_path: Path) -> None:
+def test_unsupported_parameters_are_adapted(server: FaultServer, tmp_path: Path) -> None:
     """Newer OpenAI models reject max_tokens (use max_completion_tokens) and a non-default temperature."""
     rename = "Unsupported parameter: 'max_tokens' is not supported with this model. Use 'max_completion_tokens' instead."
     drop = "Unsupported value: 'temperature' does not support 0.0 with this model."
@@ -429,7 +418,7 @@ def test_unsupported_parameters_are_adapted(server: ScriptedServer, tmp_path: Pa
     assert all("max_tokens" not in b and "temperature" not in b for b in bodies[3:])  # remembered
 
 
-def test_simulate_with_a_failing_endpoint_prints_one_line(server: ScriptedServer, tmp_path: Path) -> None:
+def test_simulate_with_a_failing_endpoint_prints_one_line(server: FaultServer, tmp_path: Path) -> None:
     import subprocess
     import sys
 

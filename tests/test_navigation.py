@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import json
 import re
-import threading
 from collections.abc import Callable, Iterator
+from http.server import BaseHTTPRequestHandler
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +25,7 @@ import pytest
 
 import goalassign as ga
 from clihelp import run_main
-from fakeopenai import Loopback, QuietHandler, completion, read_request, send
+from fakeopenai import ScriptedServer, completion, send
 from goalassign.errors import InputError
 from goalassign.navigation import MOVE_WORDS, parse_move
 from goalassign.policies.llm import LLMRequestError
@@ -61,7 +61,7 @@ def rule_move(text: str) -> str:
 Script = Callable[[int, int, str], str]  # (agent, t, prompt) -> the answer text
 
 
-class Navigator:
+class Navigator(ScriptedServer):
     """Answers move prompts with ``script`` (default: the reference rule as JSON) and rankings in Greedy's
     order; keeps every move prompt by (agent, t)."""
 
@@ -73,38 +73,32 @@ class Navigator:
         self.formats: set[tuple[Any, ...]] = set()
         self.moves = 0
         self.rankings = 0
-        self.lock = threading.Lock()
-        srv = self
+        super().__init__()
 
-        class Handler(QuietHandler):
-            def do_POST(self) -> None:
-                body, text = read_request(self)
-                who = _WHO.search(text)
-                if who is None:  # a ranking request
-                    # No table: the agent knows no free goal (a view radius), so there is nothing to rank.
-                    order = greedy_order(*read_table(text)[1:3]) if _TABLE.search(text) else []
-                    answer = json.dumps({"reasoning": "r", "explanation": "e", "ranking": order})
-                    with srv.lock:
-                        srv.rankings += 1
-                    send(self, 200, completion(answer, body.get("model"), 50, 20))
-                    return
-                if srv.fail_moves:
-                    send(self, 500, {"error": {"message": "scripted failure"}})
-                    return
-                agent, t = int(who.group(1)), int(who.group(4))
-                fmt = body.get("response_format") or {}
-                schema = fmt.get("schema") or (fmt.get("json_schema") or {}).get("schema") or {}
-                enum = schema.get("properties", {}).get("move", {}).get("enum")
-                name = (fmt.get("json_schema") or {}).get("name")
-                with srv.lock:
-                    srv.formats.add((fmt.get("type"), name, tuple(enum or ()), body.get("max_tokens")))
-                    srv.prompts[(agent, t)] = text
-                    srv.moves += 1
-                answer = (srv.script or (lambda a, t_, p: json.dumps({"move": rule_move(p)})))(agent, t, text)
-                send(self, 200, completion(answer, body.get("model"), 40, 6))
-
-        self.loopback = Loopback(Handler)
-        self.url = self.loopback.url
+    def answer(self, handler: BaseHTTPRequestHandler, body: dict[str, Any], text: str) -> None:
+        who = _WHO.search(text)
+        if who is None:  # a ranking request
+            # No table: the agent knows no free goal (a view radius), so there is nothing to rank.
+            order = greedy_order(*read_table(text)[1:3]) if _TABLE.search(text) else []
+            answer = json.dumps({"reasoning": "r", "explanation": "e", "ranking": order})
+            with self.lock:
+                self.rankings += 1
+            send(handler, 200, completion(answer, body.get("model"), 50, 20))
+            return
+        if self.fail_moves:
+            send(handler, 500, {"error": {"message": "scripted failure"}})
+            return
+        agent, t = int(who.group(1)), int(who.group(4))
+        fmt = body.get("response_format") or {}
+        schema = fmt.get("schema") or (fmt.get("json_schema") or {}).get("schema") or {}
+        enum = schema.get("properties", {}).get("move", {}).get("enum")
+        name = (fmt.get("json_schema") or {}).get("name")
+        with self.lock:
+            self.formats.add((fmt.get("type"), name, tuple(enum or ()), body.get("max_tokens")))
+            self.prompts[(agent, t)] = text
+            self.moves += 1
+        answer = (self.script or (lambda a, t_, p: json.dumps({"move": rule_move(p)})))(agent, t, text)
+        send(handler, 200, completion(answer, body.get("model"), 40, 6))
 
     def reset(self, script: Script | None = None) -> None:
         with self.lock:
@@ -113,15 +107,11 @@ class Navigator:
             self.prompts.clear()
             self.formats.clear()
 
-    def close(self) -> None:
-        self.loopback.close()
-
 
 @pytest.fixture(scope="module")
 def navigator() -> Iterator[Navigator]:
-    s = Navigator()
-    yield s
-    s.close()
+    with Navigator() as s:
+        yield s
 
 
 def outcome(res: ga.EpisodeResult) -> tuple[Any, ...]:

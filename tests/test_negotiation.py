@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import json
 import re
-import threading
 from collections.abc import Iterator
+from http.server import BaseHTTPRequestHandler
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +21,7 @@ import pytest
 
 import goalassign as ga
 from clihelp import run_main
-from fakeopenai import Loopback, QuietHandler, completion, read_request, send
+from fakeopenai import ScriptedServer, completion, send
 from goalassign.runtime import Runtime
 from oracles import greedy_order, read_table
 
@@ -30,41 +30,35 @@ _EXCHANGE = re.compile(r"Messages the agents exchanged at t=(\d+) before this ra
 _SO_FAR = re.compile(r"Messages so far:\n((?:round .*\n?)*)")
 
 
-class Negotiator:
+class Negotiator(ScriptedServer):
     """Writes one line per message request and checks that prompts carry the exchange exactly."""
 
     def __init__(self) -> None:
         self.said: dict[tuple[int, int, int], str] = {}  # (t, round, agent) -> text
         self.problems: list[str] = []
         self.rankings = 0
-        self.lock = threading.Lock()
-        srv = self
+        super().__init__()
 
-        class Handler(QuietHandler):
-            def do_POST(self) -> None:
-                body, text = read_request(self)
-                me, letters, mine, _ = read_table(text)
-                order = greedy_order(letters, mine)
-                m = _STEP.search(text)
-                with srv.lock:
-                    if m is not None:  # a message request
-                        t, r = int(m.group(1)), int(m.group(2))
-                        srv.check(t, r, _SO_FAR.search(text), text)
-                        line = f"agent {me} at t={t} round {r}: I take {order[0] if order else 'nothing'}"
-                        srv.said[(t, r, me)] = line
-                        send(self, 200, completion(line + "\n\n", body.get("model"), 30, 12))
-                        return
-                    e = _EXCHANGE.search(text)
-                    if e is None:
-                        srv.problems.append("ranking prompt without the exchange")
-                    else:
-                        srv.check(int(e.group(1)), None, e, text)
-                    srv.rankings += 1
-                answer = json.dumps({"reasoning": "r", "explanation": "e", "ranking": order})
-                send(self, 200, completion(answer, body.get("model"), 50, 20))
-
-        self.loopback = Loopback(Handler)
-        self.url = self.loopback.url
+    def answer(self, handler: BaseHTTPRequestHandler, body: dict[str, Any], text: str) -> None:
+        me, letters, mine, _ = read_table(text)
+        order = greedy_order(letters, mine)
+        m = _STEP.search(text)
+        with self.lock:
+            if m is not None:  # a message request
+                t, r = int(m.group(1)), int(m.group(2))
+                self.check(t, r, _SO_FAR.search(text), text)
+                line = f"agent {me} at t={t} round {r}: I take {order[0] if order else 'nothing'}"
+                self.said[(t, r, me)] = line
+                send(handler, 200, completion(line + "\n\n", body.get("model"), 30, 12))
+                return
+            e = _EXCHANGE.search(text)
+            if e is None:
+                self.problems.append("ranking prompt without the exchange")
+            else:
+                self.check(int(e.group(1)), None, e, text)
+            self.rankings += 1
+        answer = json.dumps({"reasoning": "r", "explanation": "e", "ranking": order})
+        send(handler, 200, completion(answer, body.get("model"), 50, 20))
 
     def check(self, t: int, before_round: int | None, found: re.Match[str] | None, text: str) -> None:
         want = [f"round {r}, agent {a}: {line}" for (t_, r, a), line in sorted(self.said.items())
@@ -77,15 +71,11 @@ class Negotiator:
         with self.lock:
             self.said.clear()
 
-    def close(self) -> None:
-        self.loopback.close()
-
 
 @pytest.fixture(scope="module")
 def negotiator() -> Iterator[Negotiator]:
-    s = Negotiator()
-    yield s
-    s.close()
+    with Negotiator() as s:
+        yield s
 
 
 def outcome(res: ga.EpisodeResult) -> tuple[Any, ...]:

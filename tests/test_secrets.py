@@ -13,13 +13,14 @@ import json
 import os
 import subprocess
 import sys
-import threading
 from collections.abc import Iterator
+from http.server import BaseHTTPRequestHandler
 from pathlib import Path
+from typing import Any
 
 import pytest
 
-from fakeopenai import Loopback, QuietHandler, completion, letters_of, send
+from fakeopenai import ScriptedServer, completion, letters_of, send
 from goalassign.redact import MASK, mask_data, mask_text, mask_url
 
 KEY = "sk-REALKEY-0123456789abcdef"
@@ -27,32 +28,24 @@ URL_PASSWORD = "sk-URLPASSWORD-0123456789"
 URL_QUERY_KEY = "sk-QUERYKEY-0123456789"
 
 
-class KeyServer:
+class KeyServer(ScriptedServer):
     """Answers every chat completion with the goals in letter order; remembers what it received."""
 
     def __init__(self) -> None:
         self.auth: list[str] = []
         self.paths: list[str] = []
-        self.lock = threading.Lock()
-        fake = self
-
-        class Handler(QuietHandler):
-            def do_POST(self) -> None:
-                body = json.loads(self.rfile.read(int(self.headers.get("Content-Length", 0))) or b"{}")
-                with fake.lock:
-                    fake.auth.append(self.headers.get("Authorization", ""))
-                    fake.paths.append(self.path)
-                answer = {"reasoning": "nearest first", "explanation": "closest", "ranking": letters_of(body)}
-                send(self, 200, completion(json.dumps(answer), body.get("model", "fake"), 40, 10))
-
-        self.loopback = Loopback(Handler)
+        super().__init__()
         self.port = int(self.loopback.url.split(":")[2].split("/")[0])
 
-    def url(self, password: str, query_key: str) -> str:
+    def secret_url(self, password: str, query_key: str) -> str:
         return f"http://user:{password}@127.0.0.1:{self.port}/v1?api_key={query_key}"
 
-    def close(self) -> None:
-        self.loopback.close()
+    def answer(self, handler: BaseHTTPRequestHandler, body: dict[str, Any], text: str) -> None:
+        with self.lock:
+            self.auth.append(handler.headers.get("Authorization", ""))
+            self.paths.append(handler.path)
+        answer = {"reasoning": "nearest first", "explanation": "closest", "ranking": letters_of(body)}
+        send(handler, 200, completion(json.dumps(answer), body.get("model", "fake"), 40, 10))
 
 
 @pytest.fixture()
@@ -116,9 +109,9 @@ strategies:
      base_url: "{{url}}", ranking: once, image: false, concurrency: 1}}
 llm_concurrency: 1
 out: {out}
-""".replace("{url}", server.url(URL_PASSWORD, URL_QUERY_KEY)))
+""".replace("{url}", server.secret_url(URL_PASSWORD, URL_QUERY_KEY)))
     env = dict(os.environ, GA_SECRET_KEY=KEY, GA_PLAIN_URL=server.loopback.url,
-               GA_SECRET_URL=server.url(URL_PASSWORD, URL_QUERY_KEY),
+               GA_SECRET_URL=server.secret_url(URL_PASSWORD, URL_QUERY_KEY),
                NO_PROXY="127.0.0.1,localhost", no_proxy="127.0.0.1,localhost")
     env.pop("OPENAI_API_KEY", None)
     done = run_cli("run", str(exp), "--workers", "1", env=env)
@@ -145,11 +138,11 @@ out: {out}
 
     # Other credentials for the same endpoint: the same strategy (no "other options" refusal), and
     # every answer comes from the cache, so the server sees no new request.
-    exp.write_text(exp.read_text().replace(server.url(URL_PASSWORD, URL_QUERY_KEY),
-                                           server.url(URL_PASSWORD + "y", URL_QUERY_KEY + "y")))
+    exp.write_text(exp.read_text().replace(server.secret_url(URL_PASSWORD, URL_QUERY_KEY),
+                                           server.secret_url(URL_PASSWORD + "y", URL_QUERY_KEY + "y")))
     other = run_cli("run", str(exp), "--workers", "1", "--no-report",
                     env=dict(env, GA_SECRET_KEY=KEY + "-other",
-                             GA_SECRET_URL=server.url(URL_PASSWORD + "x", URL_QUERY_KEY + "x")))
+                             GA_SECRET_URL=server.secret_url(URL_PASSWORD + "x", URL_QUERY_KEY + "x")))
     assert other.returncode == 0, other.stderr
     assert len(server.auth) == n
     assert secrets_in(out) == []
