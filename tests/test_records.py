@@ -155,7 +155,7 @@ def test_replay_reads_the_stored_steps(tmp_path: Path) -> None:
 
 
 def test_an_llm_episode_in_its_dict_form_keeps_its_call_records() -> None:
-    """EpisodeResult.to_dict (dataclasses.asdict of the typed records) reads back to the stored records."""
+    """EpisodeResult.to_dict (calls in their stored form) reads back to the same stored records."""
     from goalassign.runtime import Runtime
 
     sc = Scenario.from_cells(5, [[0, 0], [4, 4]], [[2, 1], [3, 3]])

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from .llm.callrecord import ModelCall
@@ -244,19 +244,13 @@ class CallRecord:
         }
 
 
-_MODEL_CALL_FIELDS = frozenset(f.name for f in fields(ModelCall))
-
-
 def _call_record(call: ModelCall | Mapping[str, Any], *, world: str, strategy: str, trial: int,
                  seq: int) -> CallRecord:
-    """A typed call record (a simulated episode's), one as ``dataclasses.asdict`` made it
-    (:meth:`goalassign.simulate.EpisodeResult.to_dict`: exactly the typed record's fields), or one as plain
-    JSON data (its stored form)."""
-    if isinstance(call, Mapping) and set(call) == _MODEL_CALL_FIELDS:
-        call = ModelCall(**call)
-    if isinstance(call, Mapping):
-        return CallRecord.from_json(call, world=world, strategy=strategy, trial=trial, seq=seq)
-    return CallRecord.from_policy(call, world=world, strategy=strategy, trial=trial, seq=seq)
+    """A simulated episode's typed call record, or one in its stored form (plain JSON data, as
+    :meth:`goalassign.simulate.EpisodeResult.to_dict` and the store give it)."""
+    if isinstance(call, ModelCall):
+        return CallRecord.from_policy(call, world=world, strategy=strategy, trial=trial, seq=seq)
+    return CallRecord.from_json(call, world=world, strategy=strategy, trial=trial, seq=seq)
 
 
 #: The ``calls`` table's columns, in :meth:`CallRecord.to_row` order.

@@ -106,10 +106,12 @@ class EpisodeResult:
         return EpisodeRecord.from_result(self).to_json(paths=paths, steps=steps)
 
     def to_dict(self) -> dict[str, Any]:
-        """Every field as plain data; steps in their labelled form."""
+        """Every field as plain data; steps in their labelled form, calls in their stored form
+        (:meth:`goalassign.llm.callrecord.ModelCall.to_record`)."""
         out = asdict(self)
-        return {("steps" if k == "step_records" else k): (self.steps if k == "step_records" else v)
-                for k, v in out.items()}
+        out["step_records"] = self.steps
+        out["calls"] = [c.to_record() for c in self.calls]
+        return {("steps" if k == "step_records" else k): v for k, v in out.items()}
 
 
 @dataclass(frozen=True)
