@@ -18,6 +18,7 @@ from goalassign.experiment import Store, run_experiment
 from goalassign.report import compute_table, write_report
 from goalassign.spec import StrategySpec
 from goalassign.stats import bootstrap_ci
+from storehelp import open_run
 
 WORLDS = {  # id -> agents
     "w1": 2, "w2": 3, "w3": 2,
@@ -44,14 +45,8 @@ def small_store(tmp_path: Path) -> Path:
     out = tmp_path / "store"
     with Store(out) as store:
         store.register_worlds((w, _scenario(k)) for w, k in WORLDS.items())
-        for pos, spec in enumerate([StrategySpec(name="Optimal", policy="optimal"),
-                                    StrategySpec(name="Greedy", policy="greedy")]):
-            store.register_strategy(name=spec.display_name, fingerprint=spec.fingerprint(), policy=spec.policy,
-                                    options=spec.options(), configured=spec.model_dump(exclude_none=True),
-                                    model_used="-", fallback=False, note="", position=pos, world_limit=None,
-                                    skipped=False)
-        run = store.start_run(experiment_file=None, experiment_hash="x", experiment_json="{}", argv=[],
-                              executor="inline", workers=1, full=False, notes=[])
+        run = open_run(store, [StrategySpec(name="Optimal", policy="optimal"),
+                               StrategySpec(name="Greedy", policy="greedy")])
         for w, opt in zip(WORLDS, (10, 12, 8), strict=True):
             store.add_episode(_episode(w, "Optimal", opt, opt, opt), trial=0, seed=0, run_id=run)
         greedy = {"w1": (12, 11, 10, 1), "w2": (12, 12, 12, 0), "w3": (11, 9, 8, 2)}

@@ -35,6 +35,7 @@ from goalassign.report import (
 from goalassign.spec import StrategySpec
 from goalassign.stats import bootstrap_ci
 from goalassign.world import goal_label
+from storehelp import open_run
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -238,13 +239,7 @@ def dynamic_store(tmp_path: Path) -> Path:
         store.register_worlds((w, _scenario(k)) for w, k in WORLDS.items())
         specs = [StrategySpec(name="Greedy static", policy="greedy"),
                  StrategySpec(name="Greedy", policy="greedy"), StrategySpec(name="Random", policy="random")]
-        for pos, spec in enumerate(specs):
-            store.register_strategy(name=spec.display_name, fingerprint=spec.fingerprint(), policy=spec.policy,
-                                    options=spec.options(), configured=spec.model_dump(exclude_none=True),
-                                    model_used="-", fallback=False, note="", position=pos, world_limit=None,
-                                    skipped=False)
-        run = store.start_run(experiment_file=None, experiment_hash="x", experiment_json="{}", argv=[],
-                              executor="inline", workers=1, full=False, notes=[])
+        run = open_run(store, specs)
         for w in WORLDS:  # the same policy on static copies of the worlds: its own (paper) setting
             store.add_episode(_episode(w, "Greedy static", 10, 9, {}), trial=0, seed=0, run_id=run)
         for name, per_world in DYNAMIC.items():
