@@ -1,4 +1,4 @@
-"""A results store made by hand for the report's tests: strategies registered and one run opened."""
+"""A results store made by hand in the tests: strategies registered and one run opened."""
 
 from __future__ import annotations
 

@@ -42,6 +42,7 @@ from goalassign.vocab import CALL_KINDS
 from goalassign.world import Scenario
 from logprob_server import logprob_completion
 from oracles import greedy_order, read_table
+from storehelp import open_run
 
 GOLDEN = Path(__file__).parent / "golden" / "call-records.json"
 
@@ -235,8 +236,7 @@ def _store_rows(tmp: Path, res: EpisodeResult) -> list[dict[str, Any]]:
     folder = tmp / "store"
     with Store(folder) as store:
         store.register_worlds([(sc.name, sc.to_dict())])
-        run = store.start_run(experiment_file=None, experiment_hash="x", experiment_json="{}", argv=[],
-                              executor="inline", workers=1, full=False, notes=[])
+        run = open_run(store, [])  # no strategy registered: the episodes carry their names
         assert store.add_episode(EpisodeRecord.from_result(res, trial=0, seed=5), run_id=run)
         store.end_run(run, "finished")
     con = sqlite3.connect(folder / "results.sqlite")

@@ -20,6 +20,7 @@ from goalassign.llm.calls import Completion
 from goalassign.records import CallRecord, EpisodeDone, EpisodeFailed, EpisodeRecord, StepRecord
 from goalassign.state import Ranking
 from goalassign.world import Scenario
+from storehelp import open_run
 
 
 def _two_round() -> Scenario:
@@ -73,8 +74,7 @@ def test_episode_record_is_plain_and_matches_every_output(tmp_path: Path) -> Non
     # The store keeps what the record holds, and its steps read back to the same step records.
     with Store(tmp_path / "s") as store:
         store.register_worlds([(sc.name, sc.to_dict())])
-        run = store.start_run(experiment_file=None, experiment_hash="x", experiment_json="{}", argv=[],
-                              executor="inline", workers=1, full=False, notes=[])
+        run = open_run(store, [])  # no strategy registered: the episodes carry their names
         assert store.add_episode(rec, run_id=run)
         assert not store.add_episode(rec, run_id=run)  # already there
         store.end_run(run, "finished")
@@ -112,8 +112,7 @@ def test_call_records_read_the_typed_record_and_number_agents_from_one(tmp_path:
     ep = EpisodeRecord(**{**base.__dict__, "calls": (call,)})
     with Store(tmp_path / "s") as store:
         store.register_worlds([(sc.name, sc.to_dict())])
-        run = store.start_run(experiment_file=None, experiment_hash="x", experiment_json="{}", argv=[],
-                              executor="inline", workers=1, full=False, notes=[])
+        run = open_run(store, [])  # no strategy registered: the episodes carry their names
         assert store.add_episode(ep, run_id=run)
         store.end_run(run, "finished")
     con = sqlite3.connect(tmp_path / "s" / "results.sqlite")
@@ -142,8 +141,7 @@ def test_replay_reads_the_stored_steps(tmp_path: Path) -> None:
     res = run_strategy(sc, StrategySpec(policy="greedy"), record_steps=True)
     with Store(tmp_path / "s") as store:
         store.register_worlds([(sc.name, sc.to_dict())])
-        run = store.start_run(experiment_file=None, experiment_hash="x", experiment_json="{}", argv=[],
-                              executor="inline", workers=1, full=False, notes=[])
+        run = open_run(store, [])  # no strategy registered: the episodes carry their names
         store.add_episode(EpisodeRecord.from_result(res, trial=0, seed=0), run_id=run)
         store.end_run(run, "finished")
         (ep,) = store.episodes(heavy=True)
