@@ -335,7 +335,7 @@ class Store:
     # ---------------------------------------------------------------- runs
     def start_run(self, *, experiment_file: str | None, experiment_hash: str, experiment_json: str,
                   argv: list[str], executor: str, workers: int, full: bool, notes: list[str]) -> int:
-        from .. import __version__
+        from ..version import __version__
 
         with contextlib.suppress(OSError):
             self._reserve.write_bytes(bytes(RESERVE_BYTES))
