@@ -52,6 +52,7 @@ import numpy as np
 from .errors import InputError
 from .fileio import short
 from .vocab import DEFAULT_STREAM_RATE, MAX_STREAM_GOALS, MAX_STREAM_RATE
+from .worldlimits import MAX_AGENTS, ScenarioError
 
 if TYPE_CHECKING:
     from .world import Scenario
@@ -101,8 +102,6 @@ class Event:
 
 
 def _error(message: str, source: str | Path | None) -> InputError:
-    from .world import ScenarioError
-
     return ScenarioError(message, source)
 
 
@@ -164,8 +163,6 @@ def check_events(events: Sequence[Event], scenario: Scenario, source: str | Path
     cells, so a block or an added goal is judged on the world as the earlier events
     left it. Raises :class:`~goalassign.world.ScenarioError` naming the event.
     """
-    from .world import MAX_AGENTS
-
     if len(events) > MAX_EVENTS:
         raise _error(f"{len(events)} events exceeds the limit of {MAX_EVENTS}", source)
     n = scenario.size

@@ -37,26 +37,18 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import yaml
 
-from .errors import InputError
 from .fileio import clip, read_data, short, write_atomic
+# The limits and the error live one module down, so that events.py reads them without this module;
+# this module is their public home.
+from .worldlimits import MAX_AGENTS, MAX_RECTS, MAX_SIZE, ScenarioError
 
 if TYPE_CHECKING:
     from .events import Event
 
-#: Largest grid side accepted (a 4096x4096 grid of int32 distance fields is 64 MiB per goal).
-MAX_SIZE = 4096
-#: Largest number of agents (and goals) accepted.
-MAX_AGENTS = 20_000
-#: Most ``obstacle_rects`` a scenario may list.
-MAX_RECTS = 10_000
 
 #: (drow, dcol) of the four moves in the reference tie order: up, down, left, right.
 MOVES: tuple[tuple[int, int], ...] = ((1, 0), (-1, 0), (0, -1), (0, 1))
 MOVE_NAMES: tuple[str, ...] = ("up", "down", "left", "right")
-
-
-class ScenarioError(InputError):
-    """A scenario (or file) is invalid. ``str(err)`` is a one-line message."""
 
 
 def goal_label(index: int) -> str:
