@@ -93,8 +93,8 @@ def _header_int(line: str, key: str, p: Path, lineno: int) -> int:
     return value
 
 
-def parse_map(path: str | Path) -> MovingAIMap:
-    """Read a MovingAI ``.map`` file (raises :class:`ScenarioError`)."""
+def parse_map(path: str | Path, free_chars: frozenset[str] = FREE_CHARS) -> MovingAIMap:
+    """Read a MovingAI ``.map`` file (raises :class:`ScenarioError`); ``free_chars``: the passable characters."""
     p, lines = _read(path)
     lines = [ln.rstrip("\r\n") for ln in lines]
     if len(lines) < 4:
@@ -130,7 +130,7 @@ def parse_map(path: str | Path) -> MovingAIMap:
         for x, ch in enumerate(row):
             if ch in BLOCKED_CHARS:
                 blocked[y, x] = True
-            elif ch not in FREE_CHARS:
+            elif ch not in free_chars:
                 raise ScenarioError(f"line {i + 2 + y}: unknown map character {ch!r} at x={x}", p)
     return MovingAIMap(height, width, blocked, p.stem)
 
