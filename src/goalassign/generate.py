@@ -10,6 +10,21 @@ uniform in 15..30, cells drawn uniformly without overlap (agents, then goals,
 then obstacles). By default a world in which some agent cannot reach some goal
 is rejected and redrawn; :class:`GenerateReport` says how many were.
 
+Placement ``component`` (``GeneratorSpec.placement``; the ``scale-256`` preset)
+places agents and goals on the largest 4-connected component of free cells
+instead of rejecting a draw: the world is drawn exactly as above, and when some
+agent or goal lies outside the largest component (ties: the first in label
+order, :func:`goalassign.layouts.largest_component`), those agents and goals,
+in file order (agents, then goals), are redrawn uniformly from the component's
+free cells that no agent or goal holds, with the world's own random stream. The
+obstacles are kept, so the density is exact; the free cells outside the
+component stay free and nobody is placed on them. A draw that was already
+connected is returned unchanged, so a world that drew fine under ``reject`` is
+byte-identical under ``component``; the others never need a redraw (``rejected``
+is 0), which is what lets 2,000 agents on 256x256 at 20% obstacles draw at all
+(under ``reject`` nearly every such draw has some cell walled in). The paper's
+presets keep ``reject``, the paper's rule.
+
 The ``lifelong`` preset is the ``paper`` distribution plus a task stream: world
 ``i`` of seed ``s`` is exactly the ``paper`` world ``i`` of seed ``s``, with
 ``stream_goals`` (20) ``add_goal`` events arriving as a Poisson process of
@@ -26,10 +41,16 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, model_validator
 
+from .layouts import GenerationError, largest_component
 from .vocab import DEFAULT_STREAM_RATE, MAX_STREAM_GOALS, MAX_STREAM_RATE
 from .world import MAX_AGENTS, MAX_SIZE, Scenario
 
+__all__ = ["PRESETS", "GenerateReport", "GenerationError", "GeneratorSpec", "Layout", "Placement", "all_connected",
+           "draw", "generate", "generate_one", "get_preset", "iter_worlds", "on_largest_component", "world_rng"]
+
 Layout = Literal["random", "maze", "rooms", "warehouse"]
+#: What a random layout does with a draw in which some agent or goal is walled off from the others.
+Placement = Literal["reject", "component"]
 
 
 class GeneratorSpec(BaseModel):
@@ -56,6 +77,11 @@ class GeneratorSpec(BaseModel):
         True, strict=True, description="Reject (and redraw) worlds in which some agent cannot reach some goal."
     )
     max_attempts: int = Field(1000, ge=1, strict=True, description="Redraws allowed per world before giving up.")
+    placement: Placement = Field(
+        "reject", description="Random layout, require_reachable: 'reject' redraws a world with an agent or goal "
+        "outside the others' component (the paper); 'component' moves those agents and goals onto the largest "
+        "connected component instead (a connected draw is unchanged).",
+    )
     stream_goals: int | None = Field(
         None, ge=1, le=MAX_STREAM_GOALS, strict=True,
         description="Dynamic worlds: a Poisson task stream of this many add_goal events on each world "
@@ -100,7 +126,7 @@ PRESETS: dict[str, GeneratorSpec] = {
     "lifelong": GeneratorSpec(stream_goals=20, stream_rate=DEFAULT_STREAM_RATE),
     "paper-large": GeneratorSpec(size=20, agents=(8, 12), obstacles=(15, 30)),
     "dense": GeneratorSpec(size=20, agents=(2, 6), obstacles=None, density=0.3),
-    "scale-256": GeneratorSpec(size=256, agents=(1000, 1000), obstacles=None, density=0.2),
+    "scale-256": GeneratorSpec(size=256, agents=(1000, 1000), obstacles=None, density=0.2, placement="component"),
     # Structured layouts (goalassign.layouts): obstacles come from the layout.
     "maze-32": GeneratorSpec(size=32, agents=(2, 8), obstacles=None, layout="maze"),
     "rooms-32": GeneratorSpec(size=32, agents=(4, 12), obstacles=None, layout="rooms"),
@@ -116,10 +142,6 @@ class GenerateReport:
 
     scenarios: list[Scenario]
     rejected: int
-
-
-class GenerationError(RuntimeError):
-    """No acceptable world after ``max_attempts`` draws."""
 
 
 def get_preset(name: str) -> GeneratorSpec:
@@ -160,6 +182,29 @@ def draw(spec: GeneratorSpec, rng: np.random.Generator) -> Scenario:
     return draw_layout(spec, rng, k)
 
 
+def on_largest_component(sc: Scenario, rng: np.random.Generator) -> Scenario:
+    """``sc`` with its agents and goals outside the largest component redrawn onto it (module docstring).
+
+    Raises :class:`GenerationError` when the component's free cells cannot hold them all.
+    """
+    comp = largest_component(sc.obstacles)
+    cells = np.concatenate([sc.agents, sc.goals])
+    outside = np.flatnonzero(~comp[cells[:, 0], cells[:, 1]])
+    if outside.size == 0:
+        return sc
+    n = sc.size
+    room = comp.copy()
+    room[cells[:, 0], cells[:, 1]] = False
+    free = np.flatnonzero(room.ravel())
+    if free.size < outside.size:
+        raise GenerationError(f"{sc.k} agents and {sc.k} goals do not fit in the {int(comp.sum())} cells of the "
+                              f"largest connected component of a {n}x{n} grid")
+    picked = free[rng.choice(free.size, size=outside.size, replace=False)]
+    cells = cells.copy()
+    cells[outside] = np.stack(np.divmod(picked, n), axis=1)
+    return Scenario(n, cells[: sc.k], cells[sc.k :], sc.obstacles, sc.name, sc.meta)
+
+
 def all_connected(sc: Scenario) -> bool:
     """Whether every agent can reach every goal (same answer as ``Distances(sc).feasible``).
 
@@ -181,6 +226,8 @@ def generate_one(spec: GeneratorSpec, seed: int, index: int) -> tuple[Scenario, 
     rng = world_rng(seed, index)
     for attempt in range(spec.max_attempts):
         sc = draw(spec, rng)
+        if spec.placement == "component" and spec.require_reachable and spec.layout == "random":
+            sc = on_largest_component(sc, rng)
         if not spec.require_reachable or all_connected(sc):
             meta = {**sc.meta, "seed": int(seed), "index": int(index), "rejected": attempt}  # layouts keep "layout"
             out = Scenario(sc.size, sc.agents, sc.goals, sc.obstacles, f"w{index:05d}", meta)

@@ -25,6 +25,11 @@ agent. All randomness comes from the numpy ``Generator`` passed in, so a
     inside a free border of ``max(2, size // 16)`` cells (where agents and
     goals are most often drawn in real warehouses is not modelled: all free
     cells are equally likely).
+
+:func:`largest_component` is also what the ``component`` placement of random
+layouts uses (:mod:`goalassign.generate`). This module does not import
+:mod:`goalassign.generate` (it owns :class:`GenerationError`, which that module
+re-exports), so the two form no import cycle.
 """
 
 from __future__ import annotations
@@ -40,6 +45,10 @@ if TYPE_CHECKING:
     from .generate import GeneratorSpec
 
 _FOUR = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], dtype=bool)
+
+
+class GenerationError(RuntimeError):
+    """No acceptable world: none after ``max_attempts`` draws, or the agents and goals do not fit."""
 
 
 def maze_obstacles(size: int, rng: np.random.Generator) -> np.ndarray:
@@ -157,8 +166,6 @@ def largest_component(blocked: np.ndarray) -> np.ndarray:
 
 def draw_layout(spec: GeneratorSpec, rng: np.random.Generator, k: int) -> Scenario:
     """One world of a structured layout with ``k`` agents and goals (see the module docstring)."""
-    from .generate import GenerationError
-
     try:
         make = _LAYOUTS[spec.layout]
     except KeyError:
