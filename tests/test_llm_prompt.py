@@ -137,11 +137,11 @@ def test_paper_prompt_carries_only_the_reference_information() -> None:
     checklist = text.split("## Team checklist")[1].split("##")[0]
     assert all(f"\n{i}." in checklist for i in range(1, 7)) and "\n7." not in checklist
     assert "used later to give every agent a goal" in text
-    # memory: moves from cell to cell, selections with the agent's own explanation
-    assert "(2, 3) -> (2, 4), (2, 4) -> (2, 4)" in text
+    # memory: the moves made, with their direction (a stay is no move), selections with the agent's own explanation
+    assert "- Your last moves (up to five): right from (2, 3) to (2, 4)." in text
     assert "step 0: goal A (A is closest); step 1: goal A (still A)" in text
-    # the full table: finished agent 3 as infinity, claimed goal C marked
-    assert "C*" in text and "3       | \u221e" in text.replace("3 ", "3 ", 1)
+    # the reference's table: every agent, finished agent 3 as infinity; claimed goal C left out
+    assert "3     |   \u221e |   \u221e" in text and "C*" not in text
     assert "```json" in text and "step-by-step" in text
 
 
@@ -149,7 +149,7 @@ def test_reference_defects_reproduce_the_reference_prompt() -> None:
     view = AgentView(1, mid_state())
     text = build_prompt(view, load_template("paper"), PromptOptions(reference_defects=True))
     assert "Obstacles: (2, 2), (3, 3), (4, 1)." in text  # not the world's (1, 1), (2, 2), (3, 3), (4, 4)
-    assert "\u201cranking\u201d" in text
+    assert '"ranking": ["B", "A", \u201cC\u201d]' in text  # straight keys, the letters' quotes mixed
 
 
 @pytest.mark.parametrize("template", BUILTIN_TEMPLATES)
@@ -219,6 +219,6 @@ def test_cli_flags_reach_the_prompt(tmp_path: Path) -> None:
     f = save_scenario(scenario(), tmp_path / "g.yaml")
     res = CliRunner().invoke(cli, ["simulate", str(f), "--strategy", "llm", "--dry-run", "--reference-defects"])
     assert res.exit_code == 0, res.output
-    assert "- Obstacles: (2, 2), (3, 3), (4, 1)." in res.output and "\u201cranking\u201d" in res.output
+    assert "- Obstacles: (2, 2), (3, 3), (4, 1)." in res.output and "\u201cC\u201d]" in res.output
     res = CliRunner().invoke(cli, ["simulate", str(f), "--strategy", "llm", "--dry-run", "--template", "informed"])
     assert res.exit_code == 0 and "Lower numbers have priority" in res.output
