@@ -11,7 +11,8 @@ Every user file (scenario, experiment, pricing, template, MovingAI map) is read 
   recurses in C and would crash, the JSON decoder raises ``RecursionError``);
 * an integer (or float) literal longer than :data:`MAX_NUMBER_CHARS` characters;
 * YAML aliases that expand to more than :data:`MAX_ALIAS_NODES` nodes (an "alias bomb");
-* a duplicate key in a mapping (YAML or JSON): the last one would silently win;
+* a duplicate key in a mapping (YAML or JSON): the last one would silently win; also two
+  keys that differ in YAML but are equal in Python (``1``, ``1.0`` and ``true``);
 * YAML tags other than the plain scalar ones (``!!binary``, ``!!set``, ``!!python/...``).
 
 YAML is read from libyaml's event stream (``yaml.CSafeLoader`` when PyYAML has libyaml,
@@ -252,34 +253,78 @@ def _load_yaml(text: str) -> Any:
         loader.dispose()
 
 
-def _build(loader: Any) -> Any:
-    """Python objects from the loader's event stream: one document, within the limits."""
-    anchors: dict[str, tuple[Any, int]] = {}
-    stack: list[_Frame] = []
-    top: _Frame | None = None  # stack[-1]
-    alias_nodes = 0
-    documents = 0
-    result: Any = None
-    get = loader.get_event
-    plain_int = _PLAIN_INT.match
-    scalar_event, alias_event = yaml.ScalarEvent, yaml.AliasEvent
-    starts = (yaml.SequenceStartEvent, yaml.MappingStartEvent)
-    ends = (yaml.SequenceEndEvent, yaml.MappingEndEvent)
+class _Builder:
+    """The state of :func:`_build`: anchors, the open collections and the alias budget."""
 
-    def add(value: Any, nodes: int, line: int | None) -> None:
-        nonlocal result
+    __slots__ = ("alias_nodes", "anchors", "result", "stack", "top")
+
+    def __init__(self) -> None:
+        self.anchors: dict[str, tuple[Any, int]] = {}
+        self.stack: list[_Frame] = []
+        self.top: _Frame | None = None  # stack[-1]
+        self.alias_nodes = 0
+        self.result: Any = None
+
+    def add(self, value: Any, nodes: int, line: int | None) -> None:
+        """Put a finished value into the open collection (or make it the document)."""
+        top = self.top
         if top is not None:
             if top.is_map and not len(top.items) % 2:
                 top.key_lines.append(line or 0)
             top.items.append(value)
             top.nodes += nodes
         else:
-            result = value
+            self.result = value
 
+    def scalar(self, loader: Any, ev: Any) -> None:
+        line = ev.start_mark.line if ev.start_mark is not None else None
+        value = _scalar(loader, ev, line)
+        if ev.anchor is not None:
+            self.anchors[ev.anchor] = (value, 1)
+        self.add(value, 1, line)
+
+    def start(self, ev: Any, is_map: bool) -> None:
+        line = ev.start_mark.line if ev.start_mark is not None else None
+        if ev.tag not in (None, "!", _MAP_TAG if is_map else _SEQ_TAG):
+            raise _Problem(f"unsupported YAML tag {short(ev.tag)}", line)
+        if len(self.stack) >= MAX_DEPTH:
+            raise _Problem(f"nested deeper than {MAX_DEPTH} levels", line)
+        self.top = _Frame(is_map, ev.anchor, line or 0)
+        self.stack.append(self.top)
+
+    def end(self) -> None:
+        frame = self.stack.pop()
+        self.top = self.stack[-1] if self.stack else None
+        value = _mapping(frame) if frame.is_map else frame.items
+        if frame.anchor is not None:
+            self.anchors[frame.anchor] = (value, frame.nodes)
+        self.add(value, frame.nodes, frame.line)
+
+    def alias(self, ev: Any) -> None:
+        line = ev.start_mark.line if ev.start_mark is not None else None
+        if ev.anchor not in self.anchors:
+            raise _Problem(f"undefined (or recursive) alias {short('*' + str(ev.anchor))}", line)
+        value, nodes = self.anchors[ev.anchor]
+        self.alias_nodes += nodes
+        if self.alias_nodes > MAX_ALIAS_NODES:
+            raise _Problem(f"aliases expand to over {MAX_ALIAS_NODES} nodes (an alias bomb?)", line)
+        self.add(value, nodes, line)
+
+
+def _build(loader: Any) -> Any:
+    """Python objects from the loader's event stream: one document, within the limits."""
+    b = _Builder()
+    documents = 0
+    get = loader.get_event
+    plain_int = _PLAIN_INT.match
+    scalar_event, alias_event, map_start = yaml.ScalarEvent, yaml.AliasEvent, yaml.MappingStartEvent
+    starts = (yaml.SequenceStartEvent, map_start)
+    ends = (yaml.SequenceEndEvent, yaml.MappingEndEvent)
     while True:
         ev = get()
         kind = type(ev)
         if kind is scalar_event:
+            top = b.top
             value = ev.value
             # The bulk of a big world: a plain decimal integer inside a list.
             if (top is not None and not top.is_map and ev.tag is None and ev.anchor is None and ev.implicit[0]
@@ -287,42 +332,19 @@ def _build(loader: Any) -> Any:
                 top.items.append(int(value))
                 top.nodes += 1
                 continue
-            line = ev.start_mark.line if ev.start_mark is not None else None
-            value = _scalar(loader, ev, line)
-            if ev.anchor is not None:
-                anchors[ev.anchor] = (value, 1)
-            add(value, 1, line)
+            b.scalar(loader, ev)
         elif kind in starts:
-            line = ev.start_mark.line if ev.start_mark is not None else None
-            is_map = kind is yaml.MappingStartEvent
-            if ev.tag not in (None, "!", _MAP_TAG if is_map else _SEQ_TAG):
-                raise _Problem(f"unsupported YAML tag {short(ev.tag)}", line)
-            if len(stack) >= MAX_DEPTH:
-                raise _Problem(f"nested deeper than {MAX_DEPTH} levels", line)
-            top = _Frame(is_map, ev.anchor, line or 0)
-            stack.append(top)
+            b.start(ev, kind is map_start)
         elif kind in ends:
-            frame = stack.pop()
-            top = stack[-1] if stack else None
-            value = _mapping(frame) if frame.is_map else frame.items
-            if frame.anchor is not None:
-                anchors[frame.anchor] = (value, frame.nodes)
-            add(value, frame.nodes, frame.line)
+            b.end()
         elif kind is alias_event:
-            line = ev.start_mark.line if ev.start_mark is not None else None
-            if ev.anchor not in anchors:
-                raise _Problem(f"undefined (or recursive) alias {short('*' + str(ev.anchor))}", line)
-            value, nodes = anchors[ev.anchor]
-            alias_nodes += nodes
-            if alias_nodes > MAX_ALIAS_NODES:
-                raise _Problem(f"aliases expand to over {MAX_ALIAS_NODES} nodes (an alias bomb?)", line)
-            add(value, nodes, line)
+            b.alias(ev)
         elif kind is yaml.DocumentStartEvent:
             documents += 1
             if documents > 1:
                 raise _Problem("expected one YAML document, found more", ev.start_mark.line)
         elif kind is yaml.StreamEndEvent or ev is None:
-            return result
+            return b.result
 
 
 _MERGE = object()
@@ -350,6 +372,16 @@ def _scalar(loader: Any, ev: Any, line: int | None) -> Any:
         raise _Problem(f"bad {tag.removeprefix(_T)} {short(value)}: {clip(str(exc))}", line) from None
 
 
+def _duplicate(out: dict[Any, Any], key: Any) -> str:
+    """Why ``key`` cannot join ``out``: written twice, or equal to another key once loaded (``1``, ``1.0``
+    and ``true`` are three YAML keys but one Python key, so one value would silently replace another)."""
+    first = next(k for k in out if k == key)
+    if type(first) is type(key):
+        return f"duplicate key {short(key)}"
+    return (f"keys {short(first)} and {short(key)} are the same key once loaded ({short(first)} == {short(key)} "
+            "in Python): quote them to keep both as text")
+
+
 def _mapping(frame: _Frame) -> dict[Any, Any]:
     items = frame.items
     out: dict[Any, Any] = {}
@@ -368,7 +400,7 @@ def _mapping(frame: _Frame) -> dict[Any, Any]:
         except TypeError:
             raise _Problem(f"a mapping key must be a scalar, got {short(key)}", frame.key_lines[i // 2]) from None
         if key in out:
-            raise _Problem(f"duplicate key {short(key)}", frame.key_lines[i // 2])
+            raise _Problem(_duplicate(out, key), frame.key_lines[i // 2])
         out[key] = value
     if merged:
         out = {**merged, **out}
@@ -385,9 +417,16 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     The temporary name is unique per process and thread and keeps the suffix (writers
     that choose a format by it still work); on an exception it is removed, so a reader
     never sees a half-written file. A full disk, a read-only file system or a missing
-    folder raises :class:`InputError` (one line naming ``path``).
+    folder raises :class:`InputError` (one line naming ``path``), and so does a ``path``
+    that exists and is not a regular file: a device such as ``/dev/null`` is never replaced.
     """
+    if not str(path).strip() or not Path(path).name:
+        raise InputError(f"not a file name: {short(str(path))}")
     p = Path(path)
+    with suppress(FileNotFoundError):
+        st = os.stat(p)
+        if not stat.S_ISREG(st.st_mode):  # never rename over a device, a FIFO or a folder
+            _check_existing(p, st, folder=False)
     tmp = p.with_name(f".{p.stem}.{os.getpid()}.{threading.get_ident()}.tmp{p.suffix}")
     try:
         yield tmp
@@ -408,6 +447,93 @@ def write_error(exc: OSError, path: str | Path) -> InputError:
            errno.ENOENT: "no such folder", errno.EACCES: "permission denied",
            errno.EPERM: "permission denied"}.get(exc.errno or 0, exc.strerror or type(exc).__name__)
     return InputError(f"cannot write: {why}", path)
+
+
+#: Pseudo file systems that hold no user files: an output path under one is refused.
+_PSEUDO_ROOTS = ("/proc", "/sys")
+
+
+def check_output(path: str | Path, *, folder: bool = False, what: str = "output") -> Path:
+    """``path`` checked as an output (a file, or a ``folder`` of files) before any work starts.
+
+    Refused with one :class:`InputError` line each, and nothing created: an empty path; an existing
+    path that is not a regular file or a folder (``/dev/null``, ``/dev/full``, a FIFO, a socket);
+    a folder where a file is wanted and the reverse; a path under ``/proc`` or ``/sys``; a path whose
+    nearest existing parent is a file, is not writable, is on a read-only file system or has no free
+    space. Missing parent folders are fine: the writer creates them once the work is done. A disk
+    that fills up while the file is written is :func:`atomic_path`'s one line (no half-written file).
+    ``what`` names the option in messages (``--out``).
+    """
+    if not str(path).strip():
+        raise InputError(f"{what}: the path is empty (give a {'folder' if folder else 'file name'})")
+    p = Path(path)
+    real = Path(os.path.realpath(p))
+    for root in map(Path, _PSEUDO_ROOTS):
+        if real == root or root in real.parents:
+            raise InputError(f"cannot write under {root}: it is not a place for files", p)
+    try:
+        st = os.stat(p)
+    except FileNotFoundError:
+        st = None
+    except OSError as exc:
+        raise write_error(exc, p) from None
+    if st is not None:
+        _check_existing(p, st, folder)
+    parent = _nearest_existing(p if folder and st is not None else p.absolute().parent)
+    _check_writable(parent, p)
+    return p
+
+
+def _check_existing(p: Path, st: os.stat_result, folder: bool) -> None:
+    """An output path that exists must be the kind asked for (a regular file, or a folder) and writable."""
+    if stat.S_ISDIR(st.st_mode):
+        if not folder:
+            raise InputError("is a folder, not a file", p)
+    elif not stat.S_ISREG(st.st_mode):
+        raise InputError(f"not a regular file or folder ({_kind(st.st_mode)}): refusing to write over it", p)
+    elif folder:
+        raise InputError("is a file, not a folder", p)
+    elif not os.access(p, os.W_OK):
+        raise InputError("cannot write: permission denied", p)
+
+
+def _kind(mode: int) -> str:
+    return ("a FIFO" if stat.S_ISFIFO(mode) else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
+            else "a socket" if stat.S_ISSOCK(mode) else "special")
+
+
+def _nearest_existing(folder: Path) -> Path:
+    """``folder`` or its nearest ancestor that exists (the one a writer's ``mkdir -p`` starts from)."""
+    folder = folder.absolute()
+    while not os.path.lexists(folder) and folder != folder.parent:
+        folder = folder.parent
+    return folder
+
+
+def _check_writable(parent: Path, p: Path) -> None:
+    """``parent`` (the nearest existing folder above ``p``) must be a writable folder with free space."""
+    if not parent.is_dir():
+        raise InputError(f"cannot write: a parent path is a file, not a folder ({clip(str(parent))})", p)
+    try:
+        vfs = os.statvfs(parent)
+    except OSError as exc:
+        raise write_error(exc, p) from None
+    if vfs.f_flag & os.ST_RDONLY:
+        raise InputError("cannot write: read-only file system", p)
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError("cannot write: permission denied", p)
+    if vfs.f_bavail == 0 and vfs.f_blocks > 0:
+        raise InputError("cannot write: no space left on the device", p)
+
+
+def mkdirs(folder: str | Path) -> Path:
+    """Create ``folder`` and its parents (an existing folder is fine); a failure is one :class:`InputError` line."""
+    p = Path(folder)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise write_error(exc, p) from None
+    return p
 
 
 def write_atomic(path: str | Path, data: bytes | str) -> Path:

@@ -12,7 +12,7 @@ import sys
 import click
 
 from .. import __version__
-from ..errors import InputError, RequestFailed
+from ..errors import InputError, RequestFailed, one_line
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
@@ -39,6 +39,12 @@ def _register() -> None:
 _register()
 
 
+def _fail(message: str, code: int) -> None:
+    """Print ``message`` as the one ``error:`` line (:func:`goalassign.errors.one_line`) and exit with ``code``."""
+    click.echo(f"error: {one_line(message)}", err=True)
+    sys.exit(code)
+
+
 def main(argv: list[str] | None = None) -> None:
     """Console-script entry point."""
     try:
@@ -49,17 +55,13 @@ def main(argv: list[str] | None = None) -> None:
     except click.UsageError as exc:
         # One line (click would print usage, a hint and the error on three).
         hint = f" (see '{exc.ctx.command_path} --help')" if exc.ctx is not None else ""
-        click.echo(f"error: {' '.join(exc.format_message().split())}{hint}", err=True)
-        sys.exit(exc.exit_code)
+        _fail(exc.format_message() + hint, exc.exit_code)
     except click.ClickException as exc:
-        exc.show()
-        sys.exit(exc.exit_code)
+        _fail(exc.format_message(), exc.exit_code)
     except InputError as exc:
-        click.echo(f"error: {exc}", err=True)
-        sys.exit(2)
+        _fail(str(exc), 2)
     except RequestFailed as exc:  # a model endpoint failed for good: no result was made
-        click.echo(f"error: {exc}", err=True)
-        sys.exit(1)
+        _fail(str(exc), 1)
     except KeyboardInterrupt:
         click.echo("interrupted", err=True)
         sys.exit(130)

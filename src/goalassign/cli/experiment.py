@@ -9,15 +9,17 @@ from pathlib import Path
 import click
 
 from ..errors import InputError
-from ..vocab import EXECUTORS
+from ..vocab import EXECUTORS, MAX_TRIALS
+from .options import WORKERS, cap_workers, float_range, int_range
 
 
 @click.command()
 @click.argument("experiment_file", type=click.Path(dir_okay=False))
 @click.option("--out", type=click.Path(file_okay=False), default=None,
               help="Results folder. [default: the file's 'out']")
-@click.option("--workers", type=click.IntRange(1), default=None,
-              help="Processes (or Ray CPUs) for the classical strategies. [default: all cores, at most 8]")
+@click.option("--workers", type=WORKERS, default=None,
+              help="Processes (or Ray CPUs) for the classical strategies; a process pool gets at most one per "
+              "core. [default: all cores, at most 8]")
 @click.option("--executor", type=click.Choice(EXECUTORS), default="process", show_default=True,
               help="process: a local process pool; ray: Ray tasks (a local Ray, or a cluster with --ray-address); "
               "inline: every episode in this process, one at a time (for debugging).")
@@ -40,7 +42,14 @@ def run(experiment_file: str, out: str | None, workers: int | None, executor: st
     subset of the worlds); the output and the report say so.
     """
     from ..experiment import run_experiment
+    from ..experiment.config import load_experiment
+    from ..fileio import check_output
 
+    # The results folder is checked before any work (the runner reads the file again, naming it in the store).
+    check_output(out if out is not None else load_experiment(experiment_file).out, folder=True,
+                 what="--out" if out is not None else f"{experiment_file}: out")
+    if executor == "process":  # a Ray cluster may have more CPUs than this machine
+        workers = cap_workers(workers)
     summary = run_experiment(
         experiment_file, out=out, workers=workers, executor=executor,  # type: ignore[arg-type]
         ray_address=ray_address, full=full, progress=progress, report=with_report, argv=sys.argv,
@@ -64,7 +73,7 @@ def _outdir(path: str) -> Path:
 
 @click.command()
 @click.argument("outdir", type=click.Path(file_okay=False))
-@click.option("--boot", type=click.IntRange(100), default=10_000, show_default=True,
+@click.option("--boot", type=int_range(100, 1_000_000), default=10_000, show_default=True,
               help="Bootstrap resamples of the confidence intervals.")
 @click.option("--study", "study_dir", type=click.Path(file_okay=False), default=None,
               help="A human study (goalassign study create) on the same worlds: add its Human rows.")
@@ -101,18 +110,21 @@ def report(outdir: str, boot: int, study_dir: str | None) -> None:
 @click.argument("outdir", type=click.Path(file_okay=False))
 @click.option("--world", "world", required=True, help="World id (e.g. w00003).")
 @click.option("--strategy", required=True, help="Strategy name, as in the experiment file.")
-@click.option("--trial", type=click.IntRange(0), default=0, show_default=True)
+@click.option("--trial", type=int_range(0, MAX_TRIALS - 1), default=0, show_default=True,
+              help="Trial number (0 for an experiment of one trial).")
 @click.option("--out", "out_file", type=click.Path(dir_okay=False), required=True,
               help="Animation file: .gif (Pillow) or .html (self-contained SVG animation).")
-@click.option("--fps", type=click.FloatRange(0.1, 30), default=2.0, show_default=True, help="Frames per second.")
+@click.option("--fps", type=float_range(0.1, 30), default=2.0, show_default=True, help="Frames per second.")
 def replay(outdir: str, world: str, strategy: str, trial: int, out_file: str, fps: float) -> None:
     """Animate one stored episode: the grid, each agent's path, target and arrival.
 
     For LLM strategies each agent's ranking and reasoning at each step are
     shown beside the grid.
     """
+    from ..fileio import check_output
     from ..replay import write_replay
 
+    check_output(out_file, what="--out")
     path = write_replay(_outdir(outdir), world=world, strategy=strategy, trial=trial, out=out_file, fps=fps)
     click.echo(str(path))
 
@@ -123,8 +135,11 @@ def replay(outdir: str, world: str, strategy: str, trial: int, out_file: str, fp
 def export(outdir: str, dest: str | None) -> None:
     """Write episodes.csv, calls.csv, episodes.parquet and calls.parquet from OUTDIR's store."""
     from ..experiment.export import export_store
+    from ..fileio import check_output
 
-    for p in export_store(_outdir(outdir), dest):
+    src = _outdir(outdir)
+    check_output(dest if dest is not None else src, folder=True, what="--to")
+    for p in export_store(src, dest):
         click.echo(str(p))
 
 

@@ -23,9 +23,11 @@ def render(file: str, out: str, size_px: int) -> None:
     bar between obstacles that touch only at a corner. The same scenario gives
     the same bytes.
     """
+    from ..fileio import check_output
     from ..render import render_state, write_png
     from ..world import load_scenario
 
+    check_output(out, what="--out")
     sc = load_scenario(file)
     png = render_state(sc, size_px=size_px)
     write_png(out, png)

@@ -34,10 +34,17 @@ from ..fileio import clip, read_data
 from ..generate import PRESETS, GeneratorSpec
 from ..llm.backends import DEFAULT_API_KEY_ENV, public_url, resolve_backend
 from ..spec import LLM_FIELDS, StrategySpec
-from ..vocab import Execution, FallbackAction, RecordSteps
+from ..vocab import MAX_TRIALS, Execution, FallbackAction, RecordSteps
 
 #: Model the embedded llama-cpp backend runs when a strategy names none.
 EMBEDDED_MODEL = "SmolLM2-135M-Instruct (llama-cpp)"
+
+
+def _not_empty(v: Any) -> Any:
+    """A path field's value, unless it is an empty string (which would silently mean the current folder)."""
+    if isinstance(v, str) and not v.strip():
+        raise ValueError("the path is empty (give a folder, or leave the key out for the default)")
+    return v
 
 
 class Worlds(BaseModel):
@@ -64,6 +71,11 @@ class Worlds(BaseModel):
         "files by their stem)."
     )
     first: int | None = Field(None, ge=1, strict=True, description="Only the first N worlds (after 'subset').")
+
+    @field_validator("dir", mode="before")
+    @classmethod
+    def _dir_given(cls, v: Any) -> Any:
+        return _not_empty(v)
 
     @field_validator("preset")
     @classmethod
@@ -180,7 +192,7 @@ class Experiment(BaseModel):
     description: str | None = Field(None, description="Free text shown at the top of the report.")
     worlds: Worlds = Field(description="The worlds: {preset, count, seed} or {dir}.")
     strategies: list[StrategyEntry] = Field(min_length=1, description="The rows of the table, in order.")
-    trials: int = Field(1, ge=1, le=10_000, strict=True, description="Runs of every strategy on every world "
+    trials: int = Field(1, ge=1, le=MAX_TRIALS, strict=True, description="Runs of every strategy on every world "
                         "(trial t of a stochastic policy uses its own seed).")
     seed: int | None = Field(
         None, ge=0, strict=True, description="Seed of stochastic policies (random, and LLM sampling unless a strategy "
@@ -209,6 +221,11 @@ class Experiment(BaseModel):
         "llm", description="Store per-step rankings/targets (and LLM reasoning) for replay: "
         "LLM strategies only, all strategies, or none."
     )
+
+    @field_validator("out", "llm_cache", mode="before")
+    @classmethod
+    def _path_given(cls, v: Any) -> Any:
+        return _not_empty(v)
 
     @model_validator(mode="after")
     def _unique(self) -> Experiment:
