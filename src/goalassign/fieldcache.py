@@ -1,0 +1,164 @@
+"""BFS distance fields on demand, in a cache whose memory is bounded in bytes: distances that fit big maps.
+
+A one-shot world holds one dense field per goal (:class:`goalassign.distance.Distances`).
+A lifelong problem cannot: the warehouse problem has 15,381 distinct errand
+cells on a 500 x 500 grid, which as dense ``int32`` fields would be 15 GB, and
+a map with 2 million free cells and 10,000 targets would be 80 GB. What a step
+needs is the fields of the targets agents are heading for now (at most one per
+agent) and, for scheduling, the distances between a few cells. So
+:class:`FieldCache`:
+
+* computes a field when it is first asked for, with :mod:`goalassign.distance`'s
+  compiled BFS kernel (:func:`~goalassign.distance.distance_fields`), several
+  missing ones in one threaded call (:meth:`FieldCache.fields`);
+* keeps fields in least-recently-used order and evicts the oldest when the next
+  one would pass the limit, which is counted in bytes (:attr:`FieldCache.limit_bytes`,
+  shown by :meth:`FieldCache.describe` with the bytes held, hits, misses and
+  evictions); a field in use is a plain array that eviction never frees under a
+  caller who still holds it;
+* stores each field only over the bounding box of the grid's free cells, in the
+  smallest integer type that holds its distances
+  (:func:`~goalassign.distance.field_dtype`): the warehouse map is 140 rows of a
+  500 x 500 square, so a field is 140 x 500 ``int16`` = 140 kB instead of 1 MB
+  (``int32``, whole square).
+
+Distances are symmetric on the 4-connected grid, so the field of a target gives
+the distance from every cell to it (and a field is keyed by its source cell).
+
+:meth:`FieldCache.lower_bound` is the heuristic for when no field should be
+computed (pruning candidate tasks before exact costs): the Manhattan distance,
+``|dr| + |dc|``, a true lower bound of the BFS distance (exact with no
+obstacles), O(1) per pair and no memory. It is ``UNREACHABLE``-blind: a pair in
+different components gets a finite bound; only a field says -1.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+
+from .distance import UNREACHABLE, distance_fields, field_dtype
+
+#: Default cache limit: 256 MiB of fields.
+DEFAULT_LIMIT_BYTES = 256 * 2**20
+
+
+def human_bytes(n: int) -> str:
+    """``n`` bytes in B, KiB, MiB or GiB (one decimal above bytes)."""
+    for unit, scale in (("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
+        if n >= scale:
+            return f"{n / scale:.1f} {unit}"
+    return f"{n} B"
+
+
+class FieldCache:
+    """BFS fields of source cells of one grid, computed on demand, LRU within ``limit_bytes``.
+
+    ``obstacles``: the ``(N, N)`` bool grid; ``limit_bytes``: most bytes of fields held (at
+    least one field is always held, whatever the limit).
+    """
+
+    def __init__(self, obstacles: np.ndarray, limit_bytes: int = DEFAULT_LIMIT_BYTES) -> None:
+        blocked = np.asarray(obstacles, dtype=bool)
+        if limit_bytes < 1:
+            raise ValueError("limit_bytes must be positive")
+        free = np.argwhere(~blocked)
+        if free.size:
+            (r0, c0), (r1, c1) = free.min(axis=0), free.max(axis=0)
+        else:
+            r0 = c0 = r1 = c1 = 0
+        #: ``(row0, col0)`` of the stored box, and its shape: fields cover ``[row0:row0+h, col0:col0+w]``.
+        self.origin = (int(r0), int(c0))
+        self.box = blocked[r0 : r1 + 1, c0 : c1 + 1]
+        self.shape = self.box.shape
+        self.dtype = field_dtype(self.box)
+        self.field_bytes = int(self.box.size * self.dtype.itemsize)
+        self.limit_bytes = int(limit_bytes)
+        self.size = blocked.shape[0]
+        self._fields: OrderedDict[int, np.ndarray] = OrderedDict()
+        self.hits = 0
+        self.misses = 0
+        self.evictions = 0
+
+    @property
+    def bytes(self) -> int:
+        """Bytes of the fields held now."""
+        return len(self._fields) * self.field_bytes
+
+    @property
+    def capacity(self) -> int:
+        """Most fields held at once (at least 1)."""
+        return max(1, self.limit_bytes // self.field_bytes)
+
+    def __len__(self) -> int:
+        return len(self._fields)
+
+    def __contains__(self, cell: tuple[int, int]) -> bool:
+        return self._key(cell) in self._fields
+
+    def _key(self, cell: tuple[int, int] | np.ndarray) -> int:
+        r, c = int(cell[0]) - self.origin[0], int(cell[1]) - self.origin[1]
+        if not (0 <= r < self.shape[0] and 0 <= c < self.shape[1]) or self.box[r, c]:
+            raise ValueError(f"cell {[int(cell[0]), int(cell[1])]} is not a free cell of the grid")
+        return r * self.shape[1] + c
+
+    def local(self, cells: np.ndarray) -> np.ndarray:
+        """Flat indices of ``(m, 2)`` grid cells in the stored box (what a field is indexed by, raveled)."""
+        rc = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+        return (rc[:, 0] - self.origin[0]) * self.shape[1] + (rc[:, 1] - self.origin[1])
+
+    def field(self, cell: tuple[int, int] | np.ndarray) -> np.ndarray:
+        """The ``shape`` field of BFS distances from ``cell`` (a free cell), -1 where unreachable."""
+        return self.fields(np.asarray([cell]))[0]
+
+    def fields(self, cells: np.ndarray) -> list[np.ndarray]:
+        """The fields of ``(m, 2)`` cells, in order; the missing ones computed in one threaded BFS call.
+
+        More distinct cells than :attr:`capacity` are computed and returned, but only the last
+        ``capacity`` of them stay cached.
+        """
+        keys = [self._key(c) for c in np.asarray(cells).reshape(-1, 2)]
+        missing = list(dict.fromkeys(k for k in keys if k not in self._fields))
+        self.misses += len(missing)
+        self.hits += len(keys) - len(missing)
+        fresh: dict[int, np.ndarray] = {}
+        if missing:
+            src = np.stack(np.divmod(np.asarray(missing, dtype=np.int64), self.shape[1]), axis=1)
+            block = distance_fields(self.box, src, self.dtype)
+            # Each field its own array: a view would keep the whole block alive after the others' eviction.
+            fresh = {k: (block[i].copy() if len(missing) > 1 else block[i]) for i, k in enumerate(missing)}
+            del block
+        out = []
+        for k in keys:
+            f = fresh.get(k)
+            if f is None:
+                f = self._fields[k]
+                self._fields.move_to_end(k)
+            out.append(f)
+        for k, f in fresh.items():
+            self._fields[k] = f
+            while len(self._fields) > self.capacity:
+                self._fields.popitem(last=False)
+                self.evictions += 1
+        return out
+
+    def distance(self, a: tuple[int, int] | np.ndarray, b: tuple[int, int] | np.ndarray) -> int:
+        """BFS distance between free cells ``a`` and ``b`` (-1 when unreachable), from ``b``'s field."""
+        f = self.field(b)
+        return int(f.ravel()[self.local(np.asarray([a]))[0]])
+
+    @staticmethod
+    def lower_bound(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Manhattan distance between ``(..., 2)`` cell arrays: a lower bound of the BFS distance (module docstring)."""
+        d = np.abs(np.asarray(a, dtype=np.int64) - np.asarray(b, dtype=np.int64))
+        return np.asarray(d[..., 0] + d[..., 1])
+
+    def describe(self) -> str:
+        """One line: fields held, bytes held of the limit, field size, hits, misses, evictions."""
+        return (f"field cache: {len(self)} fields, {human_bytes(self.bytes)} of {human_bytes(self.limit_bytes)} "
+                f"({self.shape[0]}x{self.shape[1]} {self.dtype.name}, {human_bytes(self.field_bytes)} a field), "
+                f"{self.hits} hits, {self.misses} misses, {self.evictions} evictions")
+
+
+__all__ = ["DEFAULT_LIMIT_BYTES", "UNREACHABLE", "FieldCache", "human_bytes"]
