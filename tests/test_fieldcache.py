@@ -49,14 +49,18 @@ def test_least_recently_used_is_evicted() -> None:
     assert cache.distance((0, 5), a) == 5 and cache.distance(a, (0, 5)) == 5
 
 
-def test_many_fields_at_once_are_separate_arrays() -> None:
+def test_rows_stay_put_and_too_many_at_once_is_refused() -> None:
     blocked = np.zeros((8, 8), dtype=bool)
     cache = FieldCache(blocked, limit_bytes=3 * FieldCache(blocked).field_bytes)
-    cells = np.array([[r, c] for r in range(4) for c in range(2)])
-    out = cache.fields(cells)
-    assert len(out) == 8 and len(cache) == 3  # all computed and returned, only the last 3 kept
-    assert all(f.base is None for f in out)  # no view keeps the whole block alive
-    assert [int(f[r, c]) for f, (r, c) in zip(out, cells.tolist(), strict=True)] == [0] * 8
+    rows = cache.rows(np.array([[0, 0], [7, 7], [0, 0]]))
+    assert rows[0] == rows[2] and rows[0] != rows[1]
+    assert int(cache.slab[rows[1], 7 * 8 + 7]) == 0 and int(cache.slab[rows[0], 7 * 8 + 7]) == 14
+    again = cache.rows(np.array([[7, 7], [3, 3], [4, 4]]))  # (0, 0) is the oldest: its row is reused
+    assert again[0] == rows[1] and (0, 0) not in cache and set(again.tolist()) == {0, 1, 2}
+    with pytest.raises(ValueError, match="4 distinct fields asked for at once; the cache holds 3"):
+        cache.rows(np.array([[0, 0], [1, 1], [2, 2], [3, 3]]))
+    out = cache.fields(np.array([[5, 5], [6, 6]]))
+    assert all(f.base is None for f in out)  # copies: a later call cannot change them
 
 
 def test_warehouse_fields_cover_only_the_map() -> None:

@@ -10,12 +10,13 @@ agent) and, for scheduling, the distances between a few cells. So
 
 * computes a field when it is first asked for, with :mod:`goalassign.distance`'s
   compiled BFS kernel (:func:`~goalassign.distance.distance_fields`), several
-  missing ones in one threaded call (:meth:`FieldCache.fields`);
+  missing ones in one threaded call (:meth:`FieldCache.rows`);
 * keeps fields in least-recently-used order and evicts the oldest when the next
   one would pass the limit, which is counted in bytes (:attr:`FieldCache.limit_bytes`,
   shown by :meth:`FieldCache.describe` with the bytes held, hits, misses and
-  evictions); a field in use is a plain array that eviction never frees under a
-  caller who still holds it;
+  evictions), in the rows of one array that a compiled kernel indexes directly
+  (:meth:`FieldCache.rows`: a step asks for the fields of all targets at once, and
+  they stay put until the next call);
 * stores each field only over the bounding box of the grid's free cells, in the
   smallest integer type that holds its distances
   (:func:`~goalassign.distance.field_dtype`): the warehouse map is 140 rows of a
@@ -56,7 +57,10 @@ class FieldCache:
     """BFS fields of source cells of one grid, computed on demand, LRU within ``limit_bytes``.
 
     ``obstacles``: the ``(N, N)`` bool grid; ``limit_bytes``: most bytes of fields held (at
-    least one field is always held, whatever the limit).
+    least one field is always held, whatever the limit). The fields live in the rows of one
+    ``(capacity, h * w)`` array, :attr:`slab` (allocated once; the operating system backs only
+    the rows written), so a compiled kernel reads any cached field by its row
+    (:meth:`rows`) without a copy.
     """
 
     def __init__(self, obstacles: np.ndarray, limit_bytes: int = DEFAULT_LIMIT_BYTES) -> None:
@@ -76,7 +80,12 @@ class FieldCache:
         self.field_bytes = int(self.box.size * self.dtype.itemsize)
         self.limit_bytes = int(limit_bytes)
         self.size = blocked.shape[0]
-        self._fields: OrderedDict[int, np.ndarray] = OrderedDict()
+        #: Most fields held at once (at least 1).
+        self.capacity = max(1, self.limit_bytes // self.field_bytes)
+        #: Row ``i`` holds the field of the cell whose key maps to ``i`` in the LRU order.
+        self.slab = np.empty((self.capacity, self.box.size), dtype=self.dtype)
+        self._rows: OrderedDict[int, int] = OrderedDict()  # key (flat box cell) -> slab row, oldest first
+        self._spare = list(range(self.capacity - 1, -1, -1))
         self.hits = 0
         self.misses = 0
         self.evictions = 0
@@ -84,18 +93,13 @@ class FieldCache:
     @property
     def bytes(self) -> int:
         """Bytes of the fields held now."""
-        return len(self._fields) * self.field_bytes
-
-    @property
-    def capacity(self) -> int:
-        """Most fields held at once (at least 1)."""
-        return max(1, self.limit_bytes // self.field_bytes)
+        return len(self._rows) * self.field_bytes
 
     def __len__(self) -> int:
-        return len(self._fields)
+        return len(self._rows)
 
     def __contains__(self, cell: tuple[int, int]) -> bool:
-        return self._key(cell) in self._fields
+        return self._key(cell) in self._rows
 
     def _key(self, cell: tuple[int, int] | np.ndarray) -> int:
         r, c = int(cell[0]) - self.origin[0], int(cell[1]) - self.origin[1]
@@ -104,44 +108,46 @@ class FieldCache:
         return r * self.shape[1] + c
 
     def local(self, cells: np.ndarray) -> np.ndarray:
-        """Flat indices of ``(m, 2)`` grid cells in the stored box (what a field is indexed by, raveled)."""
+        """Flat indices of ``(m, 2)`` grid cells in the stored box (the column of a :attr:`slab` row)."""
         rc = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
         return (rc[:, 0] - self.origin[0]) * self.shape[1] + (rc[:, 1] - self.origin[1])
 
+    def rows(self, cells: np.ndarray) -> np.ndarray:
+        """The :attr:`slab` row of each of ``(m, 2)`` cells' fields, the missing ones computed in one threaded
+        BFS call; every returned row stays valid until the next call.
+
+        Raises ValueError when the cells have more distinct fields than :attr:`capacity`.
+        """
+        keys = [self._key(c) for c in np.asarray(cells).reshape(-1, 2)]
+        wanted = dict.fromkeys(keys)
+        if len(wanted) > self.capacity:
+            raise ValueError(f"{len(wanted)} distinct fields asked for at once; the cache holds "
+                             f"{self.capacity} ({human_bytes(self.limit_bytes)}): raise its limit")
+        missing = [k for k in wanted if k not in self._rows]
+        self.misses += len(missing)
+        self.hits += len(keys) - len(missing)
+        for k in wanted:  # the ones asked for are the most recent now, so none of them is evicted below
+            if k in self._rows:
+                self._rows.move_to_end(k)
+        if missing:
+            src = np.stack(np.divmod(np.asarray(missing, dtype=np.int64), self.shape[1]), axis=1)
+            block = distance_fields(self.box, src, self.dtype).reshape(len(missing), -1)
+            for i, k in enumerate(missing):
+                if not self._spare:
+                    self._spare.append(self._rows.popitem(last=False)[1])
+                    self.evictions += 1
+                row = self._spare.pop()
+                self.slab[row] = block[i]
+                self._rows[k] = row
+        return np.asarray([self._rows[k] for k in keys], dtype=np.int64)
+
     def field(self, cell: tuple[int, int] | np.ndarray) -> np.ndarray:
-        """The ``shape`` field of BFS distances from ``cell`` (a free cell), -1 where unreachable."""
+        """The ``shape`` field of BFS distances from ``cell`` (a free cell), -1 where unreachable (a copy)."""
         return self.fields(np.asarray([cell]))[0]
 
     def fields(self, cells: np.ndarray) -> list[np.ndarray]:
-        """The fields of ``(m, 2)`` cells, in order; the missing ones computed in one threaded BFS call.
-
-        More distinct cells than :attr:`capacity` are computed and returned, but only the last
-        ``capacity`` of them stay cached.
-        """
-        keys = [self._key(c) for c in np.asarray(cells).reshape(-1, 2)]
-        missing = list(dict.fromkeys(k for k in keys if k not in self._fields))
-        self.misses += len(missing)
-        self.hits += len(keys) - len(missing)
-        fresh: dict[int, np.ndarray] = {}
-        if missing:
-            src = np.stack(np.divmod(np.asarray(missing, dtype=np.int64), self.shape[1]), axis=1)
-            block = distance_fields(self.box, src, self.dtype)
-            # Each field its own array: a view would keep the whole block alive after the others' eviction.
-            fresh = {k: (block[i].copy() if len(missing) > 1 else block[i]) for i, k in enumerate(missing)}
-            del block
-        out = []
-        for k in keys:
-            f = fresh.get(k)
-            if f is None:
-                f = self._fields[k]
-                self._fields.move_to_end(k)
-            out.append(f)
-        for k, f in fresh.items():
-            self._fields[k] = f
-            while len(self._fields) > self.capacity:
-                self._fields.popitem(last=False)
-                self.evictions += 1
-        return out
+        """The fields of ``(m, 2)`` cells, in order (copies, see :meth:`rows`)."""
+        return [self.slab[r].reshape(self.shape).copy() for r in self.rows(cells).tolist()]
 
     def distance(self, a: tuple[int, int] | np.ndarray, b: tuple[int, int] | np.ndarray) -> int:
         """BFS distance between free cells ``a`` and ``b`` (-1 when unreachable), from ``b``'s field."""
