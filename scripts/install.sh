@@ -43,5 +43,5 @@ if [ "$want_test" = 1 ] && ! { command -v chromium && command -v chromedriver; }
   fi
 fi
 # Compile every numba kernel once into numba's on-disk cache, so that no first user call pays for it.
-.venv/bin/python -c "from goalassign.simkernel import warm_cache; warm_cache()"
+.venv/bin/python -c "from goalassign.execution.warm import warm_cache; warm_cache()"
 .venv/bin/goalassign --version

@@ -36,7 +36,7 @@ from goalassign.llm.callrecord import ModelCall
 from goalassign.policies.llm import LLMPolicy, LLMRequestError
 from goalassign.records import EpisodeRecord
 from goalassign.runtime import Runtime
-from goalassign.simulate import EpisodeResult, run_episode
+from goalassign.execution import EpisodeResult, run_episode
 from goalassign.spec import StrategySpec
 from goalassign.vocab import CALL_KINDS
 from goalassign.world import Scenario

@@ -13,7 +13,7 @@ from goalassign.generate import generate
 from goalassign.policies import make_policy
 from goalassign.policies.base import AgentView
 from goalassign.policies.decentralized import Agent, Bus, auction, bottleneck, cbaa
-from goalassign.simulate import run_episode
+from goalassign.execution import run_episode
 from goalassign.solvers import brute_force, min_sum, optimal
 
 

@@ -9,7 +9,7 @@ from goalassign.distance import Distances
 from goalassign.generate import GeneratorSpec, generate_one
 from goalassign.policies.base import AgentView, EpisodeState
 from goalassign.policies.classical import Greedy
-from goalassign.simulate import run_episode
+from goalassign.execution import run_episode
 
 
 def _state(seed: int) -> EpisodeState:

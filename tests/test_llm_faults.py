@@ -21,7 +21,7 @@ from goalassign.errors import InputError
 from goalassign.llm.callrecord import ModelCall
 from goalassign.policies.llm import LLMPolicy, LLMRequestError
 from goalassign.runtime import Runtime
-from goalassign.simulate import run_episode
+from goalassign.execution import run_episode
 from goalassign.spec import StrategySpec
 from goalassign.world import Scenario
 

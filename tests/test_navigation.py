@@ -27,7 +27,7 @@ import goalassign as ga
 from clihelp import run_main
 from fakeopenai import ScriptedServer, completion, send
 from goalassign.errors import InputError
-from goalassign.navigation import MOVE_WORDS, parse_move
+from goalassign.llm.moves import MOVE_WORDS, parse_move
 from goalassign.policies.llm import LLMRequestError
 from goalassign.runtime import Runtime
 from oracles import greedy_order, read_table
@@ -264,7 +264,7 @@ def test_structured_output_of_move_calls(navigator: Navigator, structured: str, 
 
 def test_the_compiled_kernel_never_runs_navigation_llm() -> None:
     from goalassign.policies import make_policy
-    from goalassign.simulate import run_episode
+    from goalassign.execution import run_episode
 
     w = ga.generate("paper", count=1, seed=3).scenarios[0]
     greedy = make_policy(ga.StrategySpec(policy="greedy"))

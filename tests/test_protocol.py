@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from goalassign.policies.base import AgentView, Policy, Ranking
 from goalassign.protocol import resolve, serial_dictatorship, targets_array
-from goalassign.simulate import run_episode
+from goalassign.execution import run_episode
 from goalassign.world import Scenario
 
 

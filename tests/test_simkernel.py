@@ -10,7 +10,8 @@ from typing import Any
 
 import pytest
 
-from goalassign import StrategySpec, generate, run_strategy, simkernel
+from goalassign import StrategySpec, generate, run_strategy
+from goalassign.execution import kernel as simkernel
 from goalassign.distance import Distances
 from goalassign.generate import GeneratorSpec
 from goalassign.policies import make_policy

@@ -10,7 +10,7 @@ import pytest
 from goalassign import StrategySpec, generate, run_strategy
 from goalassign.distance import Distances
 from goalassign.policies.base import AgentView, Policy, Ranking
-from goalassign.simulate import EpisodeOptions, EpisodeResult, run_episode
+from goalassign.execution import EpisodeOptions, EpisodeResult, run_episode
 from goalassign.world import Scenario
 
 A, B = 0, 1
@@ -124,7 +124,7 @@ def test_an_unreachable_target_leaves_the_agent_standing() -> None:
     # up, then right. Agent 2 at (0,2) is left with A, which it cannot reach from its one free neighbour (0,1):
     # it stands (the reference rule) instead of wandering there. The compiled kernel and the Python loop agree.
     sc = Scenario.from_cells(3, [[0, 0], [0, 2]], [[2, 2], [1, 1]], [[1, 2], [2, 1]])
-    from goalassign import simkernel
+    from goalassign.execution import kernel as simkernel
 
     for compiled in (True, False):
         with pytest.MonkeyPatch.context() as mp:
@@ -264,7 +264,7 @@ def test_reference_is_deterministic_and_paths_are_legal() -> None:
 def test_big_grids_read_fields_from_their_arrays(monkeypatch: pytest.MonkeyPatch) -> None:
     """Above LIST_MAX_CELLS the step loops read the numpy fields directly (no 600 MB nested-list copy
     per goal on a 4096x4096 grid): same episodes, world by world."""
-    from goalassign.episode import Grid
+    from goalassign.execution.episode import Grid
 
     worlds = generate("paper", 40, seed=5).scenarios
     specs = [StrategySpec(policy="greedy", ranking=r, execution=e) for r in ("every-step", "once")

@@ -17,7 +17,8 @@ from goalassign.world import Scenario
 
 #: Modules that read the episode state and must not load a policy module when imported.
 BELOW_POLICIES = ("goalassign.state", "goalassign.llm.parse", "goalassign.llm.prompt", "goalassign.llm.logprobs",
-                  "goalassign.negotiation", "goalassign.views", "goalassign.navigation", "goalassign.simkernel")
+                  "goalassign.negotiation", "goalassign.execution.beliefs", "goalassign.navigation",
+                  "goalassign.execution.kernel")
 
 
 @pytest.mark.parametrize("module", BELOW_POLICIES)

@@ -262,7 +262,7 @@ def test_agent_study_by_keyboard(driver: Any, tmp_path: Path) -> None:
 
     # each world: rankings resolved by agent index, walked by the reference simulation
     from goalassign.policies.base import Policy, Ranking
-    from goalassign.simulate import run_episode
+    from goalassign.execution import run_episode
 
     class Fixed(Policy):
         def __init__(self, r: dict[int, list[int]]) -> None:

@@ -17,17 +17,18 @@ import sys
 import types
 from typing import TYPE_CHECKING, Any
 
+from .version import __version__
+
 if TYPE_CHECKING:
     from .distance import UNREACHABLE, Distances, distance_fields
     from .generate import PRESETS, GeneratorSpec, generate
     from .protocol import serial_dictatorship
     from .runtime import Runtime
-    from .simulate import EpisodeResult, run_episode
+    from .execution import EpisodeResult, run_episode, run_strategy
     from .solvers import Assignment, brute_force, min_sum, optimal
     from .spec import StrategySpec
     from .world import Scenario, ScenarioError, goal_label, load_scenario, save_scenario
 
-__version__ = "0.1.0"
 
 #: Re-exported name -> the submodule that defines it.
 _EXPORTS: dict[str, str] = {
@@ -35,7 +36,7 @@ _EXPORTS: dict[str, str] = {
     **dict.fromkeys(("PRESETS", "GeneratorSpec", "generate"), "generate"),
     "serial_dictatorship": "protocol",
     "Runtime": "runtime",
-    **dict.fromkeys(("EpisodeResult", "run_episode"), "simulate"),
+    **dict.fromkeys(("EpisodeResult", "run_episode", "run_strategy"), "execution"),
     **dict.fromkeys(("Assignment", "brute_force", "min_sum", "optimal"), "solvers"),
     "StrategySpec": "spec",
     **dict.fromkeys(("Scenario", "ScenarioError", "goal_label", "load_scenario", "save_scenario"), "world"),
@@ -70,47 +71,6 @@ class _Package(types.ModuleType):
 
 
 sys.modules[__name__].__class__ = _Package
-
-
-def run_strategy(scenario: Scenario, spec: StrategySpec | str, *, seed: int = 0, trial: int = 0,
-                 distances: Distances | None = None, record_steps: bool = False,
-                 runtime: Runtime | None = None) -> EpisodeResult:
-    """Run a strategy (a :class:`StrategySpec` or a bare policy name) on one scenario.
-
-    ``runtime`` says where LLM policies cache and record calls (see :class:`Runtime`).
-    """
-    from .policies import make_policy
-    from .simulate import run_episode
-    from .spec import StrategySpec
-
-    if isinstance(spec, str):
-        spec = StrategySpec(policy=spec)  # type: ignore[arg-type,unused-ignore]
-    policy = make_policy(spec, runtime)
-    try:
-        return run_episode(
-            scenario,
-            policy,
-            execution=spec.resolved_execution(),  # type: ignore[arg-type,unused-ignore]
-            ranking=spec.resolved_ranking(),  # type: ignore[arg-type,unused-ignore]
-            protocol=spec.protocol,
-            max_steps=spec.max_steps,
-            seed=seed,
-            strategy=spec.display_name,
-            trial=trial,
-            distances=distances,
-            record_steps=record_steps,
-            mapf_solver=spec.mapf_solver,
-            lost_target=spec.resolved_lost_target(),  # type: ignore[arg-type,unused-ignore]
-            view_radius=spec.view_radius,
-            goals_known=bool(spec.goals_known),
-            rounds=spec.resolved_negotiation()[0],
-            message_tokens=spec.resolved_negotiation()[1],
-            navigation=spec.navigation or "bfs",
-            stream_goals=spec.stream_goals,
-            stream_rate=spec.stream_rate,
-        )
-    finally:
-        policy.close()
 
 
 __all__ = [

@@ -45,7 +45,7 @@ def run_world(scenario: Scenario, specs: Sequence[StrategySpec], seed: int, tria
               runtime: Runtime | None = None) -> list[dict[str, Any]]:
     """All strategies on one world (distances computed once), one :meth:`EpisodeRecord.to_row` each;
     ``runtime``: LLM cache/records."""
-    from . import run_strategy
+    from .execution import run_strategy
 
     dist = Distances(scenario)
     rows = []

@@ -31,7 +31,7 @@ processes and Ray workers and encode as JSON unchanged.
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -39,7 +39,7 @@ from .llm.callrecord import ModelCall
 from .world import goal_index, goal_label
 
 if TYPE_CHECKING:
-    from .simulate import EpisodeResult
+    from .execution import EpisodeResult
 
 Cell = tuple[int, int]
 
@@ -206,7 +206,7 @@ class CallRecord:
         """From one typed record of :meth:`goalassign.policies.base.Policy.records` (its ``agent`` is a
         number from 1); ``record`` is its :meth:`~goalassign.llm.callrecord.ModelCall.to_record`."""
         return cls(
-            world=world, strategy=strategy, trial=trial, seq=seq, step=call.step, agent=call.agent - 1,
+            world=world, strategy=strategy, trial=trial, seq=seq, step=call.step, agent=call.index,
             model=call.model, status=call.status, cached=call.cache_hit, prompt_tokens=call.prompt_tokens,
             completion_tokens=call.completion_tokens, cost_usd=None, latency_s=call.latency_s,
             record=plain(call.to_record()),
@@ -397,6 +397,78 @@ class EpisodeRecord:
         if steps:
             out["steps"] = [s.to_row() for s in self.steps]
         return out
+
+
+# ----------------------------------------------------------------------------- episode stats
+
+
+@dataclass(frozen=True)
+class DynamicStats:
+    """A changing world's stats (:mod:`goalassign.execution.changes`): events applied, goals in all, goals
+    served, service times (steps from a goal's appearance to its service; None when none was served) and goals
+    served per 100 steps."""
+
+    events: int
+    goals_total: int
+    goals_served: int
+    service_mean: float | None
+    service_max: int | None
+    throughput_100: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"events": self.events, "goals_total": self.goals_total, "goals_served": self.goals_served,
+                "service_mean": self.service_mean, "service_max": self.service_max,
+                "throughput_100": self.throughput_100}
+
+
+@dataclass(frozen=True)
+class MapfStats:
+    """Execution ``mapf``'s stats: the search nodes its planner expanded."""
+
+    expanded: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"mapf_expanded": self.expanded}
+
+
+@dataclass(frozen=True, eq=False)
+class EpisodeStats(Mapping[str, Any]):
+    """An episode's stats, in typed parts, each written by the layer that owns it.
+
+    ``statuses``: how many rankings ended in each :data:`~goalassign.vocab.RankStatus` (execution);
+    ``policy``: the policy's own counters (LLM calls, tokens and cost, messages, move calls, auction
+    messages: :meth:`goalassign.policies.base.Policy.stats`); ``mapf`` and ``dynamic``: the execution model's
+    and the changing world's, or None where they do not apply. As a mapping it is the flat, stored form
+    (``status_<status>``, then the policy's counters, then ``mapf_expanded``, then the dynamic stats), which
+    the CLI's JSON, bench's CSV and the store write.
+    """
+
+    statuses: Mapping[str, int] = field(default_factory=dict)
+    policy: Mapping[str, Any] = field(default_factory=dict)
+    mapf: MapfStats | None = None
+    dynamic: DynamicStats | None = None
+    _flat: dict[str, Any] = field(init=False, repr=False, compare=False, default_factory=dict)
+
+    def __post_init__(self) -> None:
+        flat: dict[str, Any] = {f"status_{k}": int(v) for k, v in self.statuses.items()}
+        flat.update(self.policy)
+        for part in (self.mapf, self.dynamic):
+            if part is not None:
+                flat.update(part.to_dict())
+        object.__setattr__(self, "_flat", flat)
+
+    def __getitem__(self, key: str) -> Any:
+        return self._flat[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._flat)
+
+    def __len__(self) -> int:
+        return len(self._flat)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The flat form, as plain data."""
+        return dict(self._flat)
 
 
 # ----------------------------------------------------------------------------- worker outcomes

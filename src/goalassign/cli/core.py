@@ -14,11 +14,18 @@ from typing import TYPE_CHECKING, Any
 import click
 
 from ..errors import InputError
+from ..worldlimits import MAX_SIZE
 from .options import (
+    MAX_WORLDS,
+    SEED,
+    WORKERS,
     LazyChoice,
     build_runtime,
     build_spec,
+    cap_workers,
     first_error,
+    float_range,
+    int_range,
     llm_options,
     load_inputs,
     map_options,
@@ -32,6 +39,7 @@ from .options import (
 if TYPE_CHECKING:
     from ..generate import GeneratorSpec
     from ..solvers import Assignment
+    from ..spec import StrategySpec
     from ..world import Scenario
 
 
@@ -103,15 +111,12 @@ def optimal_by_threshold(sc: Scenario) -> Assignment:
         limit = min(longest, 2 * limit)
 
 
-def _writable(folder: Path) -> None:
-    """Create ``folder`` (and parents), or raise a one-line input error."""
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        probe = folder / ".goalassign-write-test"
-        probe.touch()
-        probe.unlink()
-    except OSError as exc:
-        raise InputError(f"cannot write here: {exc.strerror or exc}", folder) from None
+def _writable(folder: str, what: str = "--out") -> Path:
+    """``folder`` checked as an output folder (:func:`goalassign.fileio.check_output`), or a one-line input
+    error; nothing is created (the writer makes the folder once there is something to write)."""
+    from ..fileio import check_output
+
+    return check_output(folder, folder=True, what=what)
 
 
 def _range(text: str, opt: str) -> tuple[int, int]:
@@ -129,10 +134,10 @@ def _range(text: str, opt: str) -> tuple[int, int]:
 generator_options = stack_options(
     click.option("--preset", type=LazyChoice(_preset_names), default="paper", show_default=True,
                  help="World distribution (paper: N=20, k in 2..6, 15..30 obstacles)."),
-    click.option("--size", type=click.IntRange(2), default=None, help="Override the grid side N."),
+    click.option("--size", type=int_range(2, MAX_SIZE), default=None, help="Override the grid side N."),
     click.option("--agents", "agents_range", default=None, help="Override k: N or LO..HI (inclusive)."),
     click.option("--obstacles", default=None, help="Override the obstacle count: N or LO..HI."),
-    click.option("--density", type=click.FloatRange(0, 1, max_open=True), default=None,
+    click.option("--density", type=float_range(0, 1, max_open=True), default=None,
                  help="Obstacle fraction instead of a count."),
     click.option("--keep-unreachable", is_flag=True,
                  help="Keep worlds in which some agent cannot reach some goal (rejected by default)."),
@@ -141,8 +146,8 @@ generator_options = stack_options(
 
 @click.command()
 @generator_options
-@click.option("--count", type=click.IntRange(1), default=100, show_default=True, help="Number of worlds.")
-@click.option("--seed", type=int, default=0, show_default=True, help="World i comes from (seed, i) on every machine.")
+@click.option("--count", type=int_range(1, MAX_WORLDS), default=100, show_default=True, help="Number of worlds.")
+@click.option("--seed", type=SEED, default=0, show_default=True, help="World i comes from (seed, i) on every machine.")
 @click.option("--out", type=click.Path(file_okay=False), required=True, help="Folder for one scenario file per world.")
 @click.option("--format", "fmt", type=click.Choice(["yaml", "json"]), default="yaml", show_default=True)
 def generate(preset: str, size: int | None, agents_range: str | None, obstacles: str | None,
@@ -152,12 +157,12 @@ def generate(preset: str, size: int | None, agents_range: str | None, obstacles:
     Worlds in which some agent cannot reach some goal are redrawn unless
     --keep-unreachable is given; the number redrawn is reported.
     """
+    from ..fileio import mkdirs
     from ..generate import GenerationError
     from ..world import save_scenario
 
     spec = _generator(preset, size, agents_range, obstacles, density, keep_unreachable)
-    folder = Path(out)
-    _writable(folder)
+    folder = _writable(out)
     rejected = 0
     from tqdm import tqdm
 
@@ -173,6 +178,7 @@ def generate(preset: str, size: int | None, agents_range: str | None, obstacles:
             bar.update()
     new: list[Path] = []
     try:
+        mkdirs(folder)
         for sc in worlds:  # every world is drawn before any file is written: nothing half-written
             path = folder / f"{sc.name}.{fmt}"
             fresh = not path.exists()
@@ -182,7 +188,7 @@ def generate(preset: str, size: int | None, agents_range: str | None, obstacles:
     except InputError as exc:  # a full disk: remove the files this command added, not a partial set
         for path in new:
             path.unlink(missing_ok=True)
-        raise InputError(f"{exc}; the {len(new)} new files written before were removed") from None
+        raise InputError(f"{exc}; the {len(new)} new files written before were removed" if new else str(exc)) from None
     click.echo(f"wrote {count} worlds to {folder} (seed {seed}, preset {preset}); "
                f"{rejected} draws rejected as unreachable", err=True)
 
@@ -204,9 +210,11 @@ def solve(files: tuple[str, ...], map_file: str | None, scen_file: str | None, n
     from ..solvers import BRUTE_FORCE_MAX_K
     from ..solvers import solve as solve_matrix
 
-    for name, sc in load_inputs(files, map_file, scen_file, n_agents):
+    inputs = load_inputs(files, map_file, scen_file, n_agents)
+    for name, sc in inputs:  # every input is checked before the first result is printed
         if solver == "brute-force" and sc.k > BRUTE_FORCE_MAX_K:
             raise InputError(f"brute-force is limited to {BRUTE_FORCE_MAX_K} agents, the scenario has {sc.k}", name)
+    for name, sc in inputs:
         if solver == "optimal":
             a = optimal_by_threshold(sc)
         else:  # only the agent-goal matrix is needed: BFS rows, no N x N field per goal
@@ -222,6 +230,20 @@ def solve(files: tuple[str, ...], map_file: str | None, scen_file: str | None, n
             click.echo(f"{name}: infeasible (no complete assignment over reachable pairs)")
 
 
+def check_inputs(inputs: list[tuple[str, Scenario]], spec: StrategySpec) -> None:
+    """Refuse, naming the file, an input the strategy cannot run, before any of them runs: a world with
+    events under an execution model that keeps the world fixed."""
+    from ..execution.models import REGISTRY
+
+    execution = spec.resolved_execution()
+    if REGISTRY[execution].changing_worlds:
+        return
+    for name, sc in inputs:
+        if sc.events:
+            raise InputError(f"the world changes during the episode (events): it runs under execution 'reference' "
+                             f"only, not {execution!r}", name)
+
+
 @click.command()
 @click.argument("files", nargs=-1, type=click.Path(dir_okay=False))
 @map_options
@@ -230,7 +252,7 @@ def solve(files: tuple[str, ...], map_file: str | None, scen_file: str | None, n
 @run_options
 @llm_options
 @runtime_options
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of stochastic policies (random).")
+@click.option("--seed", type=SEED, default=0, show_default=True, help="Seed of stochastic policies (random).")
 @click.option("--paths", is_flag=True, help="With --json: add each agent's path, one cell per timestep.")
 @click.option("--steps", "record_steps", is_flag=True, help="With --json: add each step's rankings and targets.")
 @click.option("--json", "as_json", is_flag=True, help="One JSON object per file per line.")
@@ -244,7 +266,7 @@ def simulate(files: tuple[str, ...], map_file: str | None, scen_file: str | None
     add calls, cache_hits, retries, prompt_tokens, completion_tokens, cost_usd
     and the count of each answer status (status_ok / _repaired / _fallback).
     """
-    from .. import run_strategy
+    from ..execution import run_strategy
 
     runtime = build_runtime(opts)
     spec = build_spec(strategy, **opts)
@@ -254,16 +276,23 @@ def simulate(files: tuple[str, ...], map_file: str | None, scen_file: str | None
         if runtime.records_dir is None:
             from dataclasses import replace
 
-            runtime = replace(runtime, records_dir=Path("goalassign-dry-run"))
+            from ..fileio import check_output
+
+            runtime = replace(runtime, records_dir=check_output("goalassign-dry-run", folder=True, what="--records"))
     paths = paths or spec.resolved_execution() == "mapf"
     from ..distance import Distances
-    from ..simkernel import prefers_cell_major
+    from ..execution.kernel import prefers_cell_major
 
     cell_major = prefers_cell_major(spec, record_steps)
-    for name, sc in load_inputs(files, map_file, scen_file, n_agents):
-        # Greedy ranked every step reads every cell's distances: compute them cell-major (same numbers).
-        dist = Distances(sc, layout="cell") if cell_major and not sc.events else None
-        res = run_strategy(sc, spec, seed=seed, record_steps=record_steps, runtime=runtime, distances=dist)
+    inputs = load_inputs(files, map_file, scen_file, n_agents)
+    check_inputs(inputs, spec)  # every input before the first result: no output, then another file's error
+    for name, sc in inputs:
+        try:
+            # Greedy ranked every step reads every cell's distances: compute them cell-major (same numbers).
+            dist = Distances(sc, layout="cell") if cell_major and not sc.events else None
+            res = run_strategy(sc, spec, seed=seed, record_steps=record_steps, runtime=runtime, distances=dist)
+        except InputError as exc:  # say which input it was
+            raise exc if exc.source is not None else InputError(exc.problem, name) from None
         if runtime.dry_run:
             from .llm import print_dry_run
 
@@ -277,20 +306,21 @@ def simulate(files: tuple[str, ...], map_file: str | None, scen_file: str | None
             status = "FAILED" if res.failed else "ok"
             line = (f"{name}: {spec.display_name} ({res.execution}, rank {res.ranking}) makespan {res.makespan} "
                     f"[{status}], optimal {res.optimal_makespan}, collisions {res.collisions}")
-            if "goals_total" in res.stats:  # a dynamic world (goalassign.dynamic)
-                st = res.stats
-                mean = "-" if st["service_mean"] is None else f"{st['service_mean']:.2f}"
+            dyn = res.stats.dynamic
+            if dyn is not None:  # a dynamic world (goalassign.execution.changes)
+                mean = "-" if dyn.service_mean is None else f"{dyn.service_mean:.2f}"
                 line = (f"{name}: {spec.display_name} ({res.execution}, rank {res.ranking}) makespan {res.makespan} "
-                        f"[{status}], goals served {st['goals_served']}/{st['goals_total']}, service mean {mean} "
-                        f"max {st['service_max']}, throughput {st['throughput_100']:.1f}/100 steps, "
-                        f"events {st['events']}, collisions {res.collisions}")
+                        f"[{status}], goals served {dyn.goals_served}/{dyn.goals_total}, service mean {mean} "
+                        f"max {dyn.service_max}, throughput {dyn.throughput_100:.1f}/100 steps, "
+                        f"events {dyn.events}, collisions {res.collisions}")
             click.echo(line)
 
 
 @click.command()
 @generator_options
-@click.option("--worlds", type=click.IntRange(1), default=100, show_default=True, help="Number of generated worlds.")
-@click.option("--seed", type=int, default=0, show_default=True, help="World and policy seed.")
+@click.option("--worlds", type=int_range(1, MAX_WORLDS), default=100, show_default=True,
+              help="Number of generated worlds.")
+@click.option("--seed", type=SEED, default=0, show_default=True, help="World and policy seed.")
 @click.option("--dir", "scen_dir", type=click.Path(file_okay=False, exists=True), default=None,
               help="Use the scenario files of this folder instead of generating worlds.")
 @click.option("--map", "map_file", type=click.Path(dir_okay=False), default=None,
@@ -302,7 +332,8 @@ def simulate(files: tuple[str, ...], map_file: str | None, scen_file: str | None
 @run_options
 @llm_options
 @runtime_options
-@click.option("--workers", type=click.IntRange(1), default=None, help="Worker processes. [default: all cores]")
+@click.option("--workers", type=WORKERS, default=None,
+              help="Worker processes, at most one per world and per core. [default: all cores, at most 8]")
 @click.option("--out", type=click.Path(file_okay=False), default=None, help="Write episodes.csv and summary.json here.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as one JSON object.")
 def bench(preset: str, size: int | None, agents_range: str | None, obstacles: str | None, density: float | None,
@@ -324,8 +355,8 @@ def bench(preset: str, size: int | None, agents_range: str | None, obstacles: st
 
     runtime = build_runtime(opts)
     specs = [build_spec(p, **opts) for p in parse_policies(strategies)]
-    if out:
-        _writable(Path(out))  # fail before the run, not after it
+    if out is not None:
+        _writable(out)  # fail before the run, not after it
     scenarios = None
     if scen_dir:
         files = sorted(p for p in Path(scen_dir).iterdir() if p.suffix.lower() in (".yaml", ".yml", ".json"))
@@ -345,7 +376,7 @@ def bench(preset: str, size: int | None, agents_range: str | None, obstacles: st
     with tqdm(total=n, desc="bench", unit="world", disable=not sys.stderr.isatty()) as bar:
         try:
             rows = run_bench(specs, generator=gen, worlds=worlds, seed=seed, scenarios=scenarios,
-                             workers=workers, progress=bar.update, runtime=runtime)
+                             workers=cap_workers(workers, n), progress=bar.update, runtime=runtime)
         except GenerationError as exc:
             raise InputError(str(exc)) from None
     # The paper's numbers belong beside rows only on the paper's own world distribution.

@@ -25,7 +25,7 @@ at the start of the step blocked, collisions by index, finishing on any free
 goal). With R >= N - 1 an agent sees the whole grid from anywhere: every belief
 equals the truth and every result equals full information's.
 
-In a dynamic world (:mod:`goalassign.dynamic`) :meth:`Beliefs.world_changed`
+In a dynamic world (:mod:`goalassign.execution.changes`; ``dynamic=True``) :meth:`Beliefs.world_changed`
 hands over the world as the events left it. An agent then looks at every cell
 in view each time it looks, not only at new ones: it learns a block, an unblock
 or a new goal when the cell is in view (with ``goals_known``, a new goal is
@@ -41,9 +41,9 @@ from typing import Any
 
 import numpy as np
 
-from .distance import UNREACHABLE, Distances, distance_fields, field_dtype, padded_grid
-from .state import EpisodeState
-from .world import Scenario
+from ..distance import UNREACHABLE, Distances, distance_fields, field_dtype, padded_grid
+from ..state import EpisodeState
+from ..world import Scenario
 
 __all__ = ["Beliefs"]
 
@@ -51,7 +51,10 @@ __all__ = ["Beliefs"]
 class Beliefs:
     """Belief maps of every agent of one episode (see the module docstring)."""
 
-    def __init__(self, scenario: Scenario, radius: int, goals_known: bool = False) -> None:
+    def __init__(self, scenario: Scenario, radius: int, goals_known: bool = False, *,
+                 dynamic: bool = False) -> None:
+        """``dynamic``: the world changes during the episode (:meth:`world_changed`), so every look
+        re-reads every cell in view."""
         if radius < 1:
             raise ValueError("view_radius must be >= 1")
         n, k = scenario.size, scenario.k
@@ -67,8 +70,8 @@ class Beliefs:
         self._explore: list[list[list[int]] | None | bool] = [False] * k  # False: not computed
         self._views: list[tuple[frozenset[int], Scenario, Distances] | None] = [None] * k
         self._goal_cells = [(int(r), int(c)) for r, c in scenario.goals.tolist()]
-        #: Set by :meth:`world_changed`: the world may change, so every look compares the view with the truth.
-        self.dynamic = False
+        #: The world may change (or did: :meth:`world_changed`), so every look compares the view with the truth.
+        self.dynamic = bool(dynamic)
 
     def world_changed(self, scenario: Scenario) -> None:
         """The world as a dynamic episode's events left it (same agents; goals only added, in id order)."""

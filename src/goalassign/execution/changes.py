@@ -1,8 +1,8 @@
-"""Dynamic worlds: an episode whose world changes during the run (:mod:`goalassign.events`).
+"""Dynamic worlds: :class:`ChangingWorld`, the world of an episode that changes during the run (:mod:`goalassign.events`).
 
-The episode runs the ``reference`` execution model with the state and rules of
-:mod:`goalassign.episode` (``Episode``, ``step_reference``, ``finish``,
-``drop_lost_targets``), so between events every rule is the reference one.
+The episode runs the ``reference`` execution model in the one step loop
+(:mod:`goalassign.execution.loop`), with this module's :class:`ChangingWorld` as its
+world, so between events every rule is the reference one.
 Each step ``t``:
 
 1. **Events.** The events of step ``t`` apply in file order: ``add_goal`` adds a
@@ -21,7 +21,7 @@ Each step ``t``:
    come.
 3. **Move** and 4. **collide**: the reference rules (``navigation: llm`` takes its
    moves from the model under the same rules; with ``view_radius`` each agent
-   walks its belief map, :mod:`goalassign.views`).
+   walks its belief map, :mod:`goalassign.execution.beliefs`).
 5. **Finish.** An agent standing on any unserved goal serves it. It is then
    **free again** and stays on the board (a task stream) while some
    ``add_goal`` event is still to come, or while the unserved goals outnumber
@@ -50,78 +50,145 @@ a goal's appearance to the arrival that serves it, over served goals; None when
 none was served) and ``throughput_100`` (goals served per 100 steps of the
 episode). ``sum_of_costs`` is the sum of the service times (None on failure);
 ``static_makespan`` and ``optimal_makespan`` are None (no static assignment
-scores a changing world). The compiled kernel (:mod:`goalassign.simkernel`)
+scores a changing world). The compiled kernel (:mod:`goalassign.execution.kernel`)
 never runs a dynamic episode.
 
 With ``view_radius`` (greedy, llm) every agent ranks and walks on its own
-belief map (:mod:`goalassign.views`): it learns a block, an unblock or a new goal
+belief map (:mod:`goalassign.execution.beliefs`): it learns a block, an unblock or a new goal
 when the cell is in view (``goals_known``: every goal as soon as it appears).
 """
+
 
 from __future__ import annotations
 
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import replace
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .distance import Distances, agent_goal_matrix, distance_fields, field_dtype
-from .episode import Episode, Grid, drop_lost_targets, finish, step_reference
-from .errors import InputError
-from .events import Event, stream_events
-from .policies.base import Policy
-from .simulate import EpisodeOptions, EpisodeResult, Outcome, episode_result
-from .state import EpisodeContext
-from .world import Scenario
+from ..distance import Distances, distance_fields, field_dtype
+from ..events import Event, stream_events
+from ..records import DynamicStats
+from ..world import Scenario
+from .episode import Episode, Grid
+from .result import Outcome
+from .rules import finish
 
-__all__ = ["dynamic_stats", "run_dynamic"]
+if TYPE_CHECKING:
+    from .options import EpisodeOptions
 
-
-class _WorldDistances(Distances):
-    """The distance fields of a world as the events left it (given, not computed here)."""
-
-    def __init__(self, scenario: Scenario, fields: np.ndarray) -> None:
-        self.scenario = scenario
-        self.fields = fields
-        self.matrix = agent_goal_matrix(fields, scenario.agents)
+__all__ = ["ChangingWorld", "dynamic_stats"]
 
 
-class _World:
-    """The changing world of one episode: obstacles, the goals so far, their fields, and the step loop's grid."""
+def dynamic_stats(applied: int, goals_total: int, service: list[int], makespan: int) -> DynamicStats:
+    """The dynamic-world stats of an episode (names shared with the report and replay)."""
+    return DynamicStats(
+        events=int(applied),
+        goals_total=int(goals_total),
+        goals_served=len(service),
+        service_mean=float(np.mean(service)) if service else None,
+        service_max=int(max(service)) if service else None,
+        throughput_100=100.0 * len(service) / max(int(makespan), 1),
+    )
 
-    def __init__(self, scenario: Scenario, distances: Distances, ep: Episode) -> None:
+
+class ChangingWorld:
+    """The world of one episode whose events (and task stream) change it: obstacles, the goals so far and
+    their fields, which goals appeared and were served when, and the finish rule of a task stream (module
+    docstring, 5). A :class:`~goalassign.execution.loop.World` for the step loop."""
+
+    changes_world = True
+
+    def __init__(self, scenario: Scenario, distances: Distances, opts: EpisodeOptions) -> None:
+        events = stream_events(scenario, opts.stream_goals, opts.stream_rate, opts.seed)
+        k = scenario.k
         self.base = scenario
-        self.ep = ep
+        self.pending = deque(events)
         self.obstacles = scenario.obstacles.copy()
         self.goals: list[tuple[int, int]] = [(int(r), int(c)) for r, c in scenario.goals.tolist()]
         self.fields = distances.fields
         self.grid = Grid(distances)
-        ep.field, ep.neighbours = self.grid.field, self.grid.neighbours
+        self.applied = 0
+        self.adds_left = sum(ev.kind == "add_goal" for ev in events)
+        self.goals_total = k + self.adds_left
+        self.appeared: list[int] = [0] * k  # step each goal appeared, by goal id
+        self.served_at: dict[int, int] = {}
+        self.arrivals: list[int | None] = [None] * k
+        self.finished_on: list[int | None] = [None] * k
 
-    def apply(self, events: Sequence[Event], t: int, appeared: list[int]) -> None:
+    # --- the World protocol
+
+    def start(self, ep: Episode) -> list[int]:
+        changed = self.change(ep, 0)
+        return ep.state.active_agents if changed is None else changed
+
+    def over(self, agents: list[int]) -> bool:
+        return self.complete() or not agents
+
+    def complete(self) -> bool:
+        return len(self.served_at) == self.goals_total
+
+    def change(self, ep: Episode, t: int) -> list[int] | None:
+        now: list[Event] = []
+        while self.pending and self.pending[0].t == t:
+            now.append(self.pending.popleft())
+        if not now:
+            return None
+        self.adds_left -= sum(ev.kind == "add_goal" for ev in now)
+        self._apply(ep, now, t)
+        self.applied += len(now)
+        agents, _ = self.finish(ep, ep.state.active_agents, t)
+        return agents
+
+    def finish(self, ep: Episode, agents: list[int], t: int) -> tuple[list[int], bool]:
+        """The finish rule; then agents that served a goal are free again or leave."""
+        st = ep.state
+        still = finish(ep, agents, t, self.arrivals, self.finished_on, False)
+        done = sorted(set(agents) - set(still))
+        for i in done:
+            g = self.finished_on[i]
+            assert g is not None
+            self.served_at[g] = t
+        stay = len(done) if self.adds_left else max(0, len(st.remaining) - len(still))
+        freed = done[:stay]
+        for i in freed:
+            st.active[i] = True
+            st.targets[i] = -1
+        return sorted(still + freed), bool(freed)
+
+    def outcome(self, t: int, agents: list[int], collisions: int, max_steps: int) -> Outcome:
+        failed = not self.complete()
+        return Outcome(max_steps if failed else t, failed, self.arrivals, self.finished_on, collisions,
+                       None if failed else int(sum(self.times())))
+
+    def stats(self, makespan: int) -> DynamicStats:
+        return dynamic_stats(self.applied, self.goals_total, self.times(), makespan)
+
+    # --- the world itself
+
+    def times(self) -> list[int]:
+        """Service times of the served goals, by goal id."""
+        return [self.served_at[g] - self.appeared[g] for g in sorted(self.served_at)]
+
+    def _apply(self, ep: Episode, events: Sequence[Event], t: int) -> None:
         """Apply one step's events, then hand the episode the new world and its distances."""
-        st = self.ep.state
         added: list[tuple[int, int]] = []
         reshaped = False
         for ev in events:
             if ev.kind == "add_goal":
                 assert ev.cell is not None
-                g = len(self.goals)
+                ep.add_goal(len(self.goals), ev.cell)
                 self.goals.append(ev.cell)
                 added.append(ev.cell)
-                st.remaining.append(g)  # ids grow, so ``remaining`` stays in letter order
-                self.ep.goal_at[ev.cell] = g
-                appeared.append(t)
+                self.appeared.append(t)
             elif ev.kind in ("block", "unblock"):
                 assert ev.cell is not None
                 self.obstacles[ev.cell] = ev.kind == "block"
                 reshaped = True
             else:  # remove_agent: off the board (nothing happens to an agent that has left it)
                 assert ev.agent is not None
-                st.active[ev.agent] = False
-                st.targets[ev.agent] = -1
+                ep.remove_agent(ev.agent)
         b = self.base
         sc = Scenario(b.size, b.agents, np.asarray(self.goals, dtype=np.int64).reshape(-1, 2), self.obstacles.copy(),
                       b.name, b.meta)
@@ -130,144 +197,9 @@ class _World:
         elif added:  # only the new goals' fields
             new = distance_fields(sc.obstacles, np.asarray(added, dtype=np.int64), self.fields.dtype)
             self.fields = np.concatenate([self.fields, new])
-        dist = _WorldDistances(sc, self.fields)
+        dist = Distances.from_fields(sc, self.fields)
         if reshaped:
             self.grid = Grid(dist)
-            self.ep.field, self.ep.neighbours = self.grid.field, self.grid.neighbours
         else:  # same obstacles: the old fields' list copies and the neighbour lists stay valid
             self.grid.arrays = self.fields
-        self.ep.sc = sc
-        self.ep.dist = dist
-        st.scenario = sc
-        st.distances = dist
-        if self.ep.beliefs is not None:
-            self.ep.beliefs.world_changed(sc)
-
-
-def dynamic_stats(applied: int, goals_total: int, service: list[int], makespan: int) -> dict[str, Any]:
-    """The dynamic-world stats of an episode (names shared with the report and replay)."""
-    return {
-        "events": int(applied),
-        "goals_total": int(goals_total),
-        "goals_served": len(service),
-        "service_mean": float(np.mean(service)) if service else None,
-        "service_max": int(max(service)) if service else None,
-        "throughput_100": 100.0 * len(service) / max(int(makespan), 1),
-    }
-
-
-class _Service:
-    """Which goals appeared and were served when, and the finish rule of a task stream (module docstring, 5)."""
-
-    def __init__(self, ep: Episode, events: Sequence[Event]) -> None:
-        k = ep.sc.k
-        self.ep = ep
-        self.adds_left = sum(ev.kind == "add_goal" for ev in events)
-        self.goals_total = k + self.adds_left
-        self.appeared: list[int] = [0] * k  # step each goal appeared, by goal id
-        self.served_at: dict[int, int] = {}
-        self.arrivals: list[int | None] = [None] * k
-        self.finished_on: list[int | None] = [None] * k
-
-    @property
-    def all_served(self) -> bool:
-        return len(self.served_at) == self.goals_total
-
-    def serve(self, agents: list[int], now: int) -> tuple[list[int], bool]:
-        """The finish rule; then agents that served a goal are free again or leave. Returns the agents on the
-        board and whether one became free again."""
-        st = self.ep.state
-        still = finish(self.ep, agents, now, self.arrivals, self.finished_on, False)
-        done = sorted(set(agents) - set(still))
-        for i in done:
-            g = self.finished_on[i]
-            assert g is not None
-            self.served_at[g] = now
-        stay = len(done) if self.adds_left else max(0, len(st.remaining) - len(still))
-        freed = done[:stay]
-        for i in freed:
-            st.active[i] = True
-            st.targets[i] = -1
-        return sorted(still + freed), bool(freed)
-
-    def times(self) -> list[int]:
-        """Service times of the served goals, by goal id."""
-        return [self.served_at[g] - self.appeared[g] for g in sorted(self.served_at)]
-
-
-def _start(scenario: Scenario, policy: Policy, base: Distances, opts: EpisodeOptions) -> tuple[Episode, _World]:
-    """The episode and its changing world at t = 0: the agents see the world now, not the events to come."""
-    policy.start(EpisodeContext(scenario, base, opts.seed, scenario.name, opts.trial))
-    ep = Episode(scenario, policy, base, opts.protocol, opts.record_steps)
-    ep.negotiation = (int(opts.rounds), int(opts.message_tokens))
-    ep.state.scenario = replace(scenario, events=())
-    world = _World(scenario, base, ep)
-    if opts.view_radius is not None:  # partial observability (goalassign.views), told of every change of the world
-        from .views import Beliefs
-
-        ep.beliefs = Beliefs(ep.state.scenario, opts.view_radius, opts.goals_known)
-        ep.beliefs.dynamic = True
-    return ep, world
-
-
-def run_dynamic(scenario: Scenario, policy: Policy, opts: EpisodeOptions | None = None, *,
-                distances: Distances | None = None) -> EpisodeResult:
-    """Run one episode of ``scenario`` with its events, plus the task stream of ``opts`` (``stream_goals``
-    goals at ``stream_rate`` goals per step, :func:`goalassign.events.poisson_stream`, seeded by ``seed``),
-    under the reference rules (module docstring). ``distances``: the world's fields at t = 0 before its
-    events (what :class:`~goalassign.distance.Distances` computes for ``scenario``), if at hand.
-    :func:`goalassign.simulate.run_episode` comes here for a world that changes."""
-    opts = opts if opts is not None else EpisodeOptions()
-    what = f"world {scenario.name or '(unnamed)'} changes during the episode (events or a task stream)"
-    if opts.execution != "reference":
-        raise InputError(f"{what}: it runs under execution 'reference' only, not {opts.execution!r}")
-    events = stream_events(scenario, opts.stream_goals, opts.stream_rate, opts.seed)
-    step = step_reference
-    if opts.navigation == "llm":
-        from .navigation import step_llm
-
-        step = step_llm
-    base = distances if distances is not None else Distances(scenario)
-    ep, world = _start(scenario, policy, base, opts)
-    ranking, max_steps, lost_target = opts.ranking, opts.max_steps, opts.lost_target
-    st, svc = ep.state, _Service(ep, events)
-    pending = deque(events)
-    applied = collisions = t = 0
-    rank = True  # whether the agents rank at this step under 'once'
-    initial: list[int] | None = None
-    agents = st.active_agents
-    while t < max_steps:
-        now: list[Event] = []
-        while pending and pending[0].t == t:
-            now.append(pending.popleft())
-        if now:
-            svc.adds_left -= sum(ev.kind == "add_goal" for ev in now)
-            world.apply(now, t, svc.appeared)
-            applied += len(now)
-            rank = True
-            agents, _ = svc.serve(st.active_agents, t)
-        if svc.all_served or not agents:
-            break
-        if rank or ranking == "every-step":
-            # With nothing to rank, every agent stands until a goal appears.
-            st.targets = ep.rank_and_resolve(agents) if st.remaining else np.full(scenario.k, -1, dtype=np.int64)
-            rank = False
-        if initial is None:
-            initial = [int(g) for g in st.targets]
-        collisions += step(ep, agents)
-        t += 1
-        st.t = t
-        agents, freed = svc.serve(agents, t)
-        rank = rank or freed
-        if ranking == "once" and lost_target == "stand":
-            drop_lost_targets(st, agents)
-        if svc.all_served:
-            break
-
-    failed = not svc.all_served
-    service = svc.times()
-    out = Outcome(max_steps if failed else t, failed, svc.arrivals, svc.finished_on, collisions,
-                   None if failed else int(sum(service)))
-    return episode_result(ep, out, opts, initial=initial if initial is not None else [-1] * scenario.k,
-                          static_makespan=None, optimal_makespan=None,
-                          extra_stats=dynamic_stats(applied, svc.goals_total, service, out.makespan))
+        ep.change_world(sc, dist, self.grid)

@@ -1,14 +1,11 @@
-"""One simulated episode's mutable state and the reference rules it steps by.
+"""One episode's state: :class:`Episode`, built once, and :class:`Grid`, its plain-Python view of the grid.
 
-:class:`Episode` holds what changes during a run (positions, targets, claimed
-goals, paths, step records) and asks its policy and protocol for targets
-(:meth:`Episode.rank_and_resolve`). The step rules are functions of it, one per
-rule of ``docs/semantics.md``: :func:`step_reference` (move and collide, the
-paper's rules), :func:`step_strict` (ours), :func:`collide`, :func:`finish` and
-:func:`drop_lost_targets`. :mod:`goalassign.simulate` (static worlds),
-:mod:`goalassign.dynamic` (changing worlds), :mod:`goalassign.navigation` (LLM
-moves) and :mod:`goalassign.negotiation` run episodes with them;
-:mod:`goalassign.simkernel` compiles the same rules for the classical policies.
+:class:`Episode` holds what changes during a run (positions, targets, claimed goals,
+paths, step records) and asks its policy and protocol for targets
+(:meth:`Episode.rank_and_resolve`). It is built once, with everything it needs
+(options, beliefs); nothing rebinds its fields from outside: a world that changes
+during the episode hands it the new world through :meth:`Episode.change_world`.
+The step rules are functions of it (:mod:`goalassign.execution.rules`).
 """
 
 from __future__ import annotations
@@ -18,18 +15,19 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .distance import UNREACHABLE, Distances
-from .policies.base import Policy
-from .protocol import serial_dictatorship
-from .records import StepRecord
-from .state import AgentView, EpisodeState, Ranking
-from .vocab import RANK_STATUSES, ProtocolMode
-from .world import MOVE_NAMES, MOVES, Scenario
+from ..distance import Distances
+from ..protocol import serial_dictatorship
+from ..records import StepRecord
+from ..state import AgentView, EpisodeState, Ranking
+from ..vocab import RANK_STATUSES
+from ..world import MOVE_NAMES, MOVES, Scenario
 
 if TYPE_CHECKING:
-    from .views import Beliefs
+    from ..policies.base import Policy
+    from .beliefs import Beliefs
+    from .options import EpisodeOptions
 
-__all__ = ["Episode", "Grid", "bfs_path", "collide", "drop_lost_targets", "finish", "step_reference", "step_strict"]
+__all__ = ["Episode", "Grid"]
 
 
 class Grid:
@@ -80,25 +78,32 @@ class Grid:
 _GRIDS: weakref.WeakKeyDictionary[Distances, Grid] = weakref.WeakKeyDictionary()
 
 
+def shared_grid(distances: Distances) -> Grid:
+    """The :class:`Grid` of ``distances``, built once and shared by every episode on them."""
+    grid = _GRIDS.get(distances)
+    if grid is None:
+        grid = _GRIDS[distances] = Grid(distances)
+    return grid
+
+
 class Episode:
     """Mutable state of one simulated episode."""
 
-    def __init__(
-        self,
-        scenario: Scenario,
-        policy: Policy,
-        distances: Distances,
-        protocol: ProtocolMode,
-        record_steps: bool,
-    ) -> None:
+    def __init__(self, scenario: Scenario, policy: Policy, distances: Distances, opts: EpisodeOptions, *,
+                 beliefs: Beliefs | None = None, observed: Scenario | None = None, grid: Grid | None = None) -> None:
+        """``observed``: the world the agents see at t = 0 (default ``scenario``; a changing world shows
+        its initial state without the events to come). ``beliefs``: per-agent belief maps under partial
+        observability (:mod:`goalassign.execution.beliefs`). ``grid``: the step rules' view of the grid
+        (default: the one shared by every episode on ``distances``; a changing world brings its own)."""
         self.sc = scenario
         self.policy = policy
         self.dist = distances
-        self.protocol = protocol
-        self.record_steps = record_steps
+        self.opts = opts
+        self.protocol = opts.protocol
+        self.record_steps = opts.record_steps
         k = scenario.k
         self.state = EpisodeState(
-            scenario=scenario,
+            scenario=observed if observed is not None else scenario,
             distances=distances,
             t=0,
             positions=scenario.agents.copy(),
@@ -118,15 +123,41 @@ class Episode:
         }
         self.steps: list[StepRecord] = []
         self.statuses: dict[str, int] = dict.fromkeys(RANK_STATUSES, 0)
-        grid = _GRIDS.get(distances)
-        if grid is None:
-            grid = _GRIDS[distances] = Grid(distances)
-        self.field = grid.field
-        self.neighbours = grid.neighbours
-        #: Per-agent belief maps under partial observability (``view_radius``; :mod:`goalassign.views`).
-        self.beliefs: Beliefs | None = None
+        self.grid = grid if grid is not None else shared_grid(distances)
+        #: Per-agent belief maps under partial observability (``view_radius``).
+        self.beliefs: Beliefs | None = beliefs
         #: (rounds, message_tokens) of protocol ``negotiate`` (:mod:`goalassign.negotiation`).
-        self.negotiation = (1, 64)
+        self.negotiation = (int(opts.rounds), int(opts.message_tokens))
+
+    def field(self, goal: int) -> Any:
+        """BFS distance field of ``goal`` in the world as it is now (:meth:`Grid.field`)."""
+        return self.grid.field(goal)
+
+    def neighbours(self, cell: tuple[int, int]) -> list[tuple[int, tuple[int, int]]]:
+        """The free neighbours of ``cell`` in the world as it is now (:meth:`Grid.neighbours`)."""
+        return self.grid.neighbours(cell)
+
+    def change_world(self, scenario: Scenario, distances: Distances, grid: Grid) -> None:
+        """The world changed during the episode (:mod:`goalassign.execution.changes`): the agents now see
+        ``scenario`` with its ``distances``, and the step rules read ``grid``."""
+        self.sc = scenario
+        self.dist = distances
+        self.grid = grid
+        self.state.scenario = scenario
+        self.state.distances = distances
+        if self.beliefs is not None:
+            self.beliefs.world_changed(scenario)
+
+    def add_goal(self, g: int, cell: tuple[int, int]) -> None:
+        """Goal ``g`` (the next id) appears at ``cell``, unclaimed."""
+        self.state.remaining.append(g)  # ids grow, so ``remaining`` stays in letter order
+        self.goal_at[cell] = g
+        return g
+
+    def remove_agent(self, i: int) -> None:
+        """Agent ``i`` leaves the board (nothing happens to an agent that has already left it)."""
+        self.state.active[i] = False
+        self.state.targets[i] = -1
 
     def move(self, i: int, cell: tuple[int, int], m: int) -> None:
         """Agent ``i`` steps to the neighbour ``cell`` (move ``m``)."""
@@ -159,7 +190,7 @@ class Episode:
         st = self.state
         messages: tuple[tuple[int, int, str], ...] = ()
         if self.protocol == "negotiate":  # R rounds of broadcast messages first
-            from .negotiation import negotiate
+            from ..negotiation import negotiate
 
             messages = tuple((m.round, m.agent, m.text) for m in negotiate(self, agents, *self.negotiation))
         answers = self._ask(agents)
@@ -194,152 +225,3 @@ class Episode:
                 messages=messages,
             ))
         return targets
-
-
-def bfs_path(field_: np.ndarray, start: tuple[int, int], size: int) -> list[tuple[int, int]]:
-    """Shortest path down a goal's distance field (ties up, down, left, right)."""
-    path = [start]
-    r, c = start
-    d = int(field_[r, c])
-    if d == UNREACHABLE:
-        return path
-    while d > 0:
-        for dr, dc in MOVES:
-            rr, cc = r + dr, c + dc
-            if 0 <= rr < size and 0 <= cc < size and int(field_[rr, cc]) == d - 1:
-                r, c, d = rr, cc, d - 1
-                path.append((r, c))
-                break
-    return path
-
-
-def finish(
-    ep: Episode, agents: list[int], t: int, arrivals: list[int | None], finished_on: list[int | None],
-    own_only: bool,
-) -> list[int]:
-    """An agent standing on an unclaimed goal (``own_only``: its own target) finishes and claims it.
-
-    Returns the agents still active.
-    """
-    st = ep.state
-    still = []
-    for i in agents:
-        g = ep.goal_at.get(ep.cells[i])
-        if g is None or g not in st.remaining or (own_only and g != st.targets[i]):
-            still.append(i)
-            continue
-        st.active[i] = False
-        st.remaining.remove(g)
-        arrivals[i] = t
-        finished_on[i] = g
-    return still
-
-
-def drop_lost_targets(st: EpisodeState, agents: list[int]) -> None:
-    """Rank once: an active agent whose target was claimed by another agent has no target any more."""
-    remaining = set(st.remaining)
-    for i in agents:
-        if st.targets[i] >= 0 and int(st.targets[i]) not in remaining:
-            st.targets[i] = -1
-
-
-def collide(ep: Episode, agents: list[int], proposals: dict[int, tuple[tuple[int, int], int]]) -> int:
-    """Step 4 of the reference rules: in index order, each agent of ``agents`` moves to its proposed
-    ``(cell, move index)`` unless a lower-numbered agent proposed that cell this step (a collision: it
-    stays, as does an agent with no proposal). Returns the collisions counted."""
-    proposed: set[tuple[int, int]] = set()
-    collisions = 0
-    for i in agents:
-        prop = proposals.get(i)
-        if prop is not None and prop[0] in proposed:
-            collisions += 1
-            prop = None
-        if prop is None:
-            ep.stay(i)
-        else:
-            proposed.add(prop[0])
-            ep.move(i, prop[0], prop[1])
-    return collisions
-
-
-def step_reference(ep: Episode, agents: list[int]) -> int:
-    """Move and collide (steps 3 and 4 of the reference rules); returns the collisions counted."""
-    targets = ep.state.targets.tolist()
-    occupied = {ep.cells[i] for i in agents}  # cells occupied at the start of the step
-    proposals: dict[int, tuple[tuple[int, int], int]] = {}
-    for i in agents:
-        g = targets[i]
-        best: tuple[int, int] | None = None
-        best_d = best_m = 0
-        f = ep.field(g) if g >= 0 else None
-        if ep.beliefs is not None:  # partial observability: the agent's own belief field (or exploration)
-            f = ep.beliefs.field(i, g, ep.cells[i])
-        if f is not None:
-            # The free neighbour nearest the target, even if farther than the current cell;
-            # strict < keeps the first in MOVES order (up, down, left, right) on ties. A neighbour
-            # from which the target cannot be reached is never taken: with none left, the agent stands.
-            for m, cell in ep.neighbours(ep.cells[i]):
-                if cell in occupied:
-                    continue
-                d = f[cell[0]][cell[1]]
-                if d == UNREACHABLE:
-                    continue
-                if best is None or d < best_d:
-                    best, best_d, best_m = cell, d, m
-        if best is not None:
-            proposals[i] = (best, best_m)
-    return collide(ep, agents, proposals)
-
-
-def step_strict(ep: Episode, agents: list[int]) -> int:
-    """Conflict-free stepping along shortest paths; returns how many moves were blocked."""
-    st = ep.state
-    targets = st.targets.tolist()
-    cur = {i: ep.cells[i] for i in agents}
-    want: dict[int, tuple[int, int]] = {}
-    move_of: dict[int, int] = {}
-    for i in agents:
-        g = targets[i]
-        want[i] = cur[i]
-        f = ep.field(g) if g >= 0 else None
-        if ep.beliefs is not None:  # partial observability: the agent's own belief field (or exploration)
-            f = ep.beliefs.field(i, g, cur[i])
-        if f is None:
-            continue
-        d0 = f[cur[i][0]][cur[i][1]]
-        if d0 <= 0:
-            continue
-        for m, cell in ep.neighbours(cur[i]):
-            if f[cell[0]][cell[1]] == d0 - 1:
-                want[i] = cell
-                move_of[i] = m
-                break
-    blocked = 0
-    changed = True
-    while changed:
-        changed = False
-        staying = {cur[i] for i in agents if want[i] == cur[i]}
-        owner: dict[tuple[int, int], int] = {}
-        for i in agents:  # index order: the lower-numbered agent keeps a contested cell
-            if want[i] == cur[i]:
-                continue
-            cell = want[i]
-            if cell in staying or cell in owner:
-                want[i] = cur[i]
-                blocked += 1
-                changed = True
-                continue
-            owner[cell] = i
-        by_cell = {cur[i]: i for i in agents}
-        for i in agents:
-            j = by_cell.get(want[i])
-            if j is not None and j != i and want[j] == cur[i] and i > j:
-                want[i] = cur[i]  # swap: the higher-numbered agent waits
-                blocked += 1
-                changed = True
-    for i in agents:
-        if want[i] != cur[i]:
-            ep.move(i, want[i], move_of[i])
-        else:
-            ep.stay(i)
-    return blocked

@@ -1,7 +1,7 @@
 """The ``reference`` step simulation of the classical policies, compiled.
 
-Same rules as :mod:`goalassign.episode` (``step_reference``, ``finish``) and
-:mod:`goalassign.simulate` (the loop of ``run_episode``), over arrays instead of Python objects, with no
+Same rules as :mod:`goalassign.execution.rules` (``step_reference``, ``finish``) and
+:mod:`goalassign.execution.loop` (the step loop), over arrays instead of Python objects, with no
 Python per agent per step:
 
 * every step, active agents (index order) move to the free neighbour not
@@ -28,7 +28,7 @@ every classical policy, random included, run here. Cells are flat indices
 everything else (and any run that records its steps) stays on the Python path.
 
 numba is imported on first use only; the kernels are cached on disk
-(``cache=True``) and :func:`warm_cache` compiles every variant once (the
+(``cache=True``) and :func:`goalassign.execution.warm.warm_cache` compiles every variant once (the
 install script calls it).
 """
 
@@ -45,9 +45,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
-    from .distance import Distances
+    from ..distance import Distances
     from .episode import Episode
-    from .policies.base import Policy
+    from ..policies.base import Policy
 
 #: Whether the kernels run at all (False: every strategy takes the Python path; for comparisons).
 #: The environment variable ``GOALASSIGN_SIMKERNEL=0`` turns them off in a new process.
@@ -62,7 +62,7 @@ _FAR = 1 << 62
 
 
 def _classical_class(name: str) -> type | None:
-    from .policies import classical
+    from ..policies import classical
 
     return {
         "greedy": classical.Greedy,
@@ -479,30 +479,3 @@ def _run_solver(board: _Board, solver: Any, cellmajor: np.ndarray, targets: np.n
         history.append(hist[: t1 - t].copy())
         t = t1
     return np.concatenate(history), arrivals, finished_on, t, n_act, int(counts[0]), int(counts[1])
-
-
-def warm_cache() -> None:
-    """Compile (or load) every numba kernel of the package once, for each field dtype.
-
-    Runs a few tiny worlds through BFS, the solvers and both simulation paths;
-    ``scripts/install.sh`` calls it so that no user call pays for compilation.
-    numba is imported first: small matrices and grids take the numpy / plain-Python
-    paths only while it is not loaded, and these worlds are small.
-    """
-    import numba  # noqa: F401
-
-    from . import StrategySpec, run_strategy
-    from .distance import Distances, bottleneck_lower_bound, distance_fields, goal_rows
-    from .world import Scenario
-
-    for size in (4, 12, 200):  # int8, int16 and int32 fields (free cells - 1 > 32767 at 200x200)
-        sc = Scenario.from_cells(size, [[0, 0], [0, 1], [1, 0]], [[size - 1, size - 1], [size - 1, 0], [0, size - 1]])
-        dist = Distances(sc)
-        cells = Distances(sc, layout="cell")
-        distance_fields(sc.obstacles, sc.goals)
-        goal_rows(sc.obstacles, sc.goals, sc.agents, limit=size)
-        bottleneck_lower_bound(sc.obstacles, sc.goals, sc.agents)
-        for policy, rank in (("greedy", "every-step"), ("greedy", "once"), ("optimal", "every-step"),
-                             ("min-sum", "once")):
-            for d in (dist, cells):
-                run_strategy(sc, StrategySpec(policy=policy, ranking=rank, execution="reference"), distances=d)

@@ -169,7 +169,7 @@ def run_cpu_task(job: CpuJob) -> list[TaskOutcome]:
 
     Returns one :data:`~goalassign.records.TaskOutcome` per episode (done, or failed with its error).
     """
-    from .. import run_strategy
+    from ..execution import run_strategy
     from ..distance import Distances
 
     data, _index, todo, spec_json, record_steps = job
@@ -196,7 +196,7 @@ LlmJob = tuple[dict[str, Any], str, str, int, int, bool, Runtime]
 def run_llm_task(job: LlmJob) -> list[TaskOutcome]:
     """One LLM episode (in a driver thread or a Ray task): its outcome, ``fatal`` for a
     misconfiguration (bad key, unknown model) that stops the run."""
-    from .. import run_strategy
+    from ..execution import run_strategy
 
     data, wid, spec_json, trial, seed, record_steps, runtime = job
     spec = StrategySpec.model_validate_json(spec_json)

@@ -66,7 +66,7 @@ class Scored:
 def walk(scenario: Scenario, distances: Distances, rankings: dict[int, list[int]],
          max_steps: int = 100) -> tuple[dict[str, str], int | None, int, bool]:
     """(resolved assignment, static makespan, simulated makespan, failed) of rankings walked by the reference simulation."""
-    from ..simulate import run_episode
+    from ..execution import run_episode
 
     res = run_episode(scenario, HumanPolicy(rankings), execution="reference", ranking="once",
                       max_steps=max_steps, strategy="human", distances=distances)
@@ -190,7 +190,7 @@ def baseline_rows(worlds: dict[str, Scenario], *, n_boot: int = 10_000, seed: in
 
     ``paper``: the worlds are the paper's distribution, so the rows carry the paper's Table I values.
     """
-    from .. import run_strategy
+    from ..execution import run_strategy
     from ..experiment.runner import episode_seed
     from ..scoring import PAPER, paper_key
     from ..spec import StrategySpec
