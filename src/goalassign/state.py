@@ -22,7 +22,23 @@ from .distance import UNREACHABLE, Distances
 from .vocab import Information, RankStatus
 from .world import Scenario
 
-__all__ = ["AgentView", "EpisodeContext", "EpisodeState", "Ranking"]
+__all__ = ["AgentView", "EpisodeContext", "EpisodeState", "Message", "MoveQuery", "Neighbour", "Ranking", "bfs_move"]
+
+
+@dataclass(frozen=True)
+class Message:
+    """One broadcast message of protocol ``negotiate``: timestep, round (1-based), agent (0-based), one line
+    of text, its tokens."""
+
+    t: int
+    round: int
+    agent: int
+    text: str
+    tokens: int
+
+    def to_dict(self) -> dict[str, Any]:
+        """The message as a prompt shows it (agent numbered from 1)."""
+        return {"round": self.round, "agent": self.agent + 1, "text": self.text}
 
 
 @dataclass
@@ -36,7 +52,8 @@ class EpisodeState:
     ``moves[i]`` are agent i's moves by name, ``trail[i]`` its cells so far
     (start first), ``choices[i]`` its resolved targets per ranking step and
     ``answers[i]`` its own answers per ranking step: ``(t, first choice or -1,
-    explanation or None)``.
+    explanation or None)``. ``exchange``: protocol negotiate's messages of the current ranking step, in
+    round and agent order (empty outside that protocol; set by :func:`goalassign.negotiation.negotiate`).
     """
 
     scenario: Scenario
@@ -51,6 +68,7 @@ class EpisodeState:
     choices: list[list[int]] = field(default_factory=list)
     trail: list[list[tuple[int, int]]] = field(default_factory=list)
     answers: list[list[tuple[int, int, str | None]]] = field(default_factory=list)
+    exchange: list[Message] = field(default_factory=list)
 
     @property
     def active_agents(self) -> list[int]:
@@ -138,3 +156,66 @@ class EpisodeContext:
     seed: int
     world_id: str = ""
     trial: int = 0
+
+
+@dataclass(frozen=True)
+class Neighbour:
+    """One of an agent's four moves this step (navigation ``llm``).
+
+    ``blocked``: None when the move is legal, else why not (``"obstacle"``, ``"off the grid"``,
+    ``"agent N"``: occupied at the start of the step). ``distance``: BFS steps from the cell to the
+    agent's target (None: unreachable, or the move is blocked).
+    """
+
+    move: str
+    cell: tuple[int, int]
+    blocked: str | None
+    distance: int | None
+
+    @property
+    def legal(self) -> bool:
+        return self.blocked is None
+
+
+def bfs_move(neighbours: Sequence[Neighbour]) -> str:
+    """The reference rule's move: the legal neighbour nearest the target (ties up, down, left, right),
+    even if farther than the agent's cell; ``stay`` when no legal neighbour can reach the target."""
+    best: Neighbour | None = None
+    for nb in neighbours:
+        if nb.legal and nb.distance is not None and (best is None or nb.distance < (best.distance or 0)):
+            best = nb
+    return "stay" if best is None else best.move
+
+
+@dataclass(frozen=True)
+class MoveQuery:
+    """What one agent's move decision sees this step (navigation ``llm``; built by the execution side,
+    answered by :meth:`goalassign.policies.base.Policy.choose_moves`).
+
+    ``agent`` is 0-based; ``target`` the goal it walks toward (-1: none, it explores), at
+    ``target_cell``; ``distance`` its BFS steps from ``cell`` down the field it walks (None:
+    unreachable); ``neighbours`` its four moves in up, down, left, right order, with their legality;
+    ``window`` the square of cells around it, the highest row first, one symbol per cell (``Y``: the
+    agent, ``x``: off the grid, ``?``: not seen, an agent's number, ``#``: an obstacle, a free goal's
+    letter, ``.``: free); ``recent`` its last moves (at most five), oldest first.
+    """
+
+    agent: int
+    t: int
+    size: int
+    cell: tuple[int, int]
+    target: int
+    target_cell: tuple[int, int] | None
+    distance: int | None
+    view_radius: int | None
+    neighbours: tuple[Neighbour, ...]
+    window: tuple[tuple[str, ...], ...]
+    recent: tuple[str, ...]
+
+    def legal(self, move: str | None) -> bool:
+        """Whether ``move`` (a move word, or None: unparsable) is legal: ``stay`` always is."""
+        if move is None:
+            return False
+        if move == "stay":
+            return True
+        return any(nb.move == move and nb.legal for nb in self.neighbours)

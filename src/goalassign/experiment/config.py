@@ -32,7 +32,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from ..errors import InputError
 from ..fileio import clip, read_data
 from ..generate import PRESETS, GeneratorSpec
-from ..llm.backends import DEFAULT_API_KEY_ENV, public_url, resolve_backend
+from ..llm.backends import DEFAULT_API_KEY_ENV, capabilities, public_url, resolve_backend
 from ..spec import LLM_FIELDS, StrategySpec
 from ..vocab import MAX_TRIALS, Execution, FallbackAction, RecordSteps
 
@@ -321,12 +321,12 @@ def model_used(spec: StrategySpec) -> str:
     if spec.policy != "llm":
         return "-"
     backend = resolve_backend(spec.backend, spec.base_url)
-    if backend == "llama-cpp":
+    if capabilities(backend).local:
         if spec.model_path:
-            return f"{Path(spec.model_path).name} (llama-cpp)"
+            return f"{Path(spec.model_path).name} ({backend})"
         return spec.model or EMBEDDED_MODEL
     where = public_url(spec.base_url) if spec.base_url else "api.openai.com"  # no user:key@ or ?key=
-    return f"{spec.model or '?'} (openai backend, {where})"
+    return f"{spec.model or '?'} ({backend} backend, {where})"
 
 
 def _unreachable(entry: StrategyEntry, env: dict[str, str]) -> str | None:
@@ -338,7 +338,7 @@ def _unreachable(entry: StrategyEntry, env: dict[str, str]) -> str | None:
     if entry.base_url_env and not env.get(entry.base_url_env):
         missing.insert(0, entry.base_url_env)
     backend = resolve_backend(spec.backend, spec.base_url)
-    if backend == "openai" and not spec.base_url and not entry.base_url_env:
+    if not capabilities(backend).local and not spec.base_url and not entry.base_url_env:
         key = spec.api_key_env or DEFAULT_API_KEY_ENV
         if not env.get(key):
             missing.insert(0, key)

@@ -575,7 +575,7 @@ class Store:
 
         if getattr(self, "_prices", None) is None:
             self._prices = load_prices()
-        model = rec.get("model") if backend != "llama-cpp" else "local"
+        model = rec.get("model")  # a local backend is free whatever its model (price_of)
         base_url = rec.get("base_url") if isinstance(rec.get("base_url"), str) else None
         cost = cost_usd(prompt_tokens, completion_tokens,
                         price_of(model if isinstance(model, str) else None, backend, base_url, self._prices))

@@ -49,10 +49,14 @@
     functions).
 
 Next-token log-probabilities (``ranking_method: logprobs``,
-:mod:`goalassign.llm.logprobs`): :meth:`OpenAIBackend.top_logprobs` (the first
-token's top-k alternatives from the endpoint) and
-:meth:`LlamaCppBackend.next_token_logprobs` (given words' tokens, from the
-embedded model's logits).
+:mod:`goalassign.llm.logprobs`): :meth:`Backend.first_token_logprobs`, which is
+:meth:`OpenAIBackend.top_logprobs` (the first token's top-k alternatives from
+the endpoint) and :meth:`LlamaCppBackend.next_token_logprobs` (given words'
+tokens, from the embedded model's logits).
+
+What the rest of the package needs to know about a backend it reads from its
+:class:`Capabilities` (``Backend.capabilities``, or :func:`capabilities` by the
+backend's name for a strategy or a stored record), never from its name.
 """
 
 from __future__ import annotations
@@ -68,7 +72,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 from urllib.parse import urlsplit, urlunsplit
 
 from ..errors import InputError
@@ -83,6 +87,27 @@ DEFAULT_N_CTX = 4096
 DEFAULT_PREFIX_CACHE_MB = 256
 #: Longest wait honoured from a Retry-After header, seconds.
 MAX_RETRY_AFTER = 60.0
+#: A remote request's timeout (seconds) and retries when the strategy does not say.
+DEFAULT_TIMEOUT = 120.0
+DEFAULT_MAX_RETRIES = 3
+
+
+@dataclass(frozen=True)
+class Capabilities:
+    """What a backend can do, as the calls and the strategy's defaults need to know it.
+
+    ``local``: the model runs in this process: text only (no image), free (no price), one call at a
+    time (a strategy's default ``concurrency`` is 1, else 4), structured output ``json_object`` and a
+    256-token cap by default (:mod:`goalassign.llm.decoding`); a remote backend sends requests with a
+    timeout and retries (recorded with a ranking call's parameters) and needs an API key unless it
+    has a ``base_url``. ``grammar``: any structured output is a grammar, so a schema binds the
+    answer exactly (item count, length of the free text). ``top_logprobs``: the alternatives of a
+    log-probability call asked of the backend (None: every candidate's own logit is read).
+    """
+
+    local: bool
+    grammar: bool
+    top_logprobs: int | None
 
 
 @dataclass
@@ -90,13 +115,18 @@ class Request:
     """One chat request, backend-independent."""
 
     messages: list[dict[str, Any]]
-    temperature: float = 0.0
+    #: None: no temperature sent (the server's default sampling).
+    temperature: float | None = 0.0
     seed: int | None = 0
     max_tokens: int | None = 512
     schema: dict[str, Any] | None = None
     structured: str = "json_object"
     #: The schema's name in OpenAI's ``json_schema`` response format.
     schema_name: str = "goal_ranking"
+    #: A log-probability request (:meth:`Backend.first_token_logprobs`): the candidate words of the next
+    #: token (None: a text completion) and the top-k alternatives asked (``Capabilities.top_logprobs``).
+    logprobs_of: tuple[str, ...] | None = None
+    top_logprobs: int | None = None
 
 
 @dataclass
@@ -111,6 +141,8 @@ class Reply:
     retries: int = 0
     #: Parameters changed because the endpoint rejected them: name -> value sent (None: dropped).
     adapted: dict[str, Any] = field(default_factory=dict)
+    #: A log-probability request's ``(token, logprob)`` alternatives of the next token (None: a text reply).
+    top_logprobs: list[tuple[str, float]] | None = None
 
 
 @dataclass
@@ -127,10 +159,29 @@ class BackendError(Exception):
         return self.message
 
 
+@dataclass(frozen=True)
+class StrategyBackend:
+    """A strategy's backend options (None: the backend's default)."""
+
+    base_url: str | None = None
+    model: str | None = None
+    api_key_env: str | None = None
+    model_path: str | None = None
+    n_ctx: int | None = None
+    timeout: float | None = None
+    max_retries: int | None = None
+
+
 class Backend:
     """Interface of model backends."""
 
     name = "backend"
+    capabilities: ClassVar[Capabilities] = Capabilities(local=False, grammar=False, top_logprobs=None)
+
+    @classmethod
+    def from_options(cls, opts: StrategyBackend, *, backoff: float = 1.0) -> Backend:
+        """The backend made from a strategy's options (each backend reads those it has)."""
+        raise NotImplementedError
 
     def identity(self) -> dict[str, Any]:
         """What identifies the model answering (part of the cache key; no secrets)."""
@@ -139,6 +190,11 @@ class Backend:
     def complete(self, request: Request) -> Reply:
         """Send one request; raise :class:`BackendError` on failure."""
         raise NotImplementedError
+
+    def first_token_logprobs(self, request: Request) -> Reply:
+        """The next token's log-probabilities of ``request.logprobs_of`` after ``request.messages``, in
+        :attr:`Reply.top_logprobs`; one token asked, so the reply always stops at its cap (``length``)."""
+        raise BackendError(f"backend {self.name} cannot give log-probabilities", kind="unsupported", fatal=True)
 
     def response_format(self, request: Request) -> dict[str, Any] | None:
         if request.schema is None or request.structured == "none":
@@ -283,9 +339,11 @@ class OpenAIBackend(Backend):
     """Any OpenAI-compatible chat-completions endpoint through the official SDK."""
 
     name = "openai"
+    capabilities = Capabilities(local=False, grammar=False, top_logprobs=20)
 
     def __init__(self, base_url: str | None = None, model: str | None = None, api_key_env: str | None = None,
-                 timeout: float = 120.0, max_retries: int = 3, backoff: float = 1.0) -> None:
+                 timeout: float = DEFAULT_TIMEOUT, max_retries: int = DEFAULT_MAX_RETRIES,
+                 backoff: float = 1.0) -> None:
         import openai
 
         self.model = model or DEFAULT_MODEL
@@ -305,6 +363,12 @@ class OpenAIBackend(Backend):
         self._unsupported = _UNSUPPORTED.setdefault((self.base_url, self.model), set())
         #: True once the endpoint has answered: from then on a connection error is retried.
         self.reached = False
+
+    @classmethod
+    def from_options(cls, opts: StrategyBackend, *, backoff: float = 1.0) -> Backend:
+        return cls(opts.base_url, opts.model, opts.api_key_env, timeout=opts.timeout or DEFAULT_TIMEOUT,
+                   max_retries=DEFAULT_MAX_RETRIES if opts.max_retries is None else opts.max_retries,
+                   backoff=backoff)
 
     def _adapt(self, cause: BaseException | None, kwargs: dict[str, Any]) -> bool:
         """After HTTP 400 "unsupported parameter": drop or rename it for this and later calls."""
@@ -334,7 +398,7 @@ class OpenAIBackend(Backend):
 
     def complete(self, request: Request) -> Reply:
         kwargs: dict[str, Any] = {"model": self.model, "messages": request.messages}
-        if "temperature" not in self._unsupported:
+        if request.temperature is not None and "temperature" not in self._unsupported:
             kwargs["temperature"] = 0.0 if "temperature=0" in self._unsupported else request.temperature
         if request.max_tokens is not None:
             kwargs["max_completion_tokens" if "max_tokens" in self._unsupported else "max_tokens"] = request.max_tokens
@@ -442,8 +506,20 @@ class OpenAIBackend(Backend):
                 "completion_tokens": int(getattr(usage, "completion_tokens", 0) or 0)}
         return top, meta
 
+    def first_token_logprobs(self, request: Request) -> Reply:
+        top, meta = self.top_logprobs(request.messages, request.seed,
+                                      request.top_logprobs or self.capabilities.top_logprobs or 1)
+        return _logprob_reply(top, meta)
+
     def close(self) -> None:
         self._client.close()
+
+
+def _logprob_reply(top: list[tuple[str, float]], meta: dict[str, Any]) -> Reply:
+    """The :class:`Reply` of a log-probability call from its alternatives and its reply's metadata."""
+    return Reply(text=meta.get("text", ""), prompt_tokens=int(meta.get("prompt_tokens") or 0),
+                 completion_tokens=int(meta.get("completion_tokens") or 0), model=meta.get("model"),
+                 finish_reason="length", retries=int(meta.get("retries") or 0), top_logprobs=top)
 
 
 # --------------------------------------------------------------------------- llama-cpp
@@ -631,6 +707,7 @@ class LlamaCppBackend(Backend):
     """An in-process GGUF model through llama-cpp-python."""
 
     name = "llama-cpp"
+    capabilities = Capabilities(local=True, grammar=True, top_logprobs=None)
 
     def __init__(self, model_path: str | None = None, n_ctx: int | None = None) -> None:
         self.model_path = model_path or default_model_path()
@@ -640,6 +717,10 @@ class LlamaCppBackend(Backend):
         self._size = Path(self.model_path).stat().st_size
         self.model = Path(self.model_path).name
         self._llm, self._lock = load_llama(self.model_path, self.n_ctx)
+
+    @classmethod
+    def from_options(cls, opts: StrategyBackend, *, backoff: float = 1.0) -> Backend:
+        return cls(opts.model_path, opts.n_ctx)
 
     def identity(self) -> dict[str, Any]:
         # File name and size identify the weights without hashing 100 MB per process.
@@ -656,10 +737,11 @@ class LlamaCppBackend(Backend):
                 raise BackendError("the llama-cpp backend takes text only (no image)", kind="unsupported", fatal=True)
         kwargs: dict[str, Any] = {
             "messages": request.messages,
-            "temperature": request.temperature,
             "max_tokens": request.max_tokens,
             "seed": None if request.seed is None else int(request.seed) % (2**31),
         }
+        if request.temperature is not None:
+            kwargs["temperature"] = request.temperature
         fmt = self.response_format(request)
         if fmt is not None:
             kwargs["response_format"] = fmt
@@ -712,10 +794,28 @@ class LlamaCppBackend(Backend):
         return pairs, {"text": text, "retries": 0, "model": self.model, "prompt_tokens": len(tokens),
                        "completion_tokens": 1}
 
+    def first_token_logprobs(self, request: Request) -> Reply:
+        top, meta = self.next_token_logprobs(request.messages, list(request.logprobs_of or ()))
+        return _logprob_reply(top, meta)
+
 
 def resolve_backend(backend: str | None, base_url: str | None) -> str:
     """The backend a strategy names; None means ``openai`` if ``base_url`` is given, else ``llama-cpp``."""
     return backend or ("openai" if base_url else "llama-cpp")
+
+
+#: The backends by name (:data:`goalassign.vocab.Backend`).
+BACKENDS: dict[str, type[Backend]] = {"openai": OpenAIBackend, "llama-cpp": LlamaCppBackend}
+
+
+def capabilities(backend: str | None, base_url: str | None = None) -> Capabilities:
+    """The :class:`Capabilities` of the backend a strategy or a record names (None: as
+    :func:`resolve_backend`); an unknown name is an :class:`~goalassign.errors.InputError`."""
+    name = resolve_backend(backend, base_url)
+    cls = BACKENDS.get(name)
+    if cls is None:
+        raise InputError(f"unknown backend {name!r}; choose {' or '.join(BACKENDS)}")
+    return cls.capabilities
 
 
 def make_backend(backend: str | None, *, base_url: str | None = None, model: str | None = None,
@@ -723,10 +823,7 @@ def make_backend(backend: str | None, *, base_url: str | None = None, model: str
                  timeout: float | None = None, max_retries: int | None = None,
                  backoff: float = 1.0) -> Backend:
     """The backend a strategy names (None: ``openai`` if ``base_url`` is given, else ``llama-cpp``)."""
-    name = resolve_backend(backend, base_url)
-    if name == "openai":
-        return OpenAIBackend(base_url, model, api_key_env, timeout=timeout or 120.0,
-                             max_retries=3 if max_retries is None else max_retries, backoff=backoff)
-    if name == "llama-cpp":
-        return LlamaCppBackend(model_path, n_ctx)
-    raise InputError(f"unknown backend {name!r}; choose openai or llama-cpp")
+    capabilities(backend, base_url)  # an unknown name is an InputError
+    cls = BACKENDS[resolve_backend(backend, base_url)]
+    return cls.from_options(StrategyBackend(base_url, model, api_key_env, model_path, n_ctx, timeout, max_retries),
+                            backoff=backoff)

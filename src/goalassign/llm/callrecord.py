@@ -2,17 +2,17 @@
 
 Every model call of an episode leaves one: a ranking call
 (:mod:`goalassign.policies.llm`), a ranking read from log-probabilities
-(:mod:`goalassign.llm.logprobs`), a move call (:mod:`goalassign.navigation`)
-and a negotiation message (:mod:`goalassign.negotiation`). The call site makes
-the record's head (who asked what: :class:`ModelCall` with the kind, agent,
-step, round, parameters and messages, built by
-:meth:`goalassign.policies.llm.LLMPolicy.call_record`), then fills it with the
+(:mod:`goalassign.llm.logprobs`), a move call (:mod:`goalassign.llm.moves`)
+and a negotiation message (:mod:`goalassign.llm.messages`). Every call is made
+by :meth:`goalassign.llm.session.ModelSession.ask`, which makes the record's
+head (who asked what: :class:`ModelCall` with the kind, agent, step, round,
+parameters and messages) and fills it; the call site finishes it with the
 builders, each returning a new record: :meth:`ModelCall.dry` (a dry run: no
 model asked), :meth:`ModelCall.answered` (what the cached completion gave),
 :meth:`ModelCall.ranked` (the ranking parsed from it),
 :meth:`ModelCall.scored` (the letters' log-probabilities) and
-:meth:`ModelCall.moved` (the move and its legality). The policy counts it
-(``LLMPolicy.note``), ``Policy.records()`` returns it,
+:meth:`ModelCall.moved` (the move and its legality). The session counts it
+(``ModelSession.settle``), ``Policy.records()`` returns it,
 :class:`goalassign.records.CallRecord` stores it.
 
 :meth:`ModelCall.to_record` is the plain JSON data of the JSONL records file
@@ -78,7 +78,8 @@ class ModelCall:
     trial: int
     strategy: str
     fingerprint: str
-    #: The agent's number, from 1.
+    #: The agent's number, from 1: the record's public form (:attr:`index` is the 0-based agent the
+    #: code reasons with, as everywhere else).
     agent: int
     #: The timestep the call was asked at.
     step: int
@@ -124,6 +125,11 @@ class ModelCall:
     #: Move calls: the parsed move (None: unparsable) and whether it was legal.
     move: str | None = None
     legal: bool | None = None
+
+    @property
+    def index(self) -> int:
+        """The agent, 0-based (the code's convention; :attr:`agent` is its public number)."""
+        return self.agent - 1
 
     # ------------------------------------------------------------------ builders
 

@@ -33,25 +33,19 @@ works on models too small to write JSON. Answers are cached like generated ones
 from __future__ import annotations
 
 import math
-import time
 from functools import lru_cache
 from importlib import resources
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
-from ..errors import InputError
 from ..state import AgentView, Ranking
 from ..world import goal_label
-from .backends import BackendError, LlamaCppBackend, OpenAIBackend, Reply
-from .cache import cache_key
-from .callrecord import ModelCall
-from .calls import Completion
-from .prompt import PromptTemplate, build_prompt, user_message
+from .backends import Request
+from .prompt import PromptOptions, PromptTemplate, build_prompt, prompt_variables, user_message
 
 if TYPE_CHECKING:
-    from ..policies.llm import LLMPolicy
+    from .callrecord import ModelCall
+    from .session import ModelSession
 
-#: Alternatives of the first token asked from the openai backend (OpenAI's maximum is 20).
-TOP_LOGPROBS = 20
 #: The file appended to every prompt of this method.
 SUFFIX_FILE = "first-choice.j2"
 
@@ -63,11 +57,9 @@ def suffix_template() -> PromptTemplate:
     return PromptTemplate(SUFFIX_FILE, text)
 
 
-def logprob_prompt(view: AgentView, template: PromptTemplate, opts: Any, exchange: str = "") -> str:
+def logprob_prompt(view: AgentView, template: PromptTemplate, opts: PromptOptions, exchange: str = "") -> str:
     """The agent's prompt (then ``exchange``: protocol negotiate's messages) with the first-choice lines
     appended; it ends in "your first choice is goal"."""
-    from .prompt import prompt_variables
-
     body = build_prompt(view, template, opts)
     return body + exchange + suffix_template().render(prompt_variables(view, opts)).rstrip()
 
@@ -101,80 +93,40 @@ def rank_by_scores(scores: dict[str, float], view: AgentView) -> list[int]:
 # --------------------------------------------------------------------------- the policy's branch
 
 
-def ask_logprobs(policy: LLMPolicy, view: AgentView, image: tuple[bytes, str] | None) -> tuple[Ranking, ModelCall]:
-    """One agent's ranking by next-token log-probabilities, and its call record (kind ``logprobs``)."""
-    st = view.state
-    exchange = ""
-    if policy.spec.protocol == "negotiate":
-        from ..negotiation import exchange_section
-
-        exchange = exchange_section(policy, view)
-    text = logprob_prompt(view, policy.template, policy.options, exchange)
-    messages, shown = user_message(text, image)
-    letters = [goal_label(g) for g in st.remaining]
-    seed = policy.call_seed()
-    params: dict[str, Any] = {"method": "logprobs", "temperature": 0.0, "seed": seed, "max_tokens": 1,
-                              "top_logprobs": TOP_LOGPROBS if policy.backend_name == "openai" else None}
+def scored_ranking(top: list[tuple[str, float]] | None, view: AgentView,
+                   letters: list[str]) -> tuple[Ranking, dict[str, float]]:
+    """The ranking read from the next token's alternatives ``top`` (None: the request failed) and the free
+    letters' scores; the distance order (``fallback``) when no free letter is among them."""
     fallback = view.by_distance()
-    call = policy.call_record("logprobs", agent=view.index, step=int(st.t),
-                              round=2 if st.provisional is not None else 1, parameters=params,
-                              messages=[{"role": "user", "content": shown}], template=policy.template)
-    if policy.runtime.dry_run:
-        ranking = Ranking(fallback, "fallback", {"reasoning": None, "explanation": None, "notes": ["dry run"]})
-        return ranking, call.dry(response=None).ranked(ranking)
+    if top is None:  # never used: rank_many raises LLMRequestError for this step
+        return Ranking(list(fallback), "fallback", {"reasoning": None, "explanation": None,
+                                                    "notes": ["request failed"]}), {}
+    scores = letter_scores(top, letters)
+    if scores:
+        return Ranking(rank_by_scores(scores, view), "ok", {"reasoning": None, "explanation": None, "notes": []}), scores
+    return Ranking(list(fallback), "fallback", {"reasoning": None, "explanation": None,
+                                                "notes": ["no free letter among the top tokens"]}), scores
 
-    backend = policy.backend
-    ident = backend.identity()
-    key = cache_key(ident, params, messages)
-    cache = policy.cache
-    hit = cache.get(key) if cache is not None else None
-    top: list[tuple[str, float]] | None = None
-    meta: dict[str, Any] = {}
-    error: str | None = None
-    latency = 0.0
-    if hit is not None and isinstance(hit.get("top_logprobs"), list):
-        top = [(str(t), float(v)) for t, v in hit["top_logprobs"]]
-        meta = {k: hit.get(k) for k in ("text", "model", "prompt_tokens", "completion_tokens")}
-        meta["retries"] = 0
-    else:
-        hit = None
-        t0 = time.perf_counter()
-        try:
-            if isinstance(backend, OpenAIBackend):
-                top, meta = backend.top_logprobs(messages, seed, TOP_LOGPROBS)
-            elif isinstance(backend, LlamaCppBackend):
-                top, meta = backend.next_token_logprobs(messages, letters)
-            else:
-                raise BackendError(f"backend {policy.backend_name} cannot give log-probabilities",
-                                   kind="unsupported", fatal=True)
-        except BackendError as exc:
-            if exc.fatal:
-                raise InputError(f"LLM backend {policy.backend_name}: {exc}") from None
-            error, meta = str(exc), {"retries": exc.retries}
-        latency = time.perf_counter() - t0
-        if top is not None and cache is not None:
-            cache.put(key, {"top_logprobs": [[t, v] for t, v in top], "text": meta.get("text", ""),
-                            "model": meta.get("model"), "prompt_tokens": meta.get("prompt_tokens", 0),
-                            "completion_tokens": meta.get("completion_tokens", 0)})
-    if top is not None:
-        scores = letter_scores(top, letters)
-        if scores:
-            ranking = Ranking(rank_by_scores(scores, view), "ok",
-                              {"reasoning": None, "explanation": None, "notes": []})
-        else:
-            ranking = Ranking(list(fallback), "fallback", {"reasoning": None, "explanation": None,
-                                                           "notes": ["no free letter among the top tokens"]})
-    else:  # never used: rank_many raises LLMRequestError for this step
-        scores = {}
-        ranking = Ranking(list(fallback), "fallback", {"reasoning": None, "explanation": None,
-                                                       "notes": ["request failed"]})
-    # One token was asked for, so the answer always stops at its cap ("length").
-    reply = None if top is None else Reply(
-        text=meta.get("text", ""), prompt_tokens=int(meta.get("prompt_tokens") or 0),
-        completion_tokens=int(meta.get("completion_tokens") or 0), model=meta.get("model"),
-        finish_reason="length")
-    done = Completion(reply, error, int(meta.get("retries") or 0), latency, hit is not None)
-    call = call.answered(done, identity=ident, cache_key=key).ranked(ranking)
+
+def ask_logprobs(session: ModelSession, view: AgentView, template: PromptTemplate, opts: PromptOptions,
+                 image: tuple[bytes, str] | None, exchange: str = "") -> tuple[Ranking, ModelCall]:
+    """One agent's ranking by next-token log-probabilities, and its call record (kind ``logprobs``), not
+    yet counted. ``exchange``: protocol negotiate's messages, appended to the prompt."""
+    st = view.state
+    messages, shown = user_message(logprob_prompt(view, template, opts, exchange), image)
+    letters = [goal_label(g) for g in st.remaining]
+    request = Request(messages, 0.0, session.seed, 1, logprobs_of=tuple(letters),
+                      top_logprobs=session.capabilities.top_logprobs)
+    reply, call = session.ask("logprobs", messages, request, agent=view.index, step=int(st.t),
+                              round=2 if st.provisional is not None else 1, template=template,
+                              shown=[{"role": "user", "content": shown}])
+    if call.dry_run:
+        ranking = Ranking(view.by_distance(), "fallback", {"reasoning": None, "explanation": None,
+                                                           "notes": ["dry run"]})
+        return ranking, call.ranked(ranking)
+    top = None if reply is None else reply.top_logprobs
+    ranking, scores = scored_ranking(top, view, letters)
+    call = call.ranked(ranking)
     if top is not None:
         call = call.scored({lab: round(scores[lab], 6) if lab in scores else None for lab in letters})
     return ranking, call

@@ -9,8 +9,8 @@ of writing; they change, so override them with a YAML (or JSON) file, given as
     my-local-model: {input: 0, output: 0}
 
 A model name matches its entry exactly or by the longest entry it starts with
-(``gpt-4.1-2025-04-14`` -> ``gpt-4.1``). The in-process ``llama-cpp`` backend
-and servers on this machine (localhost) cost nothing; any other unknown model
+(``gpt-4.1-2025-04-14`` -> ``gpt-4.1``). An in-process backend (``llama-cpp``:
+``Capabilities.local``) and servers on this machine (localhost) cost nothing; any other unknown model
 has no price and no ``cost_usd``.
 """
 
@@ -22,6 +22,7 @@ from urllib.parse import urlsplit
 
 from ..errors import InputError
 from ..fileio import read_data
+from .backends import BACKENDS
 
 ENV = "GOALASSIGN_PRICES"
 
@@ -67,7 +68,8 @@ def load_prices(path: str | Path | None = None) -> dict[str, tuple[float, float]
 def price_of(model: str | None, backend: str, base_url: str | None = None,
              prices: dict[str, tuple[float, float]] | None = None) -> tuple[float, float] | None:
     """(input, output) USD per 1M tokens, ``(0, 0)`` for local models, None if unknown."""
-    if backend == "llama-cpp":
+    caps = BACKENDS.get(backend)
+    if caps is not None and caps.capabilities.local:
         return (0.0, 0.0)
     if (urlsplit(base_url or "").hostname or "") in _LOCAL_HOSTS:
         return (0.0, 0.0)

@@ -5,8 +5,17 @@ A policy sees one agent's :class:`AgentView` of the episode and returns a
 asks all active agents of a step through :meth:`Policy.rank_many`, which a
 policy may override to ask in parallel (LLM agents do).
 
+Execution asks a policy two more things, both answered here for every
+policy: the negotiation messages of a round (:meth:`Policy.declare`; the
+default is the classical declare-then-rank: each agent's current first
+choice, asked without advancing the policy's own state, which
+:meth:`Policy.snapshot` and :meth:`Policy.restore` keep) and the moves under
+navigation ``llm`` (:meth:`Policy.choose_moves`, which only model policies
+answer).
+
 The state a policy reads (:class:`EpisodeState`, :class:`AgentView`,
-:class:`Ranking`, :class:`EpisodeContext`) lives in :mod:`goalassign.state`,
+:class:`Ranking`, :class:`EpisodeContext`, :class:`Message`,
+:class:`MoveQuery`) lives in :mod:`goalassign.state`,
 below the policies; this module re-exports it, so
 ``goalassign.policies.base.AgentView`` still works.
 """
@@ -16,14 +25,24 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, ClassVar
 
-from ..state import AgentView, EpisodeContext, EpisodeState, Ranking
+from ..state import (
+    AgentView,
+    EpisodeContext,
+    EpisodeState,
+    Message,
+    MoveQuery,
+    Neighbour,
+    Ranking,
+    bfs_move,
+)
 from ..vocab import RANK_STATUSES, Information, RankStatus
+from ..world import goal_label
 
 if TYPE_CHECKING:
     from ..llm.callrecord import ModelCall
 
-__all__ = ["RANK_STATUSES", "AgentView", "EpisodeContext", "EpisodeState", "Information", "Policy", "RankStatus",
-           "Ranking"]
+__all__ = ["RANK_STATUSES", "AgentView", "EpisodeContext", "EpisodeState", "Information", "Message", "MoveQuery",
+           "Neighbour", "Policy", "RankStatus", "Ranking", "bfs_move"]
 
 
 class Policy:
@@ -49,6 +68,38 @@ class Policy:
     def rank_many(self, views: Sequence[AgentView]) -> list[Ranking]:
         """Rank for several agents of the same step (override to run them concurrently)."""
         return [self.rank(v) for v in views]
+
+    def snapshot(self) -> Any:
+        """The policy's own state that ranking advances (the counters here; a subclass with more state,
+        such as a random stream or a per-state cache, adds its own), for :meth:`restore`."""
+        return dict(self.counters)
+
+    def restore(self, saved: Any) -> None:
+        """Put back the state :meth:`snapshot` saved."""
+        self.counters.clear()
+        self.counters.update(saved)
+
+    def declare(self, views: Sequence[AgentView], round: int, rounds: int, message_tokens: int) -> list[Message]:
+        """Each agent's message of negotiation round ``round`` (of ``rounds``, at most ``message_tokens``
+        tokens each), in the order of ``views``; the step's earlier messages are in the views'
+        ``state.exchange``.
+
+        The default is declare-then-rank: each agent broadcasts its current first choice (``"goal B"``,
+        one token; ``"no goal"``) from the ranking it would give now, asked between :meth:`snapshot` and
+        :meth:`restore`, so that the ranking that follows is the one-round protocol's.
+        """
+        saved = self.snapshot()
+        try:
+            rankings = self.rank_many(views)
+        finally:
+            self.restore(saved)
+        return [Message(int(v.state.t), round, v.index, f"goal {goal_label(a.goals[0])}" if a.goals else "no goal", 1)
+                for v, a in zip(views, rankings, strict=True)]
+
+    def choose_moves(self, queries: Sequence[MoveQuery]) -> list[str]:
+        """Navigation ``llm``: the move word (``up``, ``down``, ``left``, ``right``, ``stay``; an illegal one
+        already turned into ``stay``) of each query's agent. Only model policies choose moves."""
+        raise TypeError(f"navigation 'llm' needs an LLM policy, not {self.name!r}")
 
     def count(self, key: str, n: int = 1) -> None:
         self.counters[key] = self.counters.get(key, 0) + n

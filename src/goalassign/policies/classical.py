@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -59,6 +60,13 @@ class RandomPolicy(Policy):
         super().start(ctx)
         self._calls: dict[int, int] = {}
 
+    def snapshot(self) -> Any:
+        return super().snapshot(), dict(self._calls)
+
+    def restore(self, saved: Any) -> None:
+        super().restore(saved[0])
+        self._calls = dict(saved[1])
+
     def rank(self, view: AgentView) -> Ranking:
         assert self.ctx is not None
         n = self._calls.get(view.index, 0)
@@ -87,6 +95,13 @@ class SolverPolicy(Policy):
     def start(self, ctx: EpisodeContext) -> None:
         super().start(ctx)
         self._cache: tuple[tuple[int, bytes], np.ndarray] | None = None
+
+    def snapshot(self) -> Any:
+        return super().snapshot(), self._cache
+
+    def restore(self, saved: Any) -> None:
+        super().restore(saved[0])
+        self._cache = saved[1]
 
     def _solution(self, view: AgentView) -> np.ndarray:
         key = view.state.key()

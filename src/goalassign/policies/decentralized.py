@@ -420,6 +420,13 @@ class _ProtocolPolicy(Policy):
         super().start(ctx)
         self._cache: tuple[tuple[int, bytes], dict[int, int]] | None = None
 
+    def snapshot(self) -> Any:
+        return super().snapshot(), self._cache
+
+    def restore(self, saved: Any) -> None:
+        super().restore(saved[0])
+        self._cache = saved[1]
+
     def _won(self, view: AgentView) -> dict[int, int]:
         st = view.state
         key = st.key()
