@@ -421,7 +421,7 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     that exists and is not a regular file: a device such as ``/dev/null`` is never replaced.
     """
     if not str(path).strip() or not Path(path).name:
-        raise InputError(f"not a file name: {short(str(path))}")
+        raise InputError(f"the path is empty or names no file: {short(str(path))}")
     p = Path(path)
     with suppress(FileNotFoundError):
         st = os.stat(p)

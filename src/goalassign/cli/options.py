@@ -11,6 +11,7 @@ import click
 
 from .. import vocab
 from ..errors import InputError
+from ..worldlimits import MAX_AGENTS
 
 if TYPE_CHECKING:
     from pydantic import ValidationError
@@ -246,7 +247,8 @@ map_options = stack_options(
                  help="MovingAI .map file (with --scen and --agents) instead of scenario files."),
     click.option("--scen", "scen_file", type=click.Path(dir_okay=False), default=None,
                  help="MovingAI .scen file: its first K lines become the K agents and goals."),
-    click.option("--agents", "n_agents", type=click.IntRange(1), default=None, help="K, the number of agents taken from --scen."),
+    click.option("--agents", "n_agents", type=int_range(1, MAX_AGENTS), default=None,
+                 help="K, the number of agents taken from --scen."),
 )
 
 
