@@ -41,9 +41,9 @@ def links(study: Path) -> list[dict[str, str]]:
 class Server:
     """A running `goalassign study serve` subprocess on 127.0.0.1."""
 
-    def __init__(self, study: Path) -> None:
+    def __init__(self, study: Path, port: int | None = None) -> None:
         self.study = study
-        self.port = free_port()
+        self.port = port or free_port()
         self.base = f"http://127.0.0.1:{self.port}"
         self.proc = subprocess.Popen([*GOALASSIGN, "study", "serve", str(study), "--port", str(self.port)],
                                      stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
@@ -81,21 +81,36 @@ class Server:
     def request(self, method: str, path: str, body: Any = None, *, raw: bytes | None = None,
                 headers: dict[str, str] | None = None) -> tuple[int, Any]:
         """(status, parsed JSON or bytes) of one request."""
+        status, payload, _ = self.exchange(method, path, body, raw=raw, headers=headers)
+        return status, payload
+
+    def exchange(self, method: str, path: str, body: Any = None, *, raw: bytes | None = None,
+                 headers: dict[str, str] | None = None) -> tuple[int, Any, Any]:
+        """(status, parsed JSON or bytes, response headers) of one request (redirects not followed)."""
         data = raw if raw is not None else (None if body is None else json.dumps(body).encode())
         req = urllib.request.Request(self.base + path, data=data, method=method, headers=headers or {})
         if data is not None and not req.has_header("Content-type"):
             req.add_header("Content-Type", "application/json")
+        opener = urllib.request.build_opener(_NoRedirect)
         try:
-            with urllib.request.urlopen(req, timeout=30) as r:
-                status, payload, ctype = r.status, r.read(), r.headers.get("content-type", "")
+            with opener.open(req, timeout=30) as r:
+                status, payload, hdrs = r.status, r.read(), r.headers
         except urllib.error.HTTPError as exc:
-            status, payload, ctype = exc.code, exc.read(), exc.headers.get("content-type", "")
-        return status, json.loads(payload) if "json" in ctype else payload
+            status, payload, hdrs = exc.code, exc.read(), exc.headers
+        ctype = hdrs.get("content-type", "")
+        return status, json.loads(payload) if "json" in ctype else payload, hdrs
+
+
+class _NoRedirect(urllib.request.HTTPRedirectHandler):
+    """Report a redirect as its own response (the tests check the 303 of the join link)."""
+
+    def redirect_request(self, *args: Any, **kwargs: Any) -> None:
+        return None
 
 
 @contextmanager
-def serving(study: Path) -> Iterator[Server]:
-    server = Server(study)
+def serving(study: Path, port: int | None = None) -> Iterator[Server]:
+    server = Server(study, port)
     try:
         yield server
     finally:

@@ -1,13 +1,21 @@
-"""Study commands: create, serve, export, import (human participants in the browser)."""
+"""Study commands: create, serve, export, import, withdraw (human participants in the browser)."""
 
 from __future__ import annotations
 
+import ipaddress
+import socket
 from pathlib import Path
 from typing import Any
 
 import click
 
 from ..errors import InputError
+
+#: What `study serve` says when it binds an address other machines can reach.
+PUBLIC_WARNING = ("warning: serving beyond this machine: the participant links, the join link and the admin link "
+                  "are the only credentials, and plain HTTP sends them in clear text; anyone who can reach this "
+                  "port can open the join link. Put the server behind an HTTPS reverse proxy (docs/study.md, "
+                  "'Running it online') and firewall the port.")
 
 
 @click.group()
@@ -99,17 +107,71 @@ def create(study_file: str | None, worlds_dir: str | None, preset: str | None, c
     made = create_study(cfg, out)
     click.echo(f"{made.folder}: {made.participants} participants, {made.worlds} worlds, {made.tasks} tasks ({cfg.mode})")
     click.echo(f"links: {made.participants_csv}")
+    click.echo(f"join: {made.join_url}  (the single study link for a recruitment platform; kept in join.txt)")
     click.echo(f"admin: {made.admin_url}")
     click.echo(f"serve: goalassign study serve {made.folder}")
+
+
+def _loopback(host: str) -> bool:
+    """``host`` names this machine only (127.0.0.0/8, ::1 or localhost)."""
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def _public_url(url: str | None, host: str) -> str | None:
+    """The checked ``--public-url`` (required unless ``host`` is loopback)."""
+    if url is None:
+        if not _loopback(host):
+            raise InputError(f"--host {host} serves beyond this machine: give --public-url https://... "
+                             "(the address participants use, e.g. your reverse proxy's)")
+        return None
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(url)
+    if parts.scheme not in ("http", "https") or not parts.hostname or parts.query or parts.fragment or any(
+            c.isspace() for c in url):
+        raise InputError(f"--public-url {url!r}: give an http(s) address such as https://study.example.org")
+    return url.rstrip("/")
+
+
+def _bind(host: str, port: int) -> socket.socket:
+    """A listening socket on (host, port), or a one-line error (unknown host, port in use, no permission)."""
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except (socket.gaierror, UnicodeError, OSError) as exc:
+        raise InputError(f"--host {host!r}: not an address of this machine ({exc.args[-1]})") from None
+    family, _, _, _, addr = infos[0]
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind(addr)
+        sock.listen(2048)
+    except OSError as exc:
+        sock.close()
+        import errno
+
+        why = {errno.EADDRINUSE: "the port is in use (is another server running?)",
+               errno.EADDRNOTAVAIL: "not an address of this machine",
+               errno.EACCES: "permission denied (ports below 1024 need root)"}.get(exc.errno or 0, exc.strerror)
+        raise InputError(f"cannot serve on {host}:{port}: {why}") from None
+    sock.set_inheritable(True)
+    return sock
 
 
 @study.command()
 @click.argument("study_dir", type=click.Path(file_okay=False))
 @click.option("--host", default="127.0.0.1", show_default=True,
-              help="Address to bind (0.0.0.0 to accept other machines).")
+              help="Address to bind (0.0.0.0 to accept other machines: needs --public-url).")
 @click.option("--port", type=click.IntRange(0, 65535), default=8765, show_default=True)
-def serve(study_dir: str, host: str, port: int) -> None:
-    """Serve the study: participant pages, the admin page and the JSON API (uvicorn)."""
+@click.option("--public-url", default=None,
+              help="The address participants use (behind a reverse proxy): printed links use it. "
+                   "Required with a --host other than loopback.")
+def serve(study_dir: str, host: str, port: int, public_url: str | None) -> None:
+    """Serve the study: participant pages, the join link, the admin page and the JSON API (uvicorn)."""
     try:
         import uvicorn
     except ImportError:
@@ -118,11 +180,42 @@ def serve(study_dir: str, host: str, port: int) -> None:
 
     app = build_app(study_dir)
     state = app.state.study
+    sock = None
+    try:
+        sock = _bind(host, port)
+        public = _public_url(public_url, host)
+    except InputError:
+        if sock is not None:
+            sock.close()
+        state.close()
+        raise
+    if not _loopback(host):
+        click.echo(PUBLIC_WARNING, err=True)
     shown = f"[{host}]" if ":" in host else host
-    click.echo(f"serving {study_dir} on http://{shown}:{port} ({len(state.store.participants())} participants)")
-    click.echo(f"admin: http://{shown}:{port}/admin/{state.admin_token}", err=False)
-    uvicorn.run(app, host=host, port=port, log_level="warning", access_log=False,
-                limit_concurrency=1000, timeout_graceful_shutdown=3)
+    base = public or f"http://{shown}:{sock.getsockname()[1]}"
+    click.echo(f"serving {study_dir} on http://{shown}:{sock.getsockname()[1]} "
+               f"({len(state.store.participants())} participants)")
+    if state.join_token:
+        click.echo(f"join: {base}/join/{state.join_token}")
+    click.echo(f"admin: {base}/admin/{state.admin_token}")
+    config = uvicorn.Config(app, log_level="warning", access_log=False, limit_concurrency=1000,
+                            timeout_graceful_shutdown=3, proxy_headers=public is not None)
+    uvicorn.Server(config).run(sockets=[sock])
+
+
+@study.command()
+@click.argument("study_dir", type=click.Path(file_okay=False))
+@click.argument("participant")
+@click.option("--reason", default="withdrawn on request", show_default=True, help="Kept in the tombstone.")
+def withdraw(study_dir: str, participant: str, reason: str) -> None:
+    """Delete a participant's answers, platform ids and link; keep a tombstone (id, time, reason)."""
+    from ..study.store import StudyStore
+
+    if len(reason) > 500 or not reason.isprintable():
+        raise InputError("--reason: at most 500 printable characters")
+    with StudyStore(study_dir) as store:
+        store.withdraw(participant, reason)
+    click.echo(f"{study_dir}: withdrew {participant} (answers and platform ids deleted; tombstone kept)")
 
 
 @study.command()

@@ -5,11 +5,14 @@ variables an LLM agent's prompt is made of (:func:`goalassign.llm.prompt.prompt_
 at t=0): the agent's position, the other agents, the goals, the obstacles and,
 when the condition shows it, the distance table. :func:`parse_answer` checks a
 ``POST /api/{token}/answer`` body field by field and raises :class:`AnswerError`
-(a 400) with a one-line reason.
+(a 400) with a one-line reason. :func:`client_time` takes the page's response time
+(``client_ms``) only when it is plausible; :func:`practice_feedback` and
+:func:`attention_passed` judge an answer against the world's best one.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -81,7 +84,7 @@ def parse_answer(body: Any, task: Task, scenario: Scenario, *, mode: str) -> dic
     letters = [goal_label(g) for g in range(scenario.k)]
     key = "assignment" if mode == "planner" else "ranking"
     other = "ranking" if key == "assignment" else "assignment"
-    unknown = sorted(set(body) - {"task", key})
+    unknown = sorted(set(body) - {"task", key, "client_ms"})
     if other in body:
         raise AnswerError(f"this study's tasks take '{key}', not '{other}'")
     if unknown:
@@ -134,3 +137,50 @@ def _duplicate(xs: list[str]) -> str | None:
             return x
         seen.add(x)
     return None
+
+
+#: Largest plausible client response time (24 h), in milliseconds.
+MAX_CLIENT_MS = 24 * 3600 * 1000.0
+
+
+def client_time(body: dict[str, Any]) -> tuple[float | None, str | None]:
+    """``(client_ms, flag)``: the page's response time if plausible; otherwise None with
+    ``flag`` ``"implausible"`` (negative, over 24 h, not a finite number) or ``"missing"``."""
+    if "client_ms" not in body or body["client_ms"] is None:
+        return None, "missing"
+    v = body["client_ms"]
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or not 0 <= v <= MAX_CLIENT_MS:
+        return None, "implausible"
+    return float(v), None
+
+
+def world_numbers(tasks: list[Task], task: Task) -> tuple[int, int]:
+    """(number of ``task``'s world, number of worlds) among a participant's non-practice tasks in order."""
+    worlds = list(dict.fromkeys(t.world for t in tasks if not t.practice))
+    return (worlds.index(task.world) + 1 if task.world in worlds else 0), len(worlds)
+
+
+def practice_feedback(scenario: Scenario, distances: Distances, answer: dict[str, Any], agent: int | None,
+                      max_steps: int = 100) -> dict[str, int | None]:
+    """``{"makespan", "best"}`` of a practice answer: a planner assignment scored statically (as the
+    study scores it), an agent ranking walked with the other agents choosing their nearest goals."""
+    from ..world import goal_index
+    from .scoring import score_assignment, walk
+
+    if "assignment" in answer:
+        static, simulated, _ = score_assignment(scenario, distances, answer["assignment"], max_steps)
+        made = static if static is not None else simulated
+    else:
+        rankings = {(agent or 1) - 1: [goal_index(x) for x in answer["ranking"]]}
+        made = walk(scenario, distances, rankings, max_steps)[2]
+    return {"makespan": made, "best": distances.optimal_makespan}
+
+
+def attention_passed(scenario: Scenario, answer: dict[str, Any], agent: int | None) -> bool:
+    """An attention-check answer is right: the world's one best assignment (planner), or the
+    agent's own goal ranked first (agent mode)."""
+    correct = scenario.meta.get("correct") or {}
+    if "assignment" in answer:
+        return bool(answer["assignment"] == correct)
+    ranking = answer.get("ranking") or []
+    return bool(ranking) and ranking[0] == correct.get(str(agent))

@@ -6,7 +6,16 @@ A study folder holds
 * ``study.yaml``        the study file as validated (every default written out);
 * ``participants.csv``  participant, condition, token, url: the links to send out;
 * ``admin.txt``         the admin page's address (its token is separate from every participant's);
+* ``join.txt``          the single study link (``/join/SECRET``) to give a recruitment platform;
 * ``images/WORLD.png``  the paper-style image of each world (what an LLM agent sees at t=0).
+
+The files that hold tokens (``study.sqlite``, ``participants.csv``, ``admin.txt``,
+``join.txt``) are created with mode 0600.
+
+Attention-check worlds (``attention_worlds: N``) are small worlds in which every
+agent stands next to its own goal and at least three steps from every other one:
+the best answer is obvious, and it is stored with the world. They are mixed into
+each participant's order at seeded positions (never first) and never scored.
 
 Counterbalancing: conditions are dealt to participants in equal numbers (a
 seeded shuffle), and each participant's world order is a seeded permutation;
@@ -18,6 +27,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +36,7 @@ import numpy as np
 import yaml
 
 from ..errors import InputError
-from ..fileio import write_atomic
+from ..fileio import read_text, write_atomic, write_error
 from ..generate import PRESETS, generate_one
 from ..world import Scenario
 from .config import MAX_AGENTS, MAX_WORLDS, StudyConfig
@@ -34,6 +44,10 @@ from .store import PRACTICE, STUDY_DB, StudyStore, new_token
 
 #: Index of the practice world in the generator's stream (beyond any study's worlds).
 PRACTICE_INDEX = 1_000_001
+#: Largest consent text, in bytes.
+MAX_CONSENT = 100_000
+#: Side of an attention-check world, and its number of agents.
+ATTENTION_SIZE, ATTENTION_AGENTS = 8, 3
 
 
 @dataclass(frozen=True)
@@ -41,6 +55,7 @@ class CreatedStudy:
     folder: Path
     participants_csv: Path
     admin_url: str
+    join_url: str
     participants: int
     tasks: int
     worlds: int
@@ -72,6 +87,53 @@ def practice_world(cfg: StudyConfig) -> Scenario:
     return Scenario(sc.size, sc.agents, sc.goals, sc.obstacles, PRACTICE, {"practice": True})
 
 
+def attention_world(cfg: StudyConfig, index: int) -> Scenario:
+    """Attention-check world ``index`` (1-based): each agent is next to its own goal, three or more
+    steps from the others; ``meta["correct"]`` is the one best assignment ``{"1": "C", ...}``."""
+    from ..world import goal_label
+
+    rng = np.random.default_rng([cfg.seed, 13, index])
+    rows = [1 + 3 * i for i in range(ATTENTION_AGENTS)]
+    agents, goals = [], []
+    for r in rows:
+        c = int(rng.integers(0, ATTENTION_SIZE - 1))
+        agents.append([r, c])
+        goals.append([r, c + 1])
+    perm = [int(i) for i in rng.permutation(ATTENTION_AGENTS)]
+    if perm == sorted(perm):  # never the identity: typing A, B, C in order must not pass by chance
+        perm = perm[1:] + perm[:1]
+    order = [goals[i] for i in perm]  # goal letter j is the goal of agent perm[j]
+    correct = {str(perm[j] + 1): goal_label(j) for j in range(ATTENTION_AGENTS)}
+    return Scenario.from_dict({"size": ATTENTION_SIZE, "agents": agents, "goals": order, "obstacles": [],
+                               "meta": {"attention": True, "correct": dict(sorted(correct.items()))}},
+                              name=f"attention-{index}")
+
+
+def read_consent(cfg: StudyConfig) -> str | None:
+    """The consent file's Markdown text (one-line error if it cannot be read), or None."""
+    if not cfg.consent:
+        return None
+    text = read_text(cfg.consent, limit=MAX_CONSENT)
+    if not text.strip():
+        raise InputError("the consent file is empty", cfg.consent)
+    return text
+
+
+def write_private(path: Path, text: str) -> Path:
+    """Write ``text`` atomically to ``path`` with mode 0600 (files that hold tokens or platform ids)."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        fd = os.open(tmp, os.O_CREAT | os.O_TRUNC | os.O_WRONLY, 0o600)
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+        os.chmod(tmp, 0o600)
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise write_error(exc, path) from None
+    return path
+
+
 def _conditions(cfg: StudyConfig) -> list[str]:
     names = [c.name for c in cfg.conditions]
     dealt = [names[i % len(names)] for i in range(cfg.participants)]
@@ -85,7 +147,8 @@ def _order(cfg: StudyConfig, index: int, n: int) -> list[int]:
     return [int(i) for i in np.random.default_rng([cfg.seed, 11, index]).permutation(n)]
 
 
-#: One task row before it is stored: (world, agent or None in planner mode, team, practice 0/1).
+#: One task row before it is stored: (world, agent or None in planner mode, team, kind: 0 scored, 1 practice,
+#: 2 attention check).
 _TaskRow = tuple[str, int | None, str, int]
 
 
@@ -108,16 +171,36 @@ def create_study(cfg: StudyConfig, out: str | Path, *, force_base_url: str | Non
     if force_base_url:
         cfg = cfg.model_copy(update={"base_url": force_base_url})
     worlds = study_worlds(cfg)
+    consent = read_consent(cfg)
     practice = practice_world(cfg) if cfg.practice else None
+    checks = [attention_world(cfg, i + 1) for i in range(cfg.attention_worlds)]
     roster = _roster(cfg, len(worlds))
     tasks = _tasks(cfg, roster, worlds, practice)
-    _write_images(folder, ([practice] if practice is not None else []) + worlds)
-    admin = new_token()
-    _write_store(folder, cfg, admin, roster, worlds, practice, tasks)
+    _mix_attention(cfg, roster, checks, tasks)
+    _write_images(folder, ([practice] if practice is not None else []) + worlds + checks)
+    secrets_ = {"admin_token": new_token(), "join_token": new_token()}
+    if consent is not None:
+        secrets_["consent"] = consent
+    _write_store(folder, cfg, secrets_, roster, worlds + checks, practice, tasks)
     write_atomic(folder / "study.yaml", yaml.safe_dump(json.loads(cfg.model_dump_json()), sort_keys=False))
-    csv_path, admin_url = _write_links(folder, cfg.base_url.rstrip("/"), roster, admin)
+    base = cfg.base_url.rstrip("/")
+    csv_path, admin_url = _write_links(folder, base, roster, secrets_["admin_token"])
+    join_url = f"{base}/join/{secrets_['join_token']}"
+    write_private(folder / "join.txt", join_url + "\n")
     n_tasks = sum(len(ts) for ts in tasks.values())
-    return CreatedStudy(folder, csv_path, admin_url, len(roster.pids), n_tasks, len(worlds))
+    return CreatedStudy(folder, csv_path, admin_url, join_url, len(roster.pids), n_tasks, len(worlds))
+
+
+def _mix_attention(cfg: StudyConfig, roster: _Roster, checks: list[Scenario],
+                   tasks: dict[str, list[_TaskRow]]) -> None:
+    """Insert each participant's attention-check tasks at seeded positions after the first scored task."""
+    for i, pid in enumerate(roster.pids):
+        rng = np.random.default_rng([cfg.seed, 17, i])
+        head = 1 if cfg.practice else 0
+        for j, sc in enumerate(checks):
+            agent = (i + j) % sc.k + 1 if cfg.mode == "agent" else None
+            at = int(rng.integers(head + 1, len(tasks[pid]) + 1)) if len(tasks[pid]) > head else head
+            tasks[pid].insert(at, (sc.name, agent, pid, 2))
 
 
 def _roster(cfg: StudyConfig, n_worlds: int) -> _Roster:
@@ -171,21 +254,23 @@ def _write_images(folder: Path, worlds: list[Scenario]) -> None:
         write_atomic(folder / "images" / f"{sc.name}.png", render_state(sc))
 
 
-def _write_store(folder: Path, cfg: StudyConfig, admin: str, roster: _Roster, worlds: list[Scenario],
+def _write_store(folder: Path, cfg: StudyConfig, meta: dict[str, str], roster: _Roster, worlds: list[Scenario],
                  practice: Scenario | None, tasks: dict[str, list[_TaskRow]]) -> None:
     """``study.sqlite``: the study file, worlds, participants and tasks, in one transaction."""
     store = StudyStore(folder, create=True)
     try:
         with store.transaction() as db:
             db.executemany("INSERT INTO meta VALUES (?, ?)", [
-                ("config", cfg.model_dump_json()), ("admin_token", admin),
+                ("config", cfg.model_dump_json()), *meta.items(),
                 ("created", time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())),
             ])
             rows = []
             if practice is not None:
-                rows.append((PRACTICE, -1, 1, practice.k, json.dumps(practice.to_dict())))
-            rows += [(sc.name, j, 0, sc.k, json.dumps(sc.to_dict())) for j, sc in enumerate(worlds)]
-            db.executemany("INSERT INTO worlds VALUES (?, ?, ?, ?, ?)", rows)
+                rows.append((PRACTICE, -1, 1, practice.k, json.dumps(practice.to_dict()), 0))
+            rows += [(sc.name, j, 0, sc.k, json.dumps(sc.to_dict()), int(bool(sc.meta.get("attention"))))
+                     for j, sc in enumerate(worlds)]
+            db.executemany("INSERT INTO worlds (world, position, practice, agents, scenario, attention) "
+                           "VALUES (?, ?, ?, ?, ?, ?)", rows)
             db.executemany(
                 "INSERT INTO participants (id, token, condition, team, world_order, source, position) "
                 "VALUES (?, ?, ?, ?, ?, 'link', ?)",
@@ -194,8 +279,10 @@ def _write_store(folder: Path, cfg: StudyConfig, admin: str, roster: _Roster, wo
                  in enumerate(zip(roster.pids, roster.tokens, roster.conds, roster.orders, strict=True))])
             for pid in roster.pids:
                 db.executemany(
-                    "INSERT INTO tasks (participant, position, world, agent, team, practice) VALUES (?, ?, ?, ?, ?, ?)",
-                    [(pid, pos, w, a, team, pr) for pos, (w, a, team, pr) in enumerate(tasks[pid])])
+                    "INSERT INTO tasks (participant, position, world, agent, team, practice, attention) "
+                    "VALUES (?, ?, ?, ?, ?, ?, ?)",
+                    [(pid, pos, w, a, team, int(kind == 1), int(kind == 2))
+                     for pos, (w, a, team, kind) in enumerate(tasks[pid])])
     finally:
         store.close()
 
@@ -207,9 +294,9 @@ def _write_links(folder: Path, base: str, roster: _Roster, admin: str) -> tuple[
     w.writerow(["participant", "condition", "token", "url"])
     for pid, cond, tok in zip(roster.pids, roster.conds, roster.tokens, strict=True):
         w.writerow([pid, cond, tok, f"{base}/p/{tok}"])
-    csv_path = write_atomic(folder / "participants.csv", buf.getvalue())
+    csv_path = write_private(folder / "participants.csv", buf.getvalue())
     admin_url = f"{base}/admin/{admin}"
-    write_atomic(folder / "admin.txt", admin_url + "\n")
+    write_private(folder / "admin.txt", admin_url + "\n")
     return csv_path, admin_url
 
 

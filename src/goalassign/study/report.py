@@ -42,7 +42,7 @@ def rows_for_store(study: str | Path, store_dir: str | Path, *, n_boot: int = 10
 
     with Store(store_dir, create=False) as exp:
         hashes = {w["world"]: w["hash"] for w in exp.worlds()}
-    with StudyStore(study) as st:
+    with StudyStore(study, readonly=True) as st:
         mine = st.world_dicts()
         for wid, data in mine.items():
             if wid in hashes and hashes[wid] != scenario_hash(data):
@@ -53,19 +53,71 @@ def rows_for_store(study: str | Path, store_dir: str | Path, *, n_boot: int = 10
         return study_rows(st, n_boot=n_boot, worlds=shared)
 
 
+LEGEND = ("{worlds} worlds, mode {mode}, {people} participants. Mean makespan over worlds "
+          "(static: the max BFS distance of the assignment, as the paper scored Optimal, Random and its human "
+          "spreadsheets; otherwise the reference simulation), 95% percentile-bootstrap CI; answers of a world are "
+          "averaged first. Gap: paired, per world, minus that world's optimal makespan. Decision time: mean "
+          "seconds from a task's first display to its answer.")
+HEADERS_EXTRA = ["Participants", "Decision time (s)"]
+
+
+def _table_csv(rows: list[dict[str, Any]]) -> str:
+    """``table.csv``: the experiment table's fields plus participants and decision time."""
+    from ..report import TABLE_FIELDS
+
+    fields = [*TABLE_FIELDS, *STUDY_FIELDS]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: ("" if r.get(k) is None else r[k]) for k in fields})
+    return buf.getvalue()
+
+
+def _markdown(title: str, legend: str, rows: list[dict[str, Any]], notes: list[str]) -> str:
+    """``report.md``: the table, the notes and the two figures."""
+    from ..report import FIG_BY_AGENTS, FIG_DISTRIBUTION, HEADERS
+
+    headers = [*HEADERS, *HEADERS_EXTRA]
+    md = [f"# {title}", "", legend, "", "| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
+    md += ["| " + " | ".join(c.replace("|", "/") for c in _cells(r)) + " |" for r in rows]
+    md += ["", "## Notes", ""] + [f"- {n}" for n in notes] + [""]
+    md += ["## Mean steps above Optimal by number of agents", "", f"![gap by agents]({FIG_BY_AGENTS})", "",
+           "## Distribution of the gap to Optimal", "", f"![gap distribution]({FIG_DISTRIBUTION})", ""]
+    return "\n".join(md)
+
+
+def _html_page(title: str, legend: str, rows: list[dict[str, Any]], notes: list[str], figs: dict[str, bytes]) -> str:
+    """``report.html``: the same, self-contained (figures inlined), every value escaped."""
+    from ..report import HEADERS
+
+    e = html.escape
+    headers = [*HEADERS, *HEADERS_EXTRA]
+    trs = "".join(f'<tr data-strategy="{e(r["strategy"])}">' + "".join(f"<td>{e(c)}</td>" for c in _cells(r)) + "</tr>"
+                  for r in rows)
+    imgs = "".join(f'<figure><img alt="{e(n)}" src="data:image/png;base64,{base64.b64encode(d).decode()}"></figure>'
+                   for n, d in figs.items())
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{e(title)}</title>
+<style>body{{font-family:system-ui,sans-serif;margin:2em auto;max-width:1150px;color:#222}}
+table{{border-collapse:collapse;font-size:12px}} th,td{{border:1px solid #ccc;padding:3px 5px;text-align:right}}
+td:first-child{{text-align:left}} th{{background:#f0f0f0}} img{{max-width:100%}} .legend{{font-size:13px;color:#555}}</style>
+</head><body><h1>{e(title)}</h1><p class="legend">{e(legend)}</p>
+<table id="table1"><thead><tr>{"".join(f"<th>{e(h)}</th>" for h in headers)}</tr></thead><tbody>{trs}</tbody></table>
+<h2>Notes</h2><ul>{"".join(f"<li>{e(n)}</li>" for n in notes)}</ul><h2>Figures</h2>{imgs}</body></html>
+"""
+
+
 def write_study_report(folder: str | Path, *, n_boot: int = 10_000) -> dict[str, Any]:
-    """Write the study's report files into ``folder``; returns their paths (as ``write_report``)."""
-    from ..report import (
-        FIG_BY_AGENTS,
-        FIG_DISTRIBUTION,
-        HEADERS,
-        TABLE_FIELDS,
-        fig_gap_by_agents,
-        fig_gap_distribution,
-    )
+    """Write the study's report files into ``folder``; returns their paths (as ``write_report``).
+
+    The store is opened read-only: a damaged or foreign ``study.sqlite`` is refused in one line
+    before anything is written.
+    """
+    from ..report import FIG_BY_AGENTS, FIG_DISTRIBUTION, fig_gap_by_agents, fig_gap_distribution
 
     out = Path(folder)
-    with StudyStore(out) as store:
+    with StudyStore(out, readonly=True) as store:
         cfg = store.config()
         worlds = store.worlds()
         human = study_rows(store, n_boot=n_boot)
@@ -75,45 +127,12 @@ def write_study_report(folder: str | Path, *, n_boot: int = 10_000) -> dict[str,
     figs = {FIG_BY_AGENTS: fig_gap_by_agents(rows), FIG_DISTRIBUTION: fig_gap_distribution(rows)}
     for name, data in figs.items():
         write_atomic(out / name, data)
-
-    fields = [*TABLE_FIELDS, *STUDY_FIELDS]
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore", lineterminator="\n")
-    w.writeheader()
-    for r in rows:
-        w.writerow({k: ("" if r.get(k) is None else r[k]) for k in fields})
-    write_atomic(out / "table.csv", buf.getvalue())
-
-    headers = [*HEADERS, "Participants", "Decision time (s)"]
-    legend = (f"{len(worlds)} worlds, mode {cfg.mode}, {n_people} participants. Mean makespan over worlds "
-              "(static: the max BFS distance of the assignment, as the paper scored Optimal, Random and its human "
-              "spreadsheets; otherwise the reference simulation), 95% percentile-bootstrap CI; answers of a world are "
-              "averaged first. Gap: paired, per world, minus that world's optimal makespan. Decision time: mean "
-              "seconds from a task's first display to its answer.")
+    write_atomic(out / "table.csv", _table_csv(rows))
+    legend = LEGEND.format(worlds=len(worlds), mode=cfg.mode, people=n_people)
     notes = [f"{r['strategy']}: {r['note']}" for r in rows if r.get("note")]
     if not human:
         notes.append("No scored answers yet.")
-    md = [f"# {cfg.title}", "", legend, "", "| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
-    md += ["| " + " | ".join(c.replace("|", "/") for c in _cells(r)) + " |" for r in rows]
-    md += ["", "## Notes", ""] + [f"- {n}" for n in notes] + [""]
-    md += ["## Mean steps above Optimal by number of agents", "", f"![gap by agents]({FIG_BY_AGENTS})", "",
-           "## Distribution of the gap to Optimal", "", f"![gap distribution]({FIG_DISTRIBUTION})", ""]
-    write_atomic(out / "report.md", "\n".join(md))
-
-    e = html.escape
-    trs = "".join(f'<tr data-strategy="{e(r["strategy"])}">' + "".join(f"<td>{e(c)}</td>" for c in _cells(r)) + "</tr>"
-                  for r in rows)
-    imgs = "".join(f'<figure><img alt="{e(n)}" src="data:image/png;base64,{base64.b64encode(d).decode()}"></figure>'
-                   for n, d in figs.items())
-    page = f"""<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8"><title>{e(cfg.title)}</title>
-<style>body{{font-family:system-ui,sans-serif;margin:2em auto;max-width:1150px;color:#222}}
-table{{border-collapse:collapse;font-size:12px}} th,td{{border:1px solid #ccc;padding:3px 5px;text-align:right}}
-td:first-child{{text-align:left}} th{{background:#f0f0f0}} img{{max-width:100%}} .legend{{font-size:13px;color:#555}}</style>
-</head><body><h1>{e(cfg.title)}</h1><p class="legend">{e(legend)}</p>
-<table id="table1"><thead><tr>{"".join(f"<th>{e(h)}</th>" for h in headers)}</tr></thead><tbody>{trs}</tbody></table>
-<h2>Notes</h2><ul>{"".join(f"<li>{e(n)}</li>" for n in notes)}</ul><h2>Figures</h2>{imgs}</body></html>
-"""
-    write_atomic(out / "report.html", page)
+    write_atomic(out / "report.md", _markdown(cfg.title, legend, rows, notes))
+    write_atomic(out / "report.html", _html_page(cfg.title, legend, rows, notes, figs))
     return {"md": out / "report.md", "html": out / "report.html", "csv": out / "table.csv",
             "figures": [out / n for n in figs], "rows": rows}
