@@ -1,8 +1,9 @@
 """BFS distances on the 4-connected grid.
 
-:data:`UNREACHABLE` (-1) marks a cell that cannot be reached. No float ``inf``
-ever appears in these arrays: code that needs an ordering should use
-:func:`as_cost`, which maps the marker to a large finite value.
+:data:`UNREACHABLE` (-1) marks a cell that cannot be reached (it is defined by
+:mod:`goalassign.solvers`, which reads the matrices, and imported from here). No
+float ``inf`` ever appears in these arrays: code that needs an ordering should
+use :func:`as_cost`, which maps the marker to a large finite value.
 
 :func:`distance_fields` returns ``int32`` fields; :class:`Distances` stores its
 goal fields in the smallest signed integer type that holds the grid's largest
@@ -26,12 +27,11 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 
 from .errors import InputError
+from .solvers import UNREACHABLE, bottleneck_value
 
 if TYPE_CHECKING:
     from .world import Scenario
 
-#: Marker for "no path" in every distance array of this package.
-UNREACHABLE: int = -1
 #: Largest memory the goal fields of one scenario may take (k * N * N * the field dtype's size).
 MAX_FIELD_BYTES: int = 8 * 2**30
 
@@ -542,8 +542,6 @@ class Distances:
     @functools.cached_property
     def optimal_makespan(self) -> int | None:
         """The bottleneck (Optimal) value of :attr:`matrix`, None if infeasible; computed once."""
-        from .solvers import bottleneck_value
-
         return bottleneck_value(self.matrix)
 
     @property

@@ -1,8 +1,11 @@
 """Centralized assignment solvers: plain functions over an agent-goal distance matrix.
 
 Every solver takes an int matrix ``D`` (rows = agents, columns = goals,
-``rows <= columns``) in which :data:`~goalassign.distance.UNREACHABLE` marks a
-pair with no path, and returns an :class:`Assignment`.
+``rows <= columns``) in which :data:`UNREACHABLE` (-1) marks a pair with no
+path, and returns an :class:`Assignment`. The marker is defined here, where the
+matrices are read, and re-exported by :mod:`goalassign.distance`, whose arrays
+use it: distance depends on this module (for :func:`bottleneck_value`), not
+the other way round.
 
 * :func:`optimal` — linear bottleneck assignment (minimise the largest
   distance), ties broken by the smallest total distance. Polynomial: a search
@@ -39,8 +42,8 @@ from typing import Any
 
 import numpy as np
 
-from .distance import UNREACHABLE
-
+#: Marker for "no path" in every distance array of this package (also :data:`goalassign.distance.UNREACHABLE`).
+UNREACHABLE: int = -1
 BRUTE_FORCE_MAX_K = 8
 #: Largest matrix (agents x goals entries) solved in plain Python while numba is not loaded.
 TINY_CELLS = 256
