@@ -24,6 +24,9 @@ above 64x64 when it is the smaller text), and
 Everything loaded is validated, with strict types (``obstacles: false`` is an
 error, not "no obstacles"; ``true`` is not the integer 1); a problem raises
 :class:`ScenarioError`, whose message is one line naming the file and the problem.
+The error and the limits (:data:`MAX_SIZE`, :data:`MAX_AGENTS`, :data:`MAX_RECTS`) are
+defined in :mod:`goalassign.worldlimits`, below this module and the events, and are
+imported from here.
 """
 
 from __future__ import annotations
@@ -38,8 +41,6 @@ import numpy as np
 import yaml
 
 from .fileio import clip, read_data, short, write_atomic
-# The limits and the error live one module down, so that events.py reads them without this module;
-# this module is their public home.
 from .worldlimits import MAX_AGENTS, MAX_RECTS, MAX_SIZE, ScenarioError
 
 if TYPE_CHECKING:
