@@ -76,6 +76,7 @@ from typing import Any, ClassVar
 from urllib.parse import urlsplit, urlunsplit
 
 from ..errors import InputError
+from ..vocab import DEFAULT_MAX_RETRIES, DEFAULT_TIMEOUT
 
 DEFAULT_MODEL = "gpt-4.1"
 DEFAULT_API_KEY_ENV = "OPENAI_API_KEY"
@@ -87,9 +88,8 @@ DEFAULT_N_CTX = 4096
 DEFAULT_PREFIX_CACHE_MB = 256
 #: Longest wait honoured from a Retry-After header, seconds.
 MAX_RETRY_AFTER = 60.0
-#: A remote request's timeout (seconds) and retries when the strategy does not say.
-DEFAULT_TIMEOUT = 120.0
-DEFAULT_MAX_RETRIES = 3
+#: A remote request's timeout (seconds) and retries when the strategy does not say: DEFAULT_TIMEOUT and
+#: DEFAULT_MAX_RETRIES, imported above from goalassign.vocab (where every strategy default lives).
 
 
 @dataclass(frozen=True)
