@@ -59,23 +59,23 @@ def small_store(tmp_path: Path) -> Path:
 
 def test_table_numbers_by_hand(small_store: Path) -> None:
     with Store(small_store, create=False) as store:
-        rows = {r["strategy"]: r for r in compute_table(store, n_boot=2000)}
+        rows = {r.strategy: r for r in compute_table(store, n_boot=2000)}
     opt, gr = rows["Optimal"], rows["Greedy"]
     # Optimal is scored statically (the paper's column): 10, 12, 8.
-    assert opt["column"] == "static" and opt["mean"] == pytest.approx(10.0)
-    assert opt["gap"] == 0 and opt["optimal_pct"] == 100 and opt["paper"] == 13.93
+    assert opt.column == "static" and opt.mean == pytest.approx(10.0)
+    assert opt.gap == 0 and opt.optimal_pct == 100 and opt.paper == 13.93
     # Greedy on the simulated makespan: 12, 12, 11; gaps 2, 0, 3.
-    assert gr["column"] == "reference"
-    assert gr["mean"] == pytest.approx(35 / 3)
-    assert gr["gap"] == pytest.approx(5 / 3)
-    assert gr["optimal_pct"] == pytest.approx(100 / 3)
-    assert gr["collisions"] == 3 and gr["failures"] == 0
-    assert gr["calls"] == 12 and gr["tokens"] == 330 and gr["cost_usd"] == pytest.approx(0.03)
-    assert gr["paper"] == 17.93 and gr["worlds"] == 3 and gr["episodes"] == 3
-    assert gr["gap_by_agents"] == {2: pytest.approx(2.5), 3: pytest.approx(0.0)}
+    assert gr.column == "reference"
+    assert gr.mean == pytest.approx(35 / 3)
+    assert gr.gap == pytest.approx(5 / 3)
+    assert gr.optimal_pct == pytest.approx(100 / 3)
+    assert gr.collisions == 3 and gr.failures == 0
+    assert gr.calls == 12 and gr.tokens == 330 and gr.cost_usd == pytest.approx(0.03)
+    assert gr.paper == 17.93 and gr.worlds == 3 and gr.episodes == 3
+    assert gr.gap_by_agents == {2: pytest.approx(2.5), 3: pytest.approx(0.0)}
     ci = bootstrap_ci([12, 12, 11], n_boot=2000)
-    assert (gr["ci_low"], gr["ci_high"]) == (ci.low, ci.high)
-    assert 11 <= gr["ci_low"] <= gr["mean"] <= gr["ci_high"] <= 12
+    assert (gr.ci_low, gr.ci_high) == (ci.low, ci.high)
+    assert 11 <= gr.ci_low <= gr.mean <= gr.ci_high <= 12
 
 
 def test_bootstrap_ci_known_sample() -> None:

@@ -62,23 +62,23 @@ def store_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_bench_and_report_score_every_strategy_the_same_way(store_dir: Path) -> None:
     with Store(store_dir, create=False) as store:
-        table = {r["name"]: r for r in compute_table(store, n_boot=200)}
+        table = {r.name: r for r in compute_table(store, n_boot=200)}
         episodes = store.episodes()
     assert set(table) == {s.display_name for s in SPECS}
     summaries = {s.name: s for s in summarise(episodes, SPECS)}
     for spec in SPECS:
         name = spec.display_name
         rep, ben = table[name], summaries[name]
-        assert (rep["column"], rep["paper_row"]) == (ben.column, paper_key(spec) if rep["paper_row"] else None), name
-        assert rep["paper"] == ben.paper, name
+        assert (rep.column, rep.paper_row) == (ben.column, paper_key(spec) if rep.paper_row else None), name
+        assert rep.paper == ben.paper, name
         # One trial per world: the report's mean over worlds is the bench's mean over episodes.
-        assert rep["episodes"] == ben.episodes == 8
-        assert rep["mean"] == pytest.approx(ben.mean_makespan), name
-        assert rep["gap"] == pytest.approx(ben.gap["mean"]), name
+        assert rep.episodes == ben.episodes == 8
+        assert rep.mean == pytest.approx(ben.mean_makespan), name
+        assert rep.gap == pytest.approx(ben.gap["mean"]), name
     # The case the two used to disagree on: Optimal under the reference simulation.
-    assert table["Optimal walked"]["column"] == summaries["Optimal walked"].column == "executed"
-    assert table["Optimal walked"]["paper"] is None and summaries["Optimal walked"].paper is None
-    assert table["Optimal"]["column"] == "static" and table["Optimal"]["gap"] == 0
+    assert table["Optimal walked"].column == summaries["Optimal walked"].column == "executed"
+    assert table["Optimal walked"].paper is None and summaries["Optimal walked"].paper is None
+    assert table["Optimal"].column == "static" and table["Optimal"].gap == 0
 
 
 def test_bench_run_scores_like_its_rows() -> None:

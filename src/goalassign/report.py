@@ -13,8 +13,13 @@
   :mod:`goalassign.report_figures`).
 
 The steps, one function each: :func:`read_inputs` (the store), :func:`compute_table` (one
-:func:`strategy_row` per strategy), :func:`layout` (sections), :func:`render_figures`, then
-:func:`table_csv`, :func:`markdown_report` and :func:`html_report`, written atomically.
+:func:`strategy_row` per strategy, a :class:`~goalassign.report_settings.ReportRow`), :func:`layout`
+(sections), :func:`render_figures`, then :func:`table_csv`, :func:`markdown_report` and
+:func:`html_report`, written atomically.
+
+The columns are data: :data:`COLUMNS` is one list of :class:`Column` (header, table.csv fields, cell,
+which settings it applies to), from which the Markdown and HTML tables, table.csv and the plain-text
+table are all built. A new column is one entry there (and a field of ``ReportRow`` if it needs one).
 
 Rows are grouped by :class:`~goalassign.report_settings.Setting` (full information or a view radius, one round or negotiate with R
 rounds, a static or a dynamic world, BFS or LLM navigation; :func:`~goalassign.report_settings.setting_of`): each setting is its own
@@ -38,8 +43,8 @@ import html
 import io
 import json
 import math
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -64,24 +69,18 @@ from .report_figures import (
     has_service_rows,
     has_view_rows,
 )
-from .report_settings import Setting, group_by_setting, served_text, setting_of
+from .report_settings import (
+    ReportRow,
+    Setting,
+    as_row,
+    as_rows,
+    group_by_setting,
+    served_text,
+    setting_of,
+)
 from .scoring import PAPER, Scoring, scored_value, scoring
 from .spec import StrategySpec
 from .stats import MeanCI, bootstrap_ci
-
-TABLE_FIELDS = (
-    "strategy", "name", "column", "mean", "ci_low", "ci_high", "gap", "gap_low", "gap_high", "optimal_pct",
-    "optimal_same_worlds", "failures", "collisions", "calls", "tokens", "cost_usd", "paper", "paper_row",
-    "model", "worlds", "episodes",
-)
-
-#: table.csv's columns after :data:`TABLE_FIELDS`: the row's setting (:meth:`Setting.key`) and the
-#: setting-specific numbers (means per episode; ``service_mean`` over worlds with its 95% CI,
-#: ``service_max`` the largest of any episode). Empty where a row has no such stats.
-SETTING_FIELDS = (
-    "setting", "messages", "message_tokens", "invalid_moves", "nav_calls", "goals_served", "goals_total",
-    "service_mean", "service_mean_low", "service_mean_high", "service_max", "throughput_100",
-)
 
 
 def _spec(row: dict[str, Any]) -> StrategySpec:
@@ -172,7 +171,7 @@ def _model_usage(episodes: list[dict[str, Any]]) -> dict[str, float | None]:
             "cost_usd": _total(episodes, "cost_usd")}
 
 
-def strategy_row(srow: dict[str, Any], mine: list[dict[str, Any]], n_boot: int) -> dict[str, Any]:
+def strategy_row(srow: dict[str, Any], mine: list[dict[str, Any]], n_boot: int) -> ReportRow:
     """The table row of one stored strategy ``srow`` from its episodes ``mine`` (before
     :func:`_label_rows` sets its displayed name)."""
     name = srow["name"]
@@ -192,47 +191,46 @@ def strategy_row(srow: dict[str, Any], mine: list[dict[str, Any]], n_boot: int) 
     setting = setting_of(spec, [ep.get("stats") or {} for ep in mine])
     if not setting.paper:
         key = None  # settings beyond the paper's never stand beside a paper number
-    return {
-        "strategy": name, "name": name,
-        "column": column,
-        "mean": ps.mean_ci.mean, "ci_low": ps.mean_ci.low, "ci_high": ps.mean_ci.high,
-        "gap": ps.gap_ci.mean, "gap_low": ps.gap_ci.low, "gap_high": ps.gap_ci.high,
-        "optimal_pct": 100.0 * n_opt / len(mine) if mine and ps.ok.any() else math.nan,
-        "optimal_same_worlds": float(np.nanmean(ps.opts)) if ps.ok.any() else math.nan,
-        "failures": sum(1 for ep in mine if ep["failed"]),
-        "collisions": sum(int(ep["collisions"] or 0) for ep in mine),
-        **_model_usage(mine),
-        "paper": PAPER[key][1] if key else None, "paper_row": key,
-        "model": srow.get("model_used") or "-",
-        "worlds": len(ps.worlds), "episodes": len(mine),
-        "note": srow.get("note") or "", "skipped": bool(srow.get("skipped")),
-        "fallback": bool(srow.get("fallback")), "policy": srow.get("policy"),
-        "gaps": [float(g) for g in ps.gaps[ps.ok]],
-        "gap_failed": [w in failed_worlds for w, good in zip(ps.worlds, ps.ok, strict=True) if good],
-        "gap_by_agents": ps.gap_by_agents,
-        "setting": setting, "options": dict(srow["options"]),
+    usage = _model_usage(mine)
+    return ReportRow(
+        strategy=name, name=name, column=column,
+        mean=ps.mean_ci.mean, ci_low=ps.mean_ci.low, ci_high=ps.mean_ci.high,
+        gap=ps.gap_ci.mean, gap_low=ps.gap_ci.low, gap_high=ps.gap_ci.high,
+        optimal_pct=100.0 * n_opt / len(mine) if mine and ps.ok.any() else math.nan,
+        optimal_same_worlds=float(np.nanmean(ps.opts)) if ps.ok.any() else math.nan,
+        failures=sum(1 for ep in mine if ep["failed"]),
+        collisions=sum(int(ep["collisions"] or 0) for ep in mine),
+        calls=usage["calls"], tokens=usage["tokens"], cost_usd=usage["cost_usd"],
+        paper=PAPER[key][1] if key else None, paper_row=key,
+        model=srow.get("model_used") or "-",
+        worlds=len(ps.worlds), episodes=len(mine),
+        note=srow.get("note") or "", skipped=bool(srow.get("skipped")),
+        fallback=bool(srow.get("fallback")), policy=srow.get("policy"),
+        gaps=tuple(float(g) for g in ps.gaps[ps.ok]),
+        gap_failed=tuple(w in failed_worlds for w, good in zip(ps.worlds, ps.ok, strict=True) if good),
+        gap_by_agents=ps.gap_by_agents,
+        setting=setting, options=dict(srow["options"]),
         **_setting_stats(mine, n_boot),
-    }
+    )
 
 
-def _label_rows(rows: list[dict[str, Any]]) -> None:
-    """Mark the rows that ran on fewer worlds than the most any row ran on (``partial``) and set each
-    row's displayed name (``strategy``, :func:`row_label`)."""
-    all_worlds = max((r["worlds"] for r in rows), default=0)
-    for r in rows:
-        r["partial"] = 0 < r["worlds"] < all_worlds
-        r["strategy"] = row_label(r["name"], stand_in=r["model"] if r["fallback"] else None,
-                                  worlds=r["worlds"], all_worlds=all_worlds)
+def _label_rows(rows: list[ReportRow]) -> list[ReportRow]:
+    """The rows with ``partial`` set (ran on fewer worlds than the most any row ran on) and their
+    displayed name (``strategy``, :func:`row_label`)."""
+    all_worlds = max((r.worlds for r in rows), default=0)
+    return [replace(r, partial=0 < r.worlds < all_worlds,
+                    strategy=row_label(r.name, stand_in=r.model if r.fallback else None,
+                                       worlds=r.worlds, all_worlds=all_worlds))
+            for r in rows]
 
 
-def compute_table(store: Any, n_boot: int = 10_000) -> list[dict[str, Any]]:
-    """One dict per strategy (store order) with the numbers of the report's table."""
+def compute_table(store: Any, n_boot: int = 10_000) -> list[ReportRow]:
+    """One :class:`ReportRow` per strategy (store order) with the numbers of the report's table."""
     by_strategy: dict[str, list[dict[str, Any]]] = {}
     for ep in store.episodes():
         by_strategy.setdefault(ep["strategy"], []).append(ep)
-    rows = [strategy_row(srow, by_strategy.get(srow["name"], []), n_boot) for srow in store.strategies()]
-    _label_rows(rows)
-    return rows
+    return _label_rows([strategy_row(srow, by_strategy.get(srow["name"], []), n_boot)
+                        for srow in store.strategies()])
 
 
 def _setting_stats(episodes: list[dict[str, Any]], n_boot: int) -> dict[str, Any]:
@@ -261,11 +259,13 @@ def _setting_stats(episodes: list[dict[str, Any]], n_boot: int) -> dict[str, Any
     return out
 
 
-# ----------------------------------------------------------------------- formatting
+# ----------------------------------------------------------------------- columns
 
 
 def _csv_value(x: Any) -> Any:
-    """table.csv cells: floats rounded to 4 decimals (NaN and None empty)."""
+    """table.csv cells: floats rounded to 4 decimals (NaN and None empty), a setting by its key."""
+    if isinstance(x, Setting):
+        return x.key()
     if x is None or (isinstance(x, float) and math.isnan(x)):
         return ""
     return round(x, 4) if isinstance(x, float) else x
@@ -289,60 +289,149 @@ def _ci(mean: float, lo: float, hi: float) -> str:
     return f"{mean:.2f} [{lo:.2f}, {hi:.2f}]"
 
 
-HEADERS = ("Strategy", "Mean makespan [95% CI]", "Gap to Optimal [95% CI]", "Optimal %", "Failures",
-           "Collisions", "LLM calls", "Tokens", "Cost (USD)", "Paper", "Model used", "Worlds")
+def _mean_cell(r: ReportRow) -> str:
+    col = " (static)" if r.column == "static" else ""
+    n = f" (n={r.worlds})" if r.partial else ""  # a mean over fewer worlds never stands bare
+    return _ci(r.mean, r.ci_low, r.ci_high) + col + n
 
 
-def table_cells(r: dict[str, Any]) -> list[str]:
-    col = " (static)" if r["column"] == "static" else ""
-    n = f" (n={r['worlds']})" if r.get("partial") else ""  # a mean over fewer worlds never stands bare
-    return [
-        r["strategy"], _ci(r["mean"], r["ci_low"], r["ci_high"]) + col + n,
-        _ci(r["gap"], r["gap_low"], r["gap_high"]), _num(r["optimal_pct"], 0), str(r["failures"]),
-        str(r["collisions"]), _int(r["calls"]), _int(r["tokens"]),
-        "-" if r["cost_usd"] is None else f"{r['cost_usd']:.4f}",
-        _num(r["paper"]), r["model"], str(r["worlds"]),
-    ]
+def _field(name: str, fmt: Callable[[Any], str] = str) -> Callable[[ReportRow], str]:
+    """The cell of a row's field ``name``, formatted by ``fmt``."""
+    return lambda r: fmt(getattr(r, name))
 
 
-def _per_episode(field: str) -> Callable[[dict[str, Any]], str]:
-    return lambda r: _num(r.get(field), 1)
+def _per_episode(name: str) -> Callable[[ReportRow], str]:
+    return _field(name, lambda x: _num(x, 1))
 
 
-def _service(r: dict[str, Any]) -> str:
-    if r.get("service_mean") is None:
+def _service(r: ReportRow) -> str:
+    if r.service_mean is None or r.service_mean_low is None or r.service_mean_high is None:
         return "-"
-    return _ci(r["service_mean"], r["service_mean_low"], r["service_mean_high"])
+    return _ci(r.service_mean, r.service_mean_low, r.service_mean_high)
 
 
-def extra_columns(setting: Setting) -> list[tuple[str, Callable[[dict[str, Any]], str]]]:
-    """The columns a setting's section adds after :data:`HEADERS`: (header, cell of a row)."""
-    cols: list[tuple[str, Callable[[dict[str, Any]], str]]] = []
-    if setting.negotiate:
-        cols += [("Messages / episode", _per_episode("messages")),
-                 ("Message tokens / episode", _per_episode("message_tokens"))]
-    if setting.navigation == "llm":
-        cols += [("Invalid moves / episode", _per_episode("invalid_moves")),
-                 ("Navigation calls / episode", _per_episode("nav_calls"))]
-    if setting.dynamic:
-        cols += [("Goals served / episode", served_text), ("Service time mean [95% CI]", _service),
-                 ("Service time max", lambda r: "-" if r.get("service_max") is None else str(r["service_max"])),
-                 ("Throughput / 100 steps", lambda r: _num(r.get("throughput_100")))]
-    return cols
+def _everywhere(_setting: Setting) -> bool:
+    return True
 
 
-def section_note(setting: Setting, rows: list[dict[str, Any]]) -> str:
+def _negotiate(setting: Setting) -> bool:
+    return setting.negotiate
+
+
+def _llm_navigation(setting: Setting) -> bool:
+    return setting.navigation == "llm"
+
+
+def _dynamic(setting: Setting) -> bool:
+    return setting.dynamic
+
+
+@dataclass(frozen=True)
+class Column:
+    """One column of the report's table: report.md and report.html show ``header`` with ``cell`` of
+    each row in the sections whose setting it ``applies`` to; table.csv has the row's ``csv`` fields
+    (:class:`ReportRow` attributes) for every row. A column of table.csv only has no header."""
+
+    #: The Markdown/HTML header (None: table.csv only).
+    header: str | None
+    #: The table.csv fields this column writes, in order (names of :class:`ReportRow` attributes).
+    csv: tuple[str, ...]
+    #: A row's cell under ``header``.
+    cell: Callable[[ReportRow], str] | None = None
+    #: Which settings' sections show the column (every one by default).
+    applies: Callable[[Setting], bool] = _everywhere
+    #: Its header in the plain-text table ``goalassign run`` prints (None: not there), and its cell
+    #: there when that differs from ``cell``.
+    text: str | None = None
+    text_cell: Callable[[ReportRow], str] | None = None
+
+
+#: The report's columns, in order: the table's, the plain-text table's and table.csv's (all of them in
+#: every CSV row). A new column is one entry here.
+COLUMNS: tuple[Column, ...] = (
+    Column("Strategy", ("strategy", "name", "column"), _field("strategy"), text="Strategy"),
+    Column("Mean makespan [95% CI]", ("mean", "ci_low", "ci_high"), _mean_cell, text="Mean makespan [95% CI]"),
+    Column("Gap to Optimal [95% CI]", ("gap", "gap_low", "gap_high"), lambda r: _ci(r.gap, r.gap_low, r.gap_high),
+           text="Gap to Optimal", text_cell=_field("gap", _num)),
+    Column("Optimal %", ("optimal_pct", "optimal_same_worlds"), _field("optimal_pct", lambda x: _num(x, 0))),
+    Column("Failures", ("failures",), _field("failures"), text="Failures"),
+    Column("Collisions", ("collisions",), _field("collisions")),
+    Column("LLM calls", ("calls",), _field("calls", _int)),
+    Column("Tokens", ("tokens",), _field("tokens", _int)),
+    Column("Cost (USD)", ("cost_usd",), _field("cost_usd", lambda x: "-" if x is None else f"{x:.4f}")),
+    Column("Paper", ("paper", "paper_row"), _field("paper", _num), text="Paper"),
+    Column("Model used", ("model",), _field("model"), text="Model used"),
+    Column("Worlds", ("worlds", "episodes"), _field("worlds")),
+    Column(None, ("setting",)),
+    Column("Messages / episode", ("messages",), _per_episode("messages"), _negotiate),
+    Column("Message tokens / episode", ("message_tokens",), _per_episode("message_tokens"), _negotiate),
+    Column("Invalid moves / episode", ("invalid_moves",), _per_episode("invalid_moves"), _llm_navigation),
+    Column("Navigation calls / episode", ("nav_calls",), _per_episode("nav_calls"), _llm_navigation),
+    Column("Goals served / episode", ("goals_served", "goals_total"), served_text, _dynamic),
+    Column("Service time mean [95% CI]", ("service_mean", "service_mean_low", "service_mean_high"), _service,
+           _dynamic),
+    Column("Service time max", ("service_max",), _field("service_max", lambda x: "-" if x is None else str(x)),
+           _dynamic),
+    Column("Throughput / 100 steps", ("throughput_100",), _field("throughput_100", _num), _dynamic),
+)
+
+
+
+def _base(c: Column) -> bool:
+    return c.header is not None and c.applies is _everywhere
+
+
+#: The columns every section shows (those of the paper's setting).
+BASE_COLUMNS = tuple(c for c in COLUMNS if _base(c))
+HEADERS = tuple(c.header or "" for c in BASE_COLUMNS)
+#: table.csv's columns: those of :data:`BASE_COLUMNS`, then the row's setting (:meth:`Setting.key`) and the
+#: setting-specific numbers (means per episode; ``service_mean`` over worlds with its 95% CI,
+#: ``service_max`` the largest of any episode), empty where a row has no such stats.
+TABLE_FIELDS = tuple(f for c in BASE_COLUMNS for f in c.csv)
+SETTING_FIELDS = tuple(f for c in COLUMNS if not _base(c) for f in c.csv)
+#: The plain-text table's columns (:func:`text_table`).
+TEXT_COLUMNS = tuple(c for c in COLUMNS if c.text is not None)
+TEXT_HEADERS = tuple(c.text or "" for c in TEXT_COLUMNS)
+
+
+def columns_for(setting: Setting) -> list[Column]:
+    """The columns a setting's section shows, in order."""
+    return [c for c in COLUMNS if c.header is not None and c.applies(setting)]
+
+
+def _cells(r: ReportRow, columns: Sequence[Column], *, text: bool = False) -> list[str]:
+    """A row's cells in ``columns`` (``text``: as the plain-text table shows them)."""
+    out = []
+    for c in columns:
+        cell = (c.text_cell if text else None) or c.cell
+        out.append(cell(r) if cell is not None else "")
+    return out
+
+
+def table_cells(r: ReportRow | Mapping[str, Any]) -> list[str]:
+    """A row's cells under :data:`HEADERS` (a mapping with :class:`ReportRow`'s field names also does)."""
+    return _cells(as_row(r), BASE_COLUMNS)
+
+
+def section_headers(setting: Setting) -> list[str]:
+    """A section's column headers (:func:`columns_for`)."""
+    return [c.header or "" for c in columns_for(setting)]
+
+
+def section_cells(r: ReportRow, setting: Setting) -> list[str]:
+    """A row's cells in its section (:func:`section_headers`)."""
+    return _cells(r, columns_for(setting))
+
+
+def section_note(setting: Setting, rows: list[ReportRow]) -> str:
     """What a (non-paper) section's rows are compared with."""
-    refs = [r["strategy"] for r in rows if r.get("policy") in ("optimal", "greedy")]
+    refs = [r.strategy for r in rows if r.policy in ("optimal", "greedy")]
     ref = f" References in this setting: {', '.join(refs)}." if refs and len(refs) < len(rows) else ""
     return (f"Compare these rows only with each other.{ref} The gap column is paired with each world's "
             "optimal makespan under full information, and no paper number stands beside these rows.")
 
 
-TEXT_HEADERS = ("Strategy", "Mean makespan [95% CI]", "Gap to Optimal", "Failures", "Paper", "Model used")
-
-
-def text_table(rows: list[dict[str, Any]]) -> str:
+def text_table(rows: list[ReportRow]) -> str:
     """The table as plain aligned text (what ``goalassign run`` prints at its end), one block per
     setting when there are several."""
     groups = group_by_setting(rows)
@@ -351,11 +440,8 @@ def text_table(rows: list[dict[str, Any]]) -> str:
     return "\n\n".join(f"== {setting.label()} ==\n" + _text_block(group) for setting, group in groups)
 
 
-def _text_block(rows: list[dict[str, Any]]) -> str:
-    body = []
-    for r in rows:
-        c = table_cells(r)
-        body.append([c[0], c[1], _num(r["gap"]), c[4], c[9], c[10]])
+def _text_block(rows: list[ReportRow]) -> str:
+    body = [_cells(r, TEXT_COLUMNS, text=True) for r in rows]
     widths = [max(len(x[i]) for x in [list(TEXT_HEADERS), *body]) for i in range(len(TEXT_HEADERS))]
     lines = ["  ".join(h.ljust(w) for h, w in zip(TEXT_HEADERS, widths, strict=True)).rstrip()]
     lines.append("  ".join("-" * w for w in widths))
@@ -382,28 +468,28 @@ def _meta_lines(store: Any) -> list[str]:
     ]
 
 
-def _notes(rows: list[dict[str, Any]], store: Any) -> list[str]:
+def _notes(rows: list[ReportRow], store: Any) -> list[str]:
     notes = []
     n_worlds = len(store.worlds())
     for r in rows:
-        if r["skipped"]:
-            notes.append(f"{r['strategy']}: {r['note'] or 'skipped'}")
+        if r.skipped:
+            notes.append(f"{r.strategy}: {r.note or 'skipped'}")
             continue
         parts = []
-        if r["note"]:
-            parts.append(r["note"])
-        if r["worlds"] < n_worlds:
-            parts.append(f"ran on {r['worlds']} of {n_worlds} worlds; its Optimal mean on those worlds is "
-                         f"{_num(r['optimal_same_worlds'])} (the gap column is paired and comparable)")
+        if r.note:
+            parts.append(r.note)
+        if r.worlds < n_worlds:
+            parts.append(f"ran on {r.worlds} of {n_worlds} worlds; its Optimal mean on those worlds is "
+                         f"{_num(r.optimal_same_worlds)} (the gap column is paired and comparable)")
         if parts:
-            notes.append(f"{r['strategy']}: " + "; ".join(parts))
+            notes.append(f"{r.strategy}: " + "; ".join(parts))
     pending: dict[str, list[dict[str, Any]]] = {}
     for err in store.errors(pending=True):
         pending.setdefault(err["strategy"], []).append(err)
     for name, errs in pending.items():
         notes.append(f"{name}: {len(errs)} episode(s) ended in an error and have no result (not counted; run "
                      f"the experiment again to retry them); first: {errs[0]['world']}: {errs[0]['error']}")
-    if any(r["fallback"] and r["paper_row"] for r in rows):
+    if any(r.fallback and r.paper_row for r in rows):
         notes.append("Rows named 'stand-in for ...' ran another model than the one they name (see Model used): "
                      "they test the pipeline, not that model, and their paper value is shown for reference only.")
     return notes
@@ -430,7 +516,7 @@ class ReportInputs:
     """What the report documents read from the store (plus any extra rows)."""
 
     #: :func:`compute_table`'s rows, then the extra rows (skipped rows included).
-    rows: list[dict[str, Any]]
+    rows: list[ReportRow]
     #: Provenance lines (:func:`_meta_lines`) and notes (:func:`_notes`).
     meta: list[str]
     notes: list[str]
@@ -446,23 +532,24 @@ class ReportInputs:
 class ReportLayout:
     """Where the rows go: one table, or one section per setting, and the rows of the gap figures."""
 
-    #: The rows not skipped, each with a ``setting``.
-    shown: list[dict[str, Any]]
+    #: The rows not skipped.
+    shown: list[ReportRow]
     #: The tables in order: (setting, its rows); a single paper-setting table when not sectioned.
-    sections: list[tuple[Setting, list[dict[str, Any]]]]
+    sections: list[tuple[Setting, list[ReportRow]]]
     #: One section per setting (several settings, or one that is not the paper's).
     sectioned: bool
     #: The rows the gap figures put side by side (only one setting's) and what their captions add.
-    gap_rows: list[dict[str, Any]]
+    gap_rows: list[ReportRow]
     gap_note: str
 
 
-def read_inputs(out: Path, *, n_boot: int, extra_rows: list[dict[str, Any]] | None) -> ReportInputs:
+def read_inputs(out: Path, *, n_boot: int,
+                extra_rows: Sequence[ReportRow | Mapping[str, Any]] | None) -> ReportInputs:
     """Read the rows, provenance and notes, title and world counts of the store in ``out``."""
     from .experiment.store import Store
 
     with Store(out, create=False, readonly=True) as store:
-        rows = compute_table(store, n_boot=n_boot) + list(extra_rows or [])
+        rows = compute_table(store, n_boot=n_boot) + as_rows(extra_rows or [])
         meta = _meta_lines(store)
         notes = _notes(rows, store)
         runs = store.runs()
@@ -477,11 +564,9 @@ def read_inputs(out: Path, *, n_boot: int, extra_rows: list[dict[str, Any]] | No
                         n_worlds=len(worlds), size=max((int(w["size"] or 0) for w in worlds), default=0))
 
 
-def layout(rows: list[dict[str, Any]]) -> ReportLayout:
-    """Group the rows not skipped by setting (a row without one gets the paper's, in place)."""
-    shown = [r for r in rows if not r["skipped"]]
-    for r in shown:
-        r.setdefault("setting", Setting())
+def layout(rows: list[ReportRow]) -> ReportLayout:
+    """Group the rows not skipped by setting."""
+    shown = [r for r in rows if not r.skipped]
     groups = group_by_setting(shown)
     # One table, as always, when every row is in the paper's setting; else one section per setting.
     sectioned = len(groups) > 1 or (bool(groups) and not groups[0][0].paper)
@@ -514,27 +599,15 @@ def render_figures(lay: ReportLayout, size: int) -> tuple[dict[str, bytes], dict
     return figs, alts
 
 
-def table_csv(rows: list[dict[str, Any]]) -> str:
-    """table.csv: :data:`TABLE_FIELDS` and :data:`SETTING_FIELDS` of each row, unrounded but to 4 decimals."""
+def table_csv(rows: list[ReportRow]) -> str:
+    """table.csv: every :class:`Column`'s ``csv`` fields of each row, unrounded but to 4 decimals."""
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=[*TABLE_FIELDS, *SETTING_FIELDS], extrasaction="ignore",
-                       lineterminator="\n")
-    w.writeheader()
+    w = csv.writer(buf, lineterminator="\n")
+    names = [f for c in COLUMNS for f in c.csv]
+    w.writerow(names)
     for r in rows:
-        values = {k: _csv_value(r.get(k)) for k in (*TABLE_FIELDS, *SETTING_FIELDS)}
-        values["setting"] = r["setting"].key()
-        w.writerow(values)
+        w.writerow([_csv_value(getattr(r, f)) for f in names])
     return buf.getvalue()
-
-
-def section_headers(setting: Setting) -> list[str]:
-    """A section's column headers: :data:`HEADERS`, then the setting's :func:`extra_columns`."""
-    return [*HEADERS, *(h for h, _ in extra_columns(setting))]
-
-
-def section_cells(r: dict[str, Any], setting: Setting) -> list[str]:
-    """A row's cells in its section (:func:`section_headers`)."""
-    return [*table_cells(r), *(f(r) for _, f in extra_columns(setting))]
 
 
 def markdown_report(inp: ReportInputs, lay: ReportLayout, captions: Mapping[str, str]) -> str:
@@ -565,13 +638,13 @@ def markdown_report(inp: ReportInputs, lay: ReportLayout, captions: Mapping[str,
     return "\n".join(md)
 
 
-def _html_table(n: int, setting: Setting, group: list[dict[str, Any]], sectioned: bool) -> str:
+def _html_table(n: int, setting: Setting, group: list[ReportRow], sectioned: bool) -> str:
     """The ``n``-th table of report.html (the first has id ``table1``), in its section when sectioned."""
     e = html.escape
     trs = []
     for r in group:
         tds = "".join(f"<td>{e(c)}</td>" for c in section_cells(r, setting))
-        trs.append(f'<tr data-strategy="{e(r.get("name") or r["strategy"])}">{tds}</tr>')
+        trs.append(f'<tr data-strategy="{e(r.name or r.strategy)}">{tds}</tr>')
     ident = ' id="table1"' if n == 0 else ""
     attrs = f'{ident} class="setting" data-setting="{e(setting.key())}"' if sectioned else ident
     table = (f'<table{attrs}><thead><tr>{"".join(f"<th>{e(h)}</th>" for h in section_headers(setting))}'
@@ -637,11 +710,11 @@ tr:nth-child(even) td{{background:#fafafa}} figure{{margin:1.5em 0}} img{{max-wi
 
 
 def write_report(outdir: str | Path, *, n_boot: int = 10_000,
-                 extra_rows: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+                 extra_rows: Sequence[ReportRow | Mapping[str, Any]] | None = None) -> dict[str, Any]:
     """Write the report files into ``outdir``; returns their paths (keys md, html, csv, figures), the
     plain-text table (text) and every row (rows).
 
-    ``extra_rows`` (rows with :func:`compute_table`'s keys, e.g. a human study's from
+    ``extra_rows`` (:class:`ReportRow` or mappings with its field names, e.g. a human study's rows from
     :func:`goalassign.study.scoring.study_rows`) are appended to the store's rows.
     """
     out = Path(outdir)

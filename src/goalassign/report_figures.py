@@ -6,8 +6,9 @@
   view radius, makespan and messages against negotiation rounds, and the mean service time of the
   dynamic-world rows; each has a ``has_*_rows`` test of whether the rows give it something to draw.
 
-Each takes report rows (:func:`goalassign.report.compute_table`'s dicts). The bytes are the same on
-every run: no timestamp or Software tag is written.
+Each takes report rows (:class:`~goalassign.report_settings.ReportRow`, or mappings with its field
+names, as a human study's rows come). The bytes are the same on every run: no timestamp or Software tag
+is written.
 """
 
 from __future__ import annotations
@@ -15,11 +16,15 @@ from __future__ import annotations
 import io
 import json
 import math
+from collections.abc import Iterable, Mapping
 from typing import Any
 
 import numpy as np
 
-from .report_settings import group_by_setting, served_text
+from .report_settings import ReportRow, as_rows, group_by_setting, served_text
+
+#: What the figure functions take: typed rows, or mappings with their field names.
+Rows = Iterable[ReportRow | Mapping[str, Any]]
 
 FIG_BY_AGENTS = "fig-gap-by-agents.png"
 FIG_DISTRIBUTION = "fig-gap-distribution.png"
@@ -29,15 +34,15 @@ FIG_SERVICE = "fig-service-time.png"
 
 
 
-def _figure_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+def _figure_rows(rows: Rows) -> list[ReportRow]:
     # The static Optimal row is the reference (its gap is 0 by definition).
-    return [r for r in rows if r["episodes"] and not (r["policy"] == "optimal" and r["column"] == "static")]
+    return [r for r in as_rows(rows) if r.episodes and not (r.policy == "optimal" and r.column == "static")]
 
 
-def fig_gap_by_agents(rows: list[dict[str, Any]]) -> bytes:
+def fig_gap_by_agents(rows: Rows) -> bytes:
     """Grouped bars: mean steps above Optimal by number of agents, one bar per strategy."""
     shown = _figure_rows(rows)
-    ks = sorted({k for r in shown for k in r["gap_by_agents"]})
+    ks = sorted({k for r in shown for k in r.gap_by_agents})
     fig = _new_figure(9, 5.2 + 0.18 * max(0, len(shown) - 3))
     ax = fig.add_subplot(1, 1, 1)
     n = max(1, len(shown))
@@ -45,8 +50,8 @@ def fig_gap_by_agents(rows: list[dict[str, Any]]) -> bytes:
     cmap = _colours(n)
     for j, r in enumerate(shown):
         xs = [i + (j - (n - 1) / 2) * width for i in range(len(ks))]
-        ys = [r["gap_by_agents"].get(k, np.nan) for k in ks]
-        ax.bar(xs, ys, width=width, label=r["strategy"], color=cmap[j])
+        ys = [r.gap_by_agents.get(k, np.nan) for k in ks]
+        ax.bar(xs, ys, width=width, label=r.strategy, color=cmap[j])
     ax.set_xticks(range(len(ks)), [str(k) for k in ks])
     ax.set_xlabel("number of agents")
     ax.set_ylabel("mean steps above Optimal")
@@ -58,19 +63,19 @@ def fig_gap_by_agents(rows: list[dict[str, Any]]) -> bytes:
     return _png(fig)
 
 
-def fig_gap_distribution(rows: list[dict[str, Any]]) -> bytes:
+def fig_gap_distribution(rows: Rows) -> bytes:
     """Box plots of the per-world makespan gap to Optimal, one per strategy."""
-    shown = [r for r in _figure_rows(rows) if r["gaps"]]
+    shown = [r for r in _figure_rows(rows) if r.gaps]
     fig = _new_figure(9, 0.9 + 0.5 * max(1, len(shown)))
     ax = fig.add_subplot(1, 1, 1)
     # Step-limit failures (counted as the limit) would stretch the axis and squash every box: they
     # are left out of the boxes and counted at the right edge instead.
-    kept = [[g for g, f in zip(r["gaps"], r.get("gap_failed") or [False] * len(r["gaps"]), strict=True) if not f]
+    kept = [[g for g, f in zip(r.gaps, r.gap_failed or (False,) * len(r.gaps), strict=True) if not f]
             for r in shown]
-    n_failed = [len(r["gaps"]) - len(k) for r, k in zip(shown, kept, strict=True)]
+    n_failed = [len(r.gaps) - len(k) for r, k in zip(shown, kept, strict=True)]
     if shown:
         data = [k or [math.nan] for k in kept][::-1]
-        labels = [f"{r['strategy']} (n={len(k)})" for r, k in zip(shown, kept, strict=True)][::-1]
+        labels = [f"{r.strategy} (n={len(k)})" for r, k in zip(shown, kept, strict=True)][::-1]
         bp = ax.boxplot(data, orientation="horizontal", patch_artist=True, showmeans=True,
                         medianprops={"color": "black"},
                         meanprops={"marker": "D", "markerfacecolor": "white", "markeredgecolor": "black",
@@ -98,18 +103,21 @@ VIEW_KEYS = ("view_radius", "goals_known")
 ROUND_KEYS = ("protocol", "rounds", "message_tokens")
 
 
-def _family(r: dict[str, Any], drop: tuple[str, ...]) -> str:
-    opts = {k: v for k, v in (r.get("options") or {}).items() if k not in drop}
+def _family(r: ReportRow, drop: tuple[str, ...]) -> str:
+    opts = {k: v for k, v in (r.options or {}).items() if k not in drop}
     return json.dumps(opts, sort_keys=True, default=str)
 
 
-def _plotted(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    return [r for r in rows if r.get("options") is not None and r.get("setting") is not None and r["episodes"]
-            and not math.isnan(r["mean"])]
+def _plotted(rows: Rows) -> list[ReportRow]:
+    return [r for r in as_rows(rows) if r.options is not None and r.episodes and not math.isnan(r.mean)]
 
 
-def _yerr(rs: list[dict[str, Any]]) -> list[list[float]]:
-    return [[r["mean"] - r["ci_low"] for r in rs], [r["ci_high"] - r["mean"] for r in rs]]
+def _option(r: ReportRow, key: str) -> Any:
+    return (r.options or {}).get(key)
+
+
+def _yerr(rs: list[ReportRow]) -> list[list[float]]:
+    return [[r.mean - r.ci_low for r in rs], [r.ci_high - r.mean for r in rs]]
 
 
 def _new_figure(width: float, height: float) -> Any:
@@ -130,20 +138,20 @@ def _png(fig: Any) -> bytes:
     return buf.getvalue()
 
 
-def has_view_rows(rows: list[dict[str, Any]]) -> bool:
+def has_view_rows(rows: Rows) -> bool:
     """Whether :func:`fig_view_radius` has something to draw (a row with a view radius)."""
-    return any(r["setting"].view_radius is not None for r in _plotted(rows))
+    return any(r.setting.view_radius is not None for r in _plotted(rows))
 
 
-def fig_view_radius(rows: list[dict[str, Any]], size: int) -> bytes:
+def fig_view_radius(rows: Rows, size: int) -> bytes:
     """Mean makespan (95% CI) against view radius, one line per strategy family (greedy, each LLM
     configuration; goals known or not). The family's full-information row is the point at R = N - 1
     (there an agent sees the whole grid), and Optimal is a dashed reference line."""
     shown = _plotted(rows)
-    full: dict[str, dict[str, Any]] = {}
-    lines: dict[tuple[str, bool], list[dict[str, Any]]] = {}
+    full: dict[str, ReportRow] = {}
+    lines: dict[tuple[str, bool], list[ReportRow]] = {}
     for r in shown:
-        st = r["setting"]
+        st = r.setting
         if st.view_radius is None:
             full.setdefault(_family(r, VIEW_KEYS), r)
         else:
@@ -154,20 +162,20 @@ def fig_view_radius(rows: list[dict[str, Any]], size: int) -> bytes:
     colours = _colours(max(1, len(lines)))
     xs_all: set[int] = {x_full}
     for j, ((fam, known), rs) in enumerate(lines.items()):
-        rs = sorted(rs, key=lambda r: r["setting"].view_radius)
-        xs = [min(x_full, int(r["setting"].view_radius)) for r in rs]
+        rs = sorted(rs, key=lambda r: r.setting.view_radius or 0)
+        xs = [min(x_full, int(r.setting.view_radius or 0)) for r in rs]
         base = full.get(fam)
         if base is not None:
             rs, xs = [*rs, base], [*xs, x_full]
         xs_all.update(xs)
-        name = base["strategy"] if base is not None else f"{rs[0].get('policy')}, rank {rs[0]['options'].get('ranking')}"
+        name = base.strategy if base is not None else f"{rs[0].policy}, rank {_option(rs[0], 'ranking')}"
         label = name + (", goals known" if known else ", goals seen")
-        ax.errorbar(xs, [r["mean"] for r in rs], yerr=_yerr(rs), marker="o", capsize=3, color=colours[j],
+        ax.errorbar(xs, [r.mean for r in rs], yerr=_yerr(rs), marker="o", capsize=3, color=colours[j],
                     label=label)
     for r in shown:
-        if r.get("policy") == "optimal" and r["setting"].paper:
-            ax.axhline(r["mean"], color="black", linestyle="--", linewidth=1,
-                       label=f"{r['strategy']} (full information)")
+        if r.policy == "optimal" and r.setting.paper:
+            ax.axhline(r.mean, color="black", linestyle="--", linewidth=1,
+                       label=f"{r.strategy} (full information)")
             break
     ticks = sorted(xs_all)
     ax.set_xticks(ticks, [f"{x}\n(full)" if x == x_full else str(x) for x in ticks])
@@ -179,22 +187,22 @@ def fig_view_radius(rows: list[dict[str, Any]], size: int) -> bytes:
     return _png(fig)
 
 
-def has_round_rows(rows: list[dict[str, Any]]) -> bool:
+def has_round_rows(rows: Rows) -> bool:
     """Whether :func:`fig_negotiation_rounds` has something to draw (a negotiate row)."""
-    return any(r["setting"].negotiate for r in _plotted(rows))
+    return any(r.setting.negotiate for r in _plotted(rows))
 
 
-def fig_negotiation_rounds(rows: list[dict[str, Any]]) -> bytes:
+def fig_negotiation_rounds(rows: Rows) -> bytes:
     """Mean makespan (95% CI) and messages per episode against negotiation rounds, one line per strategy
     family; the family's one-round row is the point at 0 rounds."""
     shown = _plotted(rows)
-    lines: dict[str, list[tuple[int, dict[str, Any]]]] = {}
+    lines: dict[str, list[tuple[int, ReportRow]]] = {}
     for r in shown:
-        if r["setting"].negotiate:
-            lines.setdefault(_family(r, ROUND_KEYS), []).append((int(r["setting"].rounds), r))
+        if r.setting.negotiate:
+            lines.setdefault(_family(r, ROUND_KEYS), []).append((int(r.setting.rounds or 0), r))
     for r in shown:
         fam = _family(r, ROUND_KEYS)
-        if (r["options"].get("protocol", "one-round") == "one-round" and fam in lines
+        if ((r.options or {}).get("protocol", "one-round") == "one-round" and fam in lines
                 and all(x != 0 for x, _ in lines[fam])):
             lines[fam].append((0, r))
     fig = _new_figure(11, 4.8)
@@ -206,10 +214,10 @@ def fig_negotiation_rounds(rows: list[dict[str, Any]]) -> bytes:
         xs, rs = [x for x, _ in pts], [r for _, r in pts]
         xs_all.update(xs)
         base = next((r for x, r in pts if x == 0), None)
-        label = (base or rs[0])["strategy"]
-        ax.errorbar(xs, [r["mean"] for r in rs], yerr=_yerr(rs), marker="o", capsize=3, color=colours[j],
+        label = (base or rs[0]).strategy
+        ax.errorbar(xs, [r.mean for r in rs], yerr=_yerr(rs), marker="o", capsize=3, color=colours[j],
                     label=label)
-        ax2.plot(xs, [0.0 if x == 0 else (r.get("messages") or 0.0) for x, r in pts], marker="o",
+        ax2.plot(xs, [0.0 if x == 0 else (r.messages or 0.0) for x, r in pts], marker="o",
                  color=colours[j], label=label)
     ticks = sorted(xs_all)
     for a in (ax, ax2):
@@ -224,36 +232,42 @@ def fig_negotiation_rounds(rows: list[dict[str, Any]]) -> bytes:
     return _png(fig)
 
 
-def has_service_rows(rows: list[dict[str, Any]]) -> bool:
+def has_service_rows(rows: Rows) -> bool:
     """Whether :func:`fig_service_time` has something to draw (a row with service times)."""
-    return any(r.get("service_mean") is not None for r in rows)
+    return any(r.service_mean is not None for r in as_rows(rows))
 
 
-def fig_service_time(rows: list[dict[str, Any]]) -> bytes:
+def _service_bounds(r: ReportRow) -> tuple[float, float, float]:
+    """A row's mean service time and its CI (the row has one: :func:`has_service_rows`)."""
+    assert r.service_mean is not None and r.service_mean_low is not None and r.service_mean_high is not None
+    return r.service_mean, r.service_mean_low, r.service_mean_high
+
+
+def fig_service_time(rows: Rows) -> bytes:
     """Mean service time per goal (steps from its appearance to the arrival that serves it), 95% CI over
     worlds, one bar per row with service times (the dynamic settings), grouped by setting."""
-    shown = [r for _, group in group_by_setting([r for r in rows if r.get("service_mean") is not None])
+    shown = [r for _, group in group_by_setting([r for r in as_rows(rows) if r.service_mean is not None])
              for r in group]
-    settings = {r.get("setting") for r in shown}
+    settings = {r.setting for r in shown}
     fig = _new_figure(9, 1.2 + 0.45 * max(1, len(shown)))
     ax = fig.add_subplot(1, 1, 1)
     ys = list(range(len(shown), 0, -1))
-    labels = [r["strategy"] + (f" - {r['setting'].label()}" if len(settings) > 1 else "") for r in shown]
-    means = [r["service_mean"] for r in shown]
-    err = [[r["service_mean"] - r["service_mean_low"] for r in shown],
-           [r["service_mean_high"] - r["service_mean"] for r in shown]]
+    labels = [r.strategy + (f" - {r.setting.label()}" if len(settings) > 1 else "") for r in shown]
+    bounds = [_service_bounds(r) for r in shown]
+    means = [m for m, _, _ in bounds]
+    err = [[m - lo for m, lo, _ in bounds], [hi - m for m, _, hi in bounds]]
     ax.barh(ys, means, xerr=err, color=_colours(max(1, len(shown)))[: len(shown)], alpha=0.8, capsize=3)
-    for y, r in zip(ys, shown, strict=True):
+    for y, r, (_, _, high) in zip(ys, shown, bounds, strict=True):
         extra = []
-        if r.get("goals_served") is not None:
+        if r.goals_served is not None:
             extra.append(f"served {served_text(r)}")
-        if r.get("throughput_100") is not None:
-            extra.append(f"{r['throughput_100']:.1f} / 100 steps")
+        if r.throughput_100 is not None:
+            extra.append(f"{r.throughput_100:.1f} / 100 steps")
         if extra:
-            ax.annotate(", ".join(extra), (r["service_mean_high"], y), xytext=(6, 0), textcoords="offset points",
+            ax.annotate(", ".join(extra), (high, y), xytext=(6, 0), textcoords="offset points",
                         va="center", fontsize=7)
     if shown:
-        ax.set_xlim(0, 1.45 * max(r["service_mean_high"] for r in shown))
+        ax.set_xlim(0, 1.45 * max(hi for _, _, hi in bounds))
     ax.set_yticks(ys, labels, fontsize=8)
     ax.set_xlabel("mean service time per goal (steps from appearance to arrival), 95% CI over worlds")
     ax.set_title("Service time in the dynamic settings")

@@ -1,5 +1,7 @@
-"""Report rows by setting: the conditions a row ran under, and its rows grouped by them.
+"""Report rows and their settings: the typed row, the conditions it ran under, and rows grouped by them.
 
+A :class:`ReportRow` is one line of the report's table (a strategy's numbers, or a human study's row);
+:func:`as_row` makes one from a mapping with its field names (the form a human study's rows come in).
 A :class:`Setting` is what must be the same for two rows to be compared (information, protocol, world,
 navigation); :func:`setting_of` reads it from a strategy's options and its episodes' stats, and
 :func:`group_by_setting` orders a report's rows into one group per setting, the paper's first.
@@ -7,8 +9,8 @@ navigation); :func:`setting_of` reads it from a strategy's options and its episo
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 from .spec import StrategySpec
@@ -120,17 +122,114 @@ def setting_of(spec: StrategySpec | None, stats: Iterable[Mapping[str, Any]] = (
     )
 
 
-def group_by_setting(rows: list[dict[str, Any]]) -> list[tuple[Setting, list[dict[str, Any]]]]:
+@dataclass(frozen=True)
+class ReportRow:
+    """One row of the report's table: a strategy's numbers over its worlds (or a human study's row).
+
+    Means and CIs are over worlds (trials of a world averaged first); the gap is paired with each
+    world's optimal makespan. NaN where a number is undefined (no episode, no optimal makespan),
+    None where a row has no such stat (no LLM calls, no messages, a static world).
+    """
+
+    #: The name every output shows (:func:`goalassign.report.row_label`: a stand-in and a partial
+    #: world count say so).
+    strategy: str
+    #: The column it is scored on (:mod:`goalassign.scoring`): static, reference or executed.
+    column: str
+    mean: float
+    ci_low: float
+    ci_high: float
+    gap: float
+    gap_low: float
+    gap_high: float
+    #: Share of episodes at the optimum (percent), and the Optimal mean on this row's worlds.
+    optimal_pct: float
+    optimal_same_worlds: float
+    failures: int
+    collisions: int
+    worlds: int
+    episodes: int
+    #: The name the experiment file gave (empty for a row without a stored strategy).
+    name: str = ""
+    #: LLM answers (fresh or cached), prompt plus completion tokens and cost, None without LLM calls.
+    calls: float | None = None
+    tokens: float | None = None
+    cost_usd: float | None = None
+    #: The paper's Table I value and its key (:data:`goalassign.scoring.PAPER`), None beside other rows.
+    paper: float | None = None
+    paper_row: str | None = None
+    #: The model that actually ran ("-" for none).
+    model: str = "-"
+    note: str = ""
+    skipped: bool = False
+    #: A stand-in model ran in place of the one the row names.
+    fallback: bool = False
+    policy: str | None = None
+    #: The row ran on fewer worlds than the most any row ran on.
+    partial: bool = False
+    #: The defined per-world gaps, whether each world's episode hit the step limit, the mean gap by
+    #: number of agents.
+    gaps: tuple[float, ...] = ()
+    gap_failed: tuple[bool, ...] = ()
+    gap_by_agents: Mapping[int, float] = field(default_factory=dict)
+    setting: Setting = Setting()
+    #: The stored strategy's options (None for a row without one).
+    options: Mapping[str, Any] | None = None
+    #: Setting-specific means per episode (None where no episode has the stat).
+    messages: float | None = None
+    message_tokens: float | None = None
+    invalid_moves: float | None = None
+    nav_calls: float | None = None
+    goals_served: float | None = None
+    goals_total: float | None = None
+    throughput_100: float | None = None
+    #: The largest service time of any episode, and the mean over worlds with its 95% CI.
+    service_max: int | None = None
+    service_mean: float | None = None
+    service_mean_low: float | None = None
+    service_mean_high: float | None = None
+    service_worlds: int = 0
+
+    @property
+    def pipeline_check(self) -> bool:
+        """A stand-in model ran: the row checks that the pipeline runs, not what the named model does."""
+        return self.fallback
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any]) -> ReportRow:
+        """A row from a mapping with its field names (other keys are ignored, e.g. a study's
+        ``participants``)."""
+        names = {f.name for f in fields(cls)}
+        kw = {k: v for k, v in data.items() if k in names}
+        for key in ("gaps", "gap_failed"):
+            if key in kw:
+                kw[key] = tuple(kw[key] or ())
+        if kw.get("setting") is None:
+            kw.pop("setting", None)
+        return cls(**kw)
+
+
+def as_row(r: ReportRow | Mapping[str, Any]) -> ReportRow:
+    """``r`` as a :class:`ReportRow` (a mapping is read by :meth:`ReportRow.from_mapping`)."""
+    return r if isinstance(r, ReportRow) else ReportRow.from_mapping(r)
+
+
+def as_rows(rows: Iterable[ReportRow | Mapping[str, Any]]) -> list[ReportRow]:
+    """Each of ``rows`` as a :class:`ReportRow` (:func:`as_row`)."""
+    return [as_row(r) for r in rows]
+
+
+def group_by_setting(rows: Sequence[ReportRow]) -> list[tuple[Setting, list[ReportRow]]]:
     """The rows by setting: the paper's first, then in the order a setting's first row appears."""
-    groups: dict[Setting, list[dict[str, Any]]] = {}
+    groups: dict[Setting, list[ReportRow]] = {}
     for r in rows:
-        groups.setdefault(r.get("setting") or Setting(), []).append(r)
+        groups.setdefault(r.setting, []).append(r)
     return sorted(groups.items(), key=lambda kv: not kv[0].paper)
 
 
-def served_text(r: dict[str, Any]) -> str:
+def served_text(r: ReportRow) -> str:
     """A dynamic-setting row's goals served per episode, e.g. "12.5 of 14.0" ("-" without the stat)."""
-    if r.get("goals_served") is None:
+    if r.goals_served is None:
         return "-"
-    total = r.get("goals_total")
-    return f"{r['goals_served']:.1f}" + ("" if total is None else f" of {total:.1f}")
+    total = r.goals_total
+    return f"{r.goals_served:.1f}" + ("" if total is None else f" of {total:.1f}")
