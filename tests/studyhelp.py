@@ -132,3 +132,49 @@ def run_main(*args: str) -> tuple[int, str, str]:
         except SystemExit as exc:
             code = int(exc.code or 0)
     return code, out.getvalue(), err.getvalue()
+
+
+def chrome_binaries() -> tuple[str, str] | None:
+    """(chromium, chromedriver) from PATH (Debian's packages), or None."""
+    import shutil
+
+    browser = shutil.which("chromium") or shutil.which("chromium-browser")
+    driver = shutil.which("chromedriver")
+    return (browser, driver) if browser and driver else None
+
+
+@contextmanager
+def chrome(profile: Path) -> Iterator[Any]:
+    """A headless Chromium at 1280x800 driven by Selenium (the caller skips when it is not installed)."""
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    found = chrome_binaries()
+    assert found is not None
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = found[0]
+    for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                 "--no-first-run", "--window-size=1280,800", "--hide-scrollbars", f"--user-data-dir={profile}"):
+        opts.add_argument(flag)
+    drv = webdriver.Chrome(options=opts, service=Service(executable_path=found[1]))
+    drv.set_page_load_timeout(30)
+    try:
+        yield drv
+    finally:
+        drv.quit()
+
+
+def wait_for(drv: Any, cond: Any, timeout: float = 20) -> Any:
+    """Selenium's WebDriverWait(...).until(cond)."""
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    return WebDriverWait(drv, timeout).until(cond)
+
+
+def visible(drv: Any, element_id: str) -> Any:
+    """The element with ``element_id`` once it is displayed."""
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support import expected_conditions as ec
+
+    return wait_for(drv, ec.visibility_of_element_located((By.ID, element_id)))

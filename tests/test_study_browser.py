@@ -78,8 +78,12 @@ def _peek(server: Any, token: str) -> dict[str, Any]:
 
 
 def _wait_task(drv: Any, server: Any, token: str, previous: int | None) -> dict[str, Any]:
-    """Wait until the page shows a task other than ``previous`` (or the done screen); its JSON."""
+    """Wait until the page shows a task other than ``previous`` (or the done screen); its JSON.
+    The practice world's feedback screen is passed with its Continue button."""
     def ready(d: Any) -> Any:
+        if d.find_element("id", "feedback").is_displayed():  # after the practice world: its feedback, then on
+            d.find_element("id", "feedback-next").click()
+            return False
         data = _peek(server, token)
         if data.get("done"):
             return data if d.find_element("id", "done").is_displayed() else False
@@ -261,8 +265,8 @@ def test_agent_study_by_keyboard(driver: Any, tmp_path: Path) -> None:
     assert {(w, a): v["ranking"] for (_p, w, a), v in stored.items()} == rankings
 
     # each world: rankings resolved by agent index, walked by the reference simulation
-    from goalassign.policies.base import Policy, Ranking
     from goalassign.execution import run_episode
+    from goalassign.policies.base import Policy, Ranking
 
     class Fixed(Policy):
         def __init__(self, r: dict[int, list[int]]) -> None:
