@@ -9,7 +9,10 @@ makes no model call the second time.
 
 Safe for concurrent use by threads and processes: one connection per thread
 and process, WAL journal, a busy timeout, and one short transaction per read
-or write. Only successful answers are stored.
+or write. Opening waits on SQLite's lock and never fails on it: each
+connection checks the file and creates the table in one ``BEGIN IMMEDIATE``
+transaction (:func:`goalassign.db.connect`), so many workers may open a new
+cache file at once. Only successful answers are stored.
 
 Default file: ``$GOALASSIGN_CACHE``, else ``~/.cache/goalassign/llm-cache.sqlite``.
 """
@@ -53,6 +56,12 @@ def _only_answers(con: sqlite3.Connection) -> None:
         raise sqlite3.DatabaseError(f"it is another database (tables {', '.join(sorted(tables))[:120]})")
 
 
+def _create_table(con: sqlite3.Connection) -> None:
+    """The cache's one table (in the transaction of :func:`_only_answers`; nothing if it exists)."""
+    con.execute("CREATE TABLE IF NOT EXISTS answers ("
+                " key TEXT PRIMARY KEY, value TEXT NOT NULL, created REAL NOT NULL)")
+
+
 class Cache:
     """``get(key)`` / ``put(key, value)`` of JSON-able dicts in one SQLite file."""
 
@@ -62,21 +71,18 @@ class Cache:
         self._pid = os.getpid()
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            con = self._conn()
-            con.execute(
-                "CREATE TABLE IF NOT EXISTS answers ("
-                " key TEXT PRIMARY KEY, value TEXT NOT NULL, created REAL NOT NULL)"
-            )
+            self._conn()
         except (sqlite3.Error, OSError) as exc:
             self.close()
             raise InputError(f"cannot use this file as the LLM answer cache: {' '.join(str(exc).split())[:200]}",
                              self.path) from None
 
     def _conn(self) -> sqlite3.Connection:
+        """This thread's connection, opened (checked, table created) on its first use."""
         con: sqlite3.Connection | None = getattr(self._local, "con", None)
         if con is None or self._pid != os.getpid():  # after fork: never reuse the parent's connection
             self._pid = os.getpid()
-            con = connect(self.path, check=_only_answers)
+            con = connect(self.path, check=_only_answers, setup=_create_table)
             self._local.con = con
         return con
 
