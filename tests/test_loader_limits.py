@@ -76,6 +76,8 @@ HOSTILE = {
     "binary.yaml": GOOD + "meta: {blob: !!binary aGVsbG8=}\n",
     "python.yaml": GOOD.replace("size: 6", "size: !!python/object/apply:os.getpid []"),
     "two-docs.yaml": GOOD + "---\n" + GOOD,
+    "equal-keys.yaml": GOOD + "meta: {1: a, true: b}\n",
+    "equal-keys-float.yaml": GOOD + "meta: {1.0: a, 1: b}\n",
 }
 
 
@@ -85,7 +87,7 @@ def test_hostile_file_is_one_line(name: str, tmp_path: Path, capsys: pytest.Capt
     p.write_text(HOSTILE[name])
     line = refused(p, capsys)
     expect = {"deep": "nest", "bigint": "number of", "bomb": "alias", "dup": "duplicate key", "binary": "tag",
-              "python": "tag", "two-docs": "one YAML document"}
+              "python": "tag", "two-docs": "one YAML document", "equal-keys": "the same key once loaded"}
     assert expect[next(k for k in expect if name.startswith(k))] in line
 
 
@@ -261,6 +263,16 @@ def test_fuzz_bad_files_are_data_or_one_line(tmp_path_factory: pytest.TempPathFa
     except ScenarioError as exc:
         msg = str(exc)
         assert "\n" not in msg and len(msg) < 300 + len(str(p)), msg
+
+
+def test_keys_equal_in_python_are_named_as_such() -> None:
+    """``1`` and ``true`` are two YAML keys but one Python key: refused, saying so (not as a duplicate key,
+    which the file does not have), and a real duplicate is still called one."""
+    with pytest.raises(InputError, match=r"line 1: keys 1 and True are the same key once loaded .*quote them"):
+        parse_data("meta: {1: a, true: b}")
+    with pytest.raises(InputError, match="line 2: duplicate key 'a'"):
+        parse_data("x: 1\nmeta: {a: 1, a: 2}")
+    assert parse_data("meta: {'1': a, 'true': b, 1: c}") == {"meta": {"1": "a", "true": "b", 1: "c"}}
 
 
 # ------------------------------------------------------------------ other inputs that were silently accepted

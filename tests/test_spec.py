@@ -93,3 +93,70 @@ def test_integer_options_are_strict() -> None:
     for field in ("max_steps", "max_tokens", "max_retries", "concurrency", "llm_seed", "n_ctx"):
         with pytest.raises(ValidationError, match="valid integer"):
             StrategySpec(policy="llm", **{field: True})
+
+
+#: Fingerprints of classical strategies as stored runs hold them (computed before the spec's fields were
+#: generated from goalassign.vocab.STRATEGY_OPTIONS): a change here would orphan every stored run.
+STORED_FINGERPRINTS = [
+    ({'policy': 'optimal'}, '2aab7ea228cc4508'),
+    ({'policy': 'min-sum'}, 'b5368228f0e60675'),
+    ({'policy': 'greedy'}, '44b3785d7e5ae7d3'),
+    ({'policy': 'random'}, '736cd195342b318d'),
+    ({'policy': 'auction'}, '14e8b7de2dbb8787'),
+    ({'policy': 'cbaa'}, 'bf06187e6fd5f7fb'),
+    ({'policy': 'bottleneck'}, '010b9f15368b7bac'),
+    ({'policy': 'greedy', 'ranking': 'once'}, 'aee6ea860d612c54'),
+    ({'policy': 'greedy', 'execution': 'mapf', 'mapf_solver': 'pibt'}, '7ef22918666f7648'),
+    ({'policy': 'greedy', 'protocol': 'negotiate'}, '75afd3878e6537a3'),
+    ({'policy': 'greedy', 'protocol': 'negotiate', 'rounds': 3, 'message_tokens': 10}, '24a7caa66467be60'),
+    ({'policy': 'greedy', 'view_radius': 3, 'goals_known': True}, '2bfe22db081bd9ec'),
+    ({'policy': 'greedy', 'stream_goals': 5, 'stream_rate': 2.0}, '459d7a2e73a924a2'),
+    ({'policy': 'greedy', 'stream_goals': 5, 'stream_rate': 2}, '459d7a2e73a924a2'),
+    ({'policy': 'greedy', 'ranking': 'once', 'lost_target': 'walk'}, '6cc6b67fbad1d877'),
+    ({'policy': 'random', 'information': 'restricted'}, '2d517ebc5a8d7e36'),
+    ({'policy': 'greedy', 'max_steps': 50}, 'd22d97ece045e90d'),
+    ({'policy': 'auction', 'protocol': 'two-round', 'execution': 'strict'}, '029e7a4baef6ab3b'),
+]
+
+
+def test_stored_fingerprints_do_not_change() -> None:
+    for data, fingerprint in STORED_FINGERPRINTS:
+        assert StrategySpec(**data).fingerprint() == fingerprint, data
+
+
+def test_spec_defaults_and_bounds_come_from_the_vocabulary() -> None:
+    """Every field's description, default and bounds are the vocabulary's table, and the resolved defaults
+    are its DEFAULT_* constants (the one place they are written)."""
+    from goalassign import vocab
+
+    assert set(StrategySpec.model_fields) == set(vocab.STRATEGY_OPTIONS)
+    for name, info in vocab.STRATEGY_OPTIONS.items():
+        field = StrategySpec.model_fields[name]
+        assert field.description == info.described(), name
+        assert field.is_required() == info.required and (info.required or field.default == info.default), name
+    spec = StrategySpec(policy="llm", protocol="negotiate")
+    assert spec.resolved_negotiation() == (vocab.DEFAULT_ROUNDS, vocab.DEFAULT_MESSAGE_TOKENS) == (1, 64)
+    assert spec.resolved_timeout() == vocab.DEFAULT_TIMEOUT == 120.0
+    assert spec.resolved_max_retries() == vocab.DEFAULT_MAX_RETRIES == 3
+    assert StrategySpec(policy="greedy", ranking="once").resolved_lost_target() == vocab.DEFAULT_LOST_TARGET
+    assert StrategySpec(policy="greedy").mapf_solver == vocab.DEFAULT_MAPF_SOLVER
+    assert StrategySpec(policy="greedy").max_steps == vocab.DEFAULT_MAX_STEPS
+
+
+def test_experiment_file_values_outside_the_bounds_are_refused(tmp_path: Path) -> None:
+    """The same bounds hold in experiment files: infinite or NaN floats, huge retries, empty strings, a
+    string where a boolean belongs."""
+    import pytest
+
+    from goalassign.errors import InputError
+    from goalassign.experiment.config import load_experiment
+
+    for option, message in [("timeout: .inf", "timeout"), ("timeout: .nan", "timeout"),
+                            ("temperature: .nan", "temperature"), ("max_retries: 1000000", "max_retries"),
+                            ("template: ''", "template"), ("base_url: ''", "base_url"),
+                            ("image: 'yes'", "image"), ("llm_seed: -1", "llm_seed")]:
+        f = tmp_path / "e.yaml"
+        f.write_text("worlds: {preset: paper, count: 1}\nstrategies:\n"
+                     f"  - {{name: m, policy: llm, {option}}}\n")
+        with pytest.raises(InputError, match=message):
+            load_experiment(f)
