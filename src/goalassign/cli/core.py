@@ -262,9 +262,11 @@ def simulate(files: tuple[str, ...], map_file: str | None, scen_file: str | None
 
     The JSON line has file, strategy, makespan, failed, collisions,
     finished_on (agent -> goal letter), arrivals (agent -> step), the t=0
-    assignment, its static makespan and the optimal makespan. LLM strategies
-    add calls, cache_hits, retries, prompt_tokens, completion_tokens, cost_usd
-    and the count of each answer status (status_ok / _repaired / _fallback).
+    assignment, its static makespan, the optimal makespan and the count of
+    each ranking status (status_ok / _repaired / _fallback / _truncated; every
+    ranking of a classical policy is ok, so its status_ok counts its rankings).
+    LLM strategies add calls, cache_hits, retries, prompt_tokens,
+    completion_tokens and cost_usd.
     """
     from ..execution import run_strategy
 
