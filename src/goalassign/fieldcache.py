@@ -35,8 +35,6 @@ different components gets a finite bound; only a field says -1.
 
 from __future__ import annotations
 
-from collections import OrderedDict
-
 import numpy as np
 
 from .distance import UNREACHABLE, distance_fields, field_dtype
@@ -80,12 +78,16 @@ class FieldCache:
         self.field_bytes = int(self.box.size * self.dtype.itemsize)
         self.limit_bytes = int(limit_bytes)
         self.size = blocked.shape[0]
-        #: Most fields held at once (at least 1).
-        self.capacity = max(1, self.limit_bytes // self.field_bytes)
-        #: Row ``i`` holds the field of the cell whose key maps to ``i`` in the LRU order.
+        #: Most fields held at once: what the limit holds (at least 1), and never more than there are free cells.
+        self.capacity = max(1, min(self.limit_bytes // self.field_bytes, int((~self.box).sum())))
         self.slab = np.empty((self.capacity, self.box.size), dtype=self.dtype)
-        self._rows: OrderedDict[int, int] = OrderedDict()  # key (flat box cell) -> slab row, oldest first
-        self._spare = list(range(self.capacity - 1, -1, -1))
+        # LRU by stamps: the slab row of each box cell's field (-1: none), the cell of each row (-1: spare),
+        # and when each row was last asked for (0: never).
+        self._row_of = np.full(self.box.size, -1, dtype=np.int64)
+        self._key_of = np.full(self.capacity, -1, dtype=np.int64)
+        self._used = np.zeros(self.capacity, dtype=np.int64)
+        self._clock = 0
+        self._free_key = ~self.box.ravel()
         self.hits = 0
         self.misses = 0
         self.evictions = 0
@@ -93,24 +95,30 @@ class FieldCache:
     @property
     def bytes(self) -> int:
         """Bytes of the fields held now."""
-        return len(self._rows) * self.field_bytes
+        return len(self) * self.field_bytes
 
     def __len__(self) -> int:
-        return len(self._rows)
+        return int((self._key_of >= 0).sum())
 
     def __contains__(self, cell: tuple[int, int]) -> bool:
-        return self._key(cell) in self._rows
-
-    def _key(self, cell: tuple[int, int] | np.ndarray) -> int:
-        r, c = int(cell[0]) - self.origin[0], int(cell[1]) - self.origin[1]
-        if not (0 <= r < self.shape[0] and 0 <= c < self.shape[1]) or self.box[r, c]:
-            raise ValueError(f"cell {[int(cell[0]), int(cell[1])]} is not a free cell of the grid")
-        return r * self.shape[1] + c
+        return bool(self._row_of[self._keys(np.asarray([cell]))[0]] >= 0)
 
     def local(self, cells: np.ndarray) -> np.ndarray:
         """Flat indices of ``(m, 2)`` grid cells in the stored box (the column of a :attr:`slab` row)."""
         rc = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
         return (rc[:, 0] - self.origin[0]) * self.shape[1] + (rc[:, 1] - self.origin[1])
+
+    def _keys(self, cells: np.ndarray) -> np.ndarray:
+        """:meth:`local` of cells that must be free cells of the box (the first other one raises ValueError)."""
+        rc = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+        r, c = rc[:, 0] - self.origin[0], rc[:, 1] - self.origin[1]
+        ok = (r >= 0) & (r < self.shape[0]) & (c >= 0) & (c < self.shape[1])
+        keys = np.where(ok, r * self.shape[1] + c, 0)
+        ok &= self._free_key[keys]
+        if not ok.all():
+            bad = rc[int(np.flatnonzero(~ok)[0])].tolist()
+            raise ValueError(f"cell {bad} is not a free cell of the grid")
+        return keys
 
     def rows(self, cells: np.ndarray) -> np.ndarray:
         """The :attr:`slab` row of each of ``(m, 2)`` cells' fields, the missing ones computed in one threaded
@@ -118,28 +126,29 @@ class FieldCache:
 
         Raises ValueError when the cells have more distinct fields than :attr:`capacity`.
         """
-        keys = [self._key(c) for c in np.asarray(cells).reshape(-1, 2)]
-        wanted = dict.fromkeys(keys)
-        if len(wanted) > self.capacity:
-            raise ValueError(f"{len(wanted)} distinct fields asked for at once; the cache holds "
+        keys = self._keys(cells)
+        wanted = np.unique(keys)
+        if wanted.size > self.capacity:
+            raise ValueError(f"{wanted.size} distinct fields asked for at once; the cache holds "
                              f"{self.capacity} ({human_bytes(self.limit_bytes)}): raise its limit")
-        missing = [k for k in wanted if k not in self._rows]
-        self.misses += len(missing)
-        self.hits += len(keys) - len(missing)
-        for k in wanted:  # the ones asked for are the most recent now, so none of them is evicted below
-            if k in self._rows:
-                self._rows.move_to_end(k)
-        if missing:
-            src = np.stack(np.divmod(np.asarray(missing, dtype=np.int64), self.shape[1]), axis=1)
-            block = distance_fields(self.box, src, self.dtype).reshape(len(missing), -1)
-            for i, k in enumerate(missing):
-                if not self._spare:
-                    self._spare.append(self._rows.popitem(last=False)[1])
-                    self.evictions += 1
-                row = self._spare.pop()
-                self.slab[row] = block[i]
-                self._rows[k] = row
-        return np.asarray([self._rows[k] for k in keys], dtype=np.int64)
+        self._clock += 1
+        have = self._row_of[wanted]
+        self._used[have[have >= 0]] = self._clock  # the ones asked for are the most recent: never evicted below
+        missing = wanted[have < 0]
+        self.misses += int(missing.size)
+        self.hits += int(keys.size - missing.size)
+        if missing.size:
+            # The least recently used rows (spare rows have stamp 0, so they go first).
+            take = np.argpartition(self._used, missing.size - 1)[: missing.size]
+            old = self._key_of[take]
+            self.evictions += int((old >= 0).sum())
+            self._row_of[old[old >= 0]] = -1
+            src = np.stack(np.divmod(missing, self.shape[1]), axis=1)
+            self.slab[take] = distance_fields(self.box, src, self.dtype).reshape(missing.size, -1)
+            self._key_of[take] = missing
+            self._row_of[missing] = take
+            self._used[take] = self._clock
+        return self._row_of[keys]
 
     def field(self, cell: tuple[int, int] | np.ndarray) -> np.ndarray:
         """The ``shape`` field of BFS distances from ``cell`` (a free cell), -1 where unreachable (a copy)."""

@@ -1,0 +1,340 @@
+"""Lifelong episodes: a closed-loop task pool, a scheduler, PIBT moves and a fixed horizon (issue 20).
+
+The problem is a scenario with a task list (:mod:`goalassign.tasks`, e.g. a LoRR
+problem read by :mod:`goalassign.lorr`): agents on their start cells, tasks in
+list order, ``task_pool`` of them revealed at any time. For ``horizon`` steps:
+
+1. **Assign.** Free agents (no task) and open tasks (revealed, nobody's) are
+   matched by the scheduler. The cost of agent ``a`` for task ``j`` is the summed
+   BFS distance ``a -> errand 1 -> ... -> last errand``. An assignment is kept
+   until the task is finished (no reassignment).
+2. **Move.** Every agent takes one PIBT step (:mod:`goalassign.pibt`) towards
+   its current errand (a free agent has no target and prefers to stay, but may
+   be pushed); priorities are the steps since the agent last got or finished a
+   task. Ties between equally near cells are broken by seeded noise, so one seed
+   gives one episode.
+3. **Finish.** An agent on its current errand's cell after the move has done
+   that errand; after the last one the task is finished, the agent is free, and
+   the next task of the list is revealed (so the pool holds ``task_pool`` open or
+   running tasks while the list lasts).
+
+Tasks may share cells, and a cell may be an errand any number of times. A
+step is checked for vertex and swap conflicts and for moves that are not to a
+neighbour (:func:`count_conflicts`); PIBT makes none, and ``conflicts`` in the
+stats says so rather than assuming it.
+
+Schedulers (:data:`SCHEDULERS`), all over free agents x open tasks, re-solved
+at every step in which both exist (the free set or the pool changed):
+
+``greedy``
+    The paper's greedy rule: each free agent in index order takes the open task
+    whose **first** errand is nearest (ties: the earlier task).
+``lorr-greedy``
+    The LoRR start kit's default: each free agent in index order takes the open
+    task of least whole cost (ties: the earlier task).
+``optimal``
+    The bottleneck assignment (least largest cost, ties by least sum:
+    :func:`goalassign.solvers.optimal`), as many pairs as the smaller side.
+``min-sum``
+    The least total cost (:func:`goalassign.solvers.min_sum`).
+
+Distances come from a :class:`~goalassign.fieldcache.FieldCache` (fields of
+errand cells on demand, bounded in bytes): each task's inner length (errand 1
+to the last) is computed once, when it is revealed, from the fields of its
+later errands, which are the fields its agent will head for.
+
+Not modelled (``docs/beyond.md``): rotations and their ticks, footprints,
+delays, and reassignment of a task before its first errand.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from typing import Literal, get_args
+
+import numpy as np
+
+from .fieldcache import FieldCache
+from .pibt import Pibt, elapsed_priorities, neighbour_table
+from .tasks import TaskSet, task_set
+from .world import Scenario, ScenarioError
+
+#: Who gets which task.
+Scheduler = Literal["greedy", "lorr-greedy", "optimal", "min-sum"]
+SCHEDULERS: tuple[str, ...] = get_args(Scheduler)
+#: Cost of an unreachable pair in the schedulers' matrices (the solvers' UNREACHABLE).
+UNREACHABLE = -1
+
+
+@dataclass(frozen=True)
+class LifelongOptions:
+    """How a lifelong episode runs: ``horizon`` steps, a scheduler, the field cache's limit, the tie seed."""
+
+    horizon: int = 1000
+    scheduler: Scheduler = "lorr-greedy"
+    field_limit_bytes: int = 1 << 30
+    seed: int = 0
+    #: Check every step for conflicts (cheap: a few vectorised passes).
+    check_conflicts: bool = True
+
+    def __post_init__(self) -> None:
+        if self.horizon < 1:
+            raise ValueError(f"horizon must be >= 1, got {self.horizon}")
+        if self.scheduler not in SCHEDULERS:
+            raise ValueError(f"unknown scheduler {self.scheduler!r}; choose from {', '.join(SCHEDULERS)}")
+
+
+@dataclass(frozen=True)
+class LifelongStats:
+    """What one lifelong episode did (the issue's episode stats, and how it ran)."""
+
+    scheduler: str
+    agents: int
+    task_pool: int
+    horizon: int
+    tasks_finished: int
+    errands_finished: int
+    #: Tasks finished per step: ``tasks_finished / horizon``.
+    throughput: float
+    #: Steps from a task's reveal to its finish, over the finished tasks (None when none finished).
+    service_mean: float | None
+    service_max: int | None
+    #: Agent-steps spent without a task.
+    idle_agent_steps: int
+    #: Tasks taken from one agent and given to another (0: assignments are kept).
+    reassignments: int
+    #: Vertex conflicts, swaps and illegal moves found by the per-step check (0 for PIBT).
+    conflicts: int
+    #: Scheduler calls whose exact solver found no complete matching and fell back to lorr-greedy.
+    fallbacks: int
+    step_ms_mean: float
+    step_ms_max: float
+    wall_s: float
+    fields_computed: int
+    field_cache: str
+    notes: str
+
+    def to_dict(self) -> dict[str, object]:
+        return asdict(self)
+
+
+def count_conflicts(pos: np.ndarray, nxt: np.ndarray, nbr: np.ndarray) -> int:
+    """Vertex conflicts + swaps + moves that are neither a stay nor to a neighbour, of one step.
+
+    ``pos`` and ``nxt`` are flat cells of the graph whose neighbour table is ``nbr``.
+    """
+    n = pos.shape[0]
+    vertex = n - np.unique(nxt).shape[0]
+    moved = np.flatnonzero(nxt != pos)
+    legal = (nbr[pos[moved]] == nxt[moved, None]).any(axis=1)
+    at = np.full(nbr.shape[0], -1, dtype=np.int64)
+    at[pos] = np.arange(n)
+    j = at[nxt[moved]]
+    swaps = int(((j >= 0) & (j != moved) & (nxt[np.maximum(j, 0)] == pos[moved])).sum())
+    return int(vertex + swaps // 2 + int((~legal).sum()))
+
+
+class TaskPool:
+    """The closed-loop pool: the first ``pool`` tasks revealed at step 0, one more (in list order) per finish."""
+
+    def __init__(self, tasks: TaskSet) -> None:
+        self.tasks = tasks
+        m = tasks.count
+        self.revealed = min(tasks.pool, m)
+        self.reveal_t = np.full(m, -1, dtype=np.int64)
+        self.reveal_t[: self.revealed] = 0
+        self.is_open = np.zeros(m, dtype=bool)
+        self.is_open[: self.revealed] = True
+
+    def open_tasks(self) -> np.ndarray:
+        """Revealed tasks nobody has taken, in list order."""
+        return np.flatnonzero(self.is_open[: self.revealed])
+
+    def take(self, task: np.ndarray) -> None:
+        self.is_open[task] = False
+
+    def finished(self, t: int) -> int | None:
+        """A task finished at step ``t``: reveal the next one (its index, or None when the list is done)."""
+        if self.revealed >= self.tasks.count:
+            return None
+        j = self.revealed
+        self.is_open[j] = True
+        self.reveal_t[j] = t
+        self.revealed += 1
+        return j
+
+
+def _serial(cost: np.ndarray) -> np.ndarray:
+    """Each row in order takes its cheapest column not taken yet (ties: the lowest); -1 when none is left."""
+    a, o = cost.shape
+    big = np.iinfo(np.int64).max
+    work = np.where(cost < 0, big, cost).astype(np.int64)
+    out = np.full(a, -1, dtype=np.int64)
+    for i in range(a):
+        j = int(np.argmin(work[i]))
+        if work[i, j] == big:
+            continue
+        out[i] = j
+        work[:, j] = big
+    return out
+
+
+def _solve(cost: np.ndarray, scheduler: str) -> tuple[np.ndarray, bool]:
+    """Column of each row under an exact solver (``optimal`` / ``min-sum``), -1 unmatched; False if it fell back."""
+    from .solvers import min_sum, optimal
+
+    solver = optimal if scheduler == "optimal" else min_sum
+    rows_first = cost.shape[0] <= cost.shape[1]
+    m = cost if rows_first else cost.T
+    res = solver(m)
+    if not res.feasible:
+        return _serial(cost), False
+    if rows_first:
+        return res.goal_of.astype(np.int64), True
+    out = np.full(cost.shape[0], -1, dtype=np.int64)
+    out[res.goal_of] = np.arange(m.shape[0])
+    return out, True
+
+
+def schedule(scheduler: str, first: np.ndarray, whole: np.ndarray) -> tuple[np.ndarray, bool]:
+    """The task column of each free agent (-1: none) from the ``(A, O)`` first-errand and whole costs."""
+    if scheduler == "greedy":
+        return _serial(first), True
+    if scheduler == "lorr-greedy":
+        return _serial(whole), True
+    return _solve(whole, scheduler)
+
+
+class LifelongRun:
+    """One lifelong episode's state (module docstring); :meth:`step` advances it, :meth:`stats` sums it up."""
+
+    def __init__(self, scenario: Scenario, options: LifelongOptions, tasks: TaskSet | None = None) -> None:
+        ts = tasks if tasks is not None else task_set(scenario)
+        if ts is None:
+            raise ScenarioError("the scenario has no task list (meta.lifelong): not a lifelong problem")
+        self.opts, self.tasks = options, ts
+        self.cache = FieldCache(scenario.obstacles, options.field_limit_bytes)
+        self.nbr = neighbour_table(self.cache.box)
+        self.pibt = Pibt(self.nbr)
+        self.pool = TaskPool(ts)
+        n = scenario.k
+        self.pos = self.cache.local(scenario.agents)
+        self.task_of = np.full(n, -1, dtype=np.int64)
+        self.errand = np.zeros(n, dtype=np.int64)
+        self.elapsed = np.zeros(n, dtype=np.int64)
+        self.inner = np.full(ts.count, -2, dtype=np.int64)  # -2: not computed yet; -1: unreachable
+        self.local_cells = self.cache.local(ts.cells)
+        self.rng = np.random.default_rng(options.seed)
+        self.t = 0
+        self.finished = self.errands = self.idle = self.conflicts = self.fallbacks = 0
+        self.service: list[int] = []
+        self.step_s: list[float] = []
+
+    def _inner(self, tasks: np.ndarray) -> None:
+        """Inner lengths (errand 1 -> last) of ``tasks`` not computed yet, from the fields of their later errands."""
+        todo = tasks[self.inner[tasks] == -2]
+        off = self.tasks.offsets
+        pairs = [(int(off[j]) + e, j) for j in todo.tolist() for e in range(1, int(off[j + 1] - off[j]))]
+        self.inner[todo] = 0
+        chunk = max(1, self.cache.capacity // 2)
+        for c0 in range(0, len(pairs), chunk):
+            part = pairs[c0 : c0 + chunk]
+            idx = np.asarray([p for p, _ in part], dtype=np.int64)
+            rows = self.cache.rows(self.tasks.cells[idx])
+            d = self.cache.slab[rows, self.local_cells[idx - 1]].astype(np.int64)
+            for (_, j), v in zip(part, d.tolist(), strict=True):
+                self.inner[j] = -1 if v < 0 or self.inner[j] < 0 else self.inner[j] + v
+
+    def _costs(self, free: np.ndarray, open_: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(A, O)`` costs of free agents for open tasks: to the first errand, and the whole chain."""
+        self._inner(open_)
+        firsts = self.tasks.offsets[open_]
+        _, one, which = np.unique(self.local_cells[firsts], return_index=True, return_inverse=True)
+        rows = self.cache.rows(self.tasks.cells[firsts[one]])  # one field per distinct first errand
+        near = self.cache.slab[rows[:, None], self.pos[free][None, :]].astype(np.int64)  # (cells, A)
+        first = near[which.ravel()].T
+        inner = self.inner[open_][None, :]
+        whole = np.where((first < 0) | (inner < 0), UNREACHABLE, first + inner)
+        return first, whole
+
+    def _assign(self) -> None:
+        free = np.flatnonzero(self.task_of < 0)
+        open_ = self.pool.open_tasks()
+        if free.size == 0 or open_.size == 0:
+            return
+        first, whole = self._costs(free, open_)
+        col, exact = schedule(self.opts.scheduler, first, whole)
+        self.fallbacks += int(not exact)
+        got = col >= 0
+        agents, tasks = free[got], open_[col[got]]
+        self.task_of[agents] = tasks
+        self.errand[agents] = 0
+        self.elapsed[agents] = 0
+        self.pool.take(tasks)
+
+    def _targets(self) -> tuple[np.ndarray, np.ndarray]:
+        """Each agent's slab row (-1: free) and the box cell of its current errand (-1: free)."""
+        busy = np.flatnonzero(self.task_of >= 0)
+        idx = self.tasks.offsets[self.task_of[busy]] + self.errand[busy]
+        rows = np.full(self.pos.shape[0], -1, dtype=np.int64)
+        cell = np.full(self.pos.shape[0], -1, dtype=np.int64)
+        if busy.size:
+            rows[busy] = self.cache.rows(self.tasks.cells[idx])
+            cell[busy] = self.local_cells[idx]
+        return rows, cell
+
+    def _finish(self, cell: np.ndarray) -> None:
+        """Errands done on arrival; a finished task frees its agent and reveals the next task."""
+        t = self.t
+        for i in np.flatnonzero((cell >= 0) & (self.pos == cell)).tolist():
+            self.errands += 1
+            self.errand[i] += 1
+            j = int(self.task_of[i])
+            if self.errand[i] == self.tasks.offsets[j + 1] - self.tasks.offsets[j]:
+                self.finished += 1
+                self.service.append(t - int(self.pool.reveal_t[j]))
+                self.task_of[i] = -1
+                self.errand[i] = 0
+                self.elapsed[i] = 0
+                self.pool.finished(t)
+
+    def step(self) -> None:
+        """One step: assign, move (PIBT), check, finish."""
+        t0 = time.perf_counter()
+        self._assign()
+        rows, cell = self._targets()
+        n = self.pos.shape[0]
+        nxt = self.pibt.step(self.pos, self.cache.slab, rows, elapsed_priorities(self.elapsed),
+                             self.rng.random((n, 5)))
+        if self.opts.check_conflicts:
+            self.conflicts += count_conflicts(self.pos, nxt, self.nbr)
+        self.pos = nxt
+        self.t += 1
+        self.elapsed += 1
+        self.idle += int((rows < 0).sum())
+        self._finish(cell)
+        self.step_s.append(time.perf_counter() - t0)
+
+    def stats(self) -> LifelongStats:
+        steps = np.asarray(self.step_s) * 1000 if self.step_s else np.zeros(1)
+        return LifelongStats(
+            scheduler=self.opts.scheduler, agents=int(self.pos.shape[0]), task_pool=self.tasks.pool,
+            horizon=self.t, tasks_finished=self.finished, errands_finished=self.errands,
+            throughput=self.finished / max(1, self.t),
+            service_mean=float(np.mean(self.service)) if self.service else None,
+            service_max=max(self.service) if self.service else None,
+            idle_agent_steps=self.idle, reassignments=0, conflicts=self.conflicts, fallbacks=self.fallbacks,
+            step_ms_mean=float(steps.mean()), step_ms_max=float(steps.max()), wall_s=float(steps.sum() / 1000),
+            fields_computed=self.cache.misses, field_cache=self.cache.describe(), notes=self.tasks.notes,
+        )
+
+
+def run_lifelong(scenario: Scenario, options: LifelongOptions | None = None,
+                 tasks: TaskSet | None = None) -> LifelongStats:
+    """Run one lifelong episode of ``options.horizon`` steps (module docstring) and return its stats."""
+    opts = options or LifelongOptions()
+    run = LifelongRun(scenario, opts, tasks)
+    for _ in range(opts.horizon):
+        run.step()
+    return run.stats()
