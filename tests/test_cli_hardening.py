@@ -488,12 +488,13 @@ def test_a_control_character_in_a_file_name_stays_on_the_error_line(char: str, t
 def test_classical_simulate_json_has_what_its_help_says(inputs: dict[str, Path],
                                                         capsys: pytest.CaptureFixture[str]) -> None:
     """Status counts are in every strategy's line (a classical ranking is always ok: status_ok counts the
-    rankings, one for a policy ranked once); the model-call counts are an LLM strategy's only."""
+    agents' rankings, one per agent for a policy that ranks once); the model-call counts are an LLM
+    strategy's only."""
     import json
 
     code, out, _ = run_main(["simulate", "--strategy", "optimal", "--json", str(inputs["world"])], capsys)
     rec = json.loads(out)
-    assert code == 0 and rec["status_ok"] == 1 and rec["status_fallback"] == rec["status_repaired"] == 0
+    assert code == 0 and rec["status_ok"] == rec["agents"] == 2 and rec["status_fallback"] == rec["status_repaired"] == 0
     assert not {"calls", "cache_hits", "prompt_tokens", "cost_usd"} & set(rec)
     help_text = " ".join((cli.commands["simulate"].help or "").split())
     assert "every ranking of a classical policy is ok" in help_text and "LLM strategies add calls" in help_text

@@ -264,7 +264,8 @@ def simulate(files: tuple[str, ...], map_file: str | None, scen_file: str | None
     finished_on (agent -> goal letter), arrivals (agent -> step), the t=0
     assignment, its static makespan, the optimal makespan and the count of
     each ranking status (status_ok / _repaired / _fallback / _truncated; every
-    ranking of a classical policy is ok, so its status_ok counts its rankings).
+    ranking of a classical policy is ok, so its status_ok counts the agents'
+    rankings).
     LLM strategies add calls, cache_hits, retries, prompt_tokens,
     completion_tokens and cost_usd.
     """
