@@ -2,17 +2,21 @@
 
 from __future__ import annotations
 
+import json
+import re
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from clihelp import run_main
 from goalassign.bench import run_bench, summarise
 from goalassign.experiment import Store, run_experiment
 from goalassign.experiment.config import Experiment
 from goalassign.report import compute_table
 from goalassign.scoring import PAPER, paper_key, scoring
 from goalassign.spec import StrategySpec
+from goalassign.vocab import Execution
 
 SPECS = [
     StrategySpec(name="Optimal", policy="optimal"),
@@ -35,7 +39,8 @@ def test_the_rule() -> None:
         "Optimal walked": ("executed", None),
         "Optimal strict": ("executed", None),
         "Greedy": ("reference", "greedy"),
-        "Greedy static": ("reference", "greedy"),
+        # Executed statically: not the paper's simulated Greedy row, so scored statically and alone.
+        "Greedy static": ("static", None),
         "Random": ("static", "random"),
         "Min-sum walked": ("executed", None),
         "Auction": ("static", None),
@@ -91,3 +96,51 @@ def test_bench_run_scores_like_its_rows() -> None:
     assert s["Optimal"].column == "static" and s["Optimal"].gap["mean"] == 0 and s["Optimal"].paper == 13.93
     assert s["Optimal walked"].column == "executed" and s["Optimal walked"].paper is None
     assert s["Optimal walked"].mean_makespan == pytest.approx(float(np.mean(walked)))
+
+
+#: (policy, ranking, execution) -> (column, paper row): the paper's numbers stand only beside a row
+#: scored the way the paper scored it (issue 21: a static Greedy stood beside the paper's 17.93).
+PAPER_RULE = [
+    ("optimal", None, None, "static", "optimal"),
+    ("optimal", None, "static", "static", "optimal"),
+    ("optimal", None, "reference", "executed", None),
+    ("random", None, "static", "static", "random"),
+    ("random", None, "reference", "executed", None),
+    ("greedy", "every-step", None, "reference", "greedy"),
+    ("greedy", "every-step", "reference", "reference", "greedy"),
+    ("greedy", "every-step", "static", "static", None),
+    ("greedy", "every-step", "strict", "executed", None),
+    ("llm", "every-step", None, "reference", "llm-every-step-distances"),
+    ("llm", "every-step", "static", "static", None),
+    ("llm", "once", "reference", "reference", "llm-once-distances"),
+]
+
+
+@pytest.mark.parametrize(("policy", "ranking", "execution", "column", "paper_row"), PAPER_RULE)
+def test_paper_numbers_only_beside_the_papers_scoring(policy: str, ranking: str | None,
+                                                      execution: Execution | None, column: str,
+                                                      paper_row: str | None) -> None:
+    spec = StrategySpec(policy=policy, ranking=ranking, execution=execution,
+                        **({"model": "gpt-4.1", "backend": "openai"} if policy == "llm" else {}))
+    got = scoring(spec)
+    assert (got.column, got.paper_row) == (column, paper_row)
+    assert got.paper == (PAPER[paper_row][1] if paper_row else None)
+    if paper_row:
+        assert PAPER[paper_row][0] == column  # beside a paper number: the column the paper used
+
+
+def test_bench_static_execution_labels_its_column(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``bench --execution static``: Greedy is scored statically, says so, and has no paper number."""
+    code, out, err = run_main(["bench", "--worlds", "4", "--workers", "1", "--strategies", "optimal,greedy",
+                               "--execution", "static", "--out", str(tmp_path / "b")], capsys)
+    assert code == 0, err
+    # strategy, static, executed, gap to opt, paper, fail, ...
+    cells = {c[0]: c for c in (re.split(r"\s{2,}", line.strip()) for line in out.splitlines()
+                               if line.startswith(("optimal ", "greedy ")))}
+    assert cells["optimal"][4] == "13.93"  # Optimal is the paper's static row under static execution
+    assert cells["greedy"][4] == "-" and "17.93" not in out
+    assert cells["greedy"][1].endswith("*")  # the star is on the static column it was scored on
+    summary = {s["name"]: s for s in json.loads((tmp_path / "b" / "summary.json").read_text())["strategies"]}
+    assert (summary["greedy"]["column"], summary["greedy"]["paper"]) == ("static", None)
+    assert (summary["optimal"]["column"], summary["optimal"]["paper"]) == ("static", 13.93)
+    assert summary["greedy"]["mean_makespan"] == summary["greedy"]["static"]["mean"]

@@ -262,7 +262,8 @@ def format_table(summaries: Sequence[StrategySummary]) -> str:
     fmt_row = lambda r: "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True)))  # noqa: E731
     sep = "  ".join("-" * w for w in widths)
     body = [fmt_row(head), sep, *(fmt_row(r) for r in lines)]
-    body.append("* the column the paper scored this strategy on; ± is the 95% CI half-width; "
+    body.append("* the column this strategy is scored on (the paper's, where a paper number stands beside it); "
+                "± is the 95% CI half-width; "
                 "k=N: mean of that column by number of agents.")
     body.extend(llm_usage_lines(summaries))
     return "\n".join(body)

@@ -7,10 +7,11 @@ and Greedy and its LLM agents by the reference simulation. One rule, used by
 ``goalassign bench`` and by the experiment report alike:
 
 * a strategy that is one of the paper's rows (:func:`paper_key`) is scored on
-  the column the paper used for that row, unless that column is ``static`` and
-  the strategy is executed otherwise (Optimal walked by the simulation is not
-  the paper's static Optimal row: it is scored on what it was asked to do, and
-  no paper number stands beside it);
+  the column the paper used for that row, unless its execution is not the one
+  that column reads: Optimal walked by the simulation is not the paper's static
+  Optimal row, and Greedy or an LLM row executed ``static`` is not the paper's
+  simulated row. Such a strategy is scored on what it was asked to do, and no
+  paper number stands beside it;
 * any other strategy is scored statically when its execution is ``static``
   (given, or its policy's default, :data:`goalassign.vocab.POLICY_DEFAULTS`),
   and on the executed makespan otherwise.
@@ -93,8 +94,10 @@ def scoring(spec: StrategySpec, configured: StrategySpec | None = None) -> Scori
     """
     key = paper_key(configured if configured is not None else spec)
     static_run = _static_execution(spec)
-    if key is not None and PAPER[key][0] == "static" and not static_run:
-        key = None  # e.g. Optimal walked by the simulation: not the paper's (static) row
+    if key is not None and (PAPER[key][0] == "static") != static_run:
+        # Optimal walked by the simulation is not the paper's (static) row; Greedy or an LLM row
+        # under static execution is not the paper's (simulated) one.
+        key = None
     if key is not None:
         return Scoring(PAPER[key][0], key)
     return Scoring("static" if static_run else "executed", None)
