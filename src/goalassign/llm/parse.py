@@ -1,4 +1,6 @@
-"""From a model's text to a complete ranking. No answer text ever raises.
+"""From a model's text to a complete ranking: the ``lenient`` reader (``answers: lenient``, the default).
+No answer text ever raises. The reference code's own readers, which neither repair nor complete a
+ranking, are :mod:`goalassign.llm.answers` (``answers: reference`` and ``reference-ollama``).
 
 The answer is a JSON object ``{"reasoning": str, "explanation": str,
 "ranking": ["B", "A", ...]}``, bare, in a Markdown fence (the paper's form) or
