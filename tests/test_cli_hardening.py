@@ -353,6 +353,26 @@ def test_workers_are_capped_at_the_cores_and_the_work(capsys: pytest.CaptureFixt
     assert seen == [min(3, cores), min(100, cores), 1]
 
 
+def test_run_workers_are_capped_at_the_cores_and_the_episodes(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    import goalassign.experiment as experiment
+    from goalassign.errors import InputError
+
+    seen: list[tuple[int | None, str]] = []
+
+    def run_experiment(*args: Any, workers: int | None = None, executor: str = "process", **kw: Any) -> Any:
+        seen.append((workers, executor))
+        raise InputError("stop here")
+
+    monkeypatch.setattr(experiment, "run_experiment", run_experiment)
+    exp = tmp_path / "e.yaml"  # 2 worlds x 1 trial x 1 strategy: 2 episodes
+    exp.write_text(EXPERIMENT + f"out: {tmp_path / 'runs'}\n")
+    for executor in ("process", "ray"):
+        code, _, _ = run_main(["run", str(exp), "--workers", "1000", "--executor", executor], capsys)
+        assert code == 2
+    assert seen == [(min(2, os.cpu_count() or 1), "process"), (1000, "ray")]  # a Ray cluster counts its own CPUs
+
+
 # --- one table for the spec and the CLI
 
 

@@ -5,12 +5,16 @@ from __future__ import annotations
 import os
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
 from ..errors import InputError
 from ..vocab import EXECUTORS, MAX_TRIALS
 from .options import WORKERS, cap_workers, float_range, int_range
+
+if TYPE_CHECKING:
+    from ..experiment.config import Experiment
 
 
 @click.command()
@@ -19,7 +23,7 @@ from .options import WORKERS, cap_workers, float_range, int_range
               help="Results folder. [default: the file's 'out']")
 @click.option("--workers", type=WORKERS, default=None,
               help="Processes (or Ray CPUs) for the classical strategies; a process pool gets at most one per "
-              "core. [default: all cores, at most 8]")
+              "core and per episode. [default: all cores, at most 8]")
 @click.option("--executor", type=click.Choice(EXECUTORS), default="process", show_default=True,
               help="process: a local process pool; ray: Ray tasks (a local Ray, or a cluster with --ray-address); "
               "inline: every episode in this process, one at a time (for debugging).")
@@ -46,10 +50,11 @@ def run(experiment_file: str, out: str | None, workers: int | None, executor: st
     from ..fileio import check_output
 
     # The results folder is checked before any work (the runner reads the file again, naming it in the store).
-    check_output(out if out is not None else load_experiment(experiment_file).out, folder=True,
+    exp = load_experiment(experiment_file)
+    check_output(out if out is not None else exp.out, folder=True,
                  what="--out" if out is not None else f"{experiment_file}: out")
     if executor == "process":  # a Ray cluster may have more CPUs than this machine
-        workers = cap_workers(workers)
+        workers = cap_workers(workers, _most_episodes(exp))
     summary = run_experiment(
         experiment_file, out=out, workers=workers, executor=executor,  # type: ignore[arg-type]
         ray_address=ray_address, full=full, progress=progress, report=with_report, argv=sys.argv,
@@ -62,6 +67,15 @@ def run(experiment_file: str, out: str | None, workers: int | None, executor: st
         os._exit(130)
     if summary.errors:
         sys.exit(1)
+
+
+def _most_episodes(exp: Experiment) -> int | None:
+    """The most episodes ``exp`` can have (None for a folder of worlds, not counted here): the cap of its workers."""
+    w = exp.worlds
+    if w.preset is None:
+        return None
+    worlds = min(w.count, len(w.subset) if w.subset is not None else w.count, w.first or w.count)
+    return worlds * exp.trials * len(exp.strategies)
 
 
 def _outdir(path: str) -> Path:
