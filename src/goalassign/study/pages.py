@@ -91,8 +91,8 @@ def ringed_png(scenario: Scenario, agent: int) -> bytes:
         FigureCanvasAgg(fig)
         ax = fig.add_axes((0.0, 0.0, 1.0, 1.0))
         draw_state(ax, scenario)
-        width = max(1.5, 160 / scenario.size)
-        ax.add_patch(Circle((c + 0.5, r + 0.5), 0.5, facecolor="none", edgecolor=RING_COLOUR,
+        width = min(4.0, max(1.5, 60 / scenario.size))  # points: about a sixth of a cell, 1.5 to 4
+        ax.add_patch(Circle((c + 0.5, r + 0.5), 0.62, facecolor="none", edgecolor=RING_COLOUR,
                             linewidth=width, zorder=8))
         buf = io.BytesIO()
         fig.savefig(buf, format="png", dpi=DPI, facecolor="white", metadata={"Software": None})
