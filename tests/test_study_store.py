@@ -180,5 +180,33 @@ def test_serve_with_a_bad_host_or_a_busy_port_is_one_line(good: Path) -> None:
         for args, message in cases:
             code, out, err = run_main("study", "serve", str(good), *args)
             assert code == 2 and message in err and err.count("\n") == 1 and "Traceback" not in err, (args, err)
+        # beyond loopback: the warning names the risks before the bind (which fails here: the port is busy)
+        probe = socket.socket()
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            probe.bind(("0.0.0.0", int(port)))
+            wildcard_busy = False
+        except OSError:
+            wildcard_busy = True
+        finally:
+            probe.close()
+        if wildcard_busy:  # never serve on 0.0.0.0 in a test
+            code, _, err = run_main("study", "serve", str(good), "--host", "0.0.0.0", "--port", port,
+                                    "--public-url", "https://study.example.org")
+            lines = err.splitlines()
+            assert code == 2 and len(lines) == 2 and "the port is in use" in lines[1]
+            assert lines[0].startswith("warning: serving beyond this machine") and "HTTPS reverse proxy" in lines[0]
     finally:
         busy.close()
+
+
+def test_admin_page_gives_the_join_link_at_the_public_url(good: Path) -> None:
+    from starlette.testclient import TestClient
+
+    from goalassign.study.app import build_app
+
+    admin = (good / "admin.txt").read_text().strip().rsplit("/", 1)[1]
+    join = (good / "join.txt").read_text().strip().rsplit("/", 1)[1]
+    with TestClient(build_app(good, public_url="https://study.example.org")) as client:
+        page = client.get(f"/admin/{admin}").text
+    assert f"https://study.example.org/join/{join}" in page

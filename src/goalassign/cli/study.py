@@ -138,13 +138,19 @@ def _public_url(url: str | None, host: str) -> str | None:
     return url.rstrip("/")
 
 
-def _bind(host: str, port: int) -> socket.socket:
-    """A listening socket on (host, port), or a one-line error (unknown host, port in use, no permission)."""
+def _address(host: str, port: int) -> tuple[int, Any]:
+    """(address family, socket address) of (host, port), or a one-line error for an unknown host."""
     try:
         infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
     except (socket.gaierror, UnicodeError, OSError) as exc:
         raise InputError(f"--host {host!r}: not an address of this machine ({exc.args[-1]})") from None
-    family, _, _, _, addr = infos[0]
+    return infos[0][0], infos[0][4]
+
+
+def _listen(host: str, family: int, addr: Any) -> socket.socket:
+    """A listening socket on ``addr``, or a one-line error (port in use, not local, no permission)."""
+    import errno
+
     sock = socket.socket(family, socket.SOCK_STREAM)
     try:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -152,13 +158,10 @@ def _bind(host: str, port: int) -> socket.socket:
         sock.listen(2048)
     except OSError as exc:
         sock.close()
-        import errno
-
         why = {errno.EADDRINUSE: "the port is in use (is another server running?)",
                errno.EADDRNOTAVAIL: "not an address of this machine",
                errno.EACCES: "permission denied (ports below 1024 need root)"}.get(exc.errno or 0, exc.strerror)
-        raise InputError(f"cannot serve on {host}:{port}: {why}") from None
-    sock.set_inheritable(True)
+        raise InputError(f"cannot serve on {host}:{addr[1]}: {why}") from None
     return sock
 
 
@@ -178,19 +181,17 @@ def serve(study_dir: str, host: str, port: int, public_url: str | None) -> None:
         raise InputError("the study server needs starlette and uvicorn: pip install 'goalassign[study]'") from None
     from ..study.app import build_app
 
-    app = build_app(study_dir)
+    family, addr = _address(host, port)
+    public = _public_url(public_url, host)
+    app = build_app(study_dir, public_url=public)
     state = app.state.study
-    sock = None
-    try:
-        sock = _bind(host, port)
-        public = _public_url(public_url, host)
-    except InputError:
-        if sock is not None:
-            sock.close()
-        state.close()
-        raise
     if not _loopback(host):
         click.echo(PUBLIC_WARNING, err=True)
+    try:
+        sock = _listen(host, family, addr)
+    except InputError:
+        state.close()
+        raise
     shown = f"[{host}]" if ":" in host else host
     base = public or f"http://{shown}:{sock.getsockname()[1]}"
     click.echo(f"serving {study_dir} on http://{shown}:{sock.getsockname()[1]} "

@@ -84,10 +84,13 @@ class StudyApp:
     from there (:func:`_study`).
     """
 
-    def __init__(self, folder: str | Path, *, clock: Callable[[], float] = time.time) -> None:
+    def __init__(self, folder: str | Path, *, clock: Callable[[], float] = time.time,
+                 public_url: str | None = None) -> None:
         self.folder = Path(folder)
         self.store = StudyStore(self.folder, clock=clock)
         self.cfg = self.store.config()
+        #: The address participants use (``serve --public-url``), else the study file's ``base_url``.
+        self.public_url = (public_url or self.cfg.base_url).rstrip("/")
         self.admin_token = self.store.meta("admin_token") or ""
         self.join_token = self.store.meta("join_token") or ""
         consent = self.store.meta("consent")
@@ -123,10 +126,11 @@ class SecurityHeaders:
         await self.app(scope, receive, send_with_headers)
 
 
-def build_app(folder: str | Path, *, clock: Callable[[], float] = time.time) -> Any:
+def build_app(folder: str | Path, *, clock: Callable[[], float] = time.time, public_url: str | None = None) -> Any:
     """The Starlette application serving the study in ``folder``: its routes and its state.
 
-    ``clock`` gives the server times stored (a test fixes it).
+    ``clock`` gives the server times stored (a test fixes it); ``public_url`` is the address
+    the admin page gives for the join link (default: the study file's ``base_url``).
     """
     from starlette.applications import Starlette
     from starlette.middleware import Middleware
@@ -146,7 +150,7 @@ def build_app(folder: str | Path, *, clock: Callable[[], float] = time.time) -> 
         Route("/api/{token}/answer", post_answer, methods=["POST"]),
         Route("/api/{token}/image/{task}", task_image),
     ]
-    state = StudyApp(folder, clock=clock)
+    state = StudyApp(folder, clock=clock, public_url=public_url)
     app = Starlette(routes=routes, exception_handlers={404: not_found, 405: method_not_allowed}, lifespan=lifespan,
                     middleware=[Middleware(SecurityHeaders)])
     app.state.study = state
@@ -344,7 +348,8 @@ async def start_state(request: Request) -> Response:
     p = _person(request)
     if p is None:
         return _error(404, "unknown token")
-    study.store.claim(p["id"])
+    if p["claimed_at"] is None:
+        study.store.claim(p["id"])
     first = study.store.current_task(p["id"], show=False)
     out: dict[str, Any] = {
         "title": study.cfg.title, "mode": study.cfg.mode, "progress": _progress_of(study, p["id"]),
@@ -417,7 +422,7 @@ async def current_task(request: Request) -> Response:
     progress = _progress_of(study, p["id"])
     # ?peek=1 (the instruction screen) does not start the task's clock
     peek = request.query_params.get("peek") == "1"
-    if not peek:
+    if not peek and p["claimed_at"] is None:
         study.store.claim(p["id"])
     t = study.store.current_task(p["id"], show=not peek)
     if t is None:
@@ -604,12 +609,14 @@ def progress_html(study: StudyApp) -> str:
                     f"<td>{p['answered']}/{p['tasks']}</td>{''.join(cells)}</tr>")
     done = sum(p["answered"] for p in data["participants"])
     total = sum(p["tasks"] for p in data["participants"])
+    join = (f'<p>Join link: <code id="join">{e(study.public_url)}/join/{e(study.join_token)}</code>'
+            f' ({len(study.store.withdrawals())} withdrawn)</p>' if study.join_token else "")
     return f"""<!DOCTYPE html><html lang="en"><head><meta charset="utf-8">
 <meta name="viewport" content="width=device-width, initial-scale=1">
 <title>{e(study.cfg.title)}: progress</title><link rel="stylesheet" href="/static/study.css"></head>
 <body class="admin"><main><h1>{e(study.cfg.title)}: progress</h1>
 <p>Mode {e(study.cfg.mode)}; {len(data['participants'])} participants; {done} of {total} scored tasks answered.
-Reload to refresh.</p>
+Reload to refresh.</p>{join}
 <div class="scroll"><table id="progress"><thead><tr><th>participant</th><th>condition</th><th>team</th>
 <th>answered</th>{head}</tr></thead><tbody>{''.join(rows)}</tbody></table></div></main></body></html>"""
 
