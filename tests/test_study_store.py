@@ -210,3 +210,15 @@ def test_admin_page_gives_the_join_link_at_the_public_url(good: Path) -> None:
     with TestClient(build_app(good, public_url="https://study.example.org")) as client:
         page = client.get(f"/admin/{admin}").text
     assert f"https://study.example.org/join/{join}" in page
+
+
+def test_output_folders_that_cannot_be_written_are_one_line(good: Path, tmp_path: Path) -> None:
+    afile = tmp_path / "a-file"
+    afile.write_text("x")
+    for out in (afile, afile / "sub", Path("/dev/null/study"), Path("/proc/study")):
+        code, _, err = run_main("study", "create", "--preset", "paper", "--count", "1", "--participants", "1",
+                                "--out", str(out))
+        assert code == 2 and err.count("\n") == 1 and "Traceback" not in err, (out, err)
+        code, _, err = run_main("study", "export", str(good), "--out", str(out))
+        assert code == 2 and err.count("\n") == 1 and "Traceback" not in err, (out, err)
+    assert afile.read_text() == "x"

@@ -166,6 +166,8 @@ class _Roster:
 def create_study(cfg: StudyConfig, out: str | Path, *, force_base_url: str | None = None) -> CreatedStudy:
     """Create the study folder ``out`` (refused if it already holds a study)."""
     folder = Path(out)
+    if folder.exists() and not folder.is_dir():
+        raise InputError("not a folder; choose a new --out", folder)
     if (folder / STUDY_DB).exists():
         raise InputError("already holds a study; choose a new --out", folder)
     if force_base_url:
@@ -248,8 +250,11 @@ def _write_images(folder: Path, worlds: list[Scenario]) -> None:
     """``images/WORLD.png``: the paper-style image of each world."""
     from ..render import render_state
 
-    folder.mkdir(parents=True, exist_ok=True)
-    (folder / "images").mkdir(exist_ok=True)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "images").mkdir(exist_ok=True)
+    except OSError as exc:
+        raise write_error(exc, folder) from None
     for sc in worlds:
         write_atomic(folder / "images" / f"{sc.name}.png", render_state(sc))
 

@@ -37,7 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import InputError
-from ..fileio import read_text
+from ..fileio import read_text, write_error
 from ..world import Scenario, goal_label
 from .answers import attention_passed
 from .create import write_private
@@ -160,7 +160,7 @@ def export_answers(folder: str | Path, out: str | Path | None = None) -> list[Pa
     try:
         dest.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise InputError(f"cannot create the folder: {exc.strerror or exc}", dest) from None
+        raise write_error(exc, dest) from None
     answers = write_private(dest / "answers.csv", _csv(ANSWER_FIELDS, rows))
     plist = write_private(dest / "participants.csv",
                           _csv(PARTICIPANT_FIELDS, [_participant_row(snap, pid) for pid in snap.people]))
