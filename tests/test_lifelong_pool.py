@@ -151,3 +151,24 @@ def test_a_scenario_without_tasks_is_refused() -> None:
         LifelongRun(sc, LifelongOptions())
     with pytest.raises(ValueError, match="unknown scheduler"):
         LifelongOptions(scheduler="auction")  # type: ignore[arg-type]
+
+
+def test_costs_are_the_summed_bfs_chain() -> None:
+    """Whole cost = BFS agent -> errand 1 -> ... -> last, checked against distance_fields on every pair."""
+    from goalassign.distance import distance_fields
+
+    sc = load_lorr(RANDOM, team_size=30)
+    rng = np.random.default_rng(5)
+    free = np.argwhere(~sc.obstacles[:64, :64])
+    tasks = TaskSet.from_tasks([[tuple(c) for c in free[rng.integers(0, len(free), size=rng.integers(1, 5))]]
+                                for _ in range(40)], pool=40)
+    run = LifelongRun(with_tasks(sc, tasks), LifelongOptions(scheduler="lorr-greedy"), tasks)
+    agents = np.arange(sc.k)
+    first, whole = run._costs(agents, run.pool.open_tasks())
+    for j in range(tasks.count):
+        chain = tasks.task(j)
+        fields = distance_fields(sc.obstacles, chain)
+        inner = sum(int(fields[e + 1][tuple(chain[e])]) for e in range(len(chain) - 1))
+        to_first = fields[0][sc.agents[:, 0], sc.agents[:, 1]]
+        assert first[:, j].tolist() == to_first.tolist()
+        assert whole[:, j].tolist() == (to_first + inner).tolist()

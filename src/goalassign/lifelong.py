@@ -73,7 +73,7 @@ class LifelongOptions:
 
     horizon: int = 1000
     scheduler: Scheduler = "lorr-greedy"
-    field_limit_bytes: int = 1 << 30
+    field_limit_bytes: int = 2 << 30
     seed: int = 0
     #: Check every step for conflicts (cheap: a few vectorised passes).
     check_conflicts: bool = True
@@ -125,7 +125,7 @@ def count_conflicts(pos: np.ndarray, nxt: np.ndarray, nbr: np.ndarray) -> int:
     ``pos`` and ``nxt`` are flat cells of the graph whose neighbour table is ``nbr``.
     """
     n = pos.shape[0]
-    vertex = n - np.unique(nxt).shape[0]
+    vertex = n - int(np.count_nonzero(np.bincount(nxt, minlength=nbr.shape[0])))
     moved = np.flatnonzero(nxt != pos)
     legal = (nbr[pos[moved]] == nxt[moved, None]).any(axis=1)
     at = np.full(nbr.shape[0], -1, dtype=np.int64)
@@ -232,18 +232,27 @@ class LifelongRun:
         self.step_s: list[float] = []
 
     def _inner(self, tasks: np.ndarray) -> None:
-        """Inner lengths (errand 1 -> last) of ``tasks`` not computed yet, from the fields of their later errands."""
+        """Inner lengths (errand 1 -> last) of ``tasks`` not computed yet.
+
+        Errands 1 -> 2 and 2 -> 3 are both read from errand 2's field (3 -> 4 and 4 -> 5 from errand 4's,
+        and so on): errand 2 is where the agent heads next after errand 1, so its field is wanted anyway,
+        and a three-errand task costs one new field, not two.
+        """
         todo = tasks[self.inner[tasks] == -2]
         off = self.tasks.offsets
-        pairs = [(int(off[j]) + e, j) for j in todo.tolist() for e in range(1, int(off[j + 1] - off[j]))]
+        pairs = []  # (errand whose field is read, the other errand, task) per consecutive pair, as cell indices
+        for j in todo.tolist():
+            base = int(off[j])
+            for e in range(int(off[j + 1]) - base - 1):
+                src, other = (e, e + 1) if e % 2 else (e + 1, e)
+                pairs.append((base + src, base + other, j))
         self.inner[todo] = 0
         chunk = max(1, self.cache.capacity // 2)
         for c0 in range(0, len(pairs), chunk):
-            part = pairs[c0 : c0 + chunk]
-            idx = np.asarray([p for p, _ in part], dtype=np.int64)
-            rows = self.cache.rows(self.tasks.cells[idx])
-            d = self.cache.slab[rows, self.local_cells[idx - 1]].astype(np.int64)
-            for (_, j), v in zip(part, d.tolist(), strict=True):
+            part = np.asarray(pairs[c0 : c0 + chunk], dtype=np.int64).reshape(-1, 3)
+            rows = self.cache.rows(self.tasks.cells[part[:, 0]])
+            d = self.cache.slab[rows, self.local_cells[part[:, 1]]].astype(np.int64)
+            for j, v in zip(part[:, 2].tolist(), d.tolist(), strict=True):
                 self.inner[j] = -1 if v < 0 or self.inner[j] < 0 else self.inner[j] + v
 
     def _costs(self, free: np.ndarray, open_: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
