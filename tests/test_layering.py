@@ -465,3 +465,33 @@ def test_long_functions_count_without_the_docstring_and_skip_kernels() -> None:
     sizes = {fn.name: (body_lines(fn), is_kernel(fn, compiled)) for fn in module.body
              if isinstance(fn, ast.FunctionDef)}
     assert sizes == {"ok": (60, False), "long": (62, False), "kernel": (62, True), "passed": (62, True)}
+
+
+# ---------------------------------------------------------------------------------------------- the version
+
+
+def test_the_version_comes_from_the_metadata_and_its_fallback_matches_pyproject() -> None:
+    """``goalassign.version`` (what library modules import instead of the root) reads the installed
+    metadata; its fallback for an uninstalled tree is ``pyproject.toml``'s version."""
+    import importlib.metadata
+    import tomllib
+
+    import goalassign
+    from goalassign import version
+
+    pyproject = tomllib.loads((SRC.parent.parent / "pyproject.toml").read_text(encoding="utf-8"))
+    assert pyproject["project"]["version"] == version.FALLBACK
+    assert version.version() == importlib.metadata.version("goalassign") == version.__version__
+    assert goalassign.__version__ == version.__version__
+
+
+def test_importing_the_package_does_not_read_the_metadata() -> None:
+    """``importlib.metadata`` (slower to import than the interpreter starts) is loaded on first use of
+    the version only."""
+    import subprocess
+
+    code = ("import sys, goalassign, goalassign.version, goalassign.cli; "
+            "before = 'importlib.metadata' in sys.modules; v = goalassign.__version__; "
+            "print(before, 'importlib.metadata' in sys.modules, v)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out[:2] == ["False", "True"] and out[2]

@@ -17,8 +17,6 @@ import sys
 import types
 from typing import TYPE_CHECKING, Any
 
-from .version import __version__
-
 if TYPE_CHECKING:
     from .distance import UNREACHABLE, Distances, distance_fields
     from .generate import PRESETS, GeneratorSpec, generate
@@ -27,6 +25,7 @@ if TYPE_CHECKING:
     from .execution import EpisodeResult, run_episode, run_strategy
     from .solvers import Assignment, brute_force, min_sum, optimal
     from .spec import StrategySpec
+    from .version import __version__
     from .world import Scenario, ScenarioError, goal_label, load_scenario, save_scenario
 
 
@@ -40,6 +39,7 @@ _EXPORTS: dict[str, str] = {
     **dict.fromkeys(("Assignment", "brute_force", "min_sum", "optimal"), "solvers"),
     "StrategySpec": "spec",
     **dict.fromkeys(("Scenario", "ScenarioError", "goal_label", "load_scenario", "save_scenario"), "world"),
+    "__version__": "version",  # read from the package metadata on first use
 }
 
 

@@ -1,27 +1,39 @@
 """The package's version, read from its installed metadata, without importing the package root.
 
-Library modules that record the version (a store's ``runs`` row, the CLI's
-``--version``) import :data:`__version__` from here; ``goalassign.__version__``
-is the same string. A source tree that was never installed (no metadata) gets
-:data:`FALLBACK`, which ``tests/test_layering.py`` keeps equal to ``pyproject.toml``'s version.
+``from goalassign.version import __version__`` (or ``version()``) gives the
+installed distribution's version (``importlib.metadata``), or :data:`FALLBACK`
+in a source tree that was never installed; ``tests/test_layering.py`` keeps
+:data:`FALLBACK` equal to ``pyproject.toml``'s version. ``goalassign.__version__``
+is the same string.
+
+The metadata is read on first use, not on import: importing
+``importlib.metadata`` costs more than a bare interpreter's start, and only a
+store's ``runs`` row and ``goalassign --version`` need the version.
 """
 
 from __future__ import annotations
 
-from importlib import metadata
+import functools
 
-__all__ = ["FALLBACK", "__version__"]
+__all__ = ["FALLBACK", "version"]  # and __version__, through __getattr__
 
 #: The version of an uninstalled source tree (``pyproject.toml``'s ``version``).
 FALLBACK = "0.1.0"
 
 
-def _installed_version() -> str:
+@functools.cache
+def version() -> str:
     """The installed distribution's version, or :data:`FALLBACK` when it is not installed."""
+    from importlib import metadata
+
     try:
         return metadata.version("goalassign")
     except metadata.PackageNotFoundError:
         return FALLBACK
 
 
-__version__: str = _installed_version()
+def __getattr__(name: str) -> str:
+    """``__version__``, read on first use (PEP 562)."""
+    if name == "__version__":
+        return version()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

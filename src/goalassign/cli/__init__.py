@@ -11,12 +11,11 @@ import sys
 
 import click
 
-from .. import __version__
 from ..errors import InputError, RequestFailed, one_line
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
-@click.version_option(__version__, prog_name="goalassign")
+@click.version_option(package_name="goalassign", prog_name="goalassign")  # metadata read only for --version
 def cli() -> None:
     """Decentralized multi-agent goal assignment on grids.
 
