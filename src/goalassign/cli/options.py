@@ -1,4 +1,12 @@
-"""Options shared by several commands: strategy options and scenario inputs."""
+"""Options shared by several commands: strategy options, bounded numbers, outputs and scenario inputs.
+
+The strategy options (:data:`run_options`, :data:`llm_options`) are generated from
+:data:`goalassign.vocab.STRATEGY_OPTIONS`, the table :class:`goalassign.spec.StrategySpec`
+builds its fields from: the same help, default, choices and bounds, written once, and
+no pydantic at the CLI's start. Every number a command takes has a two-ended range
+that click checks (:func:`int_range`, :func:`float_range`, which refuses ``nan`` and
+``inf``); worker counts are capped at the cores and the work (:func:`cap_workers`).
+"""
 
 from __future__ import annotations
 
@@ -49,11 +57,6 @@ class LazyChoice(click.Choice):  # type: ignore[type-arg,unused-ignore]
 def policy_names() -> tuple[str, ...]:
     """Every policy name (:data:`goalassign.vocab.PolicyName`)."""
     return get_args(vocab.PolicyName)
-
-
-def _choice(literal: Any) -> click.Choice:  # type: ignore[type-arg,unused-ignore]
-    """A click choice of a :mod:`goalassign.vocab` ``Literal``'s values."""
-    return click.Choice(get_args(literal))
 
 
 def stack_options(*decorators: Callable[[F], F]) -> Callable[[F], F]:
