@@ -37,7 +37,6 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy import ndimage
 
 from .world import Scenario
 
@@ -157,6 +156,9 @@ _LAYOUTS = {"maze": maze_obstacles, "rooms": rooms_obstacles, "warehouse": wareh
 
 def largest_component(blocked: np.ndarray) -> np.ndarray:
     """Mask of the largest 4-connected component of free cells (ties: the first in label order)."""
+    # scipy here, not at the top: `goalassign generate --help` loads this module and must start light.
+    from scipy import ndimage
+
     labels, count = ndimage.label(~blocked, structure=_FOUR)
     if count == 0:
         return np.zeros_like(blocked)
