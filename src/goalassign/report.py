@@ -310,6 +310,19 @@ def _service(r: ReportRow) -> str:
     return _ci(r.service_mean, r.service_mean_low, r.service_mean_high)
 
 
+#: After a pipeline check's name (:attr:`ReportRow.pipeline_check`), whose gap and Optimal % are left empty.
+PIPELINE_MARK = " (pipeline check)"
+
+
+def _strategy_cell(r: ReportRow) -> str:
+    return r.strategy + (PIPELINE_MARK if r.pipeline_check else "")
+
+
+def _unless_check(cell: Callable[[ReportRow], str]) -> Callable[[ReportRow], str]:
+    """``cell``, empty for a pipeline check (a stand-in's gap says nothing about the model it stands in for)."""
+    return lambda r: "" if r.pipeline_check else cell(r)
+
+
 def _everywhere(_setting: Setting) -> bool:
     return True
 
@@ -344,23 +357,27 @@ class Column:
     #: there when that differs from ``cell``.
     text: str | None = None
     text_cell: Callable[[ReportRow], str] | None = None
+    #: A column of words (left-aligned, wrapped in report.html); the others are numbers on one line.
+    words: bool = False
 
 
 #: The report's columns, in order: the table's, the plain-text table's and table.csv's (all of them in
 #: every CSV row). A new column is one entry here.
 COLUMNS: tuple[Column, ...] = (
-    Column("Strategy", ("strategy", "name", "column"), _field("strategy"), text="Strategy"),
+    Column("Strategy", ("strategy", "name", "column"), _strategy_cell, text="Strategy", words=True),
     Column("Mean makespan [95% CI]", ("mean", "ci_low", "ci_high"), _mean_cell, text="Mean makespan [95% CI]"),
-    Column("Gap to Optimal [95% CI]", ("gap", "gap_low", "gap_high"), lambda r: _ci(r.gap, r.gap_low, r.gap_high),
-           text="Gap to Optimal", text_cell=_field("gap", _num)),
-    Column("Optimal %", ("optimal_pct", "optimal_same_worlds"), _field("optimal_pct", lambda x: _num(x, 0))),
+    Column("Gap to Optimal [95% CI]", ("gap", "gap_low", "gap_high"),
+           _unless_check(lambda r: _ci(r.gap, r.gap_low, r.gap_high)),
+           text="Gap to Optimal", text_cell=_unless_check(_field("gap", _num))),
+    Column("Optimal %", ("optimal_pct", "optimal_same_worlds"),
+           _unless_check(_field("optimal_pct", lambda x: _num(x, 0)))),
     Column("Failures", ("failures",), _field("failures"), text="Failures"),
     Column("Collisions", ("collisions",), _field("collisions")),
     Column("LLM calls", ("calls",), _field("calls", _int)),
     Column("Tokens", ("tokens",), _field("tokens", _int)),
     Column("Cost (USD)", ("cost_usd",), _field("cost_usd", lambda x: "-" if x is None else f"{x:.4f}")),
     Column("Paper", ("paper", "paper_row"), _field("paper", _num), text="Paper"),
-    Column("Model used", ("model",), _field("model"), text="Model used"),
+    Column("Model used", ("model",), _field("model"), text="Model used", words=True),
     Column("Worlds", ("worlds", "episodes"), _field("worlds")),
     Column(None, ("setting",)),
     Column("Messages / episode", ("messages",), _per_episode("messages"), _negotiate),
@@ -389,9 +406,8 @@ HEADERS = tuple(c.header or "" for c in BASE_COLUMNS)
 #: ``service_max`` the largest of any episode), empty where a row has no such stats.
 TABLE_FIELDS = tuple(f for c in BASE_COLUMNS for f in c.csv)
 SETTING_FIELDS = tuple(f for c in COLUMNS if not _base(c) for f in c.csv)
-#: The plain-text table's columns (:func:`text_table`).
-TEXT_COLUMNS = tuple(c for c in COLUMNS if c.text is not None)
-TEXT_HEADERS = tuple(c.text or "" for c in TEXT_COLUMNS)
+#: The plain-text table's headers (:func:`text_table`).
+TEXT_HEADERS = tuple(c.text for c in COLUMNS if c.text is not None)
 
 
 def columns_for(setting: Setting) -> list[Column]:
@@ -410,7 +426,7 @@ def _cells(r: ReportRow, columns: Sequence[Column], *, text: bool = False) -> li
 
 def table_cells(r: ReportRow | Mapping[str, Any]) -> list[str]:
     """A row's cells under :data:`HEADERS` (a mapping with :class:`ReportRow`'s field names also does)."""
-    return _cells(as_row(r), BASE_COLUMNS)
+    return _cells(as_row(r), [c for c in COLUMNS if _base(c)])
 
 
 def section_headers(setting: Setting) -> list[str]:
@@ -435,15 +451,19 @@ def text_table(rows: list[ReportRow]) -> str:
     """The table as plain aligned text (what ``goalassign run`` prints at its end), one block per
     setting when there are several."""
     groups = group_by_setting(rows)
-    if len(groups) <= 1:
-        return _text_block(rows)
-    return "\n\n".join(f"== {setting.label()} ==\n" + _text_block(group) for setting, group in groups)
+    text = (_text_block(rows, groups[0][0] if groups else Setting()) if len(groups) <= 1 else
+            "\n\n".join(f"== {setting.label()} ==\n" + _text_block(group, setting) for setting, group in groups))
+    if any(r.pipeline_check for r in rows):
+        text += "\n" + PIPELINE_NOTE
+    return text
 
 
-def _text_block(rows: list[ReportRow]) -> str:
-    body = [_cells(r, TEXT_COLUMNS, text=True) for r in rows]
-    widths = [max(len(x[i]) for x in [list(TEXT_HEADERS), *body]) for i in range(len(TEXT_HEADERS))]
-    lines = ["  ".join(h.ljust(w) for h, w in zip(TEXT_HEADERS, widths, strict=True)).rstrip()]
+def _text_block(rows: list[ReportRow], setting: Setting) -> str:
+    cols = [c for c in COLUMNS if c.text is not None and c.applies(setting)]
+    heads = [c.text or "" for c in cols]
+    body = [_cells(r, cols, text=True) for r in rows]
+    widths = [max(len(x[i]) for x in [heads, *body]) for i in range(len(heads))]
+    lines = ["  ".join(h.ljust(w) for h, w in zip(heads, widths, strict=True)).rstrip()]
     lines.append("  ".join("-" * w for w in widths))
     lines += ["  ".join(x.ljust(w) for x, w in zip(row, widths, strict=True)).rstrip() for row in body]
     return "\n".join(lines)
@@ -478,7 +498,9 @@ def _notes(rows: list[ReportRow], store: Any) -> list[str]:
         parts = []
         if r.note:
             parts.append(r.note)
-        if r.worlds < n_worlds:
+        if r.worlds < n_worlds and r.pipeline_check:
+            parts.append(f"ran on {r.worlds} of {n_worlds} worlds")
+        elif r.worlds < n_worlds:
             parts.append(f"ran on {r.worlds} of {n_worlds} worlds; its Optimal mean on those worlds is "
                          f"{_num(r.optimal_same_worlds)} (the gap column is paired and comparable)")
         if parts:
@@ -489,10 +511,16 @@ def _notes(rows: list[ReportRow], store: Any) -> list[str]:
     for name, errs in pending.items():
         notes.append(f"{name}: {len(errs)} episode(s) ended in an error and have no result (not counted; run "
                      f"the experiment again to retry them); first: {errs[0]['world']}: {errs[0]['error']}")
-    if any(r.fallback and r.paper_row for r in rows):
-        notes.append("Rows named 'stand-in for ...' ran another model than the one they name (see Model used): "
-                     "they test the pipeline, not that model, and their paper value is shown for reference only.")
+    if any(r.pipeline_check and not r.skipped for r in rows):
+        notes.append(PIPELINE_NOTE)
     return notes
+
+
+#: The footnote of a report with pipeline checks.
+PIPELINE_NOTE = ("Rows marked (pipeline check) ran a stand-in model in place of the one they name (see Model "
+                 "used): they check that the pipeline runs, not what the named model does. Their Gap to Optimal "
+                 "and Optimal % cells are left empty and they are left out of the gap figures; a paper value "
+                 "beside them is for reference only.")
 
 
 #: The table's legend (report.md and report.html).
@@ -642,17 +670,21 @@ def _html_table(n: int, setting: Setting, group: list[ReportRow], sectioned: boo
     """The ``n``-th table of report.html (the first has id ``table1``), in its section when sectioned."""
     e = html.escape
     trs = []
+    cols = columns_for(setting)
+    kind = [' class="words"' if c.words else "" for c in cols]
     for r in group:
-        tds = "".join(f"<td>{e(c)}</td>" for c in section_cells(r, setting))
+        tds = "".join(f"<td{k}>{e(c)}</td>" for k, c in zip(kind, _cells(r, cols), strict=True))
         trs.append(f'<tr data-strategy="{e(r.name or r.strategy)}">{tds}</tr>')
     ident = ' id="table1"' if n == 0 else ""
     attrs = f'{ident} class="setting" data-setting="{e(setting.key())}"' if sectioned else ident
-    table = (f'<table{attrs}><thead><tr>{"".join(f"<th>{e(h)}</th>" for h in section_headers(setting))}'
-             f'</tr></thead>\n<tbody>{"".join(trs)}</tbody></table>')
-    if sectioned:  # a section per setting; a table wider than the page scrolls on its own
+    heads = "".join(f"<th{k}>{e(c.header or '')}</th>" for k, c in zip(kind, cols, strict=True))
+    # A table wider than the page scrolls inside its own box, never the page.
+    table = (f'<div class="scroll"><table{attrs}><thead><tr>{heads}</tr></thead>\n'
+             f'<tbody>{"".join(trs)}</tbody></table></div>')
+    if sectioned:  # a section per setting
         note = "" if setting.paper else f'<p class="legend">{e(section_note(setting, group))}</p>'
         table = (f'<section id="{e(setting.anchor())}"><h2>Setting: {e(setting.label())}</h2>{note}'
-                 f'<div style="overflow-x:auto">{table}</div></section>')
+                 f'{table}</section>')
     return table
 
 
@@ -693,8 +725,8 @@ def html_report(inp: ReportInputs, lay: ReportLayout, figs: Mapping[str, bytes],
 <style>
 body{{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:2em auto;max-width:1150px;color:#222}}
 table{{border-collapse:collapse;font-size:12px;margin:1em 0}}
-th,td{{border:1px solid #ccc;padding:3px 5px;text-align:right}} td{{white-space:nowrap}} td:nth-child(11){{white-space:normal;min-width:120px;max-width:170px}}
-th{{background:#f0f0f0}} td:first-child,th:first-child,td:nth-child(11),th:nth-child(11){{text-align:left}}
+th,td{{border:1px solid #ccc;padding:3px 5px;text-align:right}} td{{white-space:nowrap}} th{{background:#f0f0f0}}
+td.words,th.words{{text-align:left;white-space:normal;min-width:110px;max-width:230px}} .scroll{{overflow-x:auto;max-width:100%}}
 tr:nth-child(even) td{{background:#fafafa}} figure{{margin:1.5em 0}} img{{max-width:100%}}
 .legend{{font-size:13px;color:#555}} ul{{font-size:14px}}
 </style></head><body>

@@ -16,10 +16,9 @@ from __future__ import annotations
 import io
 import json
 import math
+import textwrap
 from collections.abc import Iterable, Mapping
 from typing import Any
-
-import numpy as np
 
 from .report_settings import ReportRow, as_rows, group_by_setting, served_text
 
@@ -34,48 +33,97 @@ FIG_SERVICE = "fig-service-time.png"
 
 
 
+#: Labels of the gap figures wrap at this many characters.
+LABEL_CHARS = 36
+#: About the width of one character of a 10-point label, in inches (DejaVu Sans).
+CHAR_IN = 0.075
+
+
 def _figure_rows(rows: Rows) -> list[ReportRow]:
-    # The static Optimal row is the reference (its gap is 0 by definition).
-    return [r for r in as_rows(rows) if r.episodes and not (r.policy == "optimal" and r.column == "static")]
+    # The static Optimal row is the reference (its gap is 0 by definition); a pipeline check's gap says
+    # nothing about the model it stands in for.
+    return [r for r in as_rows(rows) if r.episodes and not r.pipeline_check
+            and not (r.policy == "optimal" and r.column == "static")]
 
 
-def fig_gap_by_agents(rows: Rows) -> bytes:
-    """Grouped bars: mean steps above Optimal by number of agents, one bar per strategy."""
+def _wrap(label: str, chars: int = LABEL_CHARS) -> str:
+    """``label`` on lines of at most ``chars`` characters (a longer word stays whole)."""
+    return "\n".join(textwrap.wrap(label, chars, break_long_words=False)) or label
+
+
+def _label_inches(labels: Iterable[str], points: float = 10) -> float:
+    """About the width of the widest line of ``labels`` at ``points``, in inches."""
+    return CHAR_IN * points / 10 * max((len(line) for lab in labels for line in lab.split("\n")), default=0)
+
+
+def gap_bars(rows: Rows) -> list[tuple[str, list[int], list[float]]]:
+    """What :func:`fig_gap_by_agents` draws: (legend label, numbers of agents, mean gaps) per row with at
+    least one bar; a row whose bars are all 0 says so in its label."""
     shown = _figure_rows(rows)
     ks = sorted({k for r in shown for k in r.gap_by_agents})
-    fig = _new_figure(9, 5.2 + 0.18 * max(0, len(shown) - 3))
+    out = []
+    for r in shown:
+        ys = [r.gap_by_agents.get(k, math.nan) for k in ks]
+        if all(math.isnan(y) for y in ys):
+            continue  # nothing to draw: no legend entry either
+        zero = all(y == 0 for y in ys if not math.isnan(y))
+        out.append((r.strategy + (" (0 at every k)" if zero else ""), ks, ys))
+    return out
+
+
+def draw_gap_by_agents(rows: Rows) -> Any:
+    """The figure of :func:`fig_gap_by_agents` (a matplotlib Figure)."""
+    bars = gap_bars(rows)
+    ks = bars[0][1] if bars else []
+    labels = [_wrap(label) for label, _, _ in bars]
+    ncol = max(1, min(3, int(8.5 // (_label_inches(labels, 8) + 0.6)))) if labels else 1
+    lines = sum(max(lab.count("\n") + 1 for lab in labels[i:i + ncol]) for i in range(0, len(labels), ncol))
+    fig = _new_figure(9, 5.0 + 0.16 * lines)
     ax = fig.add_subplot(1, 1, 1)
-    n = max(1, len(shown))
+    n = max(1, len(bars))
     width = 0.8 / n
     cmap = _colours(n)
-    for j, r in enumerate(shown):
+    for j, ((_, _, ys), label) in enumerate(zip(bars, labels, strict=True)):
         xs = [i + (j - (n - 1) / 2) * width for i in range(len(ks))]
-        ys = [r.gap_by_agents.get(k, np.nan) for k in ks]
-        ax.bar(xs, ys, width=width, label=r.strategy, color=cmap[j])
+        ax.bar(xs, ys, width=width, label=label, color=cmap[j])
     ax.set_xticks(range(len(ks)), [str(k) for k in ks])
     ax.set_xlabel("number of agents")
     ax.set_ylabel("mean steps above Optimal")
     ax.set_title("Mean makespan gap to Optimal by number of agents")
     ax.axhline(0, color="black", linewidth=0.8)
     ax.grid(axis="y", alpha=0.3)
-    if shown:
-        ax.legend(fontsize=8, ncol=3, frameon=False, loc="upper center", bbox_to_anchor=(0.5, -0.13))
-    return _png(fig)
+    if bars:
+        fig.legend(fontsize=8, ncol=ncol, frameon=False, loc="outside lower center")
+    return fig
+
+
+def fig_gap_by_agents(rows: Rows) -> bytes:
+    """Grouped bars: mean steps above Optimal by number of agents, one bar per strategy (a row with no
+    bar to draw has no legend entry; pipeline checks and the static Optimal row are left out)."""
+    return _png(draw_gap_by_agents(rows))
 
 
 def fig_gap_distribution(rows: Rows) -> bytes:
-    """Box plots of the per-world makespan gap to Optimal, one per strategy."""
+    """Box plots of the per-world makespan gap to Optimal, one per strategy (pipeline checks and the
+    static Optimal row left out); long labels wrap, and the figure widens with them."""
+    return _png(draw_gap_distribution(rows))
+
+
+def draw_gap_distribution(rows: Rows) -> Any:
+    """The figure of :func:`fig_gap_distribution` (a matplotlib Figure)."""
     shown = [r for r in _figure_rows(rows) if r.gaps]
-    fig = _new_figure(9, 0.9 + 0.5 * max(1, len(shown)))
-    ax = fig.add_subplot(1, 1, 1)
     # Step-limit failures (counted as the limit) would stretch the axis and squash every box: they
     # are left out of the boxes and counted at the right edge instead.
     kept = [[g for g, f in zip(r.gaps, r.gap_failed or (False,) * len(r.gaps), strict=True) if not f]
             for r in shown]
     n_failed = [len(r.gaps) - len(k) for r, k in zip(shown, kept, strict=True)]
+    labels = [_wrap(f"{r.strategy} (n={len(k)})") for r, k in zip(shown, kept, strict=True)][::-1]
+    # Each label line adds height; the width is set once the labels are measured (below).
+    height = 1.3 + sum(0.45 + 0.17 * lab.count("\n") for lab in labels) if labels else 1.75
+    fig = _new_figure(9.0, height)
+    ax = fig.add_subplot(1, 1, 1)
     if shown:
         data = [k or [math.nan] for k in kept][::-1]
-        labels = [f"{r.strategy} (n={len(k)})" for r, k in zip(shown, kept, strict=True)][::-1]
         bp = ax.boxplot(data, orientation="horizontal", patch_artist=True, showmeans=True,
                         medianprops={"color": "black"},
                         meanprops={"marker": "D", "markerfacecolor": "white", "markeredgecolor": "black",
@@ -94,7 +142,15 @@ def fig_gap_distribution(rows: Rows) -> bytes:
     ax.set_xlabel("makespan minus Optimal (steps, per world; step-limit failures counted at the right)")
     ax.set_title("Distribution of the gap to Optimal (box: quartiles, diamond: mean)")
     ax.grid(axis="x", alpha=0.3)
-    return _png(fig)
+    _widen_for(fig, ax.get_yticklabels(), plot=7.0)
+    return fig
+
+
+def _widen_for(fig: Any, texts: Iterable[Any], plot: float, least: float = 9.0) -> None:
+    """Make ``fig`` wide enough for its widest of ``texts`` (measured) plus ``plot`` inches beside it."""
+    renderer = fig.canvas.get_renderer()
+    widest = max((t.get_window_extent(renderer).width for t in texts), default=0.0) / fig.dpi
+    fig.set_size_inches(max(least, widest + plot), fig.get_size_inches()[1])
 
 
 #: Options that make a row's place on the view-radius and the negotiation-rounds figures; the others
@@ -121,20 +177,20 @@ def _yerr(rs: list[ReportRow]) -> list[list[float]]:
 
 
 def _new_figure(width: float, height: float) -> Any:
-    """An empty matplotlib figure of ``width`` x ``height`` inches at 110 dpi on the Agg canvas."""
+    """An empty matplotlib figure of ``width`` x ``height`` inches at 110 dpi on the Agg canvas, laid
+    out by matplotlib's constrained layout (titles, labels and legends kept inside)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(width, height), dpi=110)
+    fig = Figure(figsize=(width, height), dpi=110, layout="constrained")
     FigureCanvasAgg(fig)
     return fig
 
 
 def _png(fig: Any) -> bytes:
-    """A figure's PNG bytes, laid out tight, with no Software tag (the same bytes on every run)."""
-    fig.tight_layout()
+    """A figure's PNG bytes, cropped to what is drawn, with no Software tag (the same bytes on every run)."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", metadata={"Software": None})
+    fig.savefig(buf, format="png", metadata={"Software": None}, bbox_inches="tight", pad_inches=0.1)
     return buf.getvalue()
 
 
