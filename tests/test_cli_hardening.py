@@ -163,6 +163,7 @@ EMPTY_OPTIONS = [
     (["simulate", "{world}", "--strategy", "llm", "--base-url", ""], "base-url"),
     (["simulate", "{world}", "--strategy", "llm", "--model", ""], "model"),
     (["simulate", "{world}", "--strategy", "llm", "--api-key-env", ""], "api-key-env"),
+    (["simulate", "{world}", "--strategy", "llm", "--model-path", ""], "model_path"),
 ]
 
 

@@ -99,20 +99,24 @@ def report(outdir: str, boot: int, study_dir: str | None) -> None:
     solved optimally, failures, collisions, LLM calls, tokens and cost, the
     paper's value, the model actually used and the number of worlds.
     """
+    from ..fileio import check_output
     from ..report import write_report
 
     # --- human studies (goalassign.study): OUTDIR may be a study folder, or --study adds its rows
     if study_dir is None and (Path(outdir) / "study.sqlite").exists() and not (Path(outdir) / "results.sqlite").exists():
         from ..study.report import write_study_report
 
+        check_output(outdir, folder=True, what="OUTDIR")  # before the scoring, not after it
         paths = write_study_report(outdir, n_boot=boot)
     else:
+        store = _outdir(outdir)
+        check_output(store, folder=True, what="OUTDIR")
         extra = None
         if study_dir is not None:
             from ..study.report import rows_for_store
 
-            extra = rows_for_store(study_dir, _outdir(outdir), n_boot=boot)
-        paths = write_report(_outdir(outdir), n_boot=boot, extra_rows=extra)
+            extra = rows_for_store(study_dir, store, n_boot=boot)
+        paths = write_report(store, n_boot=boot, extra_rows=extra)
     # --- end human studies
     for key in ("md", "html", "csv"):
         click.echo(str(paths[key]))

@@ -228,6 +228,8 @@ def first_error(exc: ValidationError) -> str:
     err = exc.errors()[0]
     where = ".".join(str(x) for x in err.get("loc", ()))
     msg = str(err.get("msg", "invalid value")).removeprefix("Value error, ")
+    if err.get("type") == "string_too_short" and (err.get("ctx") or {}).get("min_length") == 1:
+        msg = "may not be empty (leave the option out for the default)"
     return f"{where}: {msg}" if where else msg
 
 

@@ -255,6 +255,8 @@ def _fmt_error(exc: ValidationError) -> str:
         msg = "unknown field"
     elif err.get("type") == "literal_error":
         msg = msg.replace("Input should be", "should be")
+    elif err.get("type") == "string_too_short" and (err.get("ctx") or {}).get("min_length") == 1:
+        msg = "may not be empty (leave the key out for the default)"
     msg = clip(msg, 200)  # a validator may quote the value (an unknown preset of 8 MB)
     return f"{clip(where, 80)}: {msg}" if where else msg
 
