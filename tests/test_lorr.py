@@ -13,7 +13,7 @@ import pytest
 from clihelp import run_main
 from goalassign.lorr import is_lorr_problem, load_lorr, read_problem, to_cell, to_location
 from goalassign.tasks import META_KEY, TaskSet, task_set, with_tasks
-from goalassign.world import ScenarioError, load_scenario, save_scenario
+from goalassign.world import Scenario, ScenarioError, load_scenario, save_scenario
 
 DATA = Path(__file__).parent / "data" / "lorr"
 WAREHOUSE = Path(__file__).parents[1] / "benchmarks" / "data" / "lorr" / "warehouse.domain" / "fulfill-example_2500.json"
@@ -215,3 +215,26 @@ def test_task_set_in_meta_is_checked(tmp_path: Path) -> None:
         with pytest.raises(ScenarioError, match=re.escape(message)):
             task_set(load_scenario(path), path)
     assert TaskSet.from_tasks(ts.tasks(), ts.pool, ts.notes) == ts
+
+
+def test_lifelong_cli_runs_a_problem_and_its_converted_file(tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    problem = str(PROBLEMS["maze"][0])
+    code, out, err = run_main(["lifelong", problem, "--horizon", "150", "--json"], capsys)
+    assert code == 0, err
+    direct = json.loads(out)
+    assert direct["conflicts"] == 0 and direct["tasks_finished"] > 10 and direct["task_pool"] == 60
+    converted = tmp_path / "maze.yaml"
+    assert run_main(["convert", problem, "--out", str(converted)], capsys)[0] == 0
+    code, out, _ = run_main(["lifelong", str(converted), "--horizon", "150", "--json"], capsys)
+    again = json.loads(out)
+    for d in (direct, again):
+        for key in ("step_ms_mean", "step_ms_max", "wall_s"):
+            d.pop(key)
+    assert code == 0 and again == direct  # the converted file is the same problem
+    code, out, err = run_main(["lifelong", problem, "--horizon", "50", "--scheduler", "optimal"], capsys)
+    assert code == 0 and "optimal, 50 steps" in out and "conflicts 0" in out and "not modelled" in err
+    plain = tmp_path / "plain.yaml"
+    save_scenario(Scenario.from_cells(3, [[0, 0]], [[2, 2]]), plain)
+    code, _, err = run_main(["lifelong", str(plain)], capsys)
+    assert code == 2 and err.startswith("error: ") and "no task list" in err and err.count("\n") == 1

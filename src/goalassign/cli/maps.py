@@ -1,12 +1,17 @@
-"""Map commands: ``convert`` turns MovingAI benchmark files, or a LoRR problem, into a scenario file."""
+"""Map commands: ``convert`` turns MovingAI benchmark files, or a LoRR problem, into a scenario file;
+``lifelong`` runs a task-pool problem with PIBT."""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
 from ..errors import InputError
+
+if TYPE_CHECKING:
+    from ..world import Scenario
 
 
 @click.command()
@@ -58,4 +63,61 @@ def convert(map_file: str, scen_file: str | None, n_agents: int | None, out: str
         click.echo(sc.meta["lifelong"]["notes"], err=True)
 
 
-COMMANDS = [convert]
+def _lifelong_scenario(path: str, team: int | None) -> Scenario:
+    """A LoRR problem (.json with mapFile, agentFile, taskFile) or a scenario file with a task list."""
+    from ..lorr import is_lorr_problem, load_lorr
+    from ..tasks import task_set
+    from ..world import load_scenario
+
+    if is_lorr_problem(path):
+        return load_lorr(path, team)
+    sc = load_scenario(path)
+    if task_set(sc, path) is None:
+        raise InputError("the scenario has no task list (meta.lifelong): give a LoRR problem or a converted one",
+                         path)
+    if team is not None:
+        raise InputError("--agents applies to a LoRR problem file; a scenario has its own agents", path)
+    return sc
+
+
+@click.command()
+@click.argument("problem", metavar="PROBLEM", type=click.Path(dir_okay=False))
+@click.option("--horizon", type=click.IntRange(1, 1_000_000), default=1000, show_default=True,
+              help="Steps of the episode (the score is the tasks finished within them).")
+@click.option("--scheduler", type=click.Choice(["greedy", "lorr-greedy", "optimal", "min-sum"]),
+              default="lorr-greedy", show_default=True, help="Who gets which open task (goalassign.lifelong).")
+@click.option("--agents", "team", type=click.IntRange(1), default=None,
+              help="With a LoRR problem: the first K agents instead of teamSize.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of PIBT's tie-breaking.")
+@click.option("--field-cache-mb", type=click.IntRange(1), default=2048, show_default=True,
+              help="Memory for BFS fields (least recently used evicted).")
+@click.option("--json", "as_json", is_flag=True, help="Print the episode's stats as JSON.")
+def lifelong(problem: str, horizon: int, scheduler: str, team: int | None, seed: int, field_cache_mb: int,
+             as_json: bool) -> None:
+    """Run a lifelong task-pool PROBLEM (a LoRR problem .json, or a scenario with meta.lifelong) for
+    --horizon steps: free agents get open tasks from the scheduler, every agent takes one collision-free
+    PIBT step per step, a finished task reveals the next one. Prints tasks finished, throughput, service
+    times, idle agent-steps, conflicts (0) and step times.
+    """
+    import json
+
+    from ..lifelong import LifelongOptions, run_lifelong
+
+    sc = _lifelong_scenario(problem, team)
+    opts = LifelongOptions(horizon=horizon, scheduler=scheduler, seed=seed,  # type: ignore[arg-type]
+                           field_limit_bytes=field_cache_mb * 2**20)
+    st = run_lifelong(sc, opts)
+    if as_json:
+        click.echo(json.dumps(st.to_dict()))
+        return
+    svc = "-" if st.service_mean is None else f"{st.service_mean:.1f} (max {st.service_max})"
+    click.echo(f"{Path(problem).name}: {st.agents} agents, pool {st.task_pool}, {scheduler}, {horizon} steps: "
+               f"{st.tasks_finished} tasks ({st.errands_finished} errands), throughput {st.throughput:.3f}/step, "
+               f"service {svc}, idle {st.idle_agent_steps} agent-steps, conflicts {st.conflicts}, "
+               f"step {st.step_ms_mean:.1f} ms mean ({st.step_ms_max:.0f} max)")
+    click.echo(st.field_cache, err=True)
+    if st.notes:
+        click.echo(st.notes, err=True)
+
+
+COMMANDS = [convert, lifelong]
