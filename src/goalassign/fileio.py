@@ -511,19 +511,25 @@ def _nearest_existing(folder: Path) -> Path:
 
 
 def _check_writable(parent: Path, p: Path) -> None:
-    """``parent`` (the nearest existing folder above ``p``) must be a writable folder with free space."""
+    """``parent`` (the nearest existing folder above ``p``) must be a writable folder with free space
+    (the file-system checks need ``os.statvfs``: POSIX)."""
     if not parent.is_dir():
         raise InputError(f"cannot write: a parent path is a file, not a folder ({clip(str(parent))})", p)
-    try:
-        vfs = os.statvfs(parent)
-    except OSError as exc:
-        raise write_error(exc, p) from None
-    if vfs.f_flag & os.ST_RDONLY:
+    vfs = None
+    if hasattr(os, "statvfs"):
+        try:
+            vfs = os.statvfs(parent)
+        except OSError as exc:
+            raise write_error(exc, p) from None
+    if vfs is not None and vfs.f_flag & os.ST_RDONLY:
         raise InputError("cannot write: read-only file system", p)
     if not os.access(parent, os.W_OK | os.X_OK):
         raise InputError("cannot write: permission denied", p)
-    if vfs.f_bavail == 0 and vfs.f_blocks > 0:
-        raise InputError("cannot write: no space left on the device", p)
+    if vfs is not None and vfs.f_blocks > 0:
+        root = getattr(os, "geteuid", lambda: -1)() == 0
+        free = vfs.f_bfree if root else vfs.f_bavail  # root may use the reserved blocks
+        if free == 0 or (vfs.f_files > 0 and vfs.f_ffree == 0):
+            raise InputError("cannot write: no space left on the device", p)
 
 
 def mkdirs(folder: str | Path) -> Path:
