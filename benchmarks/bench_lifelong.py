@@ -1,9 +1,30 @@
-"""Speed of dynamic worlds: 100 paper worlds x greedy with a lifelong stream of 20 goals, with full information
-and with --view-radius 3 (issue 10).
+"""Speed of lifelong worlds: dynamic worlds (issue 10), and LoRR problems with PIBT (issue 20).
 
-    .venv/bin/python benchmarks/bench_lifelong.py [--worlds 100]
+    .venv/bin/python benchmarks/bench_lifelong.py [--worlds 100]                 # --part dynamic (the default)
+    .venv/bin/python benchmarks/bench_lifelong.py --part pibt                    # PIBT step: ours vs pymapf's
+    .venv/bin/python benchmarks/bench_lifelong.py --part fields                  # the field cache on the warehouse
+    .venv/bin/python benchmarks/bench_lifelong.py --part lorr [--problem P.json] [--schedulers a,b] [--horizon H]
 
-Greedy, rank every step, reference execution (goalassign.dynamic), on the
+``--part lorr`` runs LoRR problems (goalassign.lorr, goalassign.lifelong): each
+problem x scheduler is one row with tasks finished, throughput, service times,
+idle agent-steps, conflicts, the mean and largest step time, the run's seconds
+and the process's peak memory so far (run one problem and one scheduler per
+call for a clean peak). Without ``--problem`` it runs the three test problems
+(maze 40, random 400, room 150 robots) and the warehouse (2,500 robots); the
+maze problem also runs once under the paper's reference rules (its one-shot
+goals, greedy). The first step of a run computes the fields of every revealed
+task (the warehouse: about 3,800 BFS fields) and, for optimal, solves the
+2,500 x 3,750 bottleneck assignment; it is counted in the mean.
+
+``--part pibt`` times one PIBT step for 2,500 robots on the warehouse map, each
+heading for the first errand of its first task: this project's compiled kernel
+(goalassign.pibt, 50 steps after a warm-up) against pymapf's pure-Python
+``pibt_step`` (3 steps, our distance fields as its oracle).
+
+``--part fields`` times the field cache on the warehouse map: the 352 distinct
+first errands, then 1,000 later errands, with the bytes held.
+
+``--part dynamic``: greedy, rank every step, reference execution (goalassign.dynamic), on the
 worlds of seed 0:
 
 * ``lifelong preset``: the ``lifelong`` worlds, each a paper world with its 20
@@ -25,22 +46,153 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import time
+from pathlib import Path
 from typing import Any
 
 from bench_scale import cpu_model  # benchmarks/ is on sys.path when a script here runs
 
+ROOT = Path(__file__).resolve().parents[1]
+WAREHOUSE = ROOT / "benchmarks" / "data" / "lorr" / "warehouse.domain" / "fulfill-example_2500.json"
+TEST_PROBLEMS = [ROOT / "tests" / "data" / "lorr" / d for d in (
+    "maze.domain/maze-example_40.json", "random.domain/random-example_400.json", "room.domain/room-example_150.json")]
+
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--worlds", type=int, default=100)
+    parser.add_argument("--part", choices=["dynamic", "pibt", "fields", "lorr"], default="dynamic")
+    parser.add_argument("--worlds", type=int, default=100, help="dynamic: number of worlds")
+    parser.add_argument("--problem", type=Path, action="append", help="lorr: a LoRR problem (repeatable)")
+    parser.add_argument("--schedulers", default="lorr-greedy,optimal", help="lorr: comma-separated schedulers")
+    parser.add_argument("--horizon", type=int, default=1000, help="lorr: steps per episode")
+    parser.add_argument("--team", type=int, default=None, help="lorr: the first K agents instead of teamSize")
     args = parser.parse_args()
+    print(f"{cpu_model()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}")
+    if args.part == "dynamic":
+        dynamic(args.worlds)
+    elif args.part == "pibt":
+        pibt_step_time()
+    elif args.part == "fields":
+        field_cache()
+    else:
+        lorr(args.problem or [*TEST_PROBLEMS, WAREHOUSE], args.schedulers.split(","), args.horizon, args.team)
+    print(f"load after: {os.getloadavg()[0]:.2f}")
 
+
+def _peak_mb() -> float:
+    """The process's peak resident memory so far, in MB (Linux: ru_maxrss is in KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def lorr(problems: list[Path], schedulers: list[str], horizon: int, team: int | None) -> None:
+    """One row per problem x scheduler (module docstring)."""
+    from goalassign import run_strategy
+    from goalassign.lifelong import LifelongOptions, run_lifelong
+    from goalassign.lorr import load_lorr
+
+    print(f"{'problem':28s} {'robots':>6s} {'pool':>5s} {'scheduler':11s} {'H':>5s} {'tasks':>6s} {'errands':>7s} "
+          f"{'thr/step':>8s} {'svc mean':>8s} {'svc max':>7s} {'idle':>7s} {'confl':>5s} {'ms mean':>7s} "
+          f"{'ms max':>8s} {'run s':>6s} {'peak MB':>7s}")
+    for path in problems:
+        t0 = time.perf_counter()
+        sc = load_lorr(path, team)
+        load_s = time.perf_counter() - t0
+        for name in schedulers:
+            st = run_lifelong(sc, LifelongOptions(horizon=horizon, scheduler=name))  # type: ignore[arg-type]
+            svc = "-" if st.service_mean is None else f"{st.service_mean:8.1f}"
+            print(f"{path.stem:28s} {st.agents:6d} {st.task_pool:5d} {name:11s} {st.horizon:5d} {st.tasks_finished:6d} "
+                  f"{st.errands_finished:7d} {st.throughput:8.3f} {svc:>8s} {st.service_max or 0:7d} "
+                  f"{st.idle_agent_steps:7d} {st.conflicts:5d} {st.step_ms_mean:7.2f} {st.step_ms_max:8.1f} "
+                  f"{st.wall_s:6.1f} {_peak_mb():7.0f}")
+        print(f"    loaded in {load_s:.2f} s; {st.field_cache}; {st.notes}")
+        if path.stem.startswith("maze"):
+            res = run_strategy(sc, "greedy")
+            print(f"    reference rules, greedy on the {sc.k} one-shot goals: makespan {res.makespan}, "
+                  f"failed {res.failed}")
+
+
+def _warehouse_targets() -> tuple[Any, Any, Any, Any]:
+    """The warehouse scenario, a field cache, the robots' box cells and each one's first-errand cell."""
+    import numpy as np
+
+    from goalassign.fieldcache import FieldCache
+    from goalassign.lorr import load_lorr
+    from goalassign.tasks import task_set
+
+    sc = load_lorr(WAREHOUSE)
+    ts = task_set(sc)
+    assert ts is not None
+    cache = FieldCache(sc.obstacles, limit_bytes=1 << 30)
+    goals = ts.cells[ts.offsets[: sc.k]]
+    return sc, cache, cache.local(sc.agents), np.asarray(goals)
+
+
+def pibt_step_time() -> None:
+    """ms per PIBT step for 2,500 robots: the compiled kernel and pymapf's pibt_step."""
+    import random
+
+    import numpy as np
+    import pymapf
+    from pymapf.algorithms.pibt import pibt_step
+
+    from goalassign.pibt import Pibt, elapsed_priorities, neighbour_table
+
+    sc, cache, pos, goals = _warehouse_targets()
+    rows = cache.rows(goals)
+    pibt = Pibt(neighbour_table(cache.box))
+    prio = elapsed_priorities(np.zeros(sc.k))
+    pibt.step(pos, cache.slab, rows, prio)  # warm-up (compilation or the on-disk cache)
+    ours, cur = [], pos
+    for _ in range(50):
+        t0 = time.perf_counter()
+        cur = pibt.step(cur, cache.slab, rows, prio)
+        ours.append(time.perf_counter() - t0)
+    w = cache.shape[1]
+    names = [str(i) for i in range(sc.k)]
+    here = {nm: divmod(int(p), w) for nm, p in zip(names, pos.tolist(), strict=True)}
+    target = {nm: divmod(int(c), w) for nm, c in zip(names, cache.local(goals).tolist(), strict=True)}
+
+    def distance(name: str, cell: tuple[int, int]) -> float:
+        v = int(cache.slab[rows[int(name)], cell[0] * w + cell[1]])
+        return float(v) if v >= 0 else float("inf")
+
+    grid, theirs, rng = pymapf.GridMap(cache.box.astype(int).tolist()), [], random.Random(0)
+    for _ in range(3):
+        t0 = time.perf_counter()
+        here = pibt_step(grid, names, here, target, {nm: float(prio[i]) for i, nm in enumerate(names)}, distance,
+                         rng=rng) or here
+        theirs.append(time.perf_counter() - t0)
+    a, b = 1000 * float(np.mean(ours)), 1000 * float(np.mean(theirs))
+    print(f"PIBT step, {sc.k} robots, warehouse 140x500: goalassign.pibt {a:.2f} ms (max {1000 * max(ours):.2f}), "
+          f"pymapf {b:.1f} ms (max {1000 * max(theirs):.1f}): {b / a:.0f}x")
+
+
+def field_cache() -> None:
+    """Seconds and bytes of the warehouse's first-errand fields, then of 1,000 later errands."""
+    from goalassign.tasks import task_set
+
+    sc, cache, _, goals = _warehouse_targets()
+    ts = task_set(sc)
+    assert ts is not None
+    t0 = time.perf_counter()
+    cache.rows(goals)
+    first_s = time.perf_counter() - t0
+    n_first = len(cache)
+    later = ts.cells[ts.offsets[: 1000] + 1]
+    t0 = time.perf_counter()
+    cache.rows(later)
+    later_s = time.perf_counter() - t0
+    print(f"{n_first} first-errand fields in {first_s:.2f} s ({1000 * first_s / n_first:.2f} ms each); "
+          f"{len(cache) - n_first} later-errand fields in {later_s:.2f} s; {cache.describe()}")
+
+
+def dynamic(n: int) -> None:
+    """The issue-10 rows (module docstring)."""
     import numpy as np
 
     import goalassign as ga
 
-    n = args.worlds
     lifelong = [(w, ga.Distances(w)) for w in ga.generate("lifelong", count=n, seed=0).scenarios]
     paper = [(w, ga.Distances(w)) for w in ga.generate("paper", count=n, seed=0).scenarios]
     greedy = ga.StrategySpec(policy="greedy")
@@ -51,7 +203,7 @@ def main() -> None:
         "lifelong, radius 3, known": (lifelong, ga.StrategySpec(policy="greedy", view_radius=3, goals_known=True)),
         "paper, static": (paper, greedy),
     }
-    print(f"{n} worlds, seed 0; {cpu_model()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}")
+    print(f"{n} worlds, seed 0")
     for name, (worlds, spec) in rows.items():
         ga.run_strategy(worlds[0][0], spec, distances=worlds[0][1])  # warm-up (compilation)
         best = float("inf")
@@ -72,7 +224,6 @@ def main() -> None:
     for i, w in enumerate(ga.generate("lifelong", count=n, seed=0).scenarios):
         ga.run_strategy(w, greedy, seed=i)
     print(f"{'lifelong, end to end':26s} {time.perf_counter() - t0:6.2f} s   (generation and distances included)")
-    print(f"load after: {os.getloadavg()[0]:.2f}")
 
 
 if __name__ == "__main__":
