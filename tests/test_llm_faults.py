@@ -359,9 +359,9 @@ def test_every_step_prompts_carry_memory_and_previous_targets(server: FaultServe
     assert not res.failed and res.stats["calls"] == len(res.calls) > 2
     later = [c for c in res.calls if c.step == 1 and c.agent == 1][0]
     text = later.messages[0]["content"]
-    assert "Goals the other agents declared at the previous step: agent 2 -> " in text
-    assert "Your last moves: (0, 0) -> " in text  # from-cell -> to-cell
-    assert "Your earlier goal selections: step 0: goal " in text and "(letter order)" in text
+    assert "Goals the other agents have committed to: agent 2 -> " in text
+    assert "Your last moves (up to five): " in text and " from (0, 0) to " in text  # direction, from, to
+    assert "Your earlier goal choices: step 0: goal " in text and "(letter order)" in text
     assert res.steps[0]["reasoning"] == {"1": "scripted", "2": "scripted"}  # reasoning reaches the steps
 
 
