@@ -347,11 +347,11 @@ def test_workers_are_capped_at_the_cores_and_the_work(capsys: pytest.CaptureFixt
         raise GenerationError("stop here")  # reported as one line: the cap is what is checked
 
     monkeypatch.setattr(bench, "run_bench", run_bench)
-    for asked, worlds in ((1000, 3), (1000, 100), (1, 100)):
-        code, _, _ = run_main(["bench", "--worlds", str(worlds), "--workers", str(asked)], capsys)
+    for asked, worlds in ((1000, 3), (1000, 100), (1, 100), (None, 1)):
+        code, _, _ = run_main(["bench", "--worlds", str(worlds), *(["--workers", str(asked)] if asked else [])], capsys)
         assert code == 2
     cores = os.cpu_count() or 1
-    assert seen == [min(3, cores), min(100, cores), 1]
+    assert seen == [min(3, cores), min(100, cores), 1, 1]  # the default (all cores, at most 8) too
 
 
 def test_run_workers_are_capped_at_the_cores_and_the_episodes(tmp_path: Path, capsys: pytest.CaptureFixture[str],

@@ -353,7 +353,7 @@ def bench(preset: str, size: int | None, agents_range: str | None, obstacles: st
     """
     from tqdm import tqdm
 
-    from ..bench import format_table, run_bench, summarise, write_outputs
+    from ..bench import default_workers, format_table, run_bench, summarise, write_outputs
     from ..generate import GenerationError, get_preset
 
     runtime = build_runtime(opts)
@@ -379,7 +379,8 @@ def bench(preset: str, size: int | None, agents_range: str | None, obstacles: st
     with tqdm(total=n, desc="bench", unit="world", disable=not sys.stderr.isatty()) as bar:
         try:
             rows = run_bench(specs, generator=gen, worlds=worlds, seed=seed, scenarios=scenarios,
-                             workers=cap_workers(workers, n), progress=bar.update, runtime=runtime)
+                             workers=cap_workers(workers or default_workers(), n), progress=bar.update,
+                             runtime=runtime)
         except GenerationError as exc:
             raise InputError(str(exc)) from None
     # The paper's numbers belong beside rows only on the paper's own world distribution.
