@@ -60,12 +60,12 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     # what is computed on a world: distances, assignments, the protocol, MAPF plans and steps
     ("matrices", ("distance", "fieldcache", "solvers", "protocol", "mapf", "pibt")),
     # what agents observe and what an episode records (the record of a model call included)
-    ("state", ("state", "records", "runtime", "negotiation", "llm.callrecord")),
+    ("state", ("state", "records", "runtime", "llm.callrecord")),
     ("llm", ("llm",)),
     # the ranking policies, and the spec that names a policy and its options
     ("policies", ("policies", "spec")),
     # running an episode: the execution models, and lifelong episodes (issue 20)
-    ("execution", ("execution", "episode", "simulate", "navigation", "lifelong")),
+    ("execution", ("execution", "lifelong")),
     ("outputs", ("bench", "replay", "report", "report_figures", "report_settings", "scoring", "stats",
                  "experiment.store")),
     ("experiments", ("experiment", "study")),
