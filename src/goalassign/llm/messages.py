@@ -1,6 +1,6 @@
 """Protocol ``negotiate`` for LLM agents: the message calls and the exchange in the ranking prompt.
 
-The execution side (:func:`goalassign.negotiation.negotiate`) runs the rounds
+The execution side (:func:`goalassign.execution.negotiation.negotiate`) runs the rounds
 and keeps the step's exchange in the episode state
 (:attr:`goalassign.state.EpisodeState.exchange`);
 :meth:`goalassign.policies.llm.LLMPolicy.messages` asks here. Each message is
@@ -65,7 +65,7 @@ def one_line(text: str) -> str:
     return " ".join(text.split())
 
 
-def ask_message(session: ModelSession, view: AgentView, opts: PromptOptions, *, temperature: float,
+def ask_message(session: ModelSession, view: AgentView, opts: PromptOptions, *, temperature: float | None,
                 round: int, rounds: int, cap: int) -> tuple[Message, ModelCall]:
     """One agent's message of negotiation round ``round`` (of ``rounds``), capped at ``cap`` tokens, from
     its model (earlier rounds: the view's exchange); and the call's record, not yet counted."""
