@@ -77,8 +77,8 @@ def _prepare(con: sqlite3.Connection, check: Step | None, setup: Step | None) ->
 def _busy(exc: BaseException) -> bool:
     """Whether ``exc`` is SQLite's "database is locked" (SQLITE_BUSY or SQLITE_LOCKED, any extended code)."""
     code = getattr(exc, "sqlite_errorcode", None)
-    return isinstance(exc, sqlite3.OperationalError) and code is not None and \
-        code & 0xFF in (sqlite3.SQLITE_BUSY, sqlite3.SQLITE_LOCKED)
+    return (isinstance(exc, sqlite3.OperationalError) and code is not None
+            and code & 0xFF in (sqlite3.SQLITE_BUSY, sqlite3.SQLITE_LOCKED))
 
 
 def _journal_wal(con: sqlite3.Connection) -> None:
@@ -86,9 +86,9 @@ def _journal_wal(con: sqlite3.Connection) -> None:
 
     Switching a file to WAL needs it to itself for a moment, and SQLite answers
     SQLITE_BUSY at once, without its busy handler, while another connection
-    uses the file (two processes opening a new cache at the same time). A
-    file that is already WAL needs no lock and passes on the first try, which
-    spares importing tenacity (about 0.09 s).
+    holds the file's write lock (another process creating the tables of the
+    same new cache). A file that is already WAL needs no lock and passes on
+    the first try, which spares importing tenacity (about 0.09 s).
     """
     try:
         con.execute("PRAGMA journal_mode=WAL")
