@@ -30,6 +30,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+import test_store_faults
 from clihelp import run_main
 from goalassign import vocab
 from goalassign.cli import cli
@@ -192,21 +193,8 @@ def test_run_checks_the_file_out_before_work(inputs: dict[str, Path], tmp_path: 
     one_line_error(*run_main(["run", str(exp), "--no-report"], capsys), "/proc")
 
 
-@pytest.fixture()
-def tmpfs(tmp_path: Path) -> Iterator[Path]:
-    """A 256 KiB tmpfs (root only: the read-only and full-disk cases need a file system of their own)."""
-    if os.geteuid() != 0:
-        pytest.skip("mounting a small tmpfs for the read-only and disk-full cases needs root")
-    mnt = tmp_path / "mnt"
-    mnt.mkdir()
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(mnt)], capture_output=True,
-                          text=True)
-    if done.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.strip()[:100]}")
-    try:
-        yield mnt
-    finally:
-        subprocess.run(["umount", "-l", str(mnt)], check=False)
+#: The 1 MiB tmpfs of the store tests (root only): the read-only and full-disk cases mount one of their own.
+tmpfs = test_store_faults.tmpfs
 
 
 def _fill(mnt: Path) -> None:
@@ -243,8 +231,9 @@ def test_read_only_or_full_file_system(command: str, state: str, tmpfs: Path, in
 def test_disk_full_while_writing_leaves_no_half_written_file(tmpfs: Path, inputs: dict[str, Path],
                                                             capsys: pytest.CaptureFixture[str]) -> None:
     """There is room when the command starts, not for the whole file: one line, no partial file left."""
+    vfs = os.statvfs(tmpfs)
     with (tmpfs / "filler").open("wb") as fh:
-        fh.write(b"\0" * (256 - 8) * 1024)  # leave 8 KiB: less than a 4096-pixel PNG
+        fh.write(b"\0" * (vfs.f_bavail * vfs.f_frsize - 8 * 1024))  # leave 8 KiB: less than a 4096-pixel PNG
     before = digest(tmpfs)
     out = tmpfs / "big.png"
     one_line_error(*run_main(["render", str(inputs["world"]), "--out", str(out), "--size", "4096"], capsys),
