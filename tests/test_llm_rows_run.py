@@ -73,7 +73,7 @@ def test_a_stand_in_row_says_so_everywhere(oracle: OracleServer, tmp_path: Path)
     page = (out / "report.html").read_text()
     assert label in page and "(n=2)" in page  # the mean cell of a partial row says how many worlds
     md = (out / "report.md").read_text()
-    row = next(line for line in md.splitlines() if line.startswith(f"| {label} |"))
+    row = next(line for line in md.splitlines() if line.startswith(f"| {label} (pipeline check) |"))
     assert "(n=2)" in row.split("|")[2]
     # the oracle answers as Greedy would: equal means on the same worlds
     con = sqlite3.connect(out / "results.sqlite")
