@@ -292,3 +292,18 @@ def test_idempotent_retries_under_200_concurrent_submits(crowd: tuple[Path, Serv
         con.close()
     assert len(rows) == 200 and len({k for _, k in rows}) == 200  # stored once each, under its key
     assert {json.loads(a)["assignment"] == bodies[tok]["assignment"] for a, k in rows if k == f"k-{tok}"} == {True}
+
+
+def test_join_without_a_platform_keeps_a_browser_on_its_slot(tmp_path: Path) -> None:
+    from starlette.testclient import TestClient
+
+    from goalassign.study.app import build_app
+
+    study = online(tmp_path, platform="none", consent=None, comprehension=[], participants=3)
+    link = (study / "join.txt").read_text().strip().rsplit("/", 1)[1]
+    app = build_app(study)
+    with TestClient(app, follow_redirects=False) as one, TestClient(app, follow_redirects=False) as two:
+        first = one.get(f"/join/{link}").headers["location"]
+        assert one.get(f"/join/{link}").headers["location"] == first  # a reload keeps the slot
+        assert two.get(f"/join/{link}").headers["location"] != first  # another browser gets another
+        assert one.get(f"/join/{link}").headers["set-cookie"].lower().count("httponly") == 1

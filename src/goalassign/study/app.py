@@ -59,6 +59,8 @@ if TYPE_CHECKING:  # starlette is imported by the routes, not when the CLI start
 MAX_BODY = 8192
 #: Longest platform id or idempotency key accepted.
 MAX_ID = 100
+#: The cookie that gives a browser its slot again on the join link of a study without a platform.
+SLOT_COOKIE = "goalassign_slot"
 
 SECURITY_HEADERS = {
     "Cache-Control": "no-store",
@@ -227,9 +229,9 @@ def _passed(p: dict[str, Any]) -> bool:
 
 def _exit_info(study: StudyApp, declined: bool) -> dict[str, Any]:
     """The end of the study for a participant: the code and the redirect (completion or decline)."""
-    ex = study.cfg.decline if declined else study.cfg.completion
-    return {"declined": True, "decline_code": ex.code, "redirect": ex.url()} if declined else \
-        {"completion_code": ex.code, "redirect": ex.url()}
+    if declined:
+        return {"declined": True, "decline_code": study.cfg.decline.code, "redirect": study.cfg.decline.url()}
+    return {"completion_code": study.cfg.completion.code, "redirect": study.cfg.completion.url()}
 
 
 def _gate(study: StudyApp, p: dict[str, Any]) -> Response | None:
@@ -313,11 +315,17 @@ async def join(request: Request) -> Response:
     got = _platform_params(study, request)
     if not isinstance(got, tuple):
         return got
-    token = study.store.join(*got)
+    # without a platform id, this browser's earlier slot (a cookie sent to /join only) is its slot again
+    earlier = request.cookies.get(SLOT_COOKIE, "") if got[0] is None else ""
+    token = earlier if earlier and study.store.participant_by_token(earlier) else study.store.join(*got)
     if token is None:
         return _page(410, "This study is full", "Every place in this study is taken. Thank you for your interest; "
                      "please return the study on your platform.")
-    return RedirectResponse(f"/p/{token}", status_code=303, headers=SECURITY_HEADERS)
+    response = RedirectResponse(f"/p/{token}", status_code=303, headers=SECURITY_HEADERS)
+    if got[0] is None:
+        response.set_cookie(SLOT_COOKIE, token, max_age=30 * 86400, path="/join/", httponly=True, samesite="strict",
+                            secure=request.url.scheme == "https" or request.headers.get("x-forwarded-proto") == "https")
+    return response
 
 
 async def participant_page(request: Request) -> Response:
