@@ -20,7 +20,7 @@ recorded (``records()``: one typed :class:`~goalassign.llm.callrecord.ModelCall`
 per call; JSONL under ``Runtime.records_dir`` with images once under
 ``images/<sha256>.png``). Besides the rankings, the policy answers the other
 questions execution asks of a :class:`~goalassign.policies.base.Policy`: the
-negotiation messages (:meth:`LLMPolicy.messages`, :mod:`goalassign.llm.messages`)
+negotiation messages (:meth:`LLMPolicy.declare`, :mod:`goalassign.llm.messages`)
 and the moves under navigation ``llm`` (:meth:`LLMPolicy.choose_moves`,
 :mod:`goalassign.llm.moves`).
 
