@@ -307,3 +307,32 @@ def test_join_without_a_platform_keeps_a_browser_on_its_slot(tmp_path: Path) -> 
         assert one.get(f"/join/{link}").headers["location"] == first  # a reload keeps the slot
         assert two.get(f"/join/{link}").headers["location"] != first  # another browser gets another
         assert one.get(f"/join/{link}").headers["set-cookie"].lower().count("httponly") == 1
+
+
+@pytest.mark.parametrize("extra, message", [
+    ("completion: {code: C1, redirect: 'javascript:alert(1)'}", "completion.redirect"),
+    ("completion: {code: 'bad code!'}", "completion.code"),
+    ("platform: qualtrics", "platform"),
+    ("consent: missing.md", "missing.md"),
+    ("comprehension: [{question: Q, options: [a, b], answer: 2}]", "answer: 2 is not an option index"),
+    ("comprehension: [{question: Q, options: [a]}]", "comprehension.0"),
+    ("attention_worlds: 99", "attention_worlds"),
+    ("platform_params: {pid: 'has space'}", "platform_params.pid"),
+])
+def test_online_keys_are_checked_in_one_line(tmp_path: Path, extra: str, message: str) -> None:
+    spec = tmp_path / "s.yaml"
+    spec.write_text(f"worlds: {{preset: paper, count: 1}}\n{extra}\n")
+    code, _, err = run_main("study", "create", str(spec), "--out", str(tmp_path / "s"))
+    assert code == 2 and message in err and err.count("\n") == 1, err
+    assert not (tmp_path / "s" / "study.sqlite").exists()
+
+
+def test_consent_markdown_is_escaped() -> None:
+    from goalassign.study.pages import markdown_html
+
+    out = markdown_html("## Hi <b>x</b>\n\n[ok](https://a.example/p) [bad](javascript:alert(1)) *em* **b**\n\n"
+                        "1. one\n2. two\n")
+    assert "<h3>Hi &lt;b&gt;x&lt;/b&gt;</h3>" in out
+    assert '<a href="https://a.example/p" rel="noopener noreferrer">ok</a>' in out and "javascript:alert" in out
+    assert 'href="javascript' not in out and "<em>em</em>" in out and "<strong>b</strong>" in out
+    assert "<ol><li>one</li><li>two</li></ol>" in out
