@@ -87,6 +87,7 @@ class FieldCache:
         self._key_of = np.full(self.capacity, -1, dtype=np.int64)
         self._used = np.zeros(self.capacity, dtype=np.int64)
         self._clock = 0
+        self._filled = 0  # rows 0 .. _filled-1 have held a field
         self._free_key = ~self.box.ravel()
         self.hits = 0
         self.misses = 0
@@ -138,8 +139,7 @@ class FieldCache:
         self.misses += int(missing.size)
         self.hits += int(keys.size - missing.size)
         if missing.size:
-            # The least recently used rows (spare rows have stamp 0, so they go first).
-            take = np.argpartition(self._used, missing.size - 1)[: missing.size]
+            take = self._free_rows(missing.size)
             old = self._key_of[take]
             self.evictions += int((old >= 0).sum())
             self._row_of[old[old >= 0]] = -1
@@ -149,6 +149,17 @@ class FieldCache:
             self._row_of[missing] = take
             self._used[take] = self._clock
         return self._row_of[keys]
+
+    def _free_rows(self, k: int) -> np.ndarray:
+        """``k`` rows to fill: never-used rows first (in order), then the least recently used ones."""
+        fresh = np.arange(self._filled, min(self.capacity, self._filled + k), dtype=np.int64)
+        self._filled += fresh.size
+        if fresh.size == k:
+            return fresh
+        rest = k - fresh.size
+        used = self._used.copy()
+        used[fresh] = self._clock  # not the rows just taken
+        return np.concatenate([fresh, np.argpartition(used, rest - 1)[:rest]])
 
     def field(self, cell: tuple[int, int] | np.ndarray) -> np.ndarray:
         """The ``shape`` field of BFS distances from ``cell`` (a free cell), -1 where unreachable (a copy)."""
