@@ -34,10 +34,10 @@ from typing import Any, Literal, get_args
 PolicyName = Literal["optimal", "min-sum", "greedy", "random", "llm", "auction", "cbaa", "bottleneck"]
 #: Rank at t=0 only, or re-rank every timestep.
 RankingMode = Literal["once", "every-step"]
-#: How targets become a makespan (:mod:`goalassign.simulate`).
+#: How targets become a makespan (:mod:`goalassign.execution.models`).
 Execution = Literal["reference", "static", "strict", "mapf"]
 #: One round of serial dictatorship, or two with provisional choices broadcast first, or R rounds
-#: of broadcast messages before the ranking (:mod:`goalassign.negotiation`).
+#: of broadcast messages before the ranking (:mod:`goalassign.execution.negotiation`).
 ProtocolMode = Literal["one-round", "two-round", "negotiate"]
 #: What an agent observes: everything, or its own row plus broadcasts.
 Information = Literal["full", "restricted"]
@@ -70,7 +70,7 @@ FallbackAction = Literal["swap", "skip", "error"]
 #: the goal letters after "your first choice is goal" (:mod:`goalassign.llm.logprobs`).
 RankingMethod = Literal["generate", "logprobs"]
 #: Who picks each move of the reference execution: the BFS rule (the paper's) or the agent's language
-#: model, under the same blocking, collision and finishing rules (:mod:`goalassign.navigation`).
+#: model, under the same blocking, collision and finishing rules (:mod:`goalassign.execution.navigation`).
 Navigation = Literal["bfs", "llm"]
 #: What one model call asked for (:class:`goalassign.llm.callrecord.ModelCall`): a ranking, a ranking
 #: read from log-probabilities, a move (navigation ``llm``) or a negotiation message.
@@ -164,6 +164,12 @@ MAX_TRIALS = 10_000
 MAX_SEED = 2**63 - 1
 
 
+#: How a strategy option is typed, validated and offered (:class:`OptionInfo`).
+OptionKind = Literal["choice", "int", "float", "bool", "str", "path"]
+#: Which CLI option group offers a strategy option: every policy's, or policy llm's only.
+OptionGroup = Literal["run", "llm"]
+
+
 @dataclass(frozen=True)
 class OptionInfo:
     """One :class:`~goalassign.spec.StrategySpec` field: its help, type, bounds and defaults.
@@ -177,7 +183,7 @@ class OptionInfo:
     """
 
     help: str
-    kind: str = "str"
+    kind: OptionKind = "str"
     choices: tuple[str, ...] = ()
     default: Any = None
     shown: str | None = None
@@ -187,7 +193,7 @@ class OptionInfo:
     cli: str | None = None
     flag_only: bool = False
     #: ``"run"`` (every policy) or ``"llm"`` (policy llm only): which CLI option group offers it.
-    group: str = "run"
+    group: OptionGroup = "run"
     #: The spec has no default: every strategy names it.
     required: bool = False
 
@@ -200,16 +206,6 @@ class OptionInfo:
         """The help text with its default appended (``[default: ...]``), as both the CLI and the spec show it."""
         text = self.default_text
         return f"{self.help} [default: {text}]" if text else self.help
-
-    def bounds_text(self) -> str:
-        """The numeric range in words, e.g. ``1 <= x <= 100`` (empty for other kinds)."""
-        lo = f"{_num(self.ge)} <= " if self.ge is not None else f"{_num(self.gt)} < " if self.gt is not None else ""
-        hi = f" <= {_num(self.le)}" if self.le is not None else ""
-        return f"{lo}x{hi}" if lo or hi else ""
-
-
-def _num(x: float | None) -> str:
-    return f"{int(x):,}" if x is not None and float(x).is_integer() else str(x)
 
 
 def _opt(text: str, **kw: Any) -> OptionInfo:
