@@ -1,4 +1,4 @@
-"""Navigation ``llm`` (goalassign.navigation): every agent's model picks its move under the reference rules.
+"""Navigation ``llm`` (goalassign.execution.navigation): every agent's model picks its move under the reference rules.
 
 A scripted navigator (an OpenAI-compatible server on 127.0.0.1) reads each move
 prompt as a careful model would: its "Your moves:" lines (each neighbour's

@@ -1,4 +1,4 @@
-"""Protocol ``negotiate`` (goalassign.negotiation): rounds of broadcast messages before each ranking.
+"""Protocol ``negotiate`` (goalassign.execution.negotiation): rounds of broadcast messages before each ranking.
 
 A scripted negotiator (an OpenAI-compatible server on 127.0.0.1) writes, for
 every message request, a line naming its agent, step, round and Greedy first

@@ -17,7 +17,7 @@ from goalassign.world import Scenario
 
 #: Modules that read the episode state and must not load a policy module when imported.
 BELOW_POLICIES = ("goalassign.state", "goalassign.llm.parse", "goalassign.llm.prompt", "goalassign.llm.logprobs",
-                  "goalassign.negotiation", "goalassign.execution.beliefs", "goalassign.navigation",
+                  "goalassign.execution.negotiation", "goalassign.execution.beliefs", "goalassign.execution.navigation",
                   "goalassign.execution.kernel")
 
 

@@ -289,7 +289,7 @@ def _place_kernel() -> Any:
 
 
 def padded_grid(blocked: np.ndarray) -> np.ndarray:
-    """The flattened padded grid every BFS kernel here starts from (and :mod:`goalassign.views`' one).
+    """The flattened padded grid every BFS kernel here starts from (and :mod:`goalassign.execution.beliefs`' one).
 
     ``blocked`` is ``(rows, cols)`` bool; the result is ``(rows + 2) * (cols + 2)`` int32: -1 on obstacles
     and the one-cell border around the grid (so no kernel checks bounds), -2 on free cells (unseen)."""
@@ -508,6 +508,16 @@ class Distances:
         else:
             self.fields = distance_fields(scenario.obstacles, scenario.goals, dtype)
             self.matrix = agent_goal_matrix(self.fields, scenario.agents)
+
+    @classmethod
+    def from_fields(cls, scenario: Scenario, fields: np.ndarray) -> Distances:
+        """The distances of ``scenario`` whose goal fields are already at hand (a world that changed
+        during an episode: :mod:`goalassign.execution.changes`); nothing is recomputed."""
+        out = cls.__new__(cls)
+        out.scenario = scenario
+        out.fields = fields
+        out.matrix = agent_goal_matrix(fields, scenario.agents)
+        return out
 
     @property
     def fields(self) -> np.ndarray:

@@ -11,7 +11,7 @@ exactly one change::
 
 Events are listed in time order; several may share a step and then apply in
 file order. An event at step ``t`` changes the world before that step's
-ranking (:mod:`goalassign.dynamic` runs the episode; ``docs/beyond.md``,
+ranking (:mod:`goalassign.execution.changes` runs the episode; ``docs/beyond.md``,
 "Dynamic worlds", states every rule).
 
 What can be checked without running an episode is checked when the file is
@@ -28,7 +28,7 @@ naming the file and the event:
   that is not one, are refused;
 * ``remove_agent`` names an agent ``1 .. k``, at most once.
 
-What depends on the run is a rule of :mod:`goalassign.dynamic`: a goal added
+What depends on the run is a rule of :mod:`goalassign.execution.changes`: a goal added
 under an agent is served at once; a block never moves an agent (one standing
 on the cell may leave it, nobody may enter); a blocked goal waits, unreachable,
 until its cell is unblocked; removing an agent that has left the board does

@@ -247,7 +247,7 @@ class CallRecord:
 def _call_record(call: ModelCall | Mapping[str, Any], *, world: str, strategy: str, trial: int,
                  seq: int) -> CallRecord:
     """A simulated episode's typed call record, or one in its stored form (plain JSON data, as
-    :meth:`goalassign.simulate.EpisodeResult.to_dict` and the store give it)."""
+    :meth:`goalassign.execution.EpisodeResult.to_dict` and the store give it)."""
     if isinstance(call, ModelCall):
         return CallRecord.from_policy(call, world=world, strategy=strategy, trial=trial, seq=seq)
     return CallRecord.from_json(call, world=world, strategy=strategy, trial=trial, seq=seq)
@@ -310,7 +310,7 @@ class EpisodeRecord:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], *, trial: int = 0, seed: int | None = None,
                   wall_s: float | None = None) -> EpisodeRecord:
-        """From :meth:`goalassign.simulate.EpisodeResult.to_dict`'s form (steps in their labelled form)."""
+        """From :meth:`goalassign.execution.EpisodeResult.to_dict`'s form (steps in their labelled form)."""
         k = int(data["k"])
         return cls._build(
             world=data["world"], strategy=data["strategy"], trial=trial, seed=seed, k=k,

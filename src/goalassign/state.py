@@ -53,7 +53,7 @@ class EpisodeState:
     (start first), ``choices[i]`` its resolved targets per ranking step and
     ``answers[i]`` its own answers per ranking step: ``(t, first choice or -1,
     explanation or None)``. ``exchange``: protocol negotiate's messages of the current ranking step, in
-    round and agent order (empty outside that protocol; set by :func:`goalassign.negotiation.negotiate`).
+    round and agent order (empty outside that protocol; set by :func:`goalassign.execution.negotiation.negotiate`).
     """
 
     scenario: Scenario

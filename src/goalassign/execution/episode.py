@@ -126,7 +126,7 @@ class Episode:
         self.grid = grid if grid is not None else shared_grid(distances)
         #: Per-agent belief maps under partial observability (``view_radius``).
         self.beliefs: Beliefs | None = beliefs
-        #: (rounds, message_tokens) of protocol ``negotiate`` (:mod:`goalassign.negotiation`).
+        #: (rounds, message_tokens) of protocol ``negotiate`` (:mod:`goalassign.execution.negotiation`).
         self.negotiation = (int(opts.rounds), int(opts.message_tokens))
 
     def field(self, goal: int) -> Any:
@@ -190,7 +190,7 @@ class Episode:
         st = self.state
         messages: tuple[tuple[int, int, str], ...] = ()
         if self.protocol == "negotiate":  # R rounds of broadcast messages first
-            from ..negotiation import negotiate
+            from .negotiation import negotiate
 
             messages = tuple((m.round, m.agent, m.text) for m in negotiate(self, agents, *self.negotiation))
         answers = self._ask(agents)

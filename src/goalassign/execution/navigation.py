@@ -47,12 +47,12 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from .distance import UNREACHABLE
-from .state import MoveQuery, Neighbour, bfs_move
-from .world import MOVE_NAMES, MOVES, goal_label
+from ..distance import UNREACHABLE
+from ..state import MoveQuery, Neighbour, bfs_move
+from ..world import MOVE_NAMES, MOVES, goal_label
 
 if TYPE_CHECKING:
-    from .execution.episode import Episode
+    from .episode import Episode
 
 __all__ = ["WINDOW", "Neighbour", "bfs_move", "move_query", "neighbourhood", "step_llm", "walk_field", "window"]
 
@@ -156,7 +156,7 @@ def step_llm(ep: Episode, agents: list[int]) -> int:
     The same blocking and collision rules as the reference step: cells occupied at the start of the
     step are blocked, and on a same-cell proposal the lower-numbered agent moves.
     """
-    from .execution.rules import collide
+    from .rules import collide
 
     occupant = {ep.cells[i]: i for i in agents}  # cells occupied at the start of the step
     fields = {i: walk_field(ep, i) for i in agents}

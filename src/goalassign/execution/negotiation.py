@@ -36,10 +36,10 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from .state import AgentView, Message
+from ..state import AgentView, Message
 
 if TYPE_CHECKING:
-    from .execution.episode import Episode
+    from .episode import Episode
 
 __all__ = ["Message", "negotiate"]
 

@@ -59,10 +59,10 @@ class EpisodeOptions:
     #: Partial observability (:mod:`goalassign.execution.beliefs`); None is full information.
     view_radius: int | None = None
     goals_known: bool = False
-    #: Protocol ``negotiate`` (:mod:`goalassign.negotiation`): rounds and tokens per message.
+    #: Protocol ``negotiate`` (:mod:`goalassign.execution.negotiation`): rounds and tokens per message.
     rounds: int = 1
     message_tokens: int = 64
-    #: ``"llm"`` asks every agent's model for its moves (:mod:`goalassign.navigation`).
+    #: ``"llm"`` asks every agent's model for its moves (:mod:`goalassign.execution.navigation`).
     navigation: Navigation = "bfs"
     #: A seeded task stream (:func:`goalassign.events.poisson_stream`): goals and goals per step.
     stream_goals: int | None = None

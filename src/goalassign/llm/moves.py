@@ -1,6 +1,6 @@
 """Navigation ``llm``: one agent's move call, its prompt, its answer and its decoding.
 
-The execution side (:mod:`goalassign.navigation`) builds one typed
+The execution side (:mod:`goalassign.execution.navigation`) builds one typed
 :class:`~goalassign.state.MoveQuery` per agent and step (its cell, target,
 distance, window and the four neighbours with their legality);
 :meth:`goalassign.policies.llm.LLMPolicy.choose_moves` asks here:

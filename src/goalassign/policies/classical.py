@@ -122,7 +122,7 @@ class SolverPolicy(Policy):
 def with_idle(matrix: np.ndarray) -> np.ndarray:
     """``matrix`` (agents x goals) with a 0-cost "idle" column per agent beyond the goal count.
 
-    Only a dynamic world (:mod:`goalassign.dynamic`) has more agents than goals; there the
+    Only a dynamic world (:mod:`goalassign.execution.changes`) has more agents than goals; there the
     solvers then pick which agents serve the goals (min-max or min-sum over the real pairs) and
     the rest idle. A matrix with enough goals is returned unchanged.
     """

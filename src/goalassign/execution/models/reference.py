@@ -7,7 +7,7 @@ unclaimed goal finishes and claims it. ``max_steps`` without everyone finished i
 
 Three ways to run the same rules: the compiled kernel (:mod:`goalassign.execution.kernel`) for the classical
 policies in a fixed world, the agents' own models choosing each move (``navigation: llm``,
-:mod:`goalassign.navigation`), and otherwise the Python step loop with :func:`~goalassign.execution.rules.step_reference`.
+:mod:`goalassign.execution.navigation`), and otherwise the Python step loop with :func:`~goalassign.execution.rules.step_reference`.
 This is the only model that runs worlds that change during the episode.
 """
 
@@ -45,7 +45,7 @@ def _run_compiled(ep: Episode, opts: EpisodeOptions) -> Outcome:
 
 def _step_rule(opts: EpisodeOptions) -> StepRule:
     if opts.navigation == "llm":  # the agents' models pick the moves, under the same rules
-        from ...navigation import step_llm
+        from ..navigation import step_llm
 
         return step_llm
     return step_reference
