@@ -41,7 +41,7 @@ at every step in which both exist (the free set or the pool changed):
 Distances come from a :class:`~goalassign.fieldcache.FieldCache` (fields of
 errand cells on demand, bounded in bytes): each task's inner length (errand 1
 to the last) is computed once, when it is revealed, from the fields of its
-later errands, which are the fields its agent will head for.
+first errand and of every other later one (:meth:`LifelongRun._inner`).
 
 Not modelled (``docs/beyond.md``): rotations and their ticks, footprints,
 delays, and reassignment of a task before its first errand.
@@ -234,9 +234,10 @@ class LifelongRun:
     def _inner(self, tasks: np.ndarray) -> None:
         """Inner lengths (errand 1 -> last) of ``tasks`` not computed yet.
 
-        Errands 1 -> 2 and 2 -> 3 are both read from errand 2's field (3 -> 4 and 4 -> 5 from errand 4's,
-        and so on): errand 2 is where the agent heads next after errand 1, so its field is wanted anyway,
-        and a three-errand task costs one new field, not two.
+        Errand 1 -> 2 is read from errand 1's field (which the agents' costs need anyway, and which many
+        tasks share), 2 -> 3 and 3 -> 4 from errand 3's, 4 -> 5 and 5 -> 6 from errand 5's, and so on: a
+        two-errand task costs no new field when it is revealed, a three-errand task one (its last errand's,
+        which its agent will head for).
         """
         todo = tasks[self.inner[tasks] == -2]
         off = self.tasks.offsets
@@ -244,7 +245,7 @@ class LifelongRun:
         for j in todo.tolist():
             base = int(off[j])
             for e in range(int(off[j + 1]) - base - 1):
-                src, other = (e, e + 1) if e % 2 else (e + 1, e)
+                src, other = (e, e + 1) if e % 2 == 0 else (e + 1, e)
                 pairs.append((base + src, base + other, j))
         self.inner[todo] = 0
         chunk = max(1, self.cache.capacity // 2)
