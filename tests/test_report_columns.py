@@ -6,7 +6,6 @@ from __future__ import annotations
 import csv
 import re
 from pathlib import Path
-from typing import Any
 
 import pytest
 
@@ -24,17 +23,7 @@ from goalassign.report import (
 from goalassign.report_settings import Setting, as_row
 from goalassign.spec import StrategySpec
 from storehelp import open_run
-
-WORLDS = {"w1": 2, "w2": 3}
-
-
-def _episode(world: str, strategy: str, makespan: int, optimal: int, stats: dict[str, Any]) -> dict[str, Any]:
-    k = WORLDS[world]
-    return {"world": world, "strategy": strategy, "execution": "reference", "ranking": "every-step", "k": k,
-            "makespan": makespan, "failed": False, "collisions": 0, "static_makespan": makespan,
-            "optimal_makespan": optimal, "sum_of_costs": None, "arrivals": [1] * k, "finished_on": list(range(k)),
-            "initial_targets": list(range(k)), "paths": [[[0, i], [1, i]] for i in range(k)], "steps": [],
-            "stats": stats, "calls": []}
+from test_report_settings import WORLDS, _episode, _scenario
 
 
 @pytest.fixture()
@@ -42,14 +31,13 @@ def store(tmp_path: Path) -> Path:
     """Greedy in the paper's setting and under negotiation (messages in its stats)."""
     out = tmp_path / "store"
     with Store(out) as st:
-        st.register_worlds((w, {"size": 5, "agents": [[0, i] for i in range(k)], "goals": [[4, i] for i in range(k)],
-                                "obstacles": []}) for w, k in WORLDS.items())
+        st.register_worlds((w, _scenario(k)) for w, k in WORLDS.items())
         run = open_run(st, [StrategySpec(name="Greedy", policy="greedy"),
                             StrategySpec(name="Greedy, negotiate", policy="greedy", protocol="negotiate", rounds=2)])
-        for w, opt in zip(WORLDS, (8, 9), strict=True):
-            st.add_episode(_episode(w, "Greedy", opt + 1, opt, {}), trial=0, seed=0, run_id=run)
+        for w, opt in zip(WORLDS, (8, 9, 7), strict=True):
+            st.add_episode(_episode(w, "Greedy", opt + 1, opt, {}), run_id=run)
             st.add_episode(_episode(w, "Greedy, negotiate", opt + 1, opt, {"messages": 4, "message_tokens": 12}),
-                           trial=0, seed=0, run_id=run)
+                           run_id=run)
         st.end_run(run, "finished")
     return out
 
@@ -83,20 +71,20 @@ def test_a_new_column_is_one_entry(store: Path, monkeypatch: pytest.MonkeyPatch)
     assert len(tables) == 2  # the paper's setting, then negotiate
     (paper_head, _), (neg_head, neg_rows) = tables
     assert "Episodes run" not in paper_head and neg_head[-1] == "Episodes run"
-    assert neg_rows[0][-1] == "2 ep"
+    assert neg_rows[0][-1] == "3 ep"
     with paths["csv"].open() as fh:
         reader = csv.reader(fh)
         header = next(reader)
         rows = list(reader)
-    assert header[-1] == "episodes" and [r[-1] for r in rows] == ["2", "2"]
+    assert header[-1] == "episodes" and [r[-1] for r in rows] == ["3", "3"]
     page = paths["html"].read_text()
     neg = re.search(r'<table[^>]*data-setting="rounds=2"[^>]*>(.*?)</table>', page, flags=re.S)
-    assert neg is not None and "<th>Episodes run</th>" in neg.group(1) and "<td>2 ep</td>" in neg.group(1)
+    assert neg is not None and "<th>Episodes run</th>" in neg.group(1) and "<td>3 ep</td>" in neg.group(1)
     assert page.count("Episodes run") == 1
     paper_text, neg_text = paths["text"].split("\n\n")
     assert "Episodes run" not in paper_text
     assert neg_text.splitlines()[1].split()[-2:] == ["Episodes", "run"]
-    assert neg_text.splitlines()[3].endswith("2 ep")
+    assert neg_text.splitlines()[3].endswith("3 ep")
 
 
 def test_a_study_row_as_a_mapping() -> None:

@@ -19,7 +19,7 @@ from goalassign.report_figures import draw_gap_by_agents, draw_gap_distribution,
 from goalassign.report_settings import ReportRow
 from goalassign.spec import StrategySpec
 from storehelp import open_run
-from test_report_settings import driver, dynamic_store  # noqa: F401  (the fixtures: Chromium, a sectioned store)
+from test_report_settings import WORLDS, _episode, _scenario, driver, dynamic_store  # noqa: F401  (the fixtures: Chromium, a sectioned store)
 
 STAND_IN = "SmolLM2-135M-Instruct (llama-cpp, q8_0)"
 GPT = "GPT-4.1 every step, distances"
@@ -103,10 +103,8 @@ def standin_store(tmp_path: Path) -> Path:
     """Optimal, Greedy and Random on 3 worlds, and a GPT-4.1 row run on a stand-in model on 2 of them,
     where it is optimal (as the embedded model is on the paper run's two 2-agent worlds)."""
     out = tmp_path / "standin"
-    worlds = {"w1": 2, "w2": 3, "w3": 2}
     with Store(out) as store:
-        store.register_worlds((w, {"size": 5, "agents": [[0, i] for i in range(k)],
-                                   "goals": [[4, i] for i in range(k)], "obstacles": []}) for w, k in worlds.items())
+        store.register_worlds((w, _scenario(k)) for w, k in WORLDS.items())
         run = open_run(store, [StrategySpec(name="Optimal", policy="optimal"),
                                StrategySpec(name="Greedy", policy="greedy"), StrategySpec(name="Random", policy="random")])
         gpt = StrategySpec(name=GPT, policy="llm", backend="openai", model="gpt-4.1", ranking="every-step")
@@ -114,21 +112,13 @@ def standin_store(tmp_path: Path) -> Path:
         store.register_strategy(name=GPT, fingerprint=small.fingerprint(), policy="llm", options=small.options(),
                                 configured=gpt.model_dump(exclude_none=True), model_used=STAND_IN, fallback=True,
                                 note="", position=3, world_limit=2, skipped=False)
-        for (w, k), opt in zip(worlds.items(), (10, 12, 8), strict=True):
+        for (w, k), opt in zip(WORLDS.items(), (10, 12, 8), strict=True):
             for name, extra in (("Optimal", 0), ("Greedy", 2), ("Random", 4)):
-                store.add_episode(_episode(w, k, name, opt + extra, opt), trial=0, seed=0, run_id=run)
+                store.add_episode(_episode(w, name, opt + extra, opt, {}), run_id=run)
             if k == 2:
-                store.add_episode(_episode(w, k, GPT, opt, opt), trial=0, seed=0, run_id=run)
+                store.add_episode(_episode(w, GPT, opt, opt, {}), run_id=run)
         store.end_run(run, "finished")
     return out
-
-
-def _episode(world: str, k: int, strategy: str, makespan: int, optimal: int) -> dict[str, Any]:
-    return {"world": world, "strategy": strategy, "execution": "reference", "ranking": "every-step", "k": k,
-            "makespan": makespan, "failed": False, "collisions": 0, "static_makespan": makespan,
-            "optimal_makespan": optimal, "sum_of_costs": None, "arrivals": [1] * k, "finished_on": list(range(k)),
-            "initial_targets": list(range(k)), "paths": [[[0, i], [1, i]] for i in range(k)], "steps": [],
-            "stats": {}, "calls": []}
 
 
 def _cells_by_name(headers: list[str], rows: list[list[str]]) -> dict[str, dict[str, str]]:

@@ -78,6 +78,7 @@
   }
 
   function showDone(data) {
+    task = null;  // nothing left to keep as a draft
     clearDraft();
     setProgress(data.progress);
     exitLinks("completion-code", "completion-link", data.completion_code, data.redirect, "Your completion code");
@@ -87,6 +88,7 @@
   }
 
   function showDeclined(data) {
+    task = null;
     clearDraft();
     exitLinks("decline-code", "decline-link", data.decline_code, data.redirect, "Your code");
     show("declined");
