@@ -122,11 +122,14 @@ def test_step_equals_the_plain_reimplementation_on_200_worlds(with_noise: bool) 
         priority = rng.permutation(n).astype(float) if rng.random() < 0.5 else elapsed_priorities(
             rng.integers(0, 3, size=n))
         plain = PlainPibt(nbr, dist, target, noise)
-        for _ in range(5):  # a few steps from the same world, each from the last one's cells
+        pibt = Pibt(nbr)  # one object for all steps: its per-cell scratch must be clean after each
+        for step in range(5):  # a few steps from the same world, each from the last one's cells
             expected = plain.step(pos, priority)
-            got = pibt_step(pos, nbr, dist, target, priority, noise)
+            got = pibt.step(pos, dist, target, priority, noise) if step else pibt_step(pos, nbr, dist, target,
+                                                                                      priority, noise)
             assert got.tolist() == expected.tolist()
             assert_valid_step(pos, got, nbr)
+            assert (pibt._occ_now == NIL).all() and (pibt._occ_next == NIL).all()
             pos = got
         failures += plain.failures
     assert failures > 50  # backtracking (a pushed agent that cannot move) is exercised, not only free moves
