@@ -10,17 +10,20 @@ How an import is read:
 * an import of a name that is not a module of the package (``import goalassign.cli.nothing``)
   names the longest module prefix that exists.
 
-What is asserted, one case per module of the package:
+What is asserted, one case of :func:`test_module` per check of :data:`CHECKS` and module of the
+package (ids like ``layering-execution.run``):
 
-* (a) no import cycle (a module reaches itself through no chain of imports);
-* (b) no library module outside ``cli/`` imports the package root ``goalassign``;
-* (c) no function over :data:`MAX_FUNCTION_LINES` lines (docstring excluded), numba kernels excepted;
-* (d) :data:`LAYERS`, lowest first: no module imports a module of a higher layer, and the
-  :data:`ONLY_FROM` modules are imported only from where they say (execution never reaches a model
-  call; the LLM policy is known only to ``llm`` and ``policies``); every module is in a layer.
+* (a) ``no_cycle``: no import cycle (a module reaches itself through no chain of imports);
+* (b) ``no_root_import``: no library module outside ``cli/`` imports the package root ``goalassign``;
+* (c) ``no_long_function``: no function over :data:`MAX_FUNCTION_LINES` lines (docstring excluded),
+  numba kernels excepted;
+* (d) ``layering``: with :data:`LAYERS` lowest first, no module imports a module of a higher layer,
+  and the :data:`FORBIDDEN` and :data:`ONLY_FROM` rules hold (execution never reaches a model call;
+  the LLM policy is known only to ``llm`` and ``policies``); ``in_a_layer``: every module is in a
+  layer, so a new module fails until it is placed.
 
-The table here is the source of truth; ``docs/architecture.md`` shows it. A new module goes into a
-layer (:func:`test_every_module_is_in_a_layer` fails until it does).
+The table here is the source of truth; ``docs/architecture.md`` shows it. A failure names the
+module, then each offending import (file, line, statement, the module it names) and why.
 
 :data:`PENDING` holds the cases that fail while issue 17 is being worked on, each marked
 ``xfail(strict=True)``: a case that starts passing fails until its entry is removed, so the list
@@ -39,9 +42,10 @@ from typing import Any
 
 import pytest
 
-#: Cases that fail until issue 17 is done: (test name, module) -> what is missing. Empty at the end.
+#: Cases of :func:`test_module` that fail until issue 17 is done: (check, module) -> what is missing.
+#: Empty at the end.
 PENDING: dict[tuple[str, str], str] = {
-    ("test_no_long_function", "llm.parse"): "llm.parse._parse is 69 lines",
+    ("no_long_function", "llm.parse"): "llm.parse._parse is 69 lines",
 }
 
 PKG = "goalassign"
@@ -266,17 +270,14 @@ def long_functions(module: str) -> list[str]:
 # ---------------------------------------------------------------------------------------------- the cases
 
 
-TESTS = ("test_in_no_import_cycle", "test_does_not_import_the_package_root", "test_no_long_function",
-         "test_imports_no_higher_layer", "test_every_module_is_in_a_layer")
-
-
-def cases(test: str) -> list[Any]:
-    """One case per module (id: the short name); those in :data:`PENDING` marked strict xfail."""
+def cases() -> list[Any]:
+    """One case per check and module (id: ``check-module``); those in :data:`PENDING` marked strict xfail."""
     out = []
-    for m in sources():
-        what = PENDING.get((test, short(m)))
-        marks = [pytest.mark.xfail(strict=True, reason=f"issue 17: {what}")] if what is not None else []
-        out.append(pytest.param(m, id=short(m), marks=marks))
+    for check in CHECKS:
+        for m in sources():
+            what = PENDING.get((check, short(m)))
+            marks = [pytest.mark.xfail(strict=True, reason=f"issue 17: {what}")] if what is not None else []
+            out.append(pytest.param(check, m, id=f"{check}-{short(m)}", marks=marks))
     return out
 
 
@@ -325,45 +326,36 @@ def _fail(module: str, problem: str, lines: list[str]) -> None:
     pytest.fail(f"{short(module)} {problem}:\n  " + "\n  ".join(lines), pytrace=False)
 
 
-@pytest.mark.parametrize("module", cases("test_in_no_import_cycle"))
-def test_in_no_import_cycle(module: str) -> None:
-    """(a) ``module`` reaches itself through no chain of imports."""
-    found = cycle_problems(module)
+def place_problems(module: str) -> list[str]:
+    """Why ``module`` is in no layer (none: it is in one)."""
+    return [] if layer_of(module) is not None else [f"add a prefix for it to LAYERS in {Path(__file__).name}"]
+
+
+def _layer_name(module: str) -> str:
+    mine = layer_of(module)
+    return LAYERS[mine][0] if mine is not None else "none"
+
+
+#: check name -> (the problems of a module, the headline of its failure).
+CHECKS: dict[str, tuple[Callable[[str], list[str]], Callable[[str], str]]] = {
+    "no_cycle": (cycle_problems, lambda m: f"is on an import cycle of {len(cycle_of(m))} modules "
+                                           f"({', '.join(map(short, cycle_of(m)))})"),
+    "no_root_import": (root_problems, lambda m: "imports the package root (import the submodule that defines "
+                                                "the name)"),
+    "no_long_function": (long_functions, lambda m: f"has functions over {MAX_FUNCTION_LINES} lines"),
+    "layering": (layer_problems, lambda m: f"(layer '{_layer_name(m)}') breaks the layering"),
+    "in_a_layer": (place_problems, lambda m: "is in no layer"),
+}
+
+
+@pytest.mark.parametrize(("check", "module"), cases())
+def test_module(check: str, module: str) -> None:
+    """Each module passes each of :data:`CHECKS`: (a) ``no_cycle``, (b) ``no_root_import``, (c)
+    ``no_long_function``, (d) ``layering`` and ``in_a_layer`` (see the module docstring)."""
+    problems, headline = CHECKS[check]
+    found = problems(module)
     if found:
-        group = cycle_of(module)
-        _fail(module, f"is on an import cycle of {len(group)} modules ({', '.join(map(short, group))})", found)
-
-
-@pytest.mark.parametrize("module", cases("test_does_not_import_the_package_root"))
-def test_does_not_import_the_package_root(module: str) -> None:
-    """(b) a library module imports the submodule it needs, never the package root (the facade)."""
-    found = root_problems(module)
-    if found:
-        _fail(module, "imports the package root (import the submodule that defines the name)", found)
-
-
-@pytest.mark.parametrize("module", cases("test_no_long_function"))
-def test_no_long_function(module: str) -> None:
-    """(c) no function over :data:`MAX_FUNCTION_LINES` lines (docstring excluded) but numba kernels."""
-    found = long_functions(module)
-    if found:
-        _fail(module, f"has functions over {MAX_FUNCTION_LINES} lines", found)
-
-
-@pytest.mark.parametrize("module", cases("test_imports_no_higher_layer"))
-def test_imports_no_higher_layer(module: str) -> None:
-    """(d) ``module`` imports only its own layer and lower ones, and each :data:`ONLY_FROM` module only
-    from where it may be imported."""
-    found = layer_problems(module)
-    if found:
-        mine = layer_of(module)
-        _fail(module, f"(layer '{LAYERS[mine][0] if mine is not None else '?'}') breaks the layering", found)
-
-
-@pytest.mark.parametrize("module", cases("test_every_module_is_in_a_layer"))
-def test_every_module_is_in_a_layer(module: str) -> None:
-    """Every module is placed: a new module needs a prefix in :data:`LAYERS`."""
-    assert layer_of(module) is not None, f"{short(module)} is in no layer: add it to LAYERS in {Path(__file__).name}"
+        _fail(module, headline(module), found)
 
 
 def test_the_table_names_only_real_modules_and_pending_only_real_cases() -> None:
@@ -373,8 +365,8 @@ def test_the_table_names_only_real_modules_and_pending_only_real_cases() -> None
     rules = [*FORBIDDEN.items(), *ONLY_FROM.items()]
     for p in [*prefixes, *(k for k, _ in rules), *(q for _, (qs, _) in rules for q in qs)]:
         assert any(_covered(m, p) for m in sources()), f"LAYERS/FORBIDDEN/ONLY_FROM prefix {p!r} matches no module"
-    for test, module in PENDING:
-        assert test in TESTS, f"PENDING names no test: {test}"
+    for check, module in PENDING:
+        assert check in CHECKS, f"PENDING names no check: {check}"
         assert f"{PKG}.{module}" in sources() or module == PKG, f"PENDING names no module: {module}"
 
 
