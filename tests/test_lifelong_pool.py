@@ -172,3 +172,57 @@ def test_costs_are_the_summed_bfs_chain() -> None:
         to_first = fields[0][sc.agents[:, 0], sc.agents[:, 1]]
         assert first[:, j].tolist() == to_first.tolist()
         assert whole[:, j].tolist() == (to_first + inner).tolist()
+
+
+@pytest.mark.parametrize("scheduler", ["lorr-greedy", "optimal"])
+def test_until_pickup_reassigns_counts_and_stays_conflict_free(scheduler: str) -> None:
+    sc = load_lorr(RANDOM, team_size=80)
+    run = LifelongRun(sc, LifelongOptions(horizon=120, scheduler=scheduler, reassign="until-pickup"))
+    for _ in range(120):
+        before, held_before = run.pos.copy(), run.task_of.copy()
+        picked = (run.task_of >= 0) & (run.errand > 0)
+        run.step()
+        independent_check(before, run.pos, run.nbr)
+        # a task whose first errand was reached is never taken away
+        assert ((run.task_of[picked] == held_before[picked]) | (run.task_of[picked] < 0)).all()
+        running = run.task_of[run.task_of >= 0]
+        assert len(set(running.tolist())) == len(running)  # one agent per task
+        assert running.size + run.pool.open_tasks().size == min(run.tasks.pool, run.tasks.count - run.finished)
+    st = run.stats()
+    assert st.conflicts == 0 and st.reassignments > 0 and st.tasks_finished > 10
+
+
+@pytest.mark.parametrize("scheduler", ["greedy", "lorr-greedy"])
+def test_a_prohibitive_switch_penalty_is_never(scheduler: str) -> None:
+    sc = load_lorr(RANDOM, team_size=60)  # pool 90 > 60 robots: an open task is always left for a free robot
+    out = []
+    for reassign in ("never", "until-pickup"):
+        opts = LifelongOptions(horizon=100, scheduler=scheduler, reassign=reassign,  # type: ignore[arg-type]
+                               switch_penalty=10**9)
+        d = run_lifelong(sc, opts).to_dict()
+        for key in ("step_ms_mean", "step_ms_max", "wall_s", "field_cache", "fields_computed"):
+            d.pop(key)
+        out.append(d)
+    assert out[0] == out[1] and out[1]["reassignments"] == 0
+
+
+def test_a_reassignment_by_hand() -> None:
+    """A corridor of 11 cells, agents at columns 0 and 10; tasks at columns 5 and 9, then 1 and 2 revealed.
+
+    lorr-greedy gives agent 1 the task at 5 and agent 2 the one at 9, done at step 1; the task at 1 appears.
+    Never: agent 2 walks to 1 past agent 1 (the corridor is one cell wide), which finishes 5 at step 5; two tasks
+    in 6 steps. Until-pickup: at step 2 agent 1, on column 1 and not at 5 yet, takes the new task (0 + 1 for
+    the switch, against 4) and agent 2 takes the one at 5 (reassignment 1); agent 1 is done at once and takes
+    column 2's task, and then, free again and first in order, takes the task at 5 back from agent 2
+    (reassignment 2): all four tasks in 6 steps.
+    """
+    blocked = np.ones((12, 12), dtype=bool)
+    blocked[0, :11] = False
+    sc = Scenario(12, np.array([[0, 0], [0, 10]]), np.array([[0, 3], [0, 8]]), blocked)
+    tasks = TaskSet.from_tasks([[(0, 5)], [(0, 9)], [(0, 1)], [(0, 2)]], pool=2)
+    never = run_lifelong(with_tasks(sc, tasks), LifelongOptions(horizon=6, scheduler="lorr-greedy"))
+    swap = run_lifelong(with_tasks(sc, tasks), LifelongOptions(horizon=6, scheduler="lorr-greedy",
+                                                               reassign="until-pickup"))
+    assert (never.tasks_finished, never.reassignments) == (2, 0)
+    assert (swap.tasks_finished, swap.reassignments) == (4, 2)
+    assert swap.conflicts == 0 and never.conflicts == 0

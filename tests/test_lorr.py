@@ -232,8 +232,10 @@ def test_lifelong_cli_runs_a_problem_and_its_converted_file(tmp_path: Path,
         for key in ("step_ms_mean", "step_ms_max", "wall_s"):
             d.pop(key)
     assert code == 0 and again == direct  # the converted file is the same problem
-    code, out, err = run_main(["lifelong", problem, "--horizon", "50", "--scheduler", "optimal"], capsys)
+    code, out, err = run_main(["lifelong", problem, "--horizon", "50", "--scheduler", "optimal", "--reassign",
+                               "until-pickup", "--switch-penalty", "3"], capsys)
     assert code == 0 and "optimal, 50 steps" in out and "conflicts 0" in out and "not modelled" in err
+    assert "reassignments " in out
     plain = tmp_path / "plain.yaml"
     save_scenario(Scenario.from_cells(3, [[0, 0]], [[2, 2]]), plain)
     code, _, err = run_main(["lifelong", str(plain)], capsys)

@@ -6,8 +6,14 @@ list order, ``task_pool`` of them revealed at any time. For ``horizon`` steps:
 
 1. **Assign.** Free agents (no task) and open tasks (revealed, nobody's) are
    matched by the scheduler. The cost of agent ``a`` for task ``j`` is the summed
-   BFS distance ``a -> errand 1 -> ... -> last errand``. An assignment is kept
-   until the task is finished (no reassignment).
+   BFS distance ``a -> errand 1 -> ... -> last errand``. With ``reassign:
+   never`` (the default) an assignment is kept until the task is finished. With
+   ``until-pickup``, whenever a task finished (and at step 0) the scheduler
+   re-solves free and not-yet-picked-up agents (no errand reached yet) x open
+   and not-yet-picked-up tasks, a pair that moves a task to another agent or an
+   agent to another task costing ``switch_penalty`` more (1 by default: a tie
+   keeps what is held); each held task that changes hands (or goes back to the
+   pool) counts as one reassignment.
 2. **Move.** Every agent takes one PIBT step (:mod:`goalassign.pibt`) towards
    its current errand (a free agent has no target and prefers to stay, but may
    be pushed); priorities are the steps since the agent last got or finished a
@@ -43,8 +49,8 @@ errand cells on demand, bounded in bytes): each task's inner length (errand 1
 to the last) is computed once, when it is revealed, from the fields of its
 first errand and of every other later one (:meth:`LifelongRun._inner`).
 
-Not modelled (``docs/beyond.md``): rotations and their ticks, footprints,
-delays, and reassignment of a task before its first errand.
+Not modelled (``docs/beyond.md``): rotations and their ticks, footprints and
+delays.
 """
 
 from __future__ import annotations
@@ -63,6 +69,9 @@ from .world import Scenario, ScenarioError
 #: Who gets which task.
 Scheduler = Literal["greedy", "lorr-greedy", "optimal", "min-sum"]
 SCHEDULERS: tuple[str, ...] = get_args(Scheduler)
+#: Whether a task may change hands before its agent reaches its first errand.
+Reassign = Literal["never", "until-pickup"]
+REASSIGNS: tuple[str, ...] = get_args(Reassign)
 #: Cost of an unreachable pair in the schedulers' matrices (the solvers' UNREACHABLE).
 UNREACHABLE = -1
 
@@ -77,12 +86,20 @@ class LifelongOptions:
     seed: int = 0
     #: Check every step for conflicts (cheap: a few vectorised passes).
     check_conflicts: bool = True
+    #: ``until-pickup``: tasks whose agent has not reached errand 1 are re-assigned with the others.
+    reassign: Reassign = "never"
+    #: Added to the cost of a pair that moves a task to another agent or an agent to another task.
+    switch_penalty: int = 1
 
     def __post_init__(self) -> None:
         if self.horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {self.horizon}")
         if self.scheduler not in SCHEDULERS:
             raise ValueError(f"unknown scheduler {self.scheduler!r}; choose from {', '.join(SCHEDULERS)}")
+        if self.reassign not in REASSIGNS:
+            raise ValueError(f"unknown reassign {self.reassign!r}; choose from {', '.join(REASSIGNS)}")
+        if self.switch_penalty < 0:
+            raise ValueError(f"switch_penalty must be >= 0, got {self.switch_penalty}")
 
 
 @dataclass(frozen=True)
@@ -102,7 +119,7 @@ class LifelongStats:
     service_max: int | None
     #: Agent-steps spent without a task.
     idle_agent_steps: int
-    #: Tasks taken from one agent and given to another (0: assignments are kept).
+    #: Held tasks taken from their agent before its first errand (``until-pickup``; 0 under ``never``).
     reassignments: int
     #: Vertex conflicts, swaps and illegal moves found by the per-step check (0 for PIBT).
     conflicts: int
@@ -227,7 +244,8 @@ class LifelongRun:
         self.local_cells = self.cache.local(ts.cells)
         self.rng = np.random.default_rng(options.seed)
         self.t = 0
-        self.finished = self.errands = self.idle = self.conflicts = self.fallbacks = 0
+        self.finished = self.errands = self.idle = self.conflicts = self.fallbacks = self.reassignments = 0
+        self._changed = True  # the free set or the pool changed since the last until-pickup solve
         self.service: list[int] = []
         self.step_s: list[float] = []
 
@@ -268,7 +286,42 @@ class LifelongRun:
         whole = np.where((first < 0) | (inner < 0), UNREACHABLE, first + inner)
         return first, whole
 
+    def _reassign(self) -> None:
+        """``until-pickup``: free and not-yet-picked-up agents x open and not-yet-picked-up tasks, re-solved
+        when a task finished (or at step 0), a switch costing ``switch_penalty`` more."""
+        if not self._changed:
+            return
+        self._changed = False
+        held_by = (self.task_of >= 0) & (self.errand == 0)
+        agents = np.flatnonzero((self.task_of < 0) | held_by)
+        tasks = np.union1d(self.pool.open_tasks(), self.task_of[held_by])
+        if agents.size == 0 or tasks.size == 0:
+            return
+        first, whole = self._costs(agents, tasks)
+        held = self.task_of[agents]
+        holder = np.full(tasks.size, -1, dtype=np.int64)
+        mine = held >= 0
+        holder[np.searchsorted(tasks, held[mine])] = agents[mine]
+        switch = ((held[:, None] >= 0) & (held[:, None] != tasks[None, :])) | (
+            (holder[None, :] >= 0) & (holder[None, :] != agents[:, None]))
+        pen = np.where(switch, self.opts.switch_penalty, 0)
+        col, exact = schedule(self.opts.scheduler, np.where(first >= 0, first + pen, first),
+                              np.where(whole >= 0, whole + pen, whole))
+        self.fallbacks += int(not exact)
+        new = np.where(col >= 0, tasks[np.maximum(col, 0)], -1)
+        kept = new == held
+        self.reassignments += int((mine & ~kept).sum())  # each held task that changes hands (or goes back)
+        moved = agents[~kept]
+        self.task_of[moved] = new[~kept]
+        self.errand[moved] = 0
+        self.elapsed[moved[new[~kept] >= 0]] = 0  # a new task restarts the clock; losing one does not
+        self.pool.is_open[tasks] = True
+        self.pool.take(new[new >= 0])
+
     def _assign(self) -> None:
+        if self.opts.reassign == "until-pickup":
+            self._reassign()
+            return
         free = np.flatnonzero(self.task_of < 0)
         open_ = self.pool.open_tasks()
         if free.size == 0 or open_.size == 0:
@@ -308,6 +361,7 @@ class LifelongRun:
                 self.errand[i] = 0
                 self.elapsed[i] = 0
                 self.pool.finished(t)
+                self._changed = True
 
     def step(self) -> None:
         """One step: assign, move (PIBT), check, finish."""
@@ -334,7 +388,8 @@ class LifelongRun:
             throughput=self.finished / max(1, self.t),
             service_mean=float(np.mean(self.service)) if self.service else None,
             service_max=max(self.service) if self.service else None,
-            idle_agent_steps=self.idle, reassignments=0, conflicts=self.conflicts, fallbacks=self.fallbacks,
+            idle_agent_steps=self.idle, reassignments=self.reassignments, conflicts=self.conflicts,
+            fallbacks=self.fallbacks,
             step_ms_mean=float(steps.mean()), step_ms_max=float(steps.max()), wall_s=float(steps.sum() / 1000),
             fields_computed=self.cache.misses, field_cache=self.cache.describe(), notes=self.tasks.notes,
         )

@@ -88,12 +88,16 @@ def _lifelong_scenario(path: str, team: int | None) -> Scenario:
               default="lorr-greedy", show_default=True, help="Who gets which open task (goalassign.lifelong).")
 @click.option("--agents", "team", type=click.IntRange(1), default=None,
               help="With a LoRR problem: the first K agents instead of teamSize.")
+@click.option("--reassign", type=click.Choice(["never", "until-pickup"]), default="never", show_default=True,
+              help="until-pickup: a task may change hands until its agent reaches its first errand.")
+@click.option("--switch-penalty", type=click.IntRange(0), default=1, show_default=True,
+              help="With until-pickup: added to the cost of a pair that moves a task or an agent.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of PIBT's tie-breaking.")
 @click.option("--field-cache-mb", type=click.IntRange(1), default=2048, show_default=True,
               help="Memory for BFS fields (least recently used evicted).")
 @click.option("--json", "as_json", is_flag=True, help="Print the episode's stats as JSON.")
-def lifelong(problem: str, horizon: int, scheduler: str, team: int | None, seed: int, field_cache_mb: int,
-             as_json: bool) -> None:
+def lifelong(problem: str, horizon: int, scheduler: str, team: int | None, reassign: str, switch_penalty: int,
+             seed: int, field_cache_mb: int, as_json: bool) -> None:
     """Run a lifelong task-pool PROBLEM (a LoRR problem .json, or a scenario with meta.lifelong) for
     --horizon steps: free agents get open tasks from the scheduler, every agent takes one collision-free
     PIBT step per step, a finished task reveals the next one. Prints tasks finished, throughput, service
@@ -105,7 +109,8 @@ def lifelong(problem: str, horizon: int, scheduler: str, team: int | None, seed:
 
     sc = _lifelong_scenario(problem, team)
     opts = LifelongOptions(horizon=horizon, scheduler=scheduler, seed=seed,  # type: ignore[arg-type]
-                           field_limit_bytes=field_cache_mb * 2**20)
+                           field_limit_bytes=field_cache_mb * 2**20, reassign=reassign,  # type: ignore[arg-type]
+                           switch_penalty=switch_penalty)
     st = run_lifelong(sc, opts)
     if as_json:
         click.echo(json.dumps(st.to_dict()))
@@ -113,7 +118,8 @@ def lifelong(problem: str, horizon: int, scheduler: str, team: int | None, seed:
     svc = "-" if st.service_mean is None else f"{st.service_mean:.1f} (max {st.service_max})"
     click.echo(f"{Path(problem).name}: {st.agents} agents, pool {st.task_pool}, {scheduler}, {horizon} steps: "
                f"{st.tasks_finished} tasks ({st.errands_finished} errands), throughput {st.throughput:.3f}/step, "
-               f"service {svc}, idle {st.idle_agent_steps} agent-steps, conflicts {st.conflicts}, "
+               f"service {svc}, idle {st.idle_agent_steps} agent-steps, reassignments {st.reassignments}, "
+               f"conflicts {st.conflicts}, "
                f"step {st.step_ms_mean:.1f} ms mean ({st.step_ms_max:.0f} max)")
     click.echo(st.field_cache, err=True)
     if st.notes:
