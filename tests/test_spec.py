@@ -160,3 +160,21 @@ def test_experiment_file_values_outside_the_bounds_are_refused(tmp_path: Path) -
                      f"  - {{name: m, policy: llm, {option}}}\n")
         with pytest.raises(InputError, match=message):
             load_experiment(f)
+
+
+def test_experiment_numbers_are_bounded(tmp_path: Path) -> None:
+    """Seeds fit the store's 64-bit integers and world counts and limits stay within the generator's."""
+    import pytest
+
+    from goalassign.errors import InputError
+    from goalassign.experiment.config import load_experiment
+
+    for text, message in [("worlds: {preset: paper, seed: 9223372036854775808}", "worlds.seed"),
+                          ("worlds: {preset: paper, count: 1000001}", "worlds.count"),
+                          ("worlds: {preset: paper, first: 100000000000000000000}", "worlds.first"),
+                          ("worlds: {preset: paper}\nseed: -1", "seed"),
+                          ("worlds: {preset: paper}\nllm_worlds: 100000000000000000000", "llm_worlds")]:
+        f = tmp_path / "e.yaml"
+        f.write_text(text + "\nstrategies: [{name: g, policy: greedy}]\n")
+        with pytest.raises(InputError, match=message):
+            load_experiment(f)

@@ -158,6 +158,8 @@ DEFAULT_MAX_RETRIES = 3
 #: The most retries, and the longest timeout, a strategy may ask for (a retry waits at most 60 s).
 MAX_RETRIES = 20
 MAX_TIMEOUT = 3600.0
+#: The most worlds one command or experiment generates (``generate --count``, ``bench --worlds``, ``worlds.count``).
+MAX_WORLDS = 1_000_000
 #: The most trials of one experiment (every strategy on every world, each trial with its own seed).
 MAX_TRIALS = 10_000
 #: The largest seed of any kind (episodes, worlds, model sampling): a signed 64-bit integer, as SQLite stores it.

@@ -107,7 +107,7 @@ def float_range(lo: float | None = None, hi: float | None = None, *, min_open: b
 #: Seeds of worlds and episodes: ``0 <= x <= 2**63 - 1`` (what SQLite stores).
 SEED = click.IntRange(0, vocab.MAX_SEED)
 #: The most worlds one command generates or benches (as an experiment's ``worlds.count``).
-MAX_WORLDS = 1_000_000
+MAX_WORLDS = vocab.MAX_WORLDS
 #: Worker processes: a command uses at most one per unit of work and per core (:func:`cap_workers`).
 WORKERS = click.IntRange(1, 1024)
 

@@ -34,7 +34,7 @@ from ..fileio import clip, read_data
 from ..generate import PRESETS, GeneratorSpec
 from ..llm.backends import DEFAULT_API_KEY_ENV, capabilities, public_url, resolve_backend
 from ..spec import LLM_FIELDS, StrategySpec
-from ..vocab import MAX_TRIALS, Execution, FallbackAction, RecordSteps
+from ..vocab import MAX_SEED, MAX_TRIALS, MAX_WORLDS, Execution, FallbackAction, RecordSteps
 
 #: Model the embedded llama-cpp backend runs when a strategy names none.
 EMBEDDED_MODEL = "SmolLM2-135M-Instruct (llama-cpp)"
@@ -56,8 +56,8 @@ class Worlds(BaseModel):
         None, description="Generator preset, one of goalassign.generate.PRESETS (paper: N=20, k in 2..6, "
         "15..30 obstacles; paper-large, dense, ...). Give this or 'dir'."
     )
-    count: int = Field(100, ge=1, le=1_000_000, strict=True, description="Number of generated worlds (preset only).")
-    seed: int = Field(0, ge=0, strict=True, description="World i is generated from (seed, i), the same on every machine.")
+    count: int = Field(100, ge=1, le=MAX_WORLDS, strict=True, description="Number of generated worlds (preset only).")
+    seed: int = Field(0, ge=0, le=MAX_SEED, strict=True, description="World i is generated from (seed, i), the same on every machine.")
     overrides: dict[str, Any] = Field(
         default_factory=dict,
         description="GeneratorSpec fields replacing the preset's, e.g. {agents: [2, 4], size: 16}.",
@@ -70,7 +70,7 @@ class Worlds(BaseModel):
         None, description="Only these world ids (generated worlds are named w00000, w00001, ...; "
         "files by their stem)."
     )
-    first: int | None = Field(None, ge=1, strict=True, description="Only the first N worlds (after 'subset').")
+    first: int | None = Field(None, ge=1, le=MAX_WORLDS, strict=True, description="Only the first N worlds (after 'subset').")
 
     @field_validator("dir", mode="before")
     @classmethod
@@ -126,7 +126,7 @@ class Fallback(BaseModel):
         "Default: the embedded llama-cpp model (SmolLM2-135M), compact template, no image.",
     )
     worlds: int | None = Field(
-        None, ge=1, strict=True, description="Run the swapped strategy on only the first N worlds "
+        None, ge=1, le=MAX_WORLDS, strict=True, description="Run the swapped strategy on only the first N worlds "
         "(the embedded model takes seconds per call). Lifted by --full."
     )
     subset: list[str] | None = Field(
@@ -146,7 +146,8 @@ class StrategyEntry(BaseModel):
 
     spec: StrategySpec = Field(description="The strategy (every StrategySpec option, name required).")
     worlds: int | None = Field(
-        None, ge=1, strict=True, description="Run this strategy on only the first N worlds. Lifted by --full."
+        None, ge=1, le=MAX_WORLDS, strict=True, description="Run this strategy on only the first N worlds. Lifted by "
+        "--full."
     )
     fallback: Fallback | None = Field(
         None, description="LLM strategies: what to do when the model is unreachable "
@@ -195,8 +196,9 @@ class Experiment(BaseModel):
     trials: int = Field(1, ge=1, le=MAX_TRIALS, strict=True, description="Runs of every strategy on every world "
                         "(trial t of a stochastic policy uses its own seed).")
     seed: int | None = Field(
-        None, ge=0, strict=True, description="Seed of stochastic policies (random, and LLM sampling unless a strategy "
-        "sets llm_seed): episode seeds derive from (seed, world index, trial); default: the worlds' seed."
+        None, ge=0, le=MAX_SEED, strict=True, description="Seed of stochastic policies (random, and LLM sampling "
+        "unless a strategy sets llm_seed): episode seeds derive from (seed, world index, trial); default: the "
+        "worlds' seed."
     )
     execution: Execution | None = Field(
         None, description="Execution model of strategies that do not name one "
@@ -205,8 +207,8 @@ class Experiment(BaseModel):
     out: Path = Field(Path("runs/experiment"), description="Results folder (store, report, exports); "
                       "relative paths are relative to the working directory.")
     llm_worlds: int | None = Field(
-        None, ge=1, strict=True, description="Run every LLM strategy on only the first N worlds (a strategy's own "
-        "'worlds' wins). Lifted by --full."
+        None, ge=1, le=MAX_WORLDS, strict=True, description="Run every LLM strategy on only the first N worlds "
+        "(a strategy's own 'worlds' wins). Lifted by --full."
     )
     llm_concurrency: int = Field(2, ge=1, le=64, strict=True, description="LLM episodes run at once (threads); "
                                  "each LLM policy parallelises the agents of a step itself.")
