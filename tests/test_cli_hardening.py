@@ -491,7 +491,8 @@ def test_a_control_character_in_a_file_name_stays_on_the_error_line(char: str, t
     line = one_line_error(*run_main(["solve", str(bad)], capsys), "missing key 'goals'")
     assert char not in line and f"a{char.encode('unicode_escape').decode()}b.yaml" in line
     missing = tmp_path / f"no{char}such.yaml"  # an error of click's own (a folder that does not exist)
-    one_line_error(*run_main(["bench", "--dir", str(missing)], capsys))
+    line = one_line_error(*run_main(["bench", "--dir", str(missing)], capsys))
+    assert f"no{char.encode('unicode_escape').decode()}such.yaml" in line
     one_line_error(*run_main(["solve", str(missing)], capsys), "no such file")
 
 

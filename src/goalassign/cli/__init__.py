@@ -11,7 +11,7 @@ import sys
 
 import click
 
-from ..errors import InputError, RequestFailed, one_line
+from ..errors import InputError, RequestFailed, escape, one_line
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
@@ -54,9 +54,9 @@ def main(argv: list[str] | None = None) -> None:
     except click.UsageError as exc:
         # One line (click would print usage, a hint and the error on three).
         hint = f" (see '{exc.ctx.command_path} --help')" if exc.ctx is not None else ""
-        _fail(exc.format_message() + hint, exc.exit_code)
+        _fail(escape(exc.format_message()) + hint, exc.exit_code)  # click quotes file names as given
     except click.ClickException as exc:
-        _fail(exc.format_message(), exc.exit_code)
+        _fail(escape(exc.format_message()), exc.exit_code)
     except InputError as exc:
         _fail(str(exc), 2)
     except RequestFailed as exc:  # a model endpoint failed for good: no result was made
