@@ -15,10 +15,11 @@ import numpy as np
 import pytest
 
 from goalassign.experiment import Store, run_experiment
+from goalassign.records import EpisodeRecord
 from goalassign.report import compute_table, write_report
 from goalassign.spec import StrategySpec
 from goalassign.stats import bootstrap_ci
-from storehelp import open_run
+from storehelp import episode_record, open_run
 
 WORLDS = {  # id -> agents
     "w1": 2, "w2": 3, "w3": 2,
@@ -30,14 +31,10 @@ def _scenario(k: int) -> dict[str, Any]:
 
 
 def _episode(world: str, strategy: str, makespan: int, static: int, optimal: int, collisions: int = 0,
-             failed: bool = False, stats: dict[str, Any] | None = None) -> dict[str, Any]:
-    k = WORLDS[world]
-    return {"world": world, "strategy": strategy, "execution": "reference", "ranking": "every-step", "k": k,
-            "makespan": makespan, "failed": failed, "collisions": collisions, "static_makespan": static,
-            "optimal_makespan": optimal, "sum_of_costs": None, "arrivals": [1] * k, "finished_on": list(range(k)),
-            "initial_targets": list(range(k)), "paths": [[[0, i], [1, i]] for i in range(k)], "steps": [],
-            "stats": stats or {}, "calls": [{"t": 0, "agent": 1, "model": "m", "prompt_tokens": 100,
-                                             "completion_tokens": 10}] if stats else []}
+             failed: bool = False, stats: dict[str, Any] | None = None) -> EpisodeRecord:
+    calls = [{"step": 0, "agent": 1, "model": "m", "prompt_tokens": 100, "completion_tokens": 10}] if stats else []
+    return episode_record(world, strategy, k=WORLDS[world], makespan=makespan, static=static, optimal=optimal,
+                          collisions=collisions, failed=failed, stats=stats, calls=calls)
 
 
 @pytest.fixture()
@@ -48,11 +45,11 @@ def small_store(tmp_path: Path) -> Path:
         run = open_run(store, [StrategySpec(name="Optimal", policy="optimal"),
                                StrategySpec(name="Greedy", policy="greedy")])
         for w, opt in zip(WORLDS, (10, 12, 8), strict=True):
-            store.add_episode(_episode(w, "Optimal", opt, opt, opt), trial=0, seed=0, run_id=run)
+            store.add_episode(_episode(w, "Optimal", opt, opt, opt), run_id=run)
         greedy = {"w1": (12, 11, 10, 1), "w2": (12, 12, 12, 0), "w3": (11, 9, 8, 2)}
         for i, (w, (mk, st, opt, col)) in enumerate(greedy.items()):
             stats = {"calls": 3 + i, "prompt_tokens": 100, "completion_tokens": 10, "cost_usd": 0.01}
-            store.add_episode(_episode(w, "Greedy", mk, st, opt, col, stats=stats), trial=0, seed=0, run_id=run)
+            store.add_episode(_episode(w, "Greedy", mk, st, opt, col, stats=stats), run_id=run)
         store.end_run(run, "finished")
     return out
 

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from goalassign.experiment import Store, run_experiment
-from goalassign.records import StepRecord
+from goalassign.records import EpisodeRecord, StepRecord
 from goalassign.report import (
     FIG_BY_AGENTS,
     FIG_DISTRIBUTION,
@@ -35,7 +35,7 @@ from goalassign.report import (
 from goalassign.spec import StrategySpec
 from goalassign.stats import bootstrap_ci
 from goalassign.world import goal_label
-from storehelp import open_run
+from storehelp import episode_record, open_run
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -214,13 +214,8 @@ def _scenario(k: int) -> dict[str, Any]:
     return {"size": 5, "agents": [[0, i] for i in range(k)], "goals": [[4, i] for i in range(k)], "obstacles": []}
 
 
-def _episode(world: str, strategy: str, makespan: int, optimal: int, stats: dict[str, Any]) -> dict[str, Any]:
-    k = WORLDS[world]
-    return {"world": world, "strategy": strategy, "execution": "reference", "ranking": "every-step", "k": k,
-            "makespan": makespan, "failed": False, "collisions": 0, "static_makespan": makespan,
-            "optimal_makespan": optimal, "sum_of_costs": None, "arrivals": [1] * k, "finished_on": list(range(k)),
-            "initial_targets": list(range(k)), "paths": [[[0, i], [1, i]] for i in range(k)], "steps": [],
-            "stats": stats, "calls": []}
+def _episode(world: str, strategy: str, makespan: int, optimal: int, stats: dict[str, Any]) -> EpisodeRecord:
+    return episode_record(world, strategy, k=WORLDS[world], makespan=makespan, optimal=optimal, stats=stats)
 
 
 # world -> (makespan, events, goals_served, goals_total, service_mean, service_max, throughput_100)
@@ -241,12 +236,12 @@ def dynamic_store(tmp_path: Path) -> Path:
                  StrategySpec(name="Greedy", policy="greedy"), StrategySpec(name="Random", policy="random")]
         run = open_run(store, specs)
         for w in WORLDS:  # the same policy on static copies of the worlds: its own (paper) setting
-            store.add_episode(_episode(w, "Greedy static", 10, 9, {}), trial=0, seed=0, run_id=run)
+            store.add_episode(_episode(w, "Greedy static", 10, 9, {}), run_id=run)
         for name, per_world in DYNAMIC.items():
             for w, (mk, ev, served, total, smean, smax, thr) in per_world.items():
                 stats = {"events": ev, "goals_served": served, "goals_total": total, "service_mean": smean,
                          "service_max": smax, "throughput_100": thr}
-                store.add_episode(_episode(w, name, mk, 9, stats), trial=0, seed=0, run_id=run)
+                store.add_episode(_episode(w, name, mk, 9, stats), run_id=run)
         store.end_run(run, "finished")
     return out
 

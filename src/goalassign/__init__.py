@@ -19,10 +19,10 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from .distance import UNREACHABLE, Distances, distance_fields
+    from .execution import EpisodeResult, run_episode, run_strategy
     from .generate import PRESETS, GeneratorSpec, generate
     from .protocol import serial_dictatorship
     from .runtime import Runtime
-    from .execution import EpisodeResult, run_episode, run_strategy
     from .solvers import Assignment, brute_force, min_sum, optimal
     from .spec import StrategySpec
     from .version import __version__

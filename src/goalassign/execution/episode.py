@@ -152,7 +152,6 @@ class Episode:
         """Goal ``g`` (the next id) appears at ``cell``, unclaimed."""
         self.state.remaining.append(g)  # ids grow, so ``remaining`` stays in letter order
         self.goal_at[cell] = g
-        return g
 
     def remove_agent(self, i: int) -> None:
         """Agent ``i`` leaves the board (nothing happens to an agent that has already left it)."""

@@ -41,7 +41,7 @@ import sqlite3
 import subprocess
 import sys
 import time
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -466,15 +466,9 @@ class Store:
         return {(r[0], r[1], int(r[2])): r[3] for r in
                 self._query("SELECT world, strategy, trial, seed FROM episodes")}
 
-    def add_episode(self, episode: EpisodeRecord | Mapping[str, Any], *, run_id: int, trial: int = 0,
-                    seed: int | None = None, wall_s: float | None = None) -> bool:
-        """Commit one finished episode and its LLM calls atomically; False if it was already there.
-
-        ``episode`` is an :class:`~goalassign.records.EpisodeRecord` (which carries its trial, seed
-        and wall time) or :meth:`EpisodeResult.to_dict`'s form, with ``trial``, ``seed``, ``wall_s``.
-        """
-        rec = episode if isinstance(episode, EpisodeRecord) else EpisodeRecord.from_dict(
-            episode, trial=trial, seed=seed, wall_s=wall_s)
+    def add_episode(self, rec: EpisodeRecord, *, run_id: int) -> bool:
+        """Commit one finished episode (its record carries its trial, seed and wall time) and its LLM calls
+        atomically; False if it was already there."""
         flat = rec.to_row()
         row = {
             **{c: flat[c] for c in EPISODE_COLUMNS if c in flat},
