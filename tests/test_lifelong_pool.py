@@ -14,6 +14,7 @@ from goalassign.lifelong import (
     LifelongOptions,
     LifelongRun,
     count_conflicts,
+    protocol_schedule,
     run_lifelong,
     schedule,
 )
@@ -53,6 +54,7 @@ def test_every_step_is_conflict_free_and_the_pool_holds(scheduler: str) -> None:
         assert run.pool.revealed == min(run.tasks.count, pool + run.finished)
     st = run.stats()
     assert st.conflicts == 0 and st.fallbacks == 0 and st.reassignments == 0
+    assert (st.messages > 0 and st.message_rounds > 0) == (scheduler in ("auction", "cbaa"))
     assert st.tasks_finished > 20 and st.errands_finished >= 2 * st.tasks_finished
     assert st.throughput == st.tasks_finished / 150
     assert st.service_mean is not None and st.service_max is not None and 1 <= st.service_mean <= st.service_max <= 150
@@ -150,7 +152,7 @@ def test_a_scenario_without_tasks_is_refused() -> None:
     with pytest.raises(ScenarioError, match="no task list"):
         LifelongRun(sc, LifelongOptions())
     with pytest.raises(ValueError, match="unknown scheduler"):
-        LifelongOptions(scheduler="auction")  # type: ignore[arg-type]
+        LifelongOptions(scheduler="nope")  # type: ignore[arg-type]
 
 
 def test_costs_are_the_summed_bfs_chain() -> None:
@@ -226,3 +228,18 @@ def test_a_reassignment_by_hand() -> None:
     assert (never.tasks_finished, never.reassignments) == (2, 0)
     assert (swap.tasks_finished, swap.reassignments) == (4, 2)
     assert swap.conflicts == 0 and never.conflicts == 0
+
+
+def test_auction_and_cbaa_on_matrices() -> None:
+    rng = np.random.default_rng(1)
+    for _ in range(30):
+        a, o = int(rng.integers(1, 7)), int(rng.integers(1, 7))
+        whole = rng.integers(0, 30, size=(a, o))
+        for name in ("auction", "cbaa"):
+            col, messages, rounds = protocol_schedule(name, whole)
+            got = col[col >= 0]
+            assert len(got) == min(a, o) and len(set(got.tolist())) == len(got)
+            assert messages >= len(got) and rounds >= 1
+            if name == "auction":  # Bertsekas' auction with these epsilons is exactly min-sum
+                total = int(whole[np.flatnonzero(col >= 0), got].sum())
+                assert total == min_sum(whole if a <= o else whole.T).sum_of_costs

@@ -43,6 +43,14 @@ at every step in which both exist (the free set or the pool changed):
     :func:`goalassign.solvers.optimal`), as many pairs as the smaller side.
 ``min-sum``
     The least total cost (:func:`goalassign.solvers.min_sum`).
+``auction``, ``cbaa``
+    The decentralized protocols of :mod:`goalassign.policies.decentralized`
+    (Bertsekas' auction, exactly min-sum; the consensus-based auction), each
+    agent bidding from its own cost row, with their broadcasts counted in
+    ``messages`` and their rounds in ``message_rounds``. When free agents
+    outnumber open tasks the matrix is transposed (the tasks' side bids).
+    Both run in Python, bid by bid: fine for hundreds of agents, slow for the
+    first step of thousands.
 
 Distances come from a :class:`~goalassign.fieldcache.FieldCache` (fields of
 errand cells on demand, bounded in bytes): each task's inner length (errand 1
@@ -67,7 +75,7 @@ from .tasks import TaskSet, task_set
 from .world import Scenario, ScenarioError
 
 #: Who gets which task.
-Scheduler = Literal["greedy", "lorr-greedy", "optimal", "min-sum"]
+Scheduler = Literal["greedy", "lorr-greedy", "optimal", "min-sum", "auction", "cbaa"]
 SCHEDULERS: tuple[str, ...] = get_args(Scheduler)
 #: Whether a task may change hands before its agent reaches its first errand.
 Reassign = Literal["never", "until-pickup"]
@@ -125,6 +133,9 @@ class LifelongStats:
     conflicts: int
     #: Scheduler calls whose exact solver found no complete matching and fell back to lorr-greedy.
     fallbacks: int
+    #: Broadcasts and rounds of the decentralized schedulers (auction, cbaa); 0 for the others.
+    messages: int
+    message_rounds: int
     step_ms_mean: float
     step_ms_max: float
     wall_s: float
@@ -214,6 +225,24 @@ def _solve(cost: np.ndarray, scheduler: str) -> tuple[np.ndarray, bool]:
     return out, True
 
 
+def protocol_schedule(scheduler: str, whole: np.ndarray) -> tuple[np.ndarray, int, int]:
+    """The task column of each free agent (-1: none) by ``auction`` or ``cbaa``, with messages and rounds."""
+    from .policies.decentralized import auction, cbaa
+
+    rows_first = whole.shape[0] <= whole.shape[1]
+    res = (auction if scheduler == "auction" else cbaa)(whole if rows_first else whole.T)
+    goal_of = np.asarray(res.assignment.goal_of, dtype=np.int64)
+    if rows_first:
+        col = goal_of.copy()
+    else:
+        col = np.full(whole.shape[0], -1, dtype=np.int64)
+        got = goal_of >= 0
+        col[goal_of[got]] = np.flatnonzero(got)
+    matched = np.flatnonzero(col >= 0)
+    col[matched[whole[matched, col[matched]] < 0]] = -1  # a pair with no path is no assignment
+    return col, int(res.messages), int(res.rounds)
+
+
 def schedule(scheduler: str, first: np.ndarray, whole: np.ndarray) -> tuple[np.ndarray, bool]:
     """The task column of each free agent (-1: none) from the ``(A, O)`` first-errand and whole costs."""
     if scheduler == "greedy":
@@ -245,6 +274,7 @@ class LifelongRun:
         self.rng = np.random.default_rng(options.seed)
         self.t = 0
         self.finished = self.errands = self.idle = self.conflicts = self.fallbacks = self.reassignments = 0
+        self.messages = self.message_rounds = 0
         self._changed = True  # the free set or the pool changed since the last until-pickup solve
         self.service: list[int] = []
         self.step_s: list[float] = []
@@ -286,6 +316,17 @@ class LifelongRun:
         whole = np.where((first < 0) | (inner < 0), UNREACHABLE, first + inner)
         return first, whole
 
+    def _schedule(self, first: np.ndarray, whole: np.ndarray) -> np.ndarray:
+        """The scheduler's task column per agent row, its fallbacks and messages counted."""
+        if self.opts.scheduler in ("auction", "cbaa"):
+            col, messages, rounds = protocol_schedule(self.opts.scheduler, whole)
+            self.messages += messages
+            self.message_rounds += rounds
+            return col
+        col, exact = schedule(self.opts.scheduler, first, whole)
+        self.fallbacks += int(not exact)
+        return col
+
     def _reassign(self) -> None:
         """``until-pickup``: free and not-yet-picked-up agents x open and not-yet-picked-up tasks, re-solved
         when a task finished (or at step 0), a switch costing ``switch_penalty`` more."""
@@ -305,9 +346,7 @@ class LifelongRun:
         switch = ((held[:, None] >= 0) & (held[:, None] != tasks[None, :])) | (
             (holder[None, :] >= 0) & (holder[None, :] != agents[:, None]))
         pen = np.where(switch, self.opts.switch_penalty, 0)
-        col, exact = schedule(self.opts.scheduler, np.where(first >= 0, first + pen, first),
-                              np.where(whole >= 0, whole + pen, whole))
-        self.fallbacks += int(not exact)
+        col = self._schedule(np.where(first >= 0, first + pen, first), np.where(whole >= 0, whole + pen, whole))
         new = np.where(col >= 0, tasks[np.maximum(col, 0)], -1)
         kept = new == held
         self.reassignments += int((mine & ~kept).sum())  # each held task that changes hands (or goes back)
@@ -327,8 +366,7 @@ class LifelongRun:
         if free.size == 0 or open_.size == 0:
             return
         first, whole = self._costs(free, open_)
-        col, exact = schedule(self.opts.scheduler, first, whole)
-        self.fallbacks += int(not exact)
+        col = self._schedule(first, whole)
         got = col >= 0
         agents, tasks = free[got], open_[col[got]]
         self.task_of[agents] = tasks
@@ -389,7 +427,7 @@ class LifelongRun:
             service_mean=float(np.mean(self.service)) if self.service else None,
             service_max=max(self.service) if self.service else None,
             idle_agent_steps=self.idle, reassignments=self.reassignments, conflicts=self.conflicts,
-            fallbacks=self.fallbacks,
+            fallbacks=self.fallbacks, messages=self.messages, message_rounds=self.message_rounds,
             step_ms_mean=float(steps.mean()), step_ms_max=float(steps.max()), wall_s=float(steps.sum() / 1000),
             fields_computed=self.cache.misses, field_cache=self.cache.describe(), notes=self.tasks.notes,
         )

@@ -84,7 +84,7 @@ def _lifelong_scenario(path: str, team: int | None) -> Scenario:
 @click.argument("problem", metavar="PROBLEM", type=click.Path(dir_okay=False))
 @click.option("--horizon", type=click.IntRange(1, 1_000_000), default=1000, show_default=True,
               help="Steps of the episode (the score is the tasks finished within them).")
-@click.option("--scheduler", type=click.Choice(["greedy", "lorr-greedy", "optimal", "min-sum"]),
+@click.option("--scheduler", type=click.Choice(["greedy", "lorr-greedy", "optimal", "min-sum", "auction", "cbaa"]),
               default="lorr-greedy", show_default=True, help="Who gets which open task (goalassign.lifelong).")
 @click.option("--agents", "team", type=click.IntRange(1), default=None,
               help="With a LoRR problem: the first K agents instead of teamSize.")
