@@ -210,15 +210,17 @@ def test_template_errors(tmp_path: Path) -> None:
         build_prompt(AgentView(0, mid_state()), load_template(str(typo)), PromptOptions())
 
 
-def test_cli_flags_reach_the_prompt(tmp_path: Path) -> None:
+def test_cli_flags_reach_the_prompt(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from click.testing import CliRunner
 
     from goalassign.cli import cli
     from goalassign.world import save_scenario
 
     f = save_scenario(scenario(), tmp_path / "g.yaml")
+    monkeypatch.chdir(tmp_path)  # a dry run without --records writes ./goalassign-dry-run: here, not in the repo
     res = CliRunner().invoke(cli, ["simulate", str(f), "--strategy", "llm", "--dry-run", "--reference-defects"])
     assert res.exit_code == 0, res.output
     assert "- Obstacles: (2, 2), (3, 3), (4, 1)." in res.output and "\u201cC\u201d]" in res.output
     res = CliRunner().invoke(cli, ["simulate", str(f), "--strategy", "llm", "--dry-run", "--template", "informed"])
     assert res.exit_code == 0 and "Lower numbers have priority" in res.output
+    assert list((tmp_path / "goalassign-dry-run").glob("*.jsonl"))
