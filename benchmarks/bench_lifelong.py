@@ -105,6 +105,8 @@ def lorr(problems: list[Path], schedulers: list[str], horizon: int, team: int | 
                   f"{st.errands_finished:7d} {st.throughput:8.3f} {svc:>8s} {st.service_max or 0:7d} "
                   f"{st.idle_agent_steps:7d} {st.conflicts:5d} {st.step_ms_mean:7.2f} {st.step_ms_max:8.1f} "
                   f"{st.wall_s:6.1f} {_peak_mb():7.0f}")
+            if st.messages:
+                print(f"    {name}: {st.messages} messages in {st.message_rounds} rounds")
         print(f"    loaded in {load_s:.2f} s; {st.field_cache}; {st.notes}")
         if path.stem.startswith("maze"):
             res = run_strategy(sc, "greedy")
