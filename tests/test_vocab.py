@@ -80,7 +80,7 @@ def test_simulator_rejects_words_outside_the_vocabulary() -> None:
     from goalassign.world import Scenario
 
     sc = Scenario.from_dict({"size": 4, "agents": [[0, 0]], "goals": [[3, 3]], "obstacles": []})
-    with pytest.raises(ValueError, match="unknown execution 'walk'; choose from reference, static, strict, mapf"):
+    with pytest.raises(ValueError, match="unknown execution 'walk'; choose from reference, static, strict, mapf, pibt"):
         run_episode(sc, Greedy(), execution="walk")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="unknown lost_target 'run'; choose from stand, walk"):
         run_episode(sc, Greedy(), lost_target="run")  # type: ignore[arg-type]

@@ -6,7 +6,7 @@ the CLI, the experiment files and the MAPF layer all offer the same choices::
 
     >>> from typing import get_args
     >>> get_args(Execution)
-    ('reference', 'static', 'strict', 'mapf')
+    ('reference', 'static', 'strict', 'mapf', 'pibt')
 
 Each ``Literal`` has a tuple of its values beside it (``EXECUTIONS`` for
 :data:`Execution`, ...), in the order help texts and reports list them.
@@ -35,7 +35,7 @@ PolicyName = Literal["optimal", "min-sum", "greedy", "random", "llm", "auction",
 #: Rank at t=0 only, or re-rank every timestep.
 RankingMode = Literal["once", "every-step"]
 #: How targets become a makespan (:mod:`goalassign.execution.models`).
-Execution = Literal["reference", "static", "strict", "mapf"]
+Execution = Literal["reference", "static", "strict", "mapf", "pibt"]
 #: One round of serial dictatorship, or two with provisional choices broadcast first, or R rounds
 #: of broadcast messages before the ranking (:mod:`goalassign.execution.negotiation`).
 ProtocolMode = Literal["one-round", "two-round", "negotiate"]
@@ -229,7 +229,7 @@ STRATEGY_OPTIONS: dict[str, OptionInfo] = {
                        shown="per policy; greedy and llm every-step"),
     "execution": _choice(Execution, "How targets become a makespan: reference, the paper's step simulation; static, "
                          "the max BFS distance of the t=0 assignment; strict, conflict-free stepping; mapf, "
-                         "conflict-free paths from a MAPF solver.",
+                         "conflict-free paths from a MAPF solver; pibt, one PIBT step for every agent per step.",
                          shown="static for optimal, min-sum, random, auction, cbaa and bottleneck, else reference"),
     "protocol": _choice(ProtocolMode, "two-round: round-1 rankings are broadcast as provisional choices, then agents "
                         "rank again; negotiate: rounds of broadcast messages before each ranking step.",

@@ -8,13 +8,14 @@ module here and one entry below (plus its name in :data:`goalassign.vocab.EXECUT
 from __future__ import annotations
 
 from ...vocab import EXECUTIONS, Execution
-from . import mapf, reference, static, strict
+from . import mapf, pibt, reference, static, strict
 from .base import ExecutionModel, Start
 
 __all__ = ["REGISTRY", "ExecutionModel", "Start", "model"]
 
 #: Every execution model, by name.
-REGISTRY: dict[str, ExecutionModel] = {m.name: m for m in (reference.MODEL, static.MODEL, strict.MODEL, mapf.MODEL)}
+REGISTRY: dict[str, ExecutionModel] = {m.name: m for m in (reference.MODEL, static.MODEL, strict.MODEL, mapf.MODEL,
+                                                           pibt.MODEL)}
 assert set(REGISTRY) == set(EXECUTIONS), "every Execution name has one model"
 
 
