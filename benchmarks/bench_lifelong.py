@@ -11,8 +11,9 @@ idle agent-steps, conflicts, the mean and largest step time, the run's seconds
 and the process's peak memory so far (run one problem and one scheduler per
 call for a clean peak). Without ``--problem`` it runs the three test problems
 (maze 40, random 400, room 150 robots) and the warehouse (2,500 robots); the
-maze problem also runs once under the paper's reference rules (its one-shot
-goals, greedy). The first step of a run computes the fields of every revealed
+maze problem also runs its one-shot goals (``goalassign.lorr``) under the paper's
+reference rules (greedy, optimal) and under execution ``pibt`` (optimal), with a
+1,000-step limit. The first step of a run computes the fields of every revealed
 task (the warehouse: about 3,800 BFS fields) and, for optimal, solves the
 2,500 x 3,750 bottleneck assignment; it is counted in the mean.
 
@@ -87,7 +88,7 @@ def _peak_mb() -> float:
 
 def lorr(problems: list[Path], schedulers: list[str], horizon: int, team: int | None) -> None:
     """One row per problem x scheduler (module docstring)."""
-    from goalassign import run_strategy
+    from goalassign import StrategySpec, run_strategy
     from goalassign.lifelong import LifelongOptions, run_lifelong
     from goalassign.lorr import load_lorr
 
@@ -109,9 +110,10 @@ def lorr(problems: list[Path], schedulers: list[str], horizon: int, team: int | 
                 print(f"    {name}: {st.messages} messages in {st.message_rounds} rounds")
         print(f"    loaded in {load_s:.2f} s; {st.field_cache}; {st.notes}")
         if path.stem.startswith("maze"):
-            res = run_strategy(sc, "greedy")
-            print(f"    reference rules, greedy on the {sc.k} one-shot goals: makespan {res.makespan}, "
-                  f"failed {res.failed}")
+            for policy, execution in (("greedy", "reference"), ("optimal", "reference"), ("optimal", "pibt")):
+                res = run_strategy(sc, StrategySpec(policy=policy, execution=execution, max_steps=1000))
+                print(f"    one-shot goals ({sc.k}), {policy}, execution {execution}: makespan {res.makespan}, "
+                      f"failed {res.failed}, static {res.static_makespan}, optimal {res.optimal_makespan}")
 
 
 def _warehouse_targets() -> tuple[Any, Any, Any, Any]:
