@@ -9,11 +9,11 @@ from hypothesis import strategies as st
 
 from goalassign import Scenario, StrategySpec, run_strategy
 from goalassign.distance import UNREACHABLE, Distances
+from goalassign.execution import run_episode
 from goalassign.generate import generate
 from goalassign.policies import make_policy
 from goalassign.policies.base import AgentView
 from goalassign.policies.decentralized import Agent, Bus, auction, bottleneck, cbaa
-from goalassign.execution import run_episode
 from goalassign.solvers import brute_force, min_sum, optimal
 
 
@@ -114,7 +114,8 @@ def test_policies_never_read_team_matrix(policy: str, monkeypatch: pytest.Monkey
         for info in ("full", "restricted"):
             spec = StrategySpec(policy=policy, information=info, ranking="every-step", execution="reference")
             res = run_strategy(sc, spec)
-            assert res.stats["messages"] > 0 and res.stats["rounds"] > 0
+            assert res.stats["auction_messages"] > 0 and res.stats["auction_rounds"] > 0
+            assert "messages" not in res.stats  # that key is protocol negotiate's declarations
     assert calls == []
     # The policy's views are restricted: asking for the team matrix is refused.
     pol = make_policy(StrategySpec(policy=policy))
@@ -151,7 +152,7 @@ def test_once_runs_protocol_once_every_step_more() -> None:
     once = run_strategy(sc, StrategySpec(policy="auction", execution="reference", ranking="once"))
     every = run_strategy(sc, StrategySpec(policy="auction", execution="reference", ranking="every-step"))
     assert once.stats["protocol_runs"] == 1
-    assert every.stats["protocol_runs"] > 1 and every.stats["messages"] > once.stats["messages"]
+    assert every.stats["protocol_runs"] > 1 and every.stats["auction_messages"] > once.stats["auction_messages"]
 
 
 def test_bench_reports_messages_and_rounds() -> None:
@@ -162,10 +163,27 @@ def test_bench_reports_messages_and_rounds() -> None:
     summaries = {s.name: s for s in summarise(rows, specs)}
     assert summaries["bottleneck"].gap["mean"] == 0.0  # paired gap to Optimal on the static column
     assert summaries["bottleneck"].column == "static"
-    assert summaries["auction"].extra["messages"] > 0 and summaries["cbaa"].extra["rounds"] > 0
-    assert "messages" not in summaries["greedy"].extra
+    assert summaries["auction"].extra["auction_messages"] > 0 and summaries["cbaa"].extra["auction_rounds"] > 0
+    assert "auction_messages" not in summaries["greedy"].extra
     text = format_table(list(summaries.values()))
     head = text.splitlines()[0]
-    assert "messages/ep" in head and "rounds/ep" in head
+    assert "auction_messages/ep" in head and "auction_rounds/ep" in head
     greedy_line = next(line for line in text.splitlines() if line.startswith("greedy"))
     assert " - " in greedy_line
+
+
+@pytest.mark.parametrize("policy", ["cbaa", "auction", "bottleneck"])
+def test_negotiate_counts_declarations_apart_from_the_protocols_messages(policy: str) -> None:
+    """Under protocol negotiate, ``messages`` holds the declarations only (one per agent, round and
+    ranking step) and ``auction_messages`` the protocol's own broadcasts, the same as without negotiate."""
+    for sc in generate("paper", count=6, seed=5).scenarios:
+        plain = StrategySpec(policy=policy, execution="reference", ranking="every-step")  # type: ignore[arg-type]
+        want = run_strategy(sc, plain, seed=2, record_steps=True)
+        talk = StrategySpec(policy=policy, execution="reference", ranking="every-step",  # type: ignore[arg-type]
+                            protocol="negotiate", rounds=2)
+        got = run_strategy(sc, talk, seed=2)
+        asked = sum(len(s.agents) for s in want.step_records)  # agents ranking over the episode
+        assert got.stats["messages"] == 2 * asked
+        assert got.stats["auction_messages"] == want.stats["auction_messages"] > 0
+        assert got.stats["auction_rounds"] == want.stats["auction_rounds"] > 0
+        assert "messages" not in want.stats

@@ -216,7 +216,7 @@ def summarise(
         for s, r in zip(scored, mine, strict=True):
             per_k.setdefault(int(r["agents"]), []).append(s)
         extra: dict[str, float] = {}
-        for field in ("calls", "prompt_tokens", "completion_tokens", "messages", "rounds",
+        for field in ("calls", "prompt_tokens", "completion_tokens", "messages", "auction_messages", "auction_rounds",
                       "status_ok", "status_repaired", "status_fallback",
                       "cache_hits", "retries", "errors", "cost_usd"):
             vals = [float(r[field]) for r in mine if r.get(field) is not None]
@@ -246,7 +246,7 @@ def format_table(summaries: Sequence[StrategySummary]) -> str:
     """Plain-text table: the column the paper used is marked with *."""
     ks = sorted({k for s in summaries for k in s.per_agents})
     # Message-passing strategies (restricted information) report mean messages and rounds per episode.
-    comm = [f for f in ("messages", "rounds") if any(f in s.extra for s in summaries)]
+    comm = [f for f in ("messages", "auction_messages", "auction_rounds") if any(f in s.extra for s in summaries)]
     head = (["strategy", "static", "executed", "gap to opt", "paper", "fail"]
             + [f"{f}/ep" for f in comm] + [f"k={k}" for k in ks])
     lines = []

@@ -54,7 +54,11 @@ the bounds. Each message is O(1) numbers (a goal and a bid, or one distance).
 
 Policies: at every ranking call the protocol runs over the current own rows of
 the active agents (once per state, cached), and each agent ranks the goal it
-won first, the rest by its own distance. They always run under restricted
+won first, the rest by its own distance. Their stats count the protocol's
+broadcasts in ``auction_messages`` and its rounds in ``auction_rounds``
+(:data:`MESSAGES`, :data:`ROUNDS`), apart from ``messages``: the declarations
+of protocol ``negotiate`` (:mod:`goalassign.execution.negotiation`), which a
+CBAA row under ``negotiate`` has as well. They always run under restricted
 information (the team matrix is never read, whatever the strategy says);
 default ranking ``once``. Default execution ``static`` (the BFS length of the
 assignment, as for ``optimal`` and ``min-sum``): these are assignment methods,
@@ -77,6 +81,8 @@ __all__ = [
     "Agent",
     "Bus",
     "Ledger",
+    "MESSAGES",
+    "ROUNDS",
     "ProtocolResult",
     "auction",
     "cbaa",
@@ -85,6 +91,13 @@ __all__ = [
     "CBAAPolicy",
     "BottleneckPolicy",
 ]
+
+
+#: The stats key of a protocol's broadcasts (bids, bounds, won distances): never ``messages``, which
+#: counts protocol ``negotiate``'s declarations, so that a row under ``negotiate`` has both apart.
+MESSAGES = "auction_messages"
+#: The stats key of a protocol's synchronous rounds (``rounds`` is protocol ``negotiate``'s option).
+ROUNDS = "auction_rounds"
 
 
 class ProtocolResult(NamedTuple):
@@ -436,8 +449,8 @@ class _ProtocolPolicy(Policy):
             rows = [AgentView(i, st, "restricted").own_distances() for i in agents]
             D = np.asarray(rows, dtype=np.int64).reshape(len(agents), len(st.remaining))
             res = self.protocol(with_idle(D))  # more agents than goals (a dynamic world): some idle
-            self.count("messages", res.messages)
-            self.count("rounds", res.rounds)
+            self.count(MESSAGES, res.messages)
+            self.count(ROUNDS, res.rounds)
             self.count("protocol_runs", 1)
             won = {i: int(g) for i, g in zip(agents, res.assignment.goal_of.tolist(), strict=True)}
             self._cache = (key, won)
