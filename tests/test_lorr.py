@@ -240,3 +240,15 @@ def test_lifelong_cli_runs_a_problem_and_its_converted_file(tmp_path: Path,
     save_scenario(Scenario.from_cells(3, [[0, 0]], [[2, 2]]), plain)
     code, _, err = run_main(["lifelong", str(plain)], capsys)
     assert code == 2 and err.startswith("error: ") and "no task list" in err and err.count("\n") == 1
+
+
+def test_solve_and_simulate_read_a_problem_file(capsys: pytest.CaptureFixture[str]) -> None:
+    problem = str(PROBLEMS["maze"][0])
+    code, out, err = run_main(["simulate", problem, "--strategy", "optimal", "--execution", "pibt", "--json"], capsys)
+    assert code == 0, err
+    res = json.loads(out)
+    assert res["agents"] == 40 and res["collisions"] == 0 and res["execution"] == "pibt"
+    assert not res["failed"] and res["makespan"] == res["optimal_makespan"] == 30
+    code, out, _ = run_main(["solve", problem, "--json"], capsys)
+    assert code == 0 and json.loads(out)["makespan"] == 30
+    assert not is_lorr_problem(Path(__file__))  # not .json

@@ -63,6 +63,8 @@ from .world import MAX_AGENTS, Scenario, ScenarioError
 LORR_FREE_CHARS = FREE_CHARS | {"E", "S"}
 #: The problem-file keys that name its parts; a JSON file with all three is taken for a LoRR problem.
 FILE_KEYS = ("mapFile", "agentFile", "taskFile")
+#: Largest file :func:`is_lorr_problem` reads to decide (a problem file is a few hundred bytes).
+MAX_PROBLEM_BYTES = 1 << 20
 #: Keys of the 2026 rules we read but do not model, with what they mean.
 UNMODELLED = {"agentCounter": "ticks per action", "agentSize": "robot footprint", "delayConfig": "random delays"}
 #: Keys read and modelled (or informational: ``version``).
@@ -101,8 +103,8 @@ def to_location(row: int, col: int, height: int, width: int) -> int:
 def is_lorr_problem(path: str | Path) -> bool:
     """Whether ``path`` is a ``.json`` file holding a mapping with mapFile, agentFile and taskFile."""
     p = Path(path)
-    if p.suffix.lower() != ".json" or not p.is_file():
-        return False
+    if p.suffix.lower() != ".json" or not p.is_file() or p.stat().st_size > MAX_PROBLEM_BYTES:
+        return False  # a big .json is a scenario: not read twice to find out
     try:
         data = read_data(p, ScenarioError)
     except ScenarioError:

@@ -259,10 +259,12 @@ map_options = stack_options(
 
 def load_inputs(files: tuple[str, ...], map_file: str | None = None, scen_file: str | None = None,
                 n_agents: int | None = None) -> list[tuple[str, Scenario]]:
-    """Scenarios from files and/or a MovingAI map+scen pair, each with its display name."""
+    """Scenarios from files (a LoRR problem .json gives its one-shot world, goalassign.lorr) and/or a MovingAI
+    map+scen pair, each with its display name."""
+    from ..lorr import is_lorr_problem, load_lorr
     from ..world import load_scenario
 
-    out: list[tuple[str, Scenario]] = [(f, load_scenario(f)) for f in files]
+    out: list[tuple[str, Scenario]] = [(f, load_lorr(f) if is_lorr_problem(f) else load_scenario(f)) for f in files]
     if map_file or scen_file:
         if not (map_file and scen_file and n_agents):
             raise InputError("--map, --scen and --agents go together")
