@@ -9,6 +9,8 @@ from typing import TYPE_CHECKING
 import click
 
 from ..errors import InputError
+from ..worldlimits import MAX_AGENTS
+from .options import SEED, int_range
 
 if TYPE_CHECKING:
     from ..world import Scenario
@@ -17,7 +19,7 @@ if TYPE_CHECKING:
 @click.command()
 @click.argument("map_file", metavar="MAP|PROBLEM", type=click.Path(dir_okay=False))
 @click.argument("scen_file", metavar="[SCEN]", type=click.Path(dir_okay=False), required=False)
-@click.option("--agents", "n_agents", type=click.IntRange(1), default=None,
+@click.option("--agents", "n_agents", type=int_range(1, MAX_AGENTS), default=None,
               help="K: the first K lines of SCEN become agents 1..K and goals A, B, ... (required with SCEN); "
                    "with a LoRR problem, the first K agents instead of teamSize.")
 @click.option("--out", type=click.Path(dir_okay=False), required=True,
@@ -86,14 +88,14 @@ def _lifelong_scenario(path: str, team: int | None) -> Scenario:
               help="Steps of the episode (the score is the tasks finished within them).")
 @click.option("--scheduler", type=click.Choice(["greedy", "lorr-greedy", "optimal", "min-sum", "auction", "cbaa"]),
               default="lorr-greedy", show_default=True, help="Who gets which open task (goalassign.lifelong).")
-@click.option("--agents", "team", type=click.IntRange(1), default=None,
+@click.option("--agents", "team", type=int_range(1, MAX_AGENTS), default=None,
               help="With a LoRR problem: the first K agents instead of teamSize.")
 @click.option("--reassign", type=click.Choice(["never", "until-pickup"]), default="never", show_default=True,
               help="until-pickup: a task may change hands until its agent reaches its first errand.")
-@click.option("--switch-penalty", type=click.IntRange(0), default=1, show_default=True,
+@click.option("--switch-penalty", type=int_range(0, 10**9), default=1, show_default=True,
               help="With until-pickup: added to the cost of a pair that moves a task or an agent.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of PIBT's tie-breaking.")
-@click.option("--field-cache-mb", type=click.IntRange(1), default=2048, show_default=True,
+@click.option("--seed", type=SEED, default=0, show_default=True, help="Seed of PIBT's tie-breaking.")
+@click.option("--field-cache-mb", type=int_range(1, 1 << 20), default=2048, show_default=True,
               help="Memory for BFS fields (least recently used evicted).")
 @click.option("--json", "as_json", is_flag=True, help="Print the episode's stats as JSON.")
 def lifelong(problem: str, horizon: int, scheduler: str, team: int | None, reassign: str, switch_penalty: int,
