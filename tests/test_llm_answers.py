@@ -73,23 +73,23 @@ def letters(goals: list[int]) -> str:
 def test_reference_readers(name: str) -> None:
     text, ref, ref_status, oll, oll_status = CASES[name]
     got = read_reference(text, REMAINING, RANDOM)
-    assert (letters(got.goals), got.status) == (ref, ref_status), got.info["notes"]
+    assert (letters(got.goals), got.status) == (ref, ref_status), got.notes
     got = read_reference(text, REMAINING, RANDOM, ollama=True)
-    assert (letters(got.goals), got.status) == (oll, oll_status), got.info["notes"]
+    assert (letters(got.goals), got.status) == (oll, oll_status), got.notes
 
 
 def test_a_fallback_says_why_and_which_goal() -> None:
     got = read_reference(CASES["labels"][0], REMAINING, RANDOM)
-    notes = " ".join(got.info["notes"])
+    notes = " ".join(got.notes)
     assert "one random goal still on the board, D" in notes and "'GOAL B'" in notes
     got = read_reference(CASES["cut off"][0], REMAINING, 1)
-    assert got.goals == [1] and "not read: JSONDecodeError" in " ".join(got.info["notes"])
+    assert got.goals == [1] and "not read: JSONDecodeError" in " ".join(got.notes)
 
 
 def test_the_explanation_is_kept_where_the_reference_kept_it() -> None:
     """A parsed answer keeps its explanation even when no letter survives; an unreadable one has none."""
     got = read_reference(fenced(answer(["C"])), REMAINING, RANDOM)
-    assert got.status == "fallback" and got.info["explanation"] == "the team finishes first"
+    assert got.status == "fallback" and got.explanation == "the team finishes first"
     items, explanation, reasoning, error = reference_fields("no json here")
     assert (items, explanation, reasoning) == ([], "", "") and error is not None
 
@@ -97,7 +97,7 @@ def test_the_explanation_is_kept_where_the_reference_kept_it() -> None:
 def test_truncated_answers_are_read_the_same_way() -> None:
     got = read_reference(CASES["partial list"][0], REMAINING, RANDOM, truncated=True)
     assert got.goals == [3] and got.status == "truncated"
-    assert any("read as partial" in n for n in got.info["notes"])
+    assert any("read as partial" in n for n in got.notes)
 
 
 def test_read_answer_dispatches_and_lenient_is_unchanged() -> None:
@@ -114,3 +114,9 @@ def test_no_text_raises() -> None:
     for text in ["{" * 100_000, "```json\n" * 20_000, "\x00\xff" * 1000, '{"ranking": ' * 5000, None]:
         got = read_reference(text, REMAINING, RANDOM)
         assert got.status == "fallback" and got.goals == [RANDOM]
+
+
+def test_no_goal_on_the_board_is_no_goal() -> None:
+    """An agent that knows no goal (under a view radius) gets an empty ranking, never an error."""
+    got = read_answer("reference", CASES["clean, fenced"][0], [], 4, [], random_goal=None)
+    assert got.goals == [] and got.status == "fallback" and "no goal on the board" in got.notes[-1]

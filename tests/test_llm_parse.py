@@ -33,13 +33,13 @@ def parse(text: str | None):
 def test_clean_answers(text: str) -> None:
     r = parse(text)
     assert r.goals == [1, 0, 2] and r.status == "ok"
-    assert r.info["reasoning"] == "r" and r.info["explanation"] == "e"
+    assert r.reasoning == "r" and r.explanation == "e"
 
 
 def test_partial_and_bad_entries_are_repaired() -> None:
     r = parse('{"ranking": ["B", "D", "Q", "B", "x y"]}')
     assert r.goals == [1, 2, 0] and r.status == "repaired"  # B, then C, A by distance
-    notes = " ".join(r.info["notes"])
+    notes = " ".join(r.notes)
     assert "D (claimed)" in notes and "Q (unknown)" in notes and "B (duplicate)" in notes
 
 

@@ -91,7 +91,7 @@ def test_call_records_read_the_typed_record_and_number_agents_from_one(tmp_path:
     reply = Reply(text='{"ranking": ["B", "A"]}', prompt_tokens=100, completion_tokens=20, model="gpt-4.1-2025",
                   finish_reason="stop")
     typed = head.answered(Completion(reply, None, 0, 0.0, True), identity={"backend": "openai", "model": "gpt-4.1"},
-                          cache_key="k").ranked(Ranking([1, 0], "ok", {"notes": []}))
+                          cache_key="k").ranked(Ranking([1, 0], "ok"))
     call = CallRecord.from_policy(typed, world="w1", strategy="LLM", trial=0, seq=3)
     assert (call.agent, call.step, call.cached, call.completion_tokens, call.model) == (1, 4, True, 20, "gpt-4.1")
     assert (call.status, call.latency_s, call.cost_usd) == ("ok", 0.0, None)

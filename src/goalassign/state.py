@@ -140,11 +140,18 @@ class AgentView:
 
 @dataclass
 class Ranking:
-    """A policy's answer: goals in preference order, and how it was obtained."""
+    """A policy's answer: goals in preference order, and how it was obtained.
+
+    ``status``: how the answer was read (:data:`~goalassign.vocab.RankStatus`); ``reasoning`` and
+    ``explanation``: an LLM answer's own fields (None when it gave none); ``notes``: what was done to the
+    answer (repairs, drops, fallbacks), in order.
+    """
 
     goals: list[int]
     status: RankStatus = "ok"
-    info: dict[str, Any] = field(default_factory=dict)
+    reasoning: str | None = None
+    explanation: str | None = None
+    notes: tuple[str, ...] = ()
 
 
 @dataclass

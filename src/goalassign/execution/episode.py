@@ -209,7 +209,7 @@ class Episode:
         for i, g in zip(agents, resolved, strict=True):
             st.choices[i].append(g)
             ans = answers[i]
-            st.answers[i].append((int(st.t), int(ans.goals[0]) if ans.goals else -1, ans.info.get("explanation")))
+            st.answers[i].append((int(st.t), int(ans.goals[0]) if ans.goals else -1, ans.explanation))
         if self.record_steps:
             self.steps.append(StepRecord(
                 t=int(st.t),
@@ -218,7 +218,7 @@ class Episode:
                 rankings=tuple(tuple(int(g) for g in answers[i].goals) for i in agents),
                 targets=tuple(int(g) for g in resolved),
                 status=tuple(str(answers[i].status) for i in agents),
-                reasoning=tuple(answers[i].info.get("reasoning") or None for i in agents),
+                reasoning=tuple(answers[i].reasoning or None for i in agents),
                 provisional=None if provisional is None else tuple(int(provisional[i]) for i in agents),
                 round1=None if provisional is None else tuple(tuple(int(g) for g in round1[i].goals) for i in agents),
                 messages=messages,

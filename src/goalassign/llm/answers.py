@@ -87,11 +87,12 @@ def reference_fields(text: str, *, ollama: bool = False) -> tuple[list[str], str
     return items, str(explanation), str(reasoning), None
 
 
-def read_reference(text: str | None, remaining: Sequence[int], random_goal: int, *, ollama: bool = False,
+def read_reference(text: str | None, remaining: Sequence[int], random_goal: int | None, *, ollama: bool = False,
                    truncated: bool = False) -> Ranking:
     """The reference code's reading of ``text`` into a ranking of ``remaining`` (see the module docstring).
 
-    ``random_goal`` is the goal (one of ``remaining``) that a fallback takes;
+    ``random_goal`` is the goal (one of ``remaining``) that a fallback takes (None: ``remaining`` is
+    empty, as an agent that has seen no goal yet may find it; the fallback is then no goal);
     ``truncated``: the model hit its token cap.
     """
     notes: list[str] = []
@@ -116,8 +117,9 @@ def read_reference(text: str | None, remaining: Sequence[int], random_goal: int,
     status: RankStatus
     if not goals:
         status = "fallback"
-        goals = [int(random_goal)]
-        notes.append(f"nothing usable: one random goal still on the board, {goal_label(int(random_goal))}")
+        goals = [] if random_goal is None else [int(random_goal)]
+        notes.append("nothing usable: " + ("no goal on the board" if random_goal is None else
+                                           f"one random goal still on the board, {goal_label(int(random_goal))}"))
     elif len(goals) < len(on_board):
         status = "partial"
         notes.append("partial: " + ", ".join(sorted(set(on_board) - {goal_label(g) for g in goals})) + " not ranked")
@@ -126,11 +128,11 @@ def read_reference(text: str | None, remaining: Sequence[int], random_goal: int,
     if truncated:
         notes.append(f"stopped at the token cap (finish_reason: length); read as {status}")
         status = "truncated"
-    return Ranking(goals, status, {"reasoning": reasoning, "explanation": explanation, "notes": notes})
+    return Ranking(goals, status, reasoning, explanation, tuple(notes))
 
 
 def read_answer(mode: str, text: str | None, remaining: Sequence[int], n_goals: int, fallback: Sequence[int], *,
-                random_goal: int, truncated: bool = False, bad_answer: Sequence[int] | None = None) -> Ranking:
+                random_goal: int | None, truncated: bool = False, bad_answer: Sequence[int] | None = None) -> Ranking:
     """The ranking that the reader ``mode`` (one of :data:`ANSWER_MODES`) makes of ``text``.
 
     ``fallback`` (the distance order) and ``bad_answer`` serve ``lenient``

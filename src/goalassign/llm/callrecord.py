@@ -164,10 +164,8 @@ class ModelCall:
 
     def ranked(self, ranking: Ranking) -> ModelCall:
         """The record with the ranking it gave (goal letters), its status, notes, reasoning and explanation."""
-        info = ranking.info
         return replace(self, ranking=tuple(goal_label(g) for g in ranking.goals), status=ranking.status,
-                       notes=tuple(info.get("notes", ())), reasoning=info.get("reasoning"),
-                       explanation=info.get("explanation"))
+                       notes=ranking.notes, reasoning=ranking.reasoning, explanation=ranking.explanation)
 
     def scored(self, logprobs: Mapping[str, float | None]) -> ModelCall:
         """The record of a logprobs call with each free letter's log-probability (None: not in the top)."""

@@ -99,13 +99,11 @@ def scored_ranking(top: list[tuple[str, float]] | None, view: AgentView,
     letters' scores; the distance order (``fallback``) when no free letter is among them."""
     fallback = view.by_distance()
     if top is None:  # never used: rank_many raises LLMRequestError for this step
-        return Ranking(list(fallback), "fallback", {"reasoning": None, "explanation": None,
-                                                    "notes": ["request failed"]}), {}
+        return Ranking(list(fallback), "fallback", notes=("request failed",)), {}
     scores = letter_scores(top, letters)
     if scores:
-        return Ranking(rank_by_scores(scores, view), "ok", {"reasoning": None, "explanation": None, "notes": []}), scores
-    return Ranking(list(fallback), "fallback", {"reasoning": None, "explanation": None,
-                                                "notes": ["no free letter among the top tokens"]}), scores
+        return Ranking(rank_by_scores(scores, view), "ok"), scores
+    return Ranking(list(fallback), "fallback", notes=("no free letter among the top tokens",)), scores
 
 
 def ask_logprobs(session: ModelSession, view: AgentView, template: PromptTemplate, opts: PromptOptions,
@@ -121,8 +119,7 @@ def ask_logprobs(session: ModelSession, view: AgentView, template: PromptTemplat
                               round=2 if st.provisional is not None else 1, template=template,
                               shown=[{"role": "user", "content": shown}])
     if call.dry_run:
-        ranking = Ranking(view.by_distance(), "fallback", {"reasoning": None, "explanation": None,
-                                                           "notes": ["dry run"]})
+        ranking = Ranking(view.by_distance(), "fallback", notes=("dry run",))
         return ranking, call.ranked(ranking)
     top = None if reply is None else reply.top_logprobs
     ranking, scores = scored_ranking(top, view, letters)

@@ -178,7 +178,7 @@ def parse_answer(text: str | None, remaining: Sequence[int], n_goals: int, fallb
     except Exception as exc:  # pragma: no cover - a last guard: a bad answer never stops a run
         goals = list(fallback if bad_answer is None else bad_answer)
         return Ranking(goals, "truncated" if truncated else "fallback",
-                       {"reasoning": None, "explanation": None, "notes": [f"unparsable: {type(exc).__name__}"]})
+                       notes=(f"unparsable: {type(exc).__name__}",))
 
 
 def _parse(text: str | None, remaining: Sequence[int], n_goals: int, fallback: Sequence[int], truncated: bool,
@@ -186,7 +186,7 @@ def _parse(text: str | None, remaining: Sequence[int], n_goals: int, fallback: S
     rem = [int(g) for g in remaining]
     rem_set = set(rem)
     notes: list[str] = []
-    info: dict[str, Any] = {"reasoning": None, "explanation": None}
+    info: dict[str, str | None] = {"reasoning": None, "explanation": None}
     raw_items: list[Any] | None = None
     salvaged = False
     if text and not isinstance(text, str):
@@ -248,5 +248,4 @@ def _parse(text: str | None, remaining: Sequence[int], n_goals: int, fallback: S
         status = "truncated"
     if dropped:
         notes.append("dropped: " + ", ".join(dropped[:20]) + (" ..." if len(dropped) > 20 else ""))
-    info["notes"] = notes
-    return Ranking(goals, status, info)
+    return Ranking(goals, status, info["reasoning"], info["explanation"], tuple(notes))

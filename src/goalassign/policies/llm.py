@@ -241,14 +241,13 @@ class LLMPolicy(Policy):
                                        shown=[{"role": "user", "content": shown}], also_record=self._transport())
         fallback = view.by_distance()
         if call.dry_run:
-            ranking = Ranking(fallback, "fallback", {"reasoning": None, "explanation": None, "notes": ["dry run"]})
+            ranking = Ranking(fallback, "fallback", notes=("dry run",))
         elif reply is not None:
             bad_answer = self._random_goal(view) if self.decoding.on_bad_answer == "random" else None
             ranking = parse_answer(reply.text, st.remaining, len(st.scenario.goals), fallback,
                                    truncated=reply.finish_reason == "length", bad_answer=bad_answer)
         else:  # never used: rank_many raises LLMRequestError for this step
-            ranking = Ranking(list(fallback), "fallback",
-                              {"reasoning": None, "explanation": None, "notes": ["request failed"]})
+            ranking = Ranking(list(fallback), "fallback", notes=("request failed",))
         return ranking, call.ranked(ranking)
 
     # ------------------------------------------------------- negotiation and moves
