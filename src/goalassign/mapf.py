@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from .distance import UNREACHABLE, Distances
-from .vocab import MAPF_SOLVERS, MapfSolver, check
+from .vocab import DEFAULT_MAPF_SOLVER, MAPF_SOLVERS, MapfSolver, check
 from .world import Scenario, goal_label
 
 Cell = tuple[int, int]
@@ -71,7 +71,7 @@ class MapfPlan:
     sum_of_costs: int | None
     expanded: int = 0
     error: str | None = None
-    solver: MapfSolver = "lacam"
+    solver: MapfSolver = DEFAULT_MAPF_SOLVER
     runtime: float = 0.0
     problems: list[str] = field(default_factory=list)
 
@@ -492,7 +492,7 @@ def plan_paths(
     targets: Sequence[int],
     dist: Distances | None = None,
     *,
-    solver: MapfSolver = "lacam",
+    solver: MapfSolver = DEFAULT_MAPF_SOLVER,
     max_steps: int = 100,
     time_limit: float = DEFAULT_TIME_LIMIT,
     seed: int = 0,

@@ -14,6 +14,11 @@ from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 from ..vocab import (
+    DEFAULT_LOST_TARGET,
+    DEFAULT_MAPF_SOLVER,
+    DEFAULT_MAX_STEPS,
+    DEFAULT_MESSAGE_TOKENS,
+    DEFAULT_ROUNDS,
     EXECUTIONS,
     LOST_TARGETS,
     NAVIGATIONS,
@@ -47,21 +52,21 @@ class EpisodeOptions:
     ranking: RankingMode = "every-step"
     protocol: ProtocolMode = "one-round"
     #: Step limit; not finishing within it is a failure, counted as ``max_steps``.
-    max_steps: int = 100
+    max_steps: int = DEFAULT_MAX_STEPS
     #: Seed of the policy's randomness and of a task stream.
     seed: int = 0
     #: Display name of the strategy (the policy's name when empty).
     strategy: str = ""
     trial: int = 0
     record_steps: bool = False
-    mapf_solver: MapfSolver = "lacam"
-    lost_target: LostTarget = "stand"
+    mapf_solver: MapfSolver = DEFAULT_MAPF_SOLVER
+    lost_target: LostTarget = DEFAULT_LOST_TARGET
     #: Partial observability (:mod:`goalassign.execution.beliefs`); None is full information.
     view_radius: int | None = None
     goals_known: bool = False
     #: Protocol ``negotiate`` (:mod:`goalassign.execution.negotiation`): rounds and tokens per message.
-    rounds: int = 1
-    message_tokens: int = 64
+    rounds: int = DEFAULT_ROUNDS
+    message_tokens: int = DEFAULT_MESSAGE_TOKENS
     #: ``"llm"`` asks every agent's model for its moves (:mod:`goalassign.execution.navigation`).
     navigation: Navigation = "bfs"
     #: A seeded task stream (:func:`goalassign.events.poisson_stream`): goals and goals per step.
