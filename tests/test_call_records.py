@@ -31,12 +31,12 @@ from typing import Any
 import pytest
 
 from fakeopenai import ScriptedServer, completion, send
+from goalassign.execution import EpisodeResult, run_episode
 from goalassign.experiment import Store
 from goalassign.llm.callrecord import ModelCall
 from goalassign.policies.llm import LLMPolicy, LLMRequestError
 from goalassign.records import EpisodeRecord
 from goalassign.runtime import Runtime
-from goalassign.execution import EpisodeResult, run_episode
 from goalassign.spec import StrategySpec
 from goalassign.vocab import CALL_KINDS
 from goalassign.world import Scenario

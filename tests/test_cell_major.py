@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from goalassign import StrategySpec, run_strategy
-from goalassign.execution import kernel as simkernel
 from goalassign.distance import Distances, cell_major_fields, distance_fields
+from goalassign.execution import kernel as simkernel
 from goalassign.generate import GeneratorSpec, generate
 from goalassign.world import Scenario
 

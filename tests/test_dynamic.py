@@ -15,13 +15,12 @@ import pytest
 
 import goalassign as ga
 from goalassign.cli import main
-from goalassign.execution import run_dynamic
 from goalassign.errors import InputError
 from goalassign.events import stream_events
+from goalassign.execution import EpisodeOptions, EpisodeResult, run_dynamic
 from goalassign.generate import generate_one, get_preset
 from goalassign.policies import make_policy
 from goalassign.runtime import Runtime
-from goalassign.execution import EpisodeOptions, EpisodeResult
 from goalassign.world import goal_label
 from oracles import OracleServer
 

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from goalassign.distance import Distances
+from goalassign.execution import run_episode
 from goalassign.generate import GeneratorSpec, generate_one
 from goalassign.policies.base import AgentView, EpisodeState
 from goalassign.policies.classical import Greedy
-from goalassign.execution import run_episode
 
 
 def _state(seed: int) -> EpisodeState:

@@ -263,8 +263,8 @@ def test_structured_output_of_move_calls(navigator: Navigator, structured: str, 
 
 
 def test_the_compiled_kernel_never_runs_navigation_llm() -> None:
-    from goalassign.policies import make_policy
     from goalassign.execution import run_episode
+    from goalassign.policies import make_policy
 
     w = ga.generate("paper", count=1, seed=3).scenarios[0]
     greedy = make_policy(ga.StrategySpec(policy="greedy"))

@@ -8,9 +8,9 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from goalassign.execution import run_episode
 from goalassign.policies.base import AgentView, Policy, Ranking
 from goalassign.protocol import resolve, serial_dictatorship, targets_array
-from goalassign.execution import run_episode
 from goalassign.world import Scenario
 
 

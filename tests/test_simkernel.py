@@ -11,8 +11,8 @@ from typing import Any
 import pytest
 
 from goalassign import StrategySpec, generate, run_strategy
-from goalassign.execution import kernel as simkernel
 from goalassign.distance import Distances
+from goalassign.execution import kernel as simkernel
 from goalassign.generate import GeneratorSpec
 from goalassign.policies import make_policy
 from goalassign.world import Scenario

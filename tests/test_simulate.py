@@ -9,8 +9,8 @@ import pytest
 
 from goalassign import StrategySpec, generate, run_strategy
 from goalassign.distance import Distances
-from goalassign.policies.base import AgentView, Policy, Ranking
 from goalassign.execution import EpisodeOptions, EpisodeResult, run_episode
+from goalassign.policies.base import AgentView, Policy, Ranking
 from goalassign.world import Scenario
 
 A, B = 0, 1

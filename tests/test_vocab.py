@@ -75,8 +75,8 @@ def test_spec_imports_no_policy_module() -> None:
 
 
 def test_simulator_rejects_words_outside_the_vocabulary() -> None:
-    from goalassign.policies.classical import Greedy
     from goalassign.execution import run_episode
+    from goalassign.policies.classical import Greedy
     from goalassign.world import Scenario
 
     sc = Scenario.from_dict({"size": 4, "agents": [[0, 0]], "goals": [[3, 3]], "obstacles": []})
