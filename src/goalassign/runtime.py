@@ -2,8 +2,40 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import threading
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
+
+
+class CallCounter:
+    """Model calls counted as they happen, from any thread: what a run's progress line shows while
+    its LLM episodes are still running (each episode's stats count its calls only at its end).
+
+    :meth:`add` is called once per real model call (not a cache hit, not a dry run), as soon as
+    its answer or its failure is back. A copy sent to another process (a Ray task) is a fresh
+    counter that nobody reads: there, only the episodes' own stats count.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._n = 0
+
+    def add(self, n: int = 1) -> None:
+        """Count ``n`` more calls."""
+        with self._lock:
+            self._n += n
+
+    @property
+    def value(self) -> int:
+        """The calls counted so far."""
+        return self._n
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {}  # a lock does not pickle, and a copy elsewhere counts on its own
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__init__()  # type: ignore[misc]
 
 
 @dataclass(frozen=True)
@@ -15,9 +47,12 @@ class Runtime:
     ``use_cache``: False bypasses the cache (``--no-cache``).
     ``records_dir``: folder for JSONL call records and content-addressed images.
     ``dry_run``: build prompts (and images) but call no model.
+    ``calls``: a :class:`CallCounter` that every real model call adds to as it happens (None: none);
+    not compared, so two runtimes that differ only in it are equal.
     """
 
     cache_path: Path | None = None
     use_cache: bool = True
     records_dir: Path | None = None
     dry_run: bool = False
+    calls: CallCounter | None = field(default=None, compare=False, repr=False)

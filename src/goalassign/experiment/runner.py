@@ -43,7 +43,7 @@ from ..errors import InputError
 from ..generate import GenerationError, generate_one
 from ..records import EpisodeDone, EpisodeFailed, EpisodeRecord, TaskFailed, TaskOutcome
 from ..redact import mask_text
-from ..runtime import Runtime
+from ..runtime import CallCounter, Runtime
 from ..spec import StrategySpec
 from ..vocab import ExecutorName
 from ..world import Scenario, load_scenario
@@ -169,8 +169,8 @@ def run_cpu_task(job: CpuJob) -> list[TaskOutcome]:
 
     Returns one :data:`~goalassign.records.TaskOutcome` per episode (done, or failed with its error).
     """
-    from ..execution import run_strategy
     from ..distance import Distances
+    from ..execution import run_strategy
 
     data, _index, todo, spec_json, record_steps = job
     sc = Scenario.from_dict(data, name=data.get("name", ""))
@@ -588,10 +588,11 @@ def _trap_sigint(interrupted: threading.Event) -> Any:
 
 
 def _start_executors(executors: list[TaskExecutor], episodes: EpisodePlan, exp: Experiment,
-                     settings: RunSettings) -> None:
+                     settings: RunSettings, calls: CallCounter | None = None) -> None:
     """Start the executors the pending work needs and submit it: the CPU tasks, then the LLM episodes.
 
     Each executor joins ``executors`` as soon as it exists, so that a failure later on still stops it.
+    ``calls`` counts the LLM episodes' model calls as they happen (the progress line's).
     """
     def make(llm: bool) -> TaskExecutor:
         return _make_executor(settings.executor, llm=llm, workers=settings.workers,
@@ -605,7 +606,7 @@ def _start_executors(executors: list[TaskExecutor], episodes: EpisodePlan, exp: 
     if episodes.llm_jobs:
         outdir = settings.outdir
         cache = exp.llm_cache if exp.llm_cache is not None else outdir / "llm-cache.sqlite"
-        runtime = Runtime(cache_path=Path(cache), records_dir=outdir / "llm-records")
+        runtime = Runtime(cache_path=Path(cache), records_dir=outdir / "llm-records", calls=calls)
         llm = make(True)
         executors.append(llm)
         steps = exp.record_steps != "none"
@@ -626,7 +627,7 @@ def _drive(store: Store, run_id: int, episodes: EpisodePlan, exp: Experiment, se
     interrupted = threading.Event()
     previous = _trap_sigint(interrupted)
     try:
-        _start_executors(executors, episodes, exp, settings)
+        _start_executors(executors, episodes, exp, settings, bar.live)
         drive(executors, recorder.handle, until=lambda: recorder.remaining <= 0 or interrupted.is_set(),
               idle=bar.tick)
         if interrupted.is_set():
@@ -648,7 +649,12 @@ def _drive(store: Store, run_id: int, episodes: EpisodePlan, exp: Experiment, se
 
 
 class _Progress:
-    """The run's progress: a tqdm bar on a terminal, else a plain line every ``LINE_EVERY`` seconds (stderr)."""
+    """The run's progress: a tqdm bar on a terminal, else a plain line every ``LINE_EVERY`` seconds (stderr).
+
+    LLM calls are counted as they happen (:attr:`live`, the LLM episodes' runtime counter), so that
+    neither shows a stall while an episode is still running; with Ray, whose tasks count in their own
+    processes, they are counted at each episode's end (its stats).
+    """
 
     def __init__(self, total: int, enabled: bool | None) -> None:
         from tqdm import tqdm
@@ -657,20 +663,37 @@ class _Progress:
                         disable=(not sys.stderr.isatty()) if enabled is None else not enabled)
         self.failed = self.calls = self.tokens = self.errors = 0
         self.total, self.done = total, 0
+        #: Every model call of the run's LLM episodes, counted as it happens (in the driver's threads).
+        self.live = CallCounter()
         #: Without a bar (output not a terminal), a plain progress line at least every LINE_EVERY seconds.
         self.lines = bool(self.bar.disable) and enabled is not False and total > 0
         self.t0 = self.last = time.perf_counter()
+        self._shown = 0
 
     LINE_EVERY = 10.0
 
+    @property
+    def llm_calls(self) -> int:
+        """The model calls so far: those counted live, or (Ray) those of the finished episodes' stats."""
+        return max(self.calls, self.live.value)
+
     def tick(self, *, force: bool = False) -> None:
-        """Print the plain progress line if it is due (no-op with a bar)."""
+        """Print the plain progress line if it is due; with a bar, show new live calls in its postfix."""
         now = time.perf_counter()
         if self.lines and (force or now - self.last >= self.LINE_EVERY):
             self.last = now
             err = f", {self.errors} errors" if self.errors else ""
-            print(f"progress: {self.done}/{self.total} episodes, {self.calls} LLM calls, {self.failed} failed{err}, "
-                  f"{now - self.t0:.0f} s", file=sys.stderr, flush=True)
+            print(f"progress: {self.done}/{self.total} episodes, {self.llm_calls} LLM calls, {self.failed} failed"
+                  f"{err}, {now - self.t0:.0f} s", file=sys.stderr, flush=True)
+        if not self.bar.disable and self.llm_calls != self._shown:
+            self._postfix(refresh=True)
+
+    def _postfix(self, refresh: bool) -> None:
+        self._shown = self.llm_calls
+        post = {"fail": self.failed, "calls": self._shown, "tok": self.tokens}
+        if self.errors:
+            post["err"] = self.errors
+        self.bar.set_postfix(post, refresh=refresh)
 
     def update(self, result: EpisodeRecord | None) -> None:
         if result is None:
@@ -680,10 +703,7 @@ class _Progress:
             self.failed += int(result.failed)
             self.calls += int(stats.get("calls") or 0)
             self.tokens += int(stats.get("prompt_tokens") or 0) + int(stats.get("completion_tokens") or 0)
-        post = {"fail": self.failed, "calls": self.calls, "tok": self.tokens}
-        if self.errors:
-            post["err"] = self.errors
-        self.bar.set_postfix(post, refresh=False)
+        self._postfix(refresh=False)
         self.bar.update(1)
         self.done += 1
         self.tick()

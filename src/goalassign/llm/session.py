@@ -77,6 +77,12 @@ def key_parameters(kind: CallKind, request: Request) -> dict[str, Any]:
     return out
 
 
+def is_model_call(call: ModelCall) -> bool:
+    """Whether ``call`` asked a model (counted in ``calls``): not a dry run, not a cache hit, and
+    answered or failed."""
+    return not call.dry_run and not call.cache_hit and (call.response is not None or call.error is not None)
+
+
 class ModelSession:
     """Backend, cache, call sink, seed and thread pool of one LLM strategy (see the module docstring).
 
@@ -223,7 +229,10 @@ class ModelSession:
                                keep_truncated=keep_truncated)
         reply = done.reply
         text = None if reply is None or recorded_text is None else recorded_text(reply.text)
-        return reply, call.answered(done, identity=ident, cache_key=key, response=text)
+        answered = call.answered(done, identity=ident, cache_key=key, response=text)
+        if self.runtime.calls is not None and is_model_call(answered):
+            self.runtime.calls.add()  # seen at once by a run's progress line (the stats count it at settle)
+        return reply, answered
 
     # ----------------------------------------------------------------- the sink
 
@@ -233,7 +242,7 @@ class ModelSession:
         if not call.dry_run:
             if call.cache_hit:
                 self.count("cache_hits")
-            elif call.response is not None or call.error is not None:
+            elif is_model_call(call):
                 self.count("calls")
             if call.error is not None:
                 self.count("errors")
