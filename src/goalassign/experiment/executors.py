@@ -40,6 +40,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from ..errors import InputError
+from ..fileio import clip
+from ..redact import mask_text
 
 
 @dataclass(frozen=True)
@@ -204,21 +206,47 @@ class ProcessExecutor(_Queued):
                 p.terminate()
 
 
+def ray_address(address: str | None) -> str | None:
+    """The Ray cluster to join: ``address``, else ``$RAY_ADDRESS``, else None (a local cluster)."""
+    return address or os.environ.get("RAY_ADDRESS") or None
+
+
+def check_ray(address: str | None) -> Any:
+    """The ``ray`` module, once it can serve ``address`` (:func:`ray_address`); :class:`InputError` when Ray
+    is missing, or when a ``ray://`` address needs Ray Client (``ray[client]``) and it is not installed."""
+    try:
+        import ray
+    except ImportError:
+        raise InputError("--executor ray needs Ray: pip install 'goalassign[ray]'") from None
+    address = ray_address(address)
+    if address and address.startswith("ray://"):
+        try:
+            from ray._private.utils import get_ray_client_dependency_error
+        except ImportError:  # another Ray version: ray.init says it, in RayExecutor
+            return ray
+        if get_ray_client_dependency_error() is not None:
+            raise InputError(f"--executor ray: the address {mask_text(address)} needs Ray Client: "
+                             "pip install 'ray[client]'")
+    return ray
+
+
 class RayExecutor(Executor):
     """Ray tasks (a local cluster of ``workers`` CPUs, or ``address``), at most ``limit`` in flight."""
 
     def __init__(self, workers: int, address: str | None = None, *, cpus: float = 1.0,
                  limit: int | None = None) -> None:
-        try:
-            import ray
-        except ImportError:
-            raise InputError("--executor ray needs Ray: pip install 'goalassign[ray]'") from None
+        ray = check_ray(address)
         if not ray.is_initialized():
-            address = address or os.environ.get("RAY_ADDRESS") or None
-            if address:
-                ray.init(address=address, log_to_driver=False)
-            else:
-                ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+            address = ray_address(address)
+            try:
+                if address:
+                    ray.init(address=address, log_to_driver=False)
+                else:
+                    ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+            except Exception as exc:  # Ray's own errors: no cluster there, a version mismatch, ...
+                where = f"at {mask_text(address)}" if address else "locally"
+                raise InputError(f"--executor ray: cannot start Ray {where}: {type(exc).__name__}: "
+                                 f"{clip(' '.join(str(exc).split()), 160)}") from None
         self._ray = ray
         self._cpus = cpus
         self._limit = limit

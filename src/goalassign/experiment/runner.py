@@ -63,11 +63,12 @@ from .executors import (
     ProcessExecutor,
     RayExecutor,
     ThreadExecutor,
+    check_ray,
     drain,
     drive,
 )
 from .executors import Executor as TaskExecutor
-from .store import Store
+from .store import Store, store_path
 
 Executor = ExecutorName  # where episodes run (goalassign.vocab.EXECUTORS)
 
@@ -142,6 +143,12 @@ def world_refs(w: Worlds) -> list[WorldRef]:
     files = sorted(p for p in w.dir.iterdir() if p.suffix.lower() in (".yaml", ".yml", ".json"))
     if not files:
         raise InputError("worlds.dir: no .yaml/.yml/.json scenario files", w.dir)
+    stems: dict[str, Path] = {}
+    for p in files:
+        if p.stem in stems:
+            raise InputError(f"worlds.dir: {stems[p.stem].name} and {p.name} are both world {p.stem!r} "
+                             "(a world's id is its file name without the suffix); keep one", w.dir)
+        stems[p.stem] = p
     for i, p in enumerate(files):
         sc = load_scenario(p)
         d = sc.to_dict()
@@ -313,6 +320,189 @@ def plan_episodes(exp: Experiment, active: Sequence[PlannedStrategy], worlds: Se
     return EpisodePlan(tuple(keys), skipped, tuple(cpu_jobs), tuple(llm_jobs))
 
 
+# ----------------------------------------------------------------- preflight: what is decided before any work
+#
+# Everything a run can know before its first episode is checked here, before the plan is printed
+# and before the store is opened for writing: a refused run leaves no results.sqlite behind, and
+# an existing store is only read (a refused resume changes no byte of it).
+
+#: A strategy's identity in the store: its fingerprint and options (``StrategySpec.fingerprint`` / ``options``).
+Identity = tuple[str, dict[str, Any]]
+
+#: The first bytes of every GGUF model file (llama.cpp's format).
+GGUF_MAGIC = b"GGUF"
+
+
+def _identities(plan: Plan) -> dict[str, Identity]:
+    """Every strategy's fingerprint and options (a template file is read here: a missing one is refused now)."""
+    out: dict[str, Identity] = {}
+    for ps in plan.strategies:
+        try:
+            out[ps.name] = (ps.spec.fingerprint(), ps.spec.options())
+        except InputError as exc:
+            raise InputError(f"strategy {ps.name!r}: {exc}") from None
+    return out
+
+
+def _check_events(plan: Plan, worlds: Sequence[WorldRef], source: str | None) -> None:
+    """:class:`InputError` for a world with events that a strategy would run under an execution that cannot
+    change the world (static, mapf, ...): the same rule :func:`goalassign.execution.run_episode` applies."""
+    from ..execution.models import REGISTRY
+
+    for ps in active_strategies(plan):
+        execution = ps.spec.resolved_execution()
+        if REGISTRY[execution].changing_worlds:
+            continue
+        for pos, w in enumerate(worlds):
+            if runs_on(ps, pos, w.wid) and w.data.get("events"):
+                raise InputError(f"strategy {ps.name!r} runs under execution {execution!r}, but world {w.wid!r} "
+                                 "changes during the episode (events), which only execution 'reference' runs; "
+                                 "change the strategy's execution or leave the world out", source)
+
+
+def _planned(plan: Plan, worlds: Sequence[WorldRef]) -> list[PlannedStrategy]:
+    """The active LLM strategies that run on at least one of ``worlds``."""
+    return [ps for ps in active_strategies(plan)
+            if ps.is_llm and any(runs_on(ps, pos, w.wid) for pos, w in enumerate(worlds))]
+
+
+def check_model_file(path: str | Path) -> None:
+    """:class:`InputError` unless ``path`` is a readable GGUF file (llama.cpp's model format)."""
+    p = Path(path)
+    if not p.is_file():
+        raise InputError("no such model file" if not p.exists() else "the model path is not a file", p)
+    try:
+        with p.open("rb") as fh:
+            head = fh.read(len(GGUF_MAGIC))
+    except OSError as exc:
+        raise InputError(f"cannot read the model file: {exc.strerror or exc}", p) from None
+    if head != GGUF_MAGIC:
+        raise InputError("not a GGUF model file (llama-cpp loads GGUF files only)", p)
+
+
+def _check_llm_row(ps: PlannedStrategy) -> None:
+    """One LLM row's template, options and model file, as its policy would check them at its first episode."""
+    from ..llm.backends import capabilities, default_model_path, resolve_backend
+    from ..policies.llm import LLMPolicy
+
+    LLMPolicy(ps.spec, Runtime(use_cache=False))  # template, decoding, an image for a text-only backend
+    if capabilities(resolve_backend(ps.spec.backend, ps.spec.base_url)).local:
+        check_model_file(ps.spec.model_path or default_model_path())
+
+
+def endpoint_address(base_url: str) -> tuple[str, int, bool]:
+    """``(host, port, https)`` of an OpenAI-compatible ``base_url``; :class:`InputError` for one that is not an
+    http(s) URL with a host and a port in 1..65535."""
+    import httpx
+
+    try:
+        url = httpx.URL(base_url)
+    except httpx.InvalidURL as exc:
+        raise InputError(f"base_url is not a URL: {exc}") from None
+    if url.scheme not in ("http", "https") or not url.host:
+        raise InputError(f"base_url {mask_text(base_url)!r} is not an http:// or https:// URL with a host")
+    port = url.port if url.port is not None else (443 if url.scheme == "https" else 80)
+    if not 1 <= port <= 65535:
+        raise InputError(f"base_url {mask_text(base_url)!r}: port {port} is not in 1..65535")
+    return url.host, port, url.scheme == "https"
+
+
+def check_endpoint(base_url: str, timeout: float) -> None:
+    """:class:`InputError` if nothing listens at ``base_url``'s host and port (one TCP connection, closed at
+    once, waiting at most ``timeout`` seconds); an endpoint reached through a proxy is not probed."""
+    import socket
+    import urllib.request
+
+    host, port, https = endpoint_address(base_url)
+    if urllib.request.getproxies().get("https" if https else "http") and not urllib.request.proxy_bypass(host):
+        return  # the SDK goes through the proxy: the proxy, not this machine, reaches the endpoint
+    try:
+        socket.create_connection((host, port), timeout=timeout).close()
+    except OSError as exc:
+        why = exc.strerror or str(exc) or type(exc).__name__
+        raise InputError(f"cannot reach the endpoint {mask_text(base_url)}: {why}") from None
+
+
+def _check_endpoints(rows: Sequence[PlannedStrategy], episodes: EpisodePlan) -> None:
+    """Every remote LLM row with episodes to run: its endpoint answers a TCP connection."""
+    import os
+
+    from ..llm.backends import capabilities, resolve_backend
+
+    pending = {ep.spec.display_name for ep in episodes.llm_jobs}
+    for ps in rows:
+        spec = ps.spec
+        if ps.name not in pending or capabilities(resolve_backend(spec.backend, spec.base_url)).local:
+            continue
+        url = spec.base_url or os.environ.get("OPENAI_BASE_URL") or "https://api.openai.com/v1"
+        try:
+            check_endpoint(url, min(spec.resolved_timeout(), 10.0))
+        except InputError as exc:
+            raise InputError(f"strategy {ps.name!r}: {exc}") from None
+
+
+def cache_path(exp: Experiment, outdir: Path) -> Path:
+    """The LLM answer cache of a run: the experiment's ``llm_cache``, else ``OUTDIR/llm-cache.sqlite``."""
+    return Path(exp.llm_cache) if exp.llm_cache is not None else outdir / "llm-cache.sqlite"
+
+
+def check_cache(path: Path) -> None:
+    """:class:`InputError` (nothing written) unless ``path`` is an answer cache or can become one.
+
+    An existing file is opened as the cache (which refuses anything else untouched); a new one needs its
+    nearest existing folder to be a folder this process may write in.
+    """
+    import os
+
+    from ..llm.cache import Cache
+
+    if path.exists():
+        Cache(path).close()
+        return
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise InputError("llm_cache: not under a folder (a regular file is in its path)", path)
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"llm_cache: cannot create the cache, {parent} is not writable", path)
+
+
+def _stored_keys(outdir: Path, idents: dict[str, Identity], worlds: Sequence[WorldRef]) -> dict[EpisodeKey, int | None]:
+    """The episodes the store in ``outdir`` already has (none for a new store), read-only: a damaged or
+    foreign store, a strategy with other options and a world with other contents are refused untouched."""
+    path = store_path(outdir)
+    if not path.exists() or (path.is_file() and path.stat().st_size == 0):
+        return {}
+    with Store(outdir, create=False, readonly=True) as store:
+        for name, (fingerprint, options) in idents.items():
+            store.check_strategy(name, fingerprint, options)
+        store.check_worlds((w.wid, w.data) for w in worlds)
+        return store.done_keys()
+
+
+def _preflight(exp: Experiment, plan: Plan, worlds: Sequence[WorldRef], settings: RunSettings,
+               source: str | None) -> dict[str, Identity]:
+    """Check everything that can be decided before work (see the section's comment); returns the identities."""
+    _check_subsets(plan, worlds, source)
+    _check_events(plan, worlds, source)
+    idents = _identities(plan)
+    rows = _planned(plan, worlds)
+    for ps in rows:
+        try:
+            _check_llm_row(ps)
+        except InputError as exc:
+            raise InputError(f"strategy {ps.name!r}: {exc}") from None
+    if settings.executor == "ray":
+        check_ray(settings.ray_address)
+    done = _stored_keys(settings.outdir, idents, worlds)
+    episodes = plan_episodes(exp, active_strategies(plan), worlds, done, settings.outdir)  # other seeds: refused
+    _check_endpoints(rows, episodes)
+    if episodes.llm_jobs:
+        check_cache(cache_path(exp, settings.outdir))
+    return idents
+
+
 # ----------------------------------------------------------------- run: check, register, announce, drive, finish
 
 
@@ -351,9 +541,8 @@ def _check_subsets(plan: Plan, worlds: Sequence[WorldRef], source: str | None) -
                              "which is not among the experiment's worlds", source)
 
 
-def _register(store: Store, plan: Plan, worlds: Sequence[WorldRef]) -> None:
+def _register(store: Store, plan: Plan, worlds: Sequence[WorldRef], idents: dict[str, Identity]) -> None:
     """Check every strategy against the store (same name, same options), then record the worlds and strategies."""
-    idents = {ps.name: (ps.spec.fingerprint(), ps.spec.options()) for ps in plan.strategies}
     for name, (fingerprint, options) in idents.items():
         store.check_strategy(name, fingerprint, options)
     store.register_worlds((w.wid, w.data) for w in worlds)
@@ -464,11 +653,11 @@ def run_experiment(
                          progress=progress)
     plan = resolve_plan(exp, full=full, env=env)
     worlds = build_worlds(exp)
-    _check_subsets(plan, worlds, source)
-    # Everything is validated before the store is touched.
+    # Everything is validated before the store is opened for writing.
+    idents = _preflight(exp, plan, worlds, settings, source)
     store = Store(settings.outdir)
     try:
-        _register(store, plan, worlds)
+        _register(store, plan, worlds, idents)
         episodes = plan_episodes(exp, active_strategies(plan), worlds, store.done_keys(), settings.outdir)
         _announce(say, exp, plan, worlds, episodes, settings)
         summary = _execute(store, exp, plan, episodes, settings, source=source, argv=argv)
@@ -605,8 +794,7 @@ def _start_executors(executors: list[TaskExecutor], episodes: EpisodePlan, exp: 
             cpu.submit(run_cpu_task, job, len(job[2]))  # tag: the episodes a lost task leaves pending
     if episodes.llm_jobs:
         outdir = settings.outdir
-        cache = exp.llm_cache if exp.llm_cache is not None else outdir / "llm-cache.sqlite"
-        runtime = Runtime(cache_path=Path(cache), records_dir=outdir / "llm-records", calls=calls)
+        runtime = Runtime(cache_path=cache_path(exp, outdir), records_dir=outdir / "llm-records", calls=calls)
         llm = make(True)
         executors.append(llm)
         steps = exp.record_steps != "none"

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import hashlib
 import json
 import os
@@ -48,7 +49,7 @@ from typing import Any
 
 from ..db import connect
 from ..errors import InputError
-from ..fileio import write_error
+from ..fileio import clip, write_error
 from ..records import CALL_COLUMNS, EpisodeRecord
 from ..redact import mask_data, mask_text
 
@@ -190,6 +191,157 @@ def _why(exc: sqlite3.Error) -> str:
     return " ".join(str(exc).split())[:80] or type(exc).__name__
 
 
+def store_path(path: str | Path) -> Path:
+    """The store file of ``path``: the file itself (``.sqlite``, ``.db``, ``.sqlite3``) or a folder's
+    ``results.sqlite`` (even a folder named like runs/v1.5)."""
+    p = Path(path)
+    if p.is_dir() or p.suffix.lower() not in (".sqlite", ".db", ".sqlite3"):
+        p = p / STORE_NAME
+    return p
+
+
+def _size(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except OSError:
+        return 0
+
+
+#: Tables a store may lack (made before they existed; the next writable open creates them).
+OPTIONAL_TABLES = frozenset({"errors"})
+#: Columns a store may lack, as (table, column) (schema 1; the next writable open adds them).
+OPTIONAL_COLUMNS = frozenset({("runs", "pid"), ("runs", "host")})
+
+
+@functools.cache
+def expected_columns() -> dict[str, dict[str, str]]:
+    """table -> column -> declared type, of :data:`SCHEMA` (read from SQLite itself, not parsed here)."""
+    con = sqlite3.connect(":memory:")
+    try:
+        con.executescript(SCHEMA)
+        tables = [r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table' "
+                                            "AND name NOT LIKE 'sqlite_%'")]
+        return {t: {r[1]: r[2] for r in con.execute(f"PRAGMA table_info({t})")} for t in tables}
+    finally:
+        con.close()
+
+
+def _schema_problem(con: sqlite3.Connection) -> str | None:
+    """What in the store's tables and columns differs from :data:`SCHEMA` (older stores allowed), or None."""
+    have = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+    for table, columns in expected_columns().items():
+        if table not in have:
+            if table in OPTIONAL_TABLES:
+                continue
+            return f"no table {table!r}"
+        found = {r[1]: r[2] for r in con.execute(f"PRAGMA table_info({table})")}
+        for col, kind in columns.items():
+            if col not in found:
+                if (table, col) in OPTIONAL_COLUMNS:
+                    continue
+                return f"table {table!r} has no column {col!r}"
+            if found[col].upper() != kind.upper():
+                return f"column {table}.{col} is {found[col] or 'untyped'}, not {kind}"
+    return None
+
+
+# What a stored value must be, as SQL that is true for a bad value ({c}: the column).
+_COUNT = ("typeof({c}) != 'integer' OR {c} < 0", "is not a whole number >= 0")
+_OPT_COUNT = ("{c} IS NOT NULL AND (typeof({c}) != 'integer' OR {c} < 0)", "is not a whole number >= 0")
+_POSITIVE = ("typeof({c}) != 'integer' OR {c} < 1", "is not a whole number >= 1")
+_OPT_POSITIVE = ("{c} IS NOT NULL AND (typeof({c}) != 'integer' OR {c} < 1)", "is not a whole number >= 1")
+_OPT_INT = ("{c} IS NOT NULL AND typeof({c}) != 'integer'", "is not a whole number")
+_OPT_AMOUNT = ("{c} IS NOT NULL AND (typeof({c}) NOT IN ('integer', 'real') OR {c} < 0)", "is not a number >= 0")
+_FLAG = ("typeof({c}) != 'integer' OR {c} NOT IN (0, 1)", "is not 0 or 1")
+_OPT_FLAG = ("{c} IS NOT NULL AND (typeof({c}) != 'integer' OR {c} NOT IN (0, 1))", "is not 0 or 1")
+_TEXT = ("typeof({c}) != 'text'", "is not text")
+_OPT_TEXT = ("{c} IS NOT NULL AND typeof({c}) != 'text'", "is not text")
+
+
+def _json(kind: str, *, empty: bool = False) -> tuple[str, str]:
+    """A JSON column holding a JSON ``kind`` (object, array) or NULL (or '' with ``empty``)."""
+    blank = " AND {c} != ''" if empty else ""
+    return (f"{{c}} IS NOT NULL{blank} AND CASE WHEN json_valid({{c}}) THEN json_type({{c}}) != '{kind}' ELSE 1 END",
+            f"is not a JSON {kind}")
+
+
+_SCENARIO = ("CASE WHEN json_valid(scenario) AND json_type(scenario) = 'object' THEN "
+             "json_type(scenario, '$.size') IS NOT 'integer' OR json_extract(scenario, '$.size') < 1 "
+             "OR json_extract(scenario, '$.size') != size OR json_type(scenario, '$.agents') IS NOT 'array' "
+             "OR json_array_length(scenario, '$.agents') != agents OR json_type(scenario, '$.goals') IS NOT 'array' "
+             "ELSE 1 END", "is not a scenario of that size and number of agents")
+
+#: table -> (its key columns, {column: check}); a check is skipped where an older store lacks the column.
+VALUE_CHECKS: dict[str, tuple[tuple[str, ...], dict[str, tuple[str, str]]]] = {
+    "runs": (("id",), {"id": _POSITIVE, "started": _TEXT, "status": _TEXT, "experiment": _json("object"),
+                       "argv": _json("array"), "notes": _json("array"), "workers": _OPT_COUNT, "full": _OPT_FLAG,
+                       "episodes_written": _OPT_COUNT, "pid": _OPT_INT, "host": _OPT_TEXT}),
+    "worlds": (("world",), {"world": _TEXT, "position": _OPT_COUNT, "agents": _POSITIVE, "size": _POSITIVE,
+                            "hash": _TEXT, "scenario": _SCENARIO}),
+    "strategies": (("name",), {"name": _TEXT, "fingerprint": _TEXT, "policy": _OPT_TEXT,
+                               "options": ("CASE WHEN json_valid(options) THEN json_type(options) != 'object' "
+                                           "ELSE 1 END", "is not a JSON object"),
+                               "configured": _json("object", empty=True), "model_used": _OPT_TEXT,
+                               "fallback": _OPT_FLAG, "note": _OPT_TEXT, "position": _OPT_COUNT,
+                               "world_limit": _OPT_POSITIVE, "skipped": _OPT_FLAG}),
+    "episodes": (("world", "strategy", "trial"), {
+        "world": ("world NOT IN (SELECT world FROM worlds)", "is not in the worlds table"),
+        "strategy": ("strategy NOT IN (SELECT name FROM strategies)", "is not in the strategies table"),
+        "trial": _COUNT, "seed": _OPT_INT, "agents": _POSITIVE, "execution": _TEXT, "ranking": _TEXT,
+        "makespan": _COUNT, "failed": _FLAG, "collisions": _COUNT, "static_makespan": _OPT_COUNT,
+        "optimal_makespan": _OPT_COUNT, "sum_of_costs": _OPT_COUNT, "calls": _OPT_COUNT,
+        "prompt_tokens": _OPT_COUNT, "completion_tokens": _OPT_COUNT, "cost_usd": _OPT_AMOUNT,
+        "error": _OPT_TEXT, "wall_s": _OPT_AMOUNT, "run_id": _OPT_INT, "initial_targets": _json("array"),
+        "arrivals": _json("array"), "finished_on": _json("array"), "paths": _json("array"),
+        "steps": _json("array"), "stats": _json("object")}),
+    "calls": (("id",), {"world": _TEXT, "strategy": _TEXT, "trial": _COUNT, "seq": _COUNT, "t": _OPT_INT,
+                        "agent": _OPT_INT, "model": _OPT_TEXT, "status": _OPT_TEXT, "cached": _OPT_FLAG,
+                        "prompt_tokens": _OPT_COUNT, "completion_tokens": _OPT_COUNT, "cost_usd": _OPT_AMOUNT,
+                        "latency_s": _OPT_AMOUNT, "record": _json("object")}),
+    "errors": (("id",), {"world": _TEXT, "strategy": _TEXT, "trial": _COUNT, "error": _OPT_TEXT}),
+}
+
+
+def _show(v: Any) -> str:
+    """A stored key value as the error line shows it (short, one line)."""
+    return mask_text(clip(" ".join(str(v).split()), 40))
+
+
+def _value_problem(con: sqlite3.Connection, table: str) -> str | None:
+    """The first row of ``table`` whose value breaks the schema's meaning, said in words, or None."""
+    keys, checks = VALUE_CHECKS[table]
+    have = {r[1] for r in con.execute(f"PRAGMA table_info({table})")}
+    live = [(col, check) for col, check in checks.items() if col in have]
+    if not live:
+        return None
+    cases = " ".join(f"WHEN {sql.format(c=col)} THEN {i}" for i, (col, (sql, _)) in enumerate(live))
+    row = con.execute(f"SELECT {', '.join(keys)}, CASE {cases} END AS bad FROM {table} "
+                      f"WHERE bad IS NOT NULL LIMIT 1").fetchone()
+    if row is None:
+        return None
+    col, (_, what) = live[int(row[-1])]
+    return f"{table} {'/'.join(_show(v) for v in row[:-1])}: {col} {what}"
+
+
+def check_store(con: sqlite3.Connection) -> str | None:
+    """Why the store behind ``con`` cannot be used, in words, or None: SQLite's ``quick_check``, then the
+    tables and columns of :data:`SCHEMA` (older stores allowed), then every stored value against its meaning
+    (types, ranges, JSON, episodes of known worlds and strategies). Reads only."""
+    result = [r[0] for r in con.execute("PRAGMA quick_check(1)")]
+    if result != ["ok"]:
+        return f"the results store is damaged (SQLite's quick_check: {clip(' '.join(str(result[0]).split()), 80)})"
+    problem = _schema_problem(con)
+    if problem is not None:
+        return f"not a goalassign results store ({problem})"
+    have = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+    for table in VALUE_CHECKS:
+        if table in have:
+            problem = _value_problem(con, table)
+            if problem is not None:
+                return f"the results store is damaged ({problem})"
+    return None
+
+
 class Store:
     """A results store (``OUTDIR/results.sqlite``).
 
@@ -197,9 +349,7 @@ class Store:
     """
 
     def __init__(self, path: str | Path, *, create: bool = True, readonly: bool = False) -> None:
-        p = Path(path)
-        if p.is_dir() or p.suffix.lower() not in (".sqlite", ".db", ".sqlite3"):
-            p = p / STORE_NAME  # an experiment folder (even one named like runs/v1.5)
+        p = store_path(path)
         self.path = p
         self.readonly = readonly
         #: Why a write failed (then the run is recorded as failed), or None.
@@ -213,17 +363,42 @@ class Store:
                 raise write_error(exc, p.parent) from None
         elif not p.is_file():
             raise StoreError("not a results store (not a regular file)", p)
-        try:
-            self.db = connect(p, readonly=readonly, check_same_thread=False, check=self._check_identity)
-        except sqlite3.Error as exc:
-            raise StoreError(f"cannot open the results store: {_why(exc)}", p) from None
-        self.db.row_factory = sqlite3.Row
-        if not readonly:
-            try:
-                self._initialise()
+        # An existing store is checked read-only (identity, quick_check, schema, values) before
+        # anything can be written to it; only a 0-byte file, or none, is a new store.
+        ro = self._open_checked() if readonly or _size(p) else None
+        if readonly:
+            assert ro is not None
+            self.db = ro
+        else:
+            if ro is not None:
+                ro.close()
+            try:  # the identity again, in the transaction that brings the schema up to date
+                self.db = connect(p, check_same_thread=False, check=self._check_identity, setup=self._initialise)
             except sqlite3.Error as exc:
-                self.db.close()
                 raise StoreError(f"cannot write the results store: {_why(exc)}", p) from None
+        self.db.row_factory = sqlite3.Row
+
+    def _open_checked(self) -> sqlite3.Connection:
+        """A read-only connection to the store, after :meth:`_check_identity` and :func:`check_store`."""
+        try:
+            con = connect(self.path, readonly=True, check_same_thread=False, check=self._check_identity)
+        except sqlite3.Error as exc:
+            raise StoreError(f"cannot open the results store: {self._why_open(exc)}", self.path) from None
+        try:
+            problem = check_store(con)
+        except sqlite3.Error as exc:
+            con.close()
+            raise StoreError(f"cannot read the results store: {_why(exc)}", self.path) from None
+        if problem is not None:
+            con.close()
+            raise StoreError(f"{problem}; goalassign leaves it as it is", self.path)
+        return con
+
+    def _why_open(self, exc: sqlite3.Error) -> str:
+        why = _why(exc)
+        if not self.readonly and "damaged" not in why and _read_only_fs(self.path):
+            return "read-only file system"
+        return why
 
     def _check_identity(self, con: sqlite3.Connection) -> None:
         """Refuse (before anything is written) a file that is not a goalassign store."""
@@ -232,12 +407,10 @@ class Store:
             version = int(con.execute("PRAGMA user_version").fetchone()[0])
             tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
         except sqlite3.Error as exc:
-            why = _why(exc)
+            why = self._why_open(exc)
             if "damaged" in why:
                 raise StoreError(f"not a goalassign results store ({why}); goalassign leaves it as it is",
                                  self.path) from None
-            if not self.readonly and _read_only_fs(self.path):
-                why = "read-only file system"
             raise StoreError(f"cannot open the results store: {why}", self.path) from None
         if app == APPLICATION_ID:
             if version > SCHEMA_VERSION:
@@ -245,36 +418,39 @@ class Store:
                                  f"{SCHEMA_VERSION}); upgrade goalassign", self.path)
             return
         if app == 0 and tables >= STORE_TABLES:
-            return  # a store written before the application id existed
-        if app == 0 and not tables and not self.readonly:
-            return  # a new (or 0-byte) file: ours to initialise
+            return  # a store written before the application id existed (its columns: check_store)
+        if app == 0 and not tables and not self.readonly and not _size(self.path):
+            return  # a new (0-byte) file: ours to initialise
         what = "an empty database" if app == 0 and not tables else "another program's SQLite database"
         raise StoreError(f"not a goalassign results store ({what}); goalassign leaves it as it is; "
                          "use another out folder", self.path)
 
-    def _initialise(self) -> None:
-        self.db.executescript(SCHEMA)
-        cols = {r[1] for r in self.db.execute("PRAGMA table_info(runs)")}
+    def _initialise(self, con: sqlite3.Connection) -> None:
+        """Bring the schema up to date (in :func:`goalassign.db.connect`'s transaction); writes nothing
+        to a store that is already current."""
+        for statement in SCHEMA.split(";"):
+            if statement.strip():
+                con.execute(statement)  # IF NOT EXISTS: a no-op on a current store
+        cols = {r[1] for r in con.execute("PRAGMA table_info(runs)")}
         for col, kind in (("pid", "INTEGER"), ("host", "TEXT")):
             if col not in cols:  # a schema-1 store
-                try:
-                    self.db.execute(f"ALTER TABLE runs ADD COLUMN {col} {kind}")
-                except sqlite3.OperationalError as exc:
-                    if "duplicate column" not in str(exc):  # another run added it just now
-                        raise
-        self.db.execute("INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
-        self.db.execute("UPDATE meta SET value=? WHERE key='schema_version'", (str(SCHEMA_VERSION),))
-        self.db.execute(f"PRAGMA application_id={APPLICATION_ID}")
-        self.db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
-        self._mark_interrupted()
+                con.execute(f"ALTER TABLE runs ADD COLUMN {col} {kind}")
+        con.execute("INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
+        con.execute("UPDATE meta SET value=? WHERE key='schema_version' AND value IS NOT ?",
+                    (str(SCHEMA_VERSION), str(SCHEMA_VERSION)))
+        for pragma, value in (("application_id", APPLICATION_ID), ("user_version", SCHEMA_VERSION)):
+            if int(con.execute(f"PRAGMA {pragma}").fetchone()[0]) != value:
+                con.execute(f"PRAGMA {pragma}={value}")
+        self._mark_interrupted(con)
 
-    def _mark_interrupted(self) -> None:
+    @staticmethod
+    def _mark_interrupted(con: sqlite3.Connection) -> None:
         """Runs still 'running' whose process on this host is gone become 'interrupted'."""
         host = socket.gethostname()
-        gone = [r[0] for r in self.db.execute("SELECT id, pid, host FROM runs WHERE status='running'")
+        gone = [r[0] for r in con.execute("SELECT id, pid, host FROM runs WHERE status='running'")
                 if r[1] is not None and r[2] == host and int(r[1]) != os.getpid() and not _alive(int(r[1]))]
         if gone:
-            self.db.executemany("UPDATE runs SET status='interrupted', episodes_written="
+            con.executemany("UPDATE runs SET status='interrupted', episodes_written="
                                 "(SELECT COUNT(*) FROM episodes WHERE run_id=runs.id) WHERE id=?",
                                 [(i,) for i in gone])
 
@@ -387,6 +563,14 @@ class Store:
         return sum(1 for k in keys if k in done)
 
     # ---------------------------------------------------------------- worlds
+    def check_worlds(self, worlds: Iterable[tuple[str, dict[str, Any]]]) -> None:
+        """:class:`InputError` if a world id of ``worlds`` is in the store with other contents (reads only)."""
+        known = {r["world"]: r["hash"] for r in self._query("SELECT world, hash FROM worlds")}
+        for wid, data in worlds:
+            if wid in known and known[wid] != scenario_hash(data):
+                raise InputError(f"world {wid!r} in this store is a different world (other preset, seed or file); "
+                                 "use a new out folder", self.path.parent)
+
     def register_worlds(self, worlds: Iterable[tuple[str, dict[str, Any]]]) -> None:
         """Record the worlds; a known id with different contents is refused.
 
