@@ -93,7 +93,7 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def test_a_dead_endpoint_stops_the_run_and_keeps_finished_episodes(tmp_path: Path) -> None:
+def test_a_dead_endpoint_stops_the_run_before_any_episode(tmp_path: Path) -> None:
     port = _free_port()
     row = {**LLM_ROW, "base_url": f"http://127.0.0.1:{port}/v1", "model": "local", "image": False}
     exp = experiment(tmp_path, [{"name": "Greedy", "policy": "greedy", "ranking": "every-step"}, row])
@@ -101,9 +101,8 @@ def test_a_dead_endpoint_stops_the_run_and_keeps_finished_episodes(tmp_path: Pat
     assert res.returncode == 2, res.stderr
     last = res.stderr.strip().splitlines()[-1]
     assert last.startswith("error: ") and f"127.0.0.1:{port}" in last
-    con = sqlite3.connect(tmp_path / "out" / "results.sqlite")
-    rows = con.execute("SELECT strategy, COUNT(*) FROM episodes GROUP BY strategy").fetchall()
-    assert rows == [("Greedy", 6)]  # no LLM "result"; the classical episodes are kept
+    # decided before work (issue 21, item 6): no plan printed, no store, no classical episode either
+    assert "episodes planned" not in res.stderr and not (tmp_path / "out" / "results.sqlite").exists()
 
 
 def test_a_request_that_keeps_failing_is_an_error_and_a_rerun_retries_it(tmp_path: Path) -> None:

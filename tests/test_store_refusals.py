@@ -231,6 +231,10 @@ def test_a_store_from_before_the_application_id_still_reads_and_resumes(good: Pa
     con.execute("PRAGMA wal_checkpoint(TRUNCATE)")
     con.close()
     before = sha(db)
+    # a reader never upgrades it: not even one whose other input is then refused
+    one_line_error(*run_main(["report", str(folder), "--study", str(tmp_path / "nonexistent")], capsys)[::2],
+                   "study")
+    untouched(folder, before)
     code, out, err = run_main(["export", str(folder), "--to", str(tmp_path / "exported")], capsys)
     assert code == 0, err
     assert (tmp_path / "exported" / "episodes.csv").read_text().count("\n") == 7

@@ -349,6 +349,7 @@ def _check_events(plan: Plan, worlds: Sequence[WorldRef], source: str | None) ->
     change the world (static, mapf, ...): the same rule :func:`goalassign.execution.run_episode` applies."""
     from ..execution.models import REGISTRY
 
+    able = " or ".join(repr(name) for name, model in REGISTRY.items() if model.changing_worlds)
     for ps in active_strategies(plan):
         execution = ps.spec.resolved_execution()
         if REGISTRY[execution].changing_worlds:
@@ -356,7 +357,7 @@ def _check_events(plan: Plan, worlds: Sequence[WorldRef], source: str | None) ->
         for pos, w in enumerate(worlds):
             if runs_on(ps, pos, w.wid) and w.data.get("events"):
                 raise InputError(f"strategy {ps.name!r} runs under execution {execution!r}, but world {w.wid!r} "
-                                 "changes during the episode (events), which only execution 'reference' runs; "
+                                 f"changes during the episode (events), which only execution {able} runs; "
                                  "change the strategy's execution or leave the world out", source)
 
 

@@ -40,7 +40,7 @@ def rows_for_store(study: str | Path, store_dir: str | Path, *, n_boot: int = 10
     """
     from ..experiment.store import Store, scenario_hash
 
-    with Store(store_dir, create=False) as exp:
+    with Store(store_dir, create=False, readonly=True) as exp:
         hashes = {w["world"]: w["hash"] for w in exp.worlds()}
     with StudyStore(study, readonly=True) as st:
         mine = st.world_dicts()
