@@ -1,13 +1,16 @@
 """Pieces of the tests' own OpenAI-compatible servers on 127.0.0.1 (for fault injection and counting).
 
 The real path is tested against a real llama.cpp server (test_llm_models.py); these fakes only
-script what a real server will not do on demand: 429s, 5xx, hangs, garbage, counted requests.
+script what a real server will not do on demand: 429s, 5xx, hangs, garbage, counted requests, and
+(:func:`drip`, :func:`endless`) responses that drip or never end. Every loop here is bounded in count
+and time and ends when its server closes (:attr:`ScriptedServer.stop`).
 """
 
 from __future__ import annotations
 
 import json
 import threading
+import zlib
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 
@@ -59,16 +62,67 @@ def send(handler: BaseHTTPRequestHandler, status: int, data: bytes | dict[str, A
     handler.wfile.write(body)
 
 
+def drip(handler: BaseHTTPRequestHandler, stop: threading.Event, *, gap: float, in_headers: bool,
+         most: int = 200) -> int:
+    """Answer 200 one byte every ``gap`` seconds, forever as far as the client can tell: inside an endless
+    header (``in_headers``) or in a body that declares a megabyte. Stops after ``most`` bytes, when
+    ``stop`` is set or when the client hangs up; returns the bytes sent."""
+    handler.wfile.write(b"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\n")
+    if in_headers:
+        handler.wfile.write(b"X-Drip: ")
+    else:
+        handler.wfile.write(b"Content-Length: 1048576\r\n\r\n{")
+    handler.wfile.flush()
+    sent = 0
+    try:
+        while sent < most and not stop.wait(gap):
+            handler.wfile.write(b"a" if in_headers else b" ")
+            handler.wfile.flush()
+            sent += 1
+    except (BrokenPipeError, ConnectionResetError):
+        pass
+    handler.close_connection = True
+    return sent
+
+
+def endless(handler: BaseHTTPRequestHandler, stop: threading.Event, *, status: int = 200, gzip: bool = False,
+            most: int = 1 << 30) -> int:
+    """Answer ``status`` with a body that does not end (no length; ``most`` bytes before decompression
+    at most): spaces, or with ``gzip`` a gzip stream of spaces (a bomb: about 1000 bytes out per byte
+    sent). Stops when ``stop`` is set or the client hangs up; returns the bytes sent."""
+    handler.send_response(status)
+    handler.send_header("Content-Type", "application/json")
+    if gzip:
+        handler.send_header("Content-Encoding", "gzip")
+    handler.send_header("Connection", "close")
+    handler.end_headers()
+    block = b" " * (1 << 20)
+    packer = zlib.compressobj(9, zlib.DEFLATED, 31)  # wbits 31: the gzip format
+    sent = 0
+    try:
+        handler.wfile.write(packer.compress(b"{") if gzip else b"{")
+        while sent < most and not stop.is_set():
+            data = packer.compress(block) + packer.flush(zlib.Z_SYNC_FLUSH) if gzip else block
+            handler.wfile.write(data)
+            sent += len(data)
+    except (BrokenPipeError, ConnectionResetError):
+        pass
+    handler.close_connection = True
+    return sent
+
+
 class ScriptedServer:
     """An OpenAI-compatible server on 127.0.0.1 whose subclass scripts every POST in :meth:`answer`.
 
     A subclass sets up its own state, then calls ``super().__init__()``, which starts serving at
-    :attr:`url` (ends in ``/v1``). :attr:`lock` guards what the handler threads record. It stops with
+    :attr:`url` (ends in ``/v1``). :attr:`lock` guards what the handler threads record; :attr:`stop` is
+    set when the server closes (a handler that drips or streams without end stops on it). It stops with
     :meth:`close`, or as a context manager.
     """
 
     def __init__(self) -> None:
         self.lock = threading.Lock()
+        self.stop = threading.Event()
         srv = self
 
         class Handler(QuietHandler):
@@ -84,6 +138,7 @@ class ScriptedServer:
         raise NotImplementedError
 
     def close(self) -> None:
+        self.stop.set()
         self.loopback.close()
 
     def __enter__(self) -> ScriptedServer:

@@ -22,11 +22,31 @@
     Retries: the SDK's own retries are switched off (``max_retries=0``) and
     :func:`call_with_retries` (tenacity) retries timeouts, connection errors,
     HTTP 429 and 5xx up to ``max_retries`` times, waiting what ``Retry-After``
-    (or ``retry-after-ms``) asks (at most 60 s), else an exponential backoff. Nothing is
+    (or ``retry-after-ms``) asks, at most :data:`MAX_RETRY_AFTER` (60 s,
+    ``$GOALASSIGN_MAX_RETRY_AFTER``; a server that asks for more is told on stderr, in one
+    line, once per endpoint), else an exponential backoff. Nothing is
     retried twice over. Until an endpoint has answered once, a refused
     connection or an unknown host is not retried: it is a fatal
     :class:`BackendError` (``kind="unreachable"``) naming the endpoint, so a
     dead endpoint stops a run at once instead of turning into results.
+
+    Bounded requests (:func:`bounded_http_client`, the SDK's HTTP client with
+    ``send`` bounded): ``timeout`` is a **total deadline per request** (connect,
+    headers and body together; a server that drips one byte every few seconds
+    times out like one that says nothing), and a response body, error bodies
+    included, is streamed and read to at most :data:`MAX_RESPONSE_BYTES` (16 MiB
+    after decompression, ``$GOALASSIGN_MAX_RESPONSE_MB``): a larger one (an endless
+    body, a gzip bomb) is a failed request (:class:`ResponseTooLarge`), never
+    read whole. Redirects are not followed (a request is one exchange with the
+    address given). A response whose ``usage`` gives a token count that is not a
+    whole number from 0 to :data:`MAX_USAGE_TOKENS` (a string, a fraction, a
+    negative number) is a failed request too (``kind="protocol"``), never a count.
+    Until the endpoint has answered once, a request that timed out on every
+    attempt or broke these bounds is fatal, as an unreachable endpoint is: the
+    address does not serve the API, and a run stops at once in one line. A
+    ``base_url`` is checked before any request (:func:`check_base_url`: http or
+    https, a host, a port from 1 to 65535, no control character or space; an
+    empty one is refused, never read as "no endpoint").
 
     Parameters an endpoint rejects with HTTP 400 are adapted once per endpoint
     and model: ``max_tokens`` becomes ``max_completion_tokens``; a rejected
@@ -64,18 +84,21 @@ from __future__ import annotations
 import atexit
 import contextlib
 import email.utils
+import functools
 import importlib.util
+import math
 import os
 import random
+import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 from urllib.parse import urlsplit, urlunsplit
 
-from ..errors import InputError
+from ..errors import InputError, escape
 from ..vocab import DEFAULT_MAX_RETRIES, DEFAULT_TIMEOUT
 
 DEFAULT_MODEL = "gpt-4.1"
@@ -86,8 +109,13 @@ SMOLLM2_FILE = "SmolLM2-135M-Instruct.Q4_1.gguf"
 DEFAULT_N_CTX = 4096
 #: Megabytes of llama.cpp states kept for prompt-prefix reuse ($GOALASSIGN_LLAMA_CACHE_MB; 0: off).
 DEFAULT_PREFIX_CACHE_MB = 256
-#: Longest wait honoured from a Retry-After header, seconds.
+#: Longest wait honoured from a Retry-After header, seconds ($GOALASSIGN_MAX_RETRY_AFTER overrides it).
 MAX_RETRY_AFTER = 60.0
+#: The largest response body read from an endpoint, in bytes after decompression: 16 MiB
+#: ($GOALASSIGN_MAX_RESPONSE_MB overrides it). A chat completion is a few kB.
+MAX_RESPONSE_BYTES = 16 << 20
+#: The largest token count accepted in a response's ``usage``.
+MAX_USAGE_TOKENS = 10**9
 #: A remote request's timeout (seconds) and retries when the strategy does not say: DEFAULT_TIMEOUT and
 #: DEFAULT_MAX_RETRIES, imported above from goalassign.vocab (where every strategy default lives).
 
@@ -220,16 +248,19 @@ def retry_after(exc: BaseException) -> float | None:
     try:
         ms = headers.get("retry-after-ms")
         if ms is not None:
-            return max(0.0, float(ms) / 1000.0)
+            seconds = float(ms) / 1000.0
+            return None if math.isnan(seconds) else max(0.0, seconds)
         value = headers.get("retry-after")
     except Exception:
         return None
     if value is None:
         return None
     try:
-        return max(0.0, float(value))
+        seconds = float(value)
     except ValueError:
         pass
+    else:
+        return None if math.isnan(seconds) else max(0.0, seconds)
     try:
         when = email.utils.parsedate_to_datetime(value)
     except (TypeError, ValueError):
@@ -256,12 +287,13 @@ def is_unreachable(exc: BaseException) -> bool:
 
 
 def call_with_retries(fn: Any, *, max_retries: int, backoff: float = 1.0, max_backoff: float = 30.0,
-                      max_retry_after: float = MAX_RETRY_AFTER,
-                      retryable: Any = None) -> tuple[Any, int, list[str]]:
+                      max_retry_after: float = MAX_RETRY_AFTER, retryable: Any = None,
+                      on_long_wait: Callable[[float, float], None] | None = None) -> tuple[Any, int, list[str]]:
     """Call ``fn()``; retry retryable errors. Returns (result, retries, error notes).
 
-    ``retryable(exc)`` decides what is retried (default :func:`is_retryable`).
-    On final failure raises :class:`BackendError` carrying the retry count.
+    ``retryable(exc)`` decides what is retried (default :func:`is_retryable`). A retry waits what the
+    error's Retry-After asks, at most ``max_retry_after`` seconds; ``on_long_wait(asked, waited)`` is
+    called when it asked for more. On final failure raises :class:`BackendError` carrying the retry count.
     """
     retry_test = retryable or is_retryable
     from tenacity import RetryCallState, Retrying, retry_if_exception, stop_after_attempt
@@ -273,6 +305,8 @@ def call_with_retries(fn: Any, *, max_retries: int, backoff: float = 1.0, max_ba
         exc = state.outcome.exception() if state.outcome else None
         asked = retry_after(exc) if exc is not None else None
         if asked is not None:
+            if asked > max_retry_after and on_long_wait is not None:
+                on_long_wait(asked, max_retry_after)
             return min(asked, max_retry_after)
         base = min(max_backoff, backoff * 2 ** (state.attempt_number - 1))
         return base * (0.75 + 0.5 * random.random())
@@ -317,12 +351,147 @@ def _describe(exc: BaseException) -> str:
 
 
 def public_url(url: str) -> str:
-    """``url`` without user info, query or fragment, and without a trailing slash."""
-    parts = urlsplit(url)
+    """``url`` without user info, query or fragment, and without a trailing slash (control characters
+    escaped; a port that is not one is kept as written)."""
+    try:
+        parts = urlsplit(url)
+        port = parts.port
+    except ValueError:  # a port out of range or not a number, a bad IPv6 literal
+        return escape(url.split("?")[0].split("#")[0].rsplit("@", 1)[-1].rstrip("/"))
     host = parts.hostname or ""
-    if parts.port:
-        host = f"{host}:{parts.port}"
-    return urlunsplit((parts.scheme, host, parts.path.rstrip("/"), "", ""))
+    if port:
+        host = f"{host}:{port}"
+    return escape(urlunsplit((parts.scheme, host, parts.path.rstrip("/"), "", "")))
+
+
+def check_base_url(url: str, what: str = "base_url") -> str:
+    """``url`` if an endpoint can be asked at it: http or https, a host, a port from 1 to 65535 (or none),
+    no control character or space; else an :class:`~goalassign.errors.InputError` naming ``what``. An
+    empty address is refused: it never means "no endpoint" (nor the embedded model)."""
+    shown = escape(url)
+    if not url.strip():
+        raise InputError(f"{what} is empty: give the endpoint's address (for example http://127.0.0.1:8080/v1), "
+                         "or leave it out")
+    if not url.isprintable() or any(ch.isspace() for ch in url):
+        raise InputError(f"{what} '{shown}' has a control character or a space in it")
+    try:
+        parts = urlsplit(url)
+        port = parts.port
+    except ValueError as exc:
+        raise InputError(f"{what} '{shown}': {'the port must be a number from 1 to 65535' if 'ort' in str(exc) else exc}"
+                         ) from None
+    if parts.scheme not in ("http", "https"):
+        raise InputError(f"{what} '{shown}' must start with http:// or https://")
+    if not parts.hostname:
+        raise InputError(f"{what} '{shown}' has no host")
+    if port == 0:
+        raise InputError(f"{what} '{shown}': the port must be a number from 1 to 65535")
+    import httpx2
+
+    try:
+        httpx2.URL(url)  # the parser the SDK's requests use
+    except (httpx2.InvalidURL, ValueError, TypeError) as exc:
+        raise InputError(f"{what} '{shown}': {exc}") from None
+    return url
+
+
+def _env_number(name: str, default: float) -> float:
+    """The positive finite number in ``$name`` (``default`` when unset or empty)."""
+    raw = os.environ.get(name, "").strip()
+    if not raw:
+        return default
+    try:
+        value = float(raw)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value) or value <= 0:
+        raise InputError(f"${name} must be a positive number, not {escape(raw)!r}")
+    return value
+
+
+class ResponseTooLarge(Exception):
+    """A response body over the cap (:data:`MAX_RESPONSE_BYTES`): a failed request, never read whole."""
+
+
+#: Headers of a body as it came over the wire: a body read (decoded) in :func:`bounded_http_client` has none.
+_WIRE_HEADERS = ("content-encoding", "content-length", "transfer-encoding")
+
+
+@functools.lru_cache(maxsize=1)
+def _bounded_client_class() -> type:
+    """The SDK's HTTP client class with ``send`` bounded in time and size (see :func:`bounded_http_client`)."""
+    import httpx2
+    import openai
+
+    class BoundedClient(openai.DefaultHttpxClient):
+        def __init__(self, *, deadline: float, max_bytes: int, **kwargs: Any) -> None:
+            super().__init__(**kwargs)
+            self.deadline = deadline
+            self.max_bytes = max_bytes
+
+        def send(self, request: httpx2.Request, **kwargs: Any) -> httpx2.Response:
+            kwargs.pop("stream", None)
+            kwargs["follow_redirects"] = False
+            box: list[Any] = []
+            done, abandoned = threading.Event(), threading.Event()
+
+            def work() -> None:
+                try:
+                    box.append(self._fetch(request, abandoned, kwargs))
+                except BaseException as exc:  # handed to the caller's thread
+                    box.append(exc)
+                finally:
+                    done.set()
+
+            threading.Thread(target=work, name="llm-request", daemon=True).start()
+            if not done.wait(self.deadline):
+                abandoned.set()  # the worker stops at its next chunk, or at the SDK's per-read timeout
+                raise httpx2.ReadTimeout(f"no complete response within {self.deadline:g} s", request=request)
+            if isinstance(box[0], BaseException):
+                raise box[0]
+            return box[0]
+
+        def _fetch(self, request: httpx2.Request, abandoned: threading.Event,
+                   kwargs: dict[str, Any]) -> httpx2.Response:
+            response = super().send(request, stream=True, **kwargs)
+            try:
+                body = _read_body(response, self.max_bytes, abandoned)
+            finally:
+                response.close()
+            headers = [(k, v) for k, v in response.headers.multi_items() if k.lower() not in _WIRE_HEADERS]
+            return httpx2.Response(response.status_code, headers=headers, content=body, request=request,
+                                   extensions=response.extensions)
+
+    return BoundedClient
+
+
+def _read_body(response: Any, max_bytes: int, abandoned: threading.Event) -> bytes:
+    """``response``'s body, decoded, streamed to at most ``max_bytes`` (:class:`ResponseTooLarge` beyond)."""
+    import httpx2
+
+    cap = f"{max_bytes / (1 << 20):g} MiB"
+    declared = response.headers.get("content-length", "")
+    if declared.isdigit() and int(declared) > max_bytes:
+        raise ResponseTooLarge(f"the response declares {int(declared):,} bytes, over the {cap} cap")
+    chunks: list[bytes] = []
+    size = 0
+    for chunk in response.iter_bytes():
+        if abandoned.is_set():
+            raise httpx2.ReadTimeout("abandoned at the deadline", request=response.request)
+        size += len(chunk)
+        if size > max_bytes:
+            raise ResponseTooLarge(f"the response is over the {cap} cap (an endless or compressed body?)")
+        chunks.append(chunk)
+    return b"".join(chunks)
+
+
+def bounded_http_client(deadline: float, max_bytes: int) -> Any:
+    """The SDK's HTTP client (its defaults: connection limits, proxies from the environment) whose ``send``
+    gives each request ``deadline`` seconds in all, however the bytes come (a worker thread does the
+    exchange; at the deadline it is abandoned and the request is an ``httpx2.ReadTimeout``, which the SDK
+    reports as ``APITimeoutError``), reads the body (decoded, streamed) to at most ``max_bytes``
+    (:class:`ResponseTooLarge` beyond) and follows no redirect."""
+    return _bounded_client_class()(deadline=deadline, max_bytes=max_bytes, timeout=deadline)
 
 
 def default_structured(base_url: str | None) -> str:
@@ -336,7 +505,8 @@ _UNSUPPORTED: dict[tuple[str, str], set[str]] = {}
 
 
 class OpenAIBackend(Backend):
-    """Any OpenAI-compatible chat-completions endpoint through the official SDK."""
+    """Any OpenAI-compatible chat-completions endpoint through the official SDK (bounded requests: see the
+    module docstring)."""
 
     name = "openai"
     capabilities = Capabilities(local=False, grammar=False, top_logprobs=20)
@@ -346,16 +516,25 @@ class OpenAIBackend(Backend):
                  backoff: float = 1.0) -> None:
         import openai
 
+        if base_url is not None:
+            check_base_url(base_url)
+        elif os.environ.get("OPENAI_BASE_URL"):
+            check_base_url(os.environ["OPENAI_BASE_URL"], "$OPENAI_BASE_URL")
+        if not (math.isfinite(timeout) and timeout > 0):
+            raise InputError(f"timeout must be a positive number of seconds, not {timeout!r}")
         self.model = model or DEFAULT_MODEL
         self.api_key_env = api_key_env or DEFAULT_API_KEY_ENV
         self.max_retries = int(max_retries)
         self.backoff = float(backoff)
         self.timeout = float(timeout)
+        self.max_retry_after = _env_number("GOALASSIGN_MAX_RETRY_AFTER", MAX_RETRY_AFTER)
+        max_bytes = int(_env_number("GOALASSIGN_MAX_RESPONSE_MB", MAX_RESPONSE_BYTES / (1 << 20)) * (1 << 20))
         self._client = openai.OpenAI(
             api_key=os.environ.get(self.api_key_env) or PLACEHOLDER_KEY,
             base_url=base_url,
             timeout=self.timeout,
             max_retries=0,  # ours on top (call_with_retries); never both
+            http_client=bounded_http_client(self.timeout, max_bytes),
         )
         self.base_url = public_url(str(self._client.base_url))
         #: Parameters the endpoint rejected (newer OpenAI models refuse max_tokens / temperature),
@@ -396,6 +575,73 @@ class OpenAIBackend(Backend):
     def identity(self) -> dict[str, Any]:
         return {"backend": self.name, "base_url": self.base_url, "model": self.model}
 
+    def _long_wait(self, asked: float, waited: float) -> None:
+        """Say once per endpoint (and process), in one line on stderr, that a Retry-After was cut to the cap."""
+        with _LONG_WAITS_LOCK:
+            if self.base_url in _LONG_WAITS:
+                return
+            _LONG_WAITS.add(self.base_url)
+        print(f"note: {self.base_url} asked to wait {asked:g} s before a retry (Retry-After); "
+              f"each retry waits at most {waited:g} s", file=sys.stderr, flush=True)
+
+    def _send(self, kwargs: dict[str, Any], *, adapt: bool) -> tuple[Any, int]:
+        """One chat request with ``kwargs`` after its retries (and, with ``adapt``, after adapting a rejected
+        parameter): ``(response, retries)``; :class:`BackendError` (fatal as :meth:`_failed` says) if it failed."""
+        def retryable(exc: BaseException) -> bool:
+            return is_retryable(exc) and (self.reached or not is_unreachable(exc))
+
+        retries = 0
+        for _ in range(5):  # at most one adaptation per parameter
+            try:
+                resp, r, _ = call_with_retries(lambda: self._client.chat.completions.create(**kwargs),
+                                               max_retries=self.max_retries, backoff=self.backoff,
+                                               max_retry_after=self.max_retry_after, retryable=retryable,
+                                               on_long_wait=self._long_wait)
+                return resp, retries + r
+            except BackendError as exc:
+                retries += exc.retries
+                exc.retries = retries
+                if not (adapt and self._adapt(exc.__cause__, kwargs)):
+                    raise self._failed(exc) from exc.__cause__
+        raise BackendError("request rejected", retries=retries)  # pragma: no cover - each adaptation drops one
+
+    def _failed(self, exc: BackendError) -> BackendError:
+        """The error of a request that failed for good. Until the endpoint has answered once, one that could
+        not reach it, timed out on every attempt or broke the bounds (a body over the cap, a usage that is not
+        a token count) is fatal: the address does not serve the API."""
+        import openai
+
+        cause = exc.__cause__
+        if self.reached:
+            return exc
+        if cause is not None and is_unreachable(cause):
+            why = f"cannot reach the endpoint {self.base_url}: {exc}"
+        elif isinstance(cause, openai.APITimeoutError):
+            why = (f"the endpoint {self.base_url} gave no complete response within the {self.timeout:g} s "
+                   f"timeout ({exc.retries + 1} attempt(s))")
+        elif isinstance(cause, ResponseTooLarge) or exc.kind == "protocol":
+            why = f"the endpoint {self.base_url} does not answer as the API does: {exc}"
+        else:
+            return exc
+        kind = "unreachable" if cause is not None and is_unreachable(cause) else exc.kind
+        return BackendError(why, retries=exc.retries, kind=kind, fatal=True, attempts=exc.attempts)
+
+    def _answered(self, resp: Any, retries: int) -> tuple[Any, int, int]:
+        """The first choice, its usage's ``(prompt, completion)`` tokens: the endpoint has answered. A usage
+        that is not a token count is a :class:`BackendError` (``kind="protocol"``, fatal as :meth:`_failed`)."""
+        try:
+            choice = resp.choices[0]
+            _ = choice.message.content  # a choice without a message is no answer
+        except (AttributeError, IndexError, TypeError) as exc:
+            raise BackendError(f"malformed response: {_describe(exc)}", retries=retries, kind="malformed") from exc
+        try:
+            tokens = token_counts(getattr(resp, "usage", None))
+        except BackendError as exc:
+            exc.retries = retries
+            raise self._failed(exc) from None
+        self.reached = True
+        return choice, *tokens
+
     def complete(self, request: Request) -> Reply:
         kwargs: dict[str, Any] = {"model": self.model, "messages": request.messages}
         if request.temperature is not None and "temperature" not in self._unsupported:
@@ -407,38 +653,12 @@ class OpenAIBackend(Backend):
         fmt = self.response_format(request)
         if fmt is not None:
             kwargs["response_format"] = fmt
-
-        def call() -> Any:
-            return self._client.chat.completions.create(**kwargs)
-
-        def retryable(exc: BaseException) -> bool:
-            return is_retryable(exc) and (self.reached or not is_unreachable(exc))
-
-        retries = 0
-        for _ in range(5):  # at most one adaptation per parameter
-            try:
-                resp, r, _ = call_with_retries(call, max_retries=self.max_retries, backoff=self.backoff,
-                                               retryable=retryable)
-                retries += r
-                break
-            except BackendError as exc:
-                retries += exc.retries
-                if not self.reached and exc.__cause__ is not None and is_unreachable(exc.__cause__):
-                    raise BackendError(f"cannot reach the endpoint {self.base_url}: {exc}", retries=retries,
-                                       kind="unreachable", fatal=True, attempts=exc.attempts) from exc.__cause__
-                if not self._adapt(exc.__cause__, kwargs):
-                    exc.retries = retries
-                    raise
-        else:  # pragma: no cover - every adaptation removes a parameter, so the loop ends
-            raise BackendError("request rejected", retries=retries)
-        try:
-            choice = resp.choices[0]
-            text = choice.message.content or ""
-            finish = choice.finish_reason
-        except (AttributeError, IndexError, TypeError) as exc:
-            raise BackendError(f"malformed response: {_describe(exc)}", retries=retries, kind="malformed") from exc
-        self.reached = True
-        usage = getattr(resp, "usage", None)
+        resp, retries = self._send(kwargs, adapt=True)
+        choice, prompt_tokens, completion_tokens = self._answered(resp, retries)
+        text = getattr(choice.message, "content", None) or ""
+        if not isinstance(text, str):
+            raise BackendError(f"malformed response: the message content is a {type(text).__name__}, not text",
+                               retries=retries, kind="malformed")
         adapted: dict[str, Any] = {}
         if kwargs.get("temperature", request.temperature) != request.temperature:
             adapted["temperature"] = kwargs["temperature"]
@@ -447,15 +667,10 @@ class OpenAIBackend(Backend):
                 adapted[name] = None
         if "max_completion_tokens" in kwargs:
             adapted["max_tokens"] = "sent as max_completion_tokens"
-        return Reply(
-            text=text,
-            prompt_tokens=int(getattr(usage, "prompt_tokens", 0) or 0),
-            completion_tokens=int(getattr(usage, "completion_tokens", 0) or 0),
-            model=getattr(resp, "model", None),
-            finish_reason=finish,
-            retries=retries,
-            adapted=adapted,
-        )
+        finish = getattr(choice, "finish_reason", None)
+        return Reply(text=text, prompt_tokens=prompt_tokens, completion_tokens=completion_tokens,
+                     model=_text_or_none(getattr(resp, "model", None)),
+                     finish_reason=_text_or_none(finish), retries=retries, adapted=adapted)
 
     def top_logprobs(self, messages: list[dict[str, Any]], seed: int | None,
                      top_k: int) -> tuple[list[tuple[str, float]], dict[str, Any]]:
@@ -463,7 +678,7 @@ class OpenAIBackend(Backend):
         top_logprobs: top_k`` at temperature 0), and ``{"text", "retries", "model", "prompt_tokens",
         "completion_tokens"}`` of the reply.
 
-        Retries and the unreachable-endpoint rule are those of :meth:`complete`; so are the parameters
+        Retries, bounds and the unreachable-endpoint rule are those of :meth:`complete`; so are the parameters
         the endpoint is known to reject (``max_tokens``, ``temperature``, ``seed``), though none is
         adapted here. An endpoint that gives the chosen token only gives it as the one alternative.
         """
@@ -475,35 +690,20 @@ class OpenAIBackend(Backend):
             kwargs["temperature"] = 0.0
         if seed is not None and "seed" not in unsupported:
             kwargs["seed"] = seed
-
-        def retryable(exc: BaseException) -> bool:
-            return is_retryable(exc) and (self.reached or not is_unreachable(exc))
-
+        resp, retries = self._send(kwargs, adapt=False)
+        choice, prompt_tokens, completion_tokens = self._answered(resp, retries)
         try:
-            resp, retries, _ = call_with_retries(lambda: self._client.chat.completions.create(**kwargs),
-                                                 max_retries=self.max_retries, backoff=self.backoff,
-                                                 retryable=retryable)
-        except BackendError as exc:
-            if not self.reached and exc.__cause__ is not None and is_unreachable(exc.__cause__):
-                raise BackendError(f"cannot reach the endpoint {self.base_url}: {exc}", retries=exc.retries,
-                                   kind="unreachable", fatal=True) from exc.__cause__
-            raise
-        self.reached = True
-        try:
-            choice = resp.choices[0]
             content = getattr(getattr(choice, "logprobs", None), "content", None) or []
             first = content[0] if content else None
             top = [(str(t.token), float(t.logprob)) for t in (first.top_logprobs or [])] if first is not None else []
             if first is not None and not top:  # an endpoint that gives the chosen token only
                 top = [(str(first.token), float(first.logprob))]
             text = choice.message.content or ""
-        except (AttributeError, IndexError, TypeError) as exc:
+        except (AttributeError, IndexError, TypeError, ValueError) as exc:
             raise BackendError(f"malformed logprobs response: {type(exc).__name__}: {exc}", retries=retries,
                                kind="malformed") from exc
-        usage = getattr(resp, "usage", None)
-        meta = {"text": text, "retries": retries, "model": getattr(resp, "model", None),
-                "prompt_tokens": int(getattr(usage, "prompt_tokens", 0) or 0),
-                "completion_tokens": int(getattr(usage, "completion_tokens", 0) or 0)}
+        meta = {"text": str(text), "retries": retries, "model": _text_or_none(getattr(resp, "model", None)),
+                "prompt_tokens": prompt_tokens, "completion_tokens": completion_tokens}
         return top, meta
 
     def first_token_logprobs(self, request: Request) -> Reply:
@@ -513,6 +713,44 @@ class OpenAIBackend(Backend):
 
     def close(self) -> None:
         self._client.close()
+
+
+#: Endpoints already told (on stderr) that their Retry-After was cut to the cap, once per process.
+_LONG_WAITS: set[str] = set()
+_LONG_WAITS_LOCK = threading.Lock()
+
+
+def token_counts(usage: Any) -> tuple[int, int]:
+    """``(prompt_tokens, completion_tokens)`` of a response's ``usage`` (0 for a count it does not give); a
+    count that is not a whole number from 0 to :data:`MAX_USAGE_TOKENS`, or a usage that is not an object,
+    is a :class:`BackendError` (``kind="protocol"``), never a number."""
+    if usage is None:
+        return 0, 0
+    if isinstance(usage, str | int | float | list | tuple):
+        raise BackendError(f"the response's usage is {_shown(usage)}, not an object of token counts",
+                           kind="protocol")
+    counts = []
+    for name in ("prompt_tokens", "completion_tokens"):
+        value = getattr(usage, name, None)
+        if value is None:
+            counts.append(0)
+        elif isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_USAGE_TOKENS:
+            raise BackendError(f"the response's usage.{name} is {_shown(value)}, not a token count (a whole "
+                               f"number from 0 to {MAX_USAGE_TOKENS:,})", kind="protocol")
+        else:
+            counts.append(int(value))
+    return counts[0], counts[1]
+
+
+def _shown(value: Any, limit: int = 40) -> str:
+    """``repr(value)``, cut to ``limit`` characters."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _text_or_none(value: Any) -> str | None:
+    """``value`` if it is a string (a model name, a finish reason), else None."""
+    return value if isinstance(value, str) else None
 
 
 def _logprob_reply(top: list[tuple[str, float]], meta: dict[str, Any]) -> Reply:
@@ -800,8 +1038,14 @@ class LlamaCppBackend(Backend):
 
 
 def resolve_backend(backend: str | None, base_url: str | None) -> str:
-    """The backend a strategy names; None means ``openai`` if ``base_url`` is given, else ``llama-cpp``."""
-    return backend or ("openai" if base_url else "llama-cpp")
+    """The backend a strategy names; None means ``openai`` if ``base_url`` is given, else ``llama-cpp``.
+
+    A ``base_url`` that is given is checked first (:func:`check_base_url`), so an empty or malformed one is
+    one :class:`~goalassign.errors.InputError` before any work, never the embedded model in its place.
+    """
+    if base_url is not None:
+        check_base_url(base_url)
+    return backend or ("openai" if base_url is not None else "llama-cpp")
 
 
 #: The backends by name (:data:`goalassign.vocab.Backend`).
