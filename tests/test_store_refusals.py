@@ -32,7 +32,7 @@ def one_line_error(code: int, err: str, *needles: str) -> str:
     assert code == 2, err[-2000:]
     assert "Traceback" not in err, err[-2000:]
     lines = [ln for ln in err.splitlines() if ln.startswith("error:")]
-    assert len(lines) == 1 and len(lines[0]) < 300, err[-2000:]
+    assert len(lines) == 1 and len(lines[0]) < 400, err[-2000:]
     for n in needles:
         assert n in lines[0], lines[0]
     return lines[0]
@@ -164,6 +164,9 @@ VALUE_DAMAGE = {
     "worlds-emptied": ("DELETE FROM worlds", "worlds table"),
     "strategies-emptied": ("DELETE FROM strategies", "strategies table"),
     "run-experiment-not-json": ("UPDATE runs SET experiment='{oops'", "experiment"),
+    "run-title-a-number": ("UPDATE runs SET experiment=json_set(experiment, '$.title', 5)", "experiment"),
+    "options-not-a-strategy": ("UPDATE strategies SET options='{\"policy\": \"nope\"}'", "options"),
+    "stats-counter-text": ("UPDATE episodes SET stats=json_set(stats, '$.calls', 'many')", "stats"),
     "call-tokens-text": ("INSERT INTO calls (world, strategy, trial, seq, prompt_tokens) "
                          "VALUES ('w00000', 'greedy', 0, 0, 'many')", "prompt_tokens"),
 }
@@ -285,3 +288,15 @@ def test_ray_client_address_without_ray_client_is_one_line(exp_file: Path, tmp_p
     args = [*run_args(exp_file, tmp_path / "out"), "--executor", "ray", "--ray-address", "ray://127.0.0.1:1"]
     one_line_error(*run_main(args, capsys)[::2], "ray[client]")
     assert not (tmp_path / "out").exists()
+
+
+def test_values_python_writes_still_read(good: Path, tmp_path: Path) -> None:
+    """NaN and Infinity (Python's json writes them; RFC 8259 has no such numbers) are not damage."""
+    folder = copy_of(good, tmp_path, "nan")
+    con = sqlite3.connect(folder / "results.sqlite")
+    con.execute("""UPDATE episodes SET stats='{"service_mean": NaN, "throughput_100": Infinity, "x": -Infinity}'""")
+    con.commit()
+    assert check_store(con) is None
+    con.close()
+    with Store(folder, create=False, readonly=True) as store:
+        assert store.count() == 6

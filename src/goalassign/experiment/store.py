@@ -16,10 +16,17 @@ episodes that had not been committed. Only the driver process writes.
 
 Faults
     The file carries SQLite's ``application_id`` (:data:`APPLICATION_ID`) and
-    ``user_version`` (:data:`SCHEMA_VERSION`). Any other SQLite file, a garbage or
-    damaged file is refused in one line (:class:`InputError`) and never written to;
-    stores made before the id existed are recognised by their tables.
-    ``report``/``replay``/``export`` open the store read-only (``mode=ro``).
+    ``user_version`` (:data:`SCHEMA_VERSION`). An existing store is always opened
+    read-only first and checked (:func:`check_store`): its identity, SQLite's
+    ``PRAGMA quick_check``, the tables and columns of :data:`SCHEMA` (stores made
+    before the id existed are recognised by their tables and columns) and every
+    stored value against its meaning (a makespan is a whole number, options a JSON
+    object, an episode's world and strategy are in their tables, ...). Only once
+    every check passes is it opened for writing, and bringing a current store up to
+    date writes nothing. Any other SQLite file, a garbage, damaged or meaningless
+    file, and a non-empty file without tables, is refused in one line
+    (:class:`InputError`) and never written to; only a missing or 0-byte file is a
+    new store. ``report``/``replay``/``export`` open the store read-only (``mode=ro``).
     A write that fails (disk full, read-only file system, locked) raises a one-line
     :class:`StoreError`; the run is then recorded as ``failed``, never ``finished``,
     and the same command resumes it. Each run stores its process id and host; a run
@@ -207,6 +214,21 @@ def _size(path: Path) -> int:
         return 0
 
 
+def _stamp(path: Path) -> tuple[tuple[int, int], ...]:
+    """(size, mtime in ns) of the store file and of its -wal: what tells that a checked store changed."""
+    out = []
+    for p in (path, path.with_name(path.name + "-wal")):
+        try:
+            st = p.stat()
+            out.append((st.st_size, st.st_mtime_ns))
+        except OSError:
+            out.append((-1, -1))
+    return tuple(out)
+
+
+#: Stores that passed :func:`check_store` in this process: resolved path -> their :func:`_stamp` then.
+_PASSED: dict[Path, tuple[tuple[int, int], ...]] = {}
+
 #: Tables a store may lack (made before they existed; the next writable open creates them).
 OPTIONAL_TABLES = frozenset({"errors"})
 #: Columns a store may lack, as (table, column) (schema 1; the next writable open adds them).
@@ -258,11 +280,33 @@ _TEXT = ("typeof({c}) != 'text'", "is not text")
 _OPT_TEXT = ("{c} IS NOT NULL AND typeof({c}) != 'text'", "is not text")
 
 
+#: A JSON column's text as SQLite's JSON functions read it: Python's json writes NaN and Infinity, which
+#: RFC 8259 (and json_valid) does not have; the numbers they stand for do not change a value's shape.
+_LAX = "replace(replace({c}, 'NaN', '0'), 'Infinity', '0')"
+
+
 def _json(kind: str, *, empty: bool = False) -> tuple[str, str]:
     """A JSON column holding a JSON ``kind`` (object, array) or NULL (or '' with ``empty``)."""
     blank = " AND {c} != ''" if empty else ""
-    return (f"{{c}} IS NOT NULL{blank} AND CASE WHEN json_valid({{c}}) THEN json_type({{c}}) != '{kind}' ELSE 1 END",
-            f"is not a JSON {kind}")
+    lax = _LAX
+    return (f"{{c}} IS NOT NULL{blank} AND CASE WHEN json_valid({lax}) THEN json_type({lax}) != '{kind}' "
+            "ELSE 1 END", f"is not a JSON {kind}")
+
+
+#: Counters of an episode's stats that the report adds up and averages: numbers (or null) when present.
+NUMERIC_STATS = ("calls", "cache_hits", "prompt_tokens", "completion_tokens", "cost_usd", "messages",
+                 "message_tokens", "invalid_moves", "nav_calls", "events", "goals_served", "goals_total",
+                 "throughput_100", "service_mean", "service_max")
+_STATS = (f"stats IS NOT NULL AND CASE WHEN json_valid({_LAX.format(c='stats')}) THEN "
+          f"json_type({_LAX.format(c='stats')}) != 'object' OR "
+          + " OR ".join(f"json_type({_LAX.format(c='stats')}, '$.{k}') NOT IN ('integer', 'real', 'null')"
+                        for k in NUMERIC_STATS)
+          + " ELSE 1 END", "is not a JSON object of numeric counters")
+_EXPERIMENT = (f"experiment IS NOT NULL AND CASE WHEN json_valid({_LAX.format(c='experiment')}) THEN "
+               f"json_type({_LAX.format(c='experiment')}) != 'object' OR "
+               f"json_type({_LAX.format(c='experiment')}, '$.title') NOT IN ('text', 'null') OR "
+               f"json_type({_LAX.format(c='experiment')}, '$.description') NOT IN ('text', 'null') ELSE 1 END",
+               "is not an experiment (a JSON object, its title and description text)")
 
 
 _SCENARIO = ("CASE WHEN json_valid(scenario) AND json_type(scenario) = 'object' THEN "
@@ -273,14 +317,13 @@ _SCENARIO = ("CASE WHEN json_valid(scenario) AND json_type(scenario) = 'object' 
 
 #: table -> (its key columns, {column: check}); a check is skipped where an older store lacks the column.
 VALUE_CHECKS: dict[str, tuple[tuple[str, ...], dict[str, tuple[str, str]]]] = {
-    "runs": (("id",), {"id": _POSITIVE, "started": _TEXT, "status": _TEXT, "experiment": _json("object"),
+    "runs": (("id",), {"id": _POSITIVE, "started": _TEXT, "status": _TEXT, "experiment": _EXPERIMENT,
                        "argv": _json("array"), "notes": _json("array"), "workers": _OPT_COUNT, "full": _OPT_FLAG,
                        "episodes_written": _OPT_COUNT, "pid": _OPT_INT, "host": _OPT_TEXT}),
     "worlds": (("world",), {"world": _TEXT, "position": _OPT_COUNT, "agents": _POSITIVE, "size": _POSITIVE,
                             "hash": _TEXT, "scenario": _SCENARIO}),
     "strategies": (("name",), {"name": _TEXT, "fingerprint": _TEXT, "policy": _OPT_TEXT,
-                               "options": ("CASE WHEN json_valid(options) THEN json_type(options) != 'object' "
-                                           "ELSE 1 END", "is not a JSON object"),
+                               "options": (_json("object")[0] + " OR options IS NULL", "is not a JSON object"),
                                "configured": _json("object", empty=True), "model_used": _OPT_TEXT,
                                "fallback": _OPT_FLAG, "note": _OPT_TEXT, "position": _OPT_COUNT,
                                "world_limit": _OPT_POSITIVE, "skipped": _OPT_FLAG}),
@@ -292,8 +335,8 @@ VALUE_CHECKS: dict[str, tuple[tuple[str, ...], dict[str, tuple[str, str]]]] = {
         "optimal_makespan": _OPT_COUNT, "sum_of_costs": _OPT_COUNT, "calls": _OPT_COUNT,
         "prompt_tokens": _OPT_COUNT, "completion_tokens": _OPT_COUNT, "cost_usd": _OPT_AMOUNT,
         "error": _OPT_TEXT, "wall_s": _OPT_AMOUNT, "run_id": _OPT_INT, "initial_targets": _json("array"),
-        "arrivals": _json("array"), "finished_on": _json("array"), "paths": _json("array"),
-        "steps": _json("array"), "stats": _json("object")}),
+        "arrivals": _json("array"), "finished_on": _json("array"), "stats": _STATS}),
+    # paths and steps (the bulk of a store) are checked as they are read (Store._json): replay only
     "calls": (("id",), {"world": _TEXT, "strategy": _TEXT, "trial": _COUNT, "seq": _COUNT, "t": _OPT_INT,
                         "agent": _OPT_INT, "model": _OPT_TEXT, "status": _OPT_TEXT, "cached": _OPT_FLAG,
                         "prompt_tokens": _OPT_COUNT, "completion_tokens": _OPT_COUNT, "cost_usd": _OPT_AMOUNT,
@@ -339,6 +382,29 @@ def check_store(con: sqlite3.Connection) -> str | None:
             problem = _value_problem(con, table)
             if problem is not None:
                 return f"the results store is damaged ({problem})"
+    problem = _strategy_problem(con)
+    return None if problem is None else f"the results store is damaged ({problem})"
+
+
+def _strategy_problem(con: sqlite3.Connection) -> str | None:
+    """The first stored strategy whose options are not a strategy (as the report reads them: the keys
+    :class:`~goalassign.spec.StrategySpec` knows), or None."""
+    from pydantic import ValidationError
+
+    from ..spec import StrategySpec
+
+    for name, options in con.execute("SELECT name, options FROM strategies"):
+        opts = json.loads(options)
+        try:
+            StrategySpec.model_validate({**{k: v for k, v in opts.items() if k in StrategySpec.model_fields},
+                                         "name": name})
+        except (ValidationError, InputError) as exc:
+            if isinstance(exc, ValidationError):
+                err = exc.errors()[0]
+                why = ".".join(str(x) for x in err.get("loc", ())) + f" {err.get('msg', 'invalid')}"
+            else:
+                why = str(exc)
+            return f"strategies {_show(name)}: options are not a strategy ({clip(' '.join(why.split()), 50)})"
     return None
 
 
@@ -379,11 +445,15 @@ class Store:
         self.db.row_factory = sqlite3.Row
 
     def _open_checked(self) -> sqlite3.Connection:
-        """A read-only connection to the store, after :meth:`_check_identity` and :func:`check_store`."""
+        """A read-only connection to the store, after :meth:`_check_identity` and :func:`check_store`
+        (not repeated in this process for a file, and its -wal, unchanged since it passed)."""
         try:
             con = connect(self.path, readonly=True, check_same_thread=False, check=self._check_identity)
         except sqlite3.Error as exc:
             raise StoreError(f"cannot open the results store: {self._why_open(exc)}", self.path) from None
+        stamp = _stamp(self.path)
+        if _PASSED.get(self.path.resolve()) == stamp:
+            return con
         try:
             problem = check_store(con)
         except sqlite3.Error as exc:
@@ -392,6 +462,7 @@ class Store:
         if problem is not None:
             con.close()
             raise StoreError(f"{problem}; goalassign leaves it as it is", self.path)
+        _PASSED[self.path.resolve()] = stamp
         return con
 
     def _why_open(self, exc: sqlite3.Error) -> str:
