@@ -122,3 +122,25 @@ def test_call_counter_counts_each_model_call_once_and_pickles_fresh(tmp_path: Pa
     copy = pickle.loads(pickle.dumps(Runtime(calls=counter)))  # a Ray task's copy counts on its own
     assert copy.calls is not None and copy.calls.value == 0 and counter.value > 0
     assert Runtime(calls=counter) == Runtime()  # not part of a runtime's identity
+
+
+def test_terminal_progress_prints_calls_on_a_terminal_only(capsys: pytest.CaptureFixture[str],
+                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    import sys
+
+    from goalassign.runtime import terminal_progress
+
+    assert terminal_progress() is None  # captured stderr is no terminal: simulate's output stays as it was
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
+    every = terminal_progress(every_s=0.0)
+    assert every is not None
+    every.add()
+    every.add()
+    lines = capsys.readouterr().err.splitlines()
+    assert [line.split(",")[0] for line in lines] == ["llm: 1 model call", "llm: 2 model calls"]
+    rare = terminal_progress(every_s=3600.0)  # the first call always shows, then at most one line an hour
+    assert rare is not None
+    for _ in range(5):
+        rare.add()
+    assert [line.split(",")[0] for line in capsys.readouterr().err.splitlines()] == ["llm: 1 model call"]
+    assert rare.value == 5

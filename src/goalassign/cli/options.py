@@ -184,7 +184,7 @@ def build_runtime(opts: dict[str, Any]) -> Runtime:
     """Pop the :data:`runtime_options` from ``opts`` and build the :class:`Runtime`."""
     import os
 
-    from ..runtime import Runtime
+    from ..runtime import Runtime, terminal_progress
 
     prices = opts.pop("prices", None)
     if prices:
@@ -202,6 +202,7 @@ def build_runtime(opts: dict[str, Any]) -> Runtime:
         use_cache=not opts.pop("no_cache", False),
         records_dir=None if records is None else check_output(records, folder=True, what="--records"),
         dry_run=bool(opts.pop("dry_run", False)),
+        calls=terminal_progress(),  # on a terminal, a line of model calls every few seconds
     )
 
 
