@@ -185,6 +185,9 @@ def strategy_row(srow: dict[str, Any], mine: list[dict[str, Any]], n_boot: int) 
             (scored_value(ep, column), float(opt) if opt is not None else math.nan))
         agents[ep["world"]] = int(ep["agents"])
     ps = paired_stats(per_world, agents, n_boot)
+    by_trial: dict[int, list[float]] = {}
+    for ep in mine:
+        by_trial.setdefault(int(ep["trial"]), []).append(scored_value(ep, column))
     failed_worlds = {ep["world"] for ep in mine if ep["failed"]}
     n_opt = sum(1 for ep in mine if ep["optimal_makespan"] is not None
                 and scored_value(ep, column) == float(ep["optimal_makespan"]))
@@ -209,6 +212,7 @@ def strategy_row(srow: dict[str, Any], mine: list[dict[str, Any]], n_boot: int) 
         gaps=tuple(float(g) for g in ps.gaps[ps.ok]),
         gap_failed=tuple(w in failed_worlds for w, good in zip(ps.worlds, ps.ok, strict=True) if good),
         gap_by_agents=ps.gap_by_agents,
+        trial_means=tuple(float(np.mean(v)) for _, v in sorted(by_trial.items())) if len(by_trial) > 1 else (),
         setting=setting, options=dict(srow["options"]),
         **_setting_stats(mine, n_boot),
     )
@@ -292,7 +296,8 @@ def _ci(mean: float, lo: float, hi: float) -> str:
 def _mean_cell(r: ReportRow) -> str:
     col = " (static)" if r.column == "static" else ""
     n = f" (n={r.worlds})" if r.partial else ""  # a mean over fewer worlds never stands bare
-    return _ci(r.mean, r.ci_low, r.ci_high) + col + n
+    trials = f" (trials: {' / '.join(f'{m:.2f}' for m in r.trial_means)})" if len(r.trial_means) > 1 else ""
+    return _ci(r.mean, r.ci_low, r.ci_high) + col + n + trials
 
 
 def _field(name: str, fmt: Callable[[Any], str] = str) -> Callable[[ReportRow], str]:

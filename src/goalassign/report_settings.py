@@ -172,6 +172,9 @@ class ReportRow:
     gaps: tuple[float, ...] = ()
     gap_failed: tuple[bool, ...] = ()
     gap_by_agents: Mapping[int, float] = field(default_factory=dict)
+    #: The mean over worlds of each trial, in trial order, when the row ran more than one (the mean above
+    #: pools them: a world's trials averaged first).
+    trial_means: tuple[float, ...] = ()
     setting: Setting = Setting()
     #: The stored strategy's options (None for a row without one).
     options: Mapping[str, Any] | None = None

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from typing import Any
+from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -23,6 +23,7 @@ from .vocab import (
     DEFAULT_TIMEOUT,
     POLICY_NAMES,
     STRATEGY_OPTIONS,
+    Answers,
     Backend,
     Execution,
     Information,
@@ -36,6 +37,7 @@ from .vocab import (
     RankingMethod,
     RankingMode,
     Structured,
+    TemperatureWord,
     policy_defaults,
 )
 
@@ -50,6 +52,8 @@ def _field(name: str) -> Any:
     (with its default) as the description, its bounds, strict types, finite floats and non-empty strings."""
     info = STRATEGY_OPTIONS[name]
     kw: dict[str, Any] = {"description": info.described()}
+    if info.words:  # a number or a word: the number's bounds are in the field's type (:data:`Temperature`)
+        return Field(info.default, **kw)
     if info.kind in ("int", "float", "bool"):
         kw["strict"] = True
     if info.kind in ("int", "float"):
@@ -60,6 +64,10 @@ def _field(name: str) -> Any:
         kw["min_length"] = 1
     return Field(**kw) if info.required else Field(info.default, **kw)
 
+
+_T = STRATEGY_OPTIONS["temperature"]
+#: A temperature: a finite number within the option's bounds, or ``server-default`` (none sent).
+Temperature = Annotated[float, Field(strict=True, ge=_T.ge, le=_T.le, allow_inf_nan=False)] | TemperatureWord
 
 #: Policies that rank from a partial view (``view_radius``).
 VIEW_POLICIES = ("greedy", "llm")
@@ -96,11 +104,13 @@ class StrategySpec(BaseModel):
     template: str | None = _field("template")
     reference_defects: bool | None = _field("reference_defects")
     on_bad_answer: OnBadAnswer | None = _field("on_bad_answer")
+    answers: Answers | None = _field("answers")
+    share_cache: bool | None = _field("share_cache")
     distances: bool | None = _field("distances")
     image: bool | None = _field("image")
     others: Others | None = _field("others")
     memory: bool | None = _field("memory")
-    temperature: float | None = _field("temperature")
+    temperature: Temperature | None = _field("temperature")
     llm_seed: int | None = _field("llm_seed")
     structured: Structured | None = _field("structured")
     max_tokens: int | None = _field("max_tokens")
@@ -182,6 +192,10 @@ class StrategySpec(BaseModel):
             del data["ranking_method"]  # the default: the same strategy as leaving it out
         if data.get("navigation") == "bfs":
             del data["navigation"]  # the default: the same strategy as leaving it out
+        if data.get("answers") == "lenient":
+            del data["answers"]  # the default: the same strategy as leaving it out
+        if data.get("share_cache") is False:
+            del data["share_cache"]  # the default
         if self.stream_goals is not None:
             data["stream_rate"] = self.resolved_stream_rate()
         data["ranking"] = self.resolved_ranking()

@@ -53,10 +53,15 @@ TemplateName = Literal["paper", "informed", "compact"]
 Structured = Literal["json_schema", "json_object", "none"]
 #: What an LLM answer with nothing usable becomes.
 OnBadAnswer = Literal["distance", "random"]
+#: How an LLM answer's text becomes a ranking (:mod:`goalassign.llm.answers`): the reference code's
+#: GPT-4.1 agents' reading, its LLaVA agent's, or ours (repaired and completed).
+Answers = Literal["reference", "reference-ollama", "lenient"]
+#: The one word option ``temperature`` takes besides a number: send none (the server's default sampling).
+TemperatureWord = Literal["server-default"]
 #: Others' declared targets shown in an LLM prompt.
 Others = Literal["none", "previous", "provisional"]
 #: How a policy's ranking was obtained.
-RankStatus = Literal["ok", "repaired", "fallback", "truncated"]
+RankStatus = Literal["ok", "repaired", "partial", "fallback", "truncated"]
 #: Where the experiment runner runs its episodes.
 ExecutorName = Literal["process", "ray", "inline"]
 #: The column a strategy is scored on (:mod:`goalassign.scoring`): the static makespan, the reference
@@ -87,6 +92,7 @@ BACKENDS: tuple[str, ...] = get_args(Backend)
 TEMPLATE_NAMES: tuple[str, ...] = get_args(TemplateName)
 STRUCTURED_MODES: tuple[str, ...] = get_args(Structured)
 ON_BAD_ANSWER: tuple[str, ...] = get_args(OnBadAnswer)
+ANSWER_MODES: tuple[str, ...] = get_args(Answers)
 OTHERS: tuple[str, ...] = get_args(Others)
 #: Every :data:`RankStatus`, in the order records and reports count them.
 RANK_STATUSES: tuple[str, ...] = get_args(RankStatus)
@@ -198,6 +204,8 @@ class OptionInfo:
     group: OptionGroup = "run"
     #: The spec has no default: every strategy names it.
     required: bool = False
+    #: Words a numeric option takes besides numbers (``temperature: server-default``).
+    words: tuple[str, ...] = ()
 
     @property
     def default_text(self) -> str | None:
@@ -275,18 +283,31 @@ STRATEGY_OPTIONS: dict[str, OptionInfo] = {
                      "mechanics), compact (short, for small models), or a Jinja2 file (variables: docs/llm.md).",
                      shown="paper", group="llm"),
     "reference_defects": _opt("Reproduce the reference code's prompt defects: its fixed obstacle list (2,2), (3,3), "
-                              "(4,1) instead of the world's, and curly quotes in the answer example.", kind="bool",
+                              "(4,1) instead of the world's, its mixed straight and curly quotes around the letters of the answer "
+                              "example, and its row,col cell-label example.", kind="bool",
                               flag_only=True, shown="off", group="llm"),
-    "on_bad_answer": _choice(OnBadAnswer, "An answer with nothing usable becomes the distance order, or one seeded "
-                             "random unclaimed goal (the reference code).", shown="distance", group="llm"),
+    "on_bad_answer": _choice(OnBadAnswer, "answers lenient: an answer with nothing usable becomes the distance "
+                             "order, or one seeded random unclaimed goal (the reference modes always take one).",
+                             shown="distance", group="llm"),
+    "answers": _choice(Answers, "How an answer becomes a ranking: reference (the reference code's GPT-4.1 agents: "
+                       "the first fenced JSON or from the first '{', letters on the board only, a partial ranking "
+                       "kept partial, one seeded random goal when nothing is left), reference-ollama (its LLaVA "
+                       "agent: the lowered reply, the fence or the whole text), or lenient (ours: repaired and "
+                       "completed by distance).", shown="lenient", group="llm"),
+    "share_cache": _opt("Share cached answers with every other strategy and trial that shares them (by default "
+                        "the answer cache is scoped by the strategy's fingerprint and the trial, so no two rows "
+                        "or trials share an answer, as the reference code asked afresh).", kind="bool",
+                        flag_only=True, shown="off", group="llm"),
     "distances": _opt("Show the agent-goal distance table in the prompt.", kind="bool", shown="on", group="llm"),
     "image": _opt("Attach the labeled grid image.", kind="bool", shown="off", group="llm"),
     "others": _choice(Others, "Others' declared targets in the prompt: none, the previous step's, or the round-1 "
                       "choices of protocol two-round.", shown="previous; provisional with two-round", group="llm"),
     "memory": _opt("Show the agent's last 5 moves and choices.", kind="bool", shown="on", group="llm"),
-    "temperature": _opt("Sampling temperature.", kind="float", ge=0.0, le=2.0,
+    "temperature": _opt("Sampling temperature, or server-default to send none (the server's own sampling).",
+                        kind="float", ge=0.0, le=2.0, words=get_args(TemperatureWord),
                         shown="1e-7 with template paper, else 0", group="llm"),
-    "llm_seed": _opt("Sampling seed passed to the model.", kind="int", ge=0, le=MAX_SEED,
+    "llm_seed": _opt("Sampling seed passed to the model (template paper sends none unless this is set, as the "
+                     "reference code sent none).", kind="int", ge=0, le=MAX_SEED,
                      shown="derived from the episode seed", group="llm"),
     "structured": _choice(Structured, "Structured output: json_schema (OpenAI), json_object with a schema (llama.cpp "
                           "servers), or none (free text, JSON read from the fenced block).",

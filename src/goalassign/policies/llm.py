@@ -49,6 +49,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..errors import InputError
+from ..llm.answers import read_answer
 from ..llm.backends import (
     DEFAULT_MAX_RETRIES,
     DEFAULT_MODEL,
@@ -63,7 +64,6 @@ from ..llm.callrecord import ModelCall
 from ..llm.decoding import resolve_decoding
 from ..llm.messages import ask_message, exchange_section
 from ..llm.moves import MoveDecoding, ask_move, resolve_move_decoding
-from ..llm.parse import parse_answer
 from ..llm.pricing import cost_usd, load_prices, price_of
 from ..llm.prompt import PromptOptions, answer_schema, build_prompt, load_template, user_message
 from ..llm.session import LLMRequestError, ModelSession, slug
@@ -121,6 +121,8 @@ class LLMPolicy(Policy):
                                     runtime=self.runtime, strategy=spec.display_name, fingerprint=self.fingerprint,
                                     concurrency=self.concurrency, llm_seed=spec.llm_seed, backend=backend,
                                     scope=scope)
+        #: The scope given; each episode adds the fingerprint and trial to it unless share_cache (start).
+        self._scope = scope
         self._prices = load_prices()
         self._images: dict[bytes, tuple[bytes, str]] = {}
         self._saved: set[str] = set()
@@ -145,6 +147,10 @@ class LLMPolicy(Policy):
     def start(self, ctx: EpisodeContext) -> None:
         super().start(ctx)
         self._images = {}
+        # Independent calls, as the reference code made them: no two strategies and no two trials share a
+        # cached answer (their requests can be byte-identical) unless the strategy sets share_cache.
+        self.session.scope = self._scope if self.spec.share_cache else \
+            "/".join(p for p in (self._scope, self.fingerprint, f"t{ctx.trial}") if p)
         self.session.start(ctx, f"{slug(self.spec.display_name)}-{self.fingerprint}")
         self.counters = self.session.counters  # one dict: the session's call counters and the policy's own
         if self.spec.navigation == "llm":  # counted by choose_moves
@@ -234,18 +240,22 @@ class LLMPolicy(Policy):
         st = view.state
         messages, shown = user_message(build_prompt(view, self.template, self.options) + self._exchange(view), image)
         letters = [goal_label(g) for g in st.remaining]
-        request = Request(messages, self.temperature, self.session.seed, self.max_tokens, self._schema(letters),
-                          self.structured)
+        seed = self.session.seed  # the reference decoding (template paper) records it and sends none
+        request = Request(messages, self.temperature, seed if self.decoding.send_seed else None, self.max_tokens,
+                          self._schema(letters), self.structured)
+        recorded = self._transport() if self.decoding.send_seed else {**self._transport(), "seed_not_sent": seed}
         reply, call = self.session.ask("rank", messages, request, agent=view.index, step=int(st.t),
                                        round=2 if st.provisional is not None else 1, template=self.template,
-                                       shown=[{"role": "user", "content": shown}], also_record=self._transport())
+                                       shown=[{"role": "user", "content": shown}], also_record=recorded)
         fallback = view.by_distance()
         if call.dry_run:
             ranking = Ranking(fallback, "fallback", notes=("dry run",))
         elif reply is not None:
-            bad_answer = self._random_goal(view) if self.decoding.on_bad_answer == "random" else None
-            ranking = parse_answer(reply.text, st.remaining, len(st.scenario.goals), fallback,
-                                   truncated=reply.finish_reason == "length", bad_answer=bad_answer)
+            random_goal = self._random_goal(view) if st.remaining else []
+            bad_answer = random_goal if self.decoding.on_bad_answer == "random" else None
+            ranking = read_answer(self.spec.answers or "lenient", reply.text, st.remaining, len(st.scenario.goals),
+                                  fallback, random_goal=random_goal[0] if random_goal else None,
+                                  truncated=reply.finish_reason == "length", bad_answer=bad_answer)
         else:  # never used: rank_many raises LLMRequestError for this step
             ranking = Ranking(list(fallback), "fallback", notes=("request failed",))
         return ranking, call.ranked(ranking)
