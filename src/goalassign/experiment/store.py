@@ -285,29 +285,31 @@ _OPT_TEXT = ("{c} IS NOT NULL AND typeof({c}) != 'text'", "is not text")
 _LAX = "replace(replace({c}, 'NaN', '0'), 'Infinity', '0')"
 
 
+def _json_shape(test: str) -> str:
+    """SQL true for a JSON column ({c}) whose text is not JSON, or whose JSON fails ``test`` (SQL over ``{j}``,
+    the JSON text); NaN and Infinity (:data:`_LAX`) are read as numbers, only where the strict text fails."""
+    return (f"CASE WHEN json_valid({{c}}) THEN {test.replace('{j}', '{c}')} "
+            f"WHEN json_valid({_LAX}) THEN {test.replace('{j}', _LAX)} ELSE 1 END")
+
+
 def _json(kind: str, *, empty: bool = False) -> tuple[str, str]:
     """A JSON column holding a JSON ``kind`` (object, array) or NULL (or '' with ``empty``)."""
     blank = " AND {c} != ''" if empty else ""
-    lax = _LAX
-    return (f"{{c}} IS NOT NULL{blank} AND CASE WHEN json_valid({lax}) THEN json_type({lax}) != '{kind}' "
-            "ELSE 1 END", f"is not a JSON {kind}")
+    return f"{{c}} IS NOT NULL{blank} AND " + _json_shape(f"json_type({{j}}) != '{kind}'"), f"is not a JSON {kind}"
 
 
 #: Counters of an episode's stats that the report adds up and averages: numbers (or null) when present.
 NUMERIC_STATS = ("calls", "cache_hits", "prompt_tokens", "completion_tokens", "cost_usd", "messages",
                  "message_tokens", "invalid_moves", "nav_calls", "events", "goals_served", "goals_total",
                  "throughput_100", "service_mean", "service_max")
-_STATS = (f"stats IS NOT NULL AND CASE WHEN json_valid({_LAX.format(c='stats')}) THEN "
-          f"json_type({_LAX.format(c='stats')}) != 'object' OR "
-          + " OR ".join(f"json_type({_LAX.format(c='stats')}, '$.{k}') NOT IN ('integer', 'real', 'null')"
-                        for k in NUMERIC_STATS)
-          + " ELSE 1 END", "is not a JSON object of numeric counters")
-_EXPERIMENT = (f"experiment IS NOT NULL AND CASE WHEN json_valid({_LAX.format(c='experiment')}) THEN "
-               f"json_type({_LAX.format(c='experiment')}) != 'object' OR "
-               f"json_type({_LAX.format(c='experiment')}, '$.title') NOT IN ('text', 'null') OR "
-               f"json_type({_LAX.format(c='experiment')}, '$.description') NOT IN ('text', 'null') ELSE 1 END",
-               "is not an experiment (a JSON object, its title and description text)")
-
+_STATS = ("{c} IS NOT NULL AND " + _json_shape(
+    "json_type({j}) != 'object' OR EXISTS (SELECT 1 FROM json_each({j}) WHERE key IN ("
+    + ", ".join(f"'{k}'" for k in NUMERIC_STATS) + ") AND type NOT IN ('integer', 'real', 'null'))"),
+    "is not a JSON object of numeric counters")
+_EXPERIMENT = ("{c} IS NOT NULL AND " + _json_shape(
+    "json_type({j}) != 'object' OR json_type({j}, '$.title') NOT IN ('text', 'null') "
+    "OR json_type({j}, '$.description') NOT IN ('text', 'null')"),
+    "is not an experiment (a JSON object, its title and description text)")
 
 _SCENARIO = ("CASE WHEN json_valid(scenario) AND json_type(scenario) = 'object' THEN "
              "json_type(scenario, '$.size') IS NOT 'integer' OR json_extract(scenario, '$.size') < 1 "
