@@ -89,6 +89,7 @@ CASES: dict[str, tuple[Any, dict[str, Any], str]] = {
     "template-missing": (lambda root: llm(backend="llama-cpp", template=str(root / "none.j2")), {},
                          "no such template"),
     "image-with-llama-cpp": (lambda root: llm(backend="llama-cpp", image=True), {}, "text-only"),
+    "image-yes-with-llama-cpp": (lambda root: llm(backend="llama-cpp", image="yes"), {}, "image"),
     "cache-a-folder": (lambda root: llm(backend="llama-cpp"), {"llm_cache": "a-folder"}, "LLM answer cache"),
     "cache-a-text-file": (lambda root: llm(backend="llama-cpp"), {"llm_cache": "text-file"}, "LLM answer cache"),
     "cache-another-database": (lambda root: llm(backend="llama-cpp"), {"llm_cache": "theirs.sqlite"},
