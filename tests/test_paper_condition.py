@@ -362,3 +362,17 @@ def test_the_report_gives_per_trial_and_pooled_means(tmp_path: Path) -> None:
     md = (tmp_path / "out" / "report.md").read_text()
     cell = next(ln for ln in md.splitlines() if ln.startswith("| Random")).split("|")[2]
     assert "(trials: " + " / ".join(f"{m:.2f}" for m in rows["Random"].trial_means) + ")" in cell
+
+
+def test_the_cli_takes_the_reference_options(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from clihelp import run_main
+    from goalassign.world import save_scenario
+
+    f = save_scenario(ga.generate("paper", count=1, seed=5).scenarios[0], tmp_path / "w.yaml")
+    code, out, err = run_main(["simulate", str(f), "--strategy", "llm", "--dry-run", "--answers", "reference",
+                               "--temperature", "server-default", "--share-cache", "--json"], capsys)
+    assert code == 0, err
+    code, _, err = run_main(["simulate", str(f), "--strategy", "llm", "--dry-run", "--temperature", "warm"], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "temperature" in err
+    code, _, err = run_main(["simulate", str(f), "--strategy", "llm", "--answers", "strict"], capsys)
+    assert code == 2 and "answers" in err

@@ -82,6 +82,19 @@ class FiniteFloatRange(click.FloatRange):
         return rv
 
 
+class FloatOrWords(FiniteFloatRange):
+    """A finite, bounded float or one of a few words (``--temperature server-default``)."""
+
+    def __init__(self, words: tuple[str, ...], lo: float | None, hi: float | None, *, min_open: bool = False) -> None:
+        super().__init__(lo, hi, min_open=min_open)
+        self.words = words
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        if isinstance(value, str) and value in self.words:
+            return value
+        return super().convert(value, param, ctx)
+
+
 class NonEmpty(click.ParamType):
     """A string option that may not be empty (an empty path or name would silently mean the default)."""
 
@@ -130,6 +143,8 @@ def _param_type(info: vocab.OptionInfo) -> Any:
         return int_range(None if info.ge is None else int(info.ge), None if info.le is None else int(info.le))
     if info.kind == "float":
         lo = info.ge if info.ge is not None else info.gt
+        if info.words:
+            return FloatOrWords(info.words, lo, info.le, min_open=info.gt is not None)
         return float_range(lo, info.le, min_open=info.gt is not None)
     if info.kind == "path":
         return click.Path(dir_okay=False)
