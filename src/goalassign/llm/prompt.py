@@ -70,19 +70,25 @@ Variables (coordinates are ``(row, col)``, row 0 at the bottom, col 0 at the lef
 from __future__ import annotations
 
 import base64
+import contextlib
+import contextvars
+import functools
 import hashlib
+import re
+import string
+from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from ..distance import UNREACHABLE
+from ..distance import UNREACHABLE, Distances
 from ..errors import InputError
 from ..fileio import read_text
-from ..state import AgentView
+from ..state import AgentView, EpisodeState
 from ..vocab import TEMPLATE_NAMES
-from ..world import goal_label
+from ..world import Scenario, goal_label
 
 #: Templates shipped with the package (``--template NAME``).
 BUILTIN_TEMPLATES: tuple[str, ...] = TEMPLATE_NAMES
@@ -119,12 +125,9 @@ class PromptTemplate:
         return hashlib.sha256(self.source.encode("utf-8")).hexdigest()[:16]
 
     def render(self, variables: dict[str, Any]) -> str:
-        import jinja2
-
-        try:
-            text = _compile(self.source).render(**variables)
-        except jinja2.TemplateError as exc:
-            raise InputError(f"template {self.name}: {exc}") from None
+        """The template's text for ``variables``, tidied, rendered within the limits of :func:`render_limited`;
+        any failure of the template's own code is one :class:`InputError` naming the template (and the line)."""
+        text = render_limited(_compile_named(self.name, self.source), variables, self.name)
         # Tidy: no trailing spaces, at most one blank line in a row, one final newline.
         lines = [ln.rstrip() for ln in text.splitlines()]
         out: list[str] = []
@@ -137,38 +140,280 @@ class PromptTemplate:
         return "\n".join(out) + "\n"
 
 
-@lru_cache(maxsize=32)
-def _compile(source: str) -> Any:
+# ----------------------------------------------------------------------------- the sandbox and its limits
+
+#: Limits of one render, whatever the template (a template file is code of the user's): loop items, calls
+#: (macros, methods), calls nested in calls (a macro that calls itself), characters of output and of any
+#: string or list the template makes (``*``, ``+``, ``%``, ``~``, a filter, a method: checked before it is
+#: made where its size is known from the arguments, else at once after), and the exponent of ``**``.
+MAX_LOOP_STEPS = 1_000_000
+MAX_CALLS = 100_000
+MAX_CALL_DEPTH = 100
+MAX_RENDER_CHARS = 16 << 20
+MAX_EXPONENT = 1000
+#: Tags that would read other files: a template file stands alone.
+_REFUSED_TAGS = {"Include": "include", "Import": "import", "FromImport": "from ... import", "Extends": "extends"}
+#: Filters whose numeric arguments size their result (a width, a count of pieces).
+_SIZING_FILTERS = ("center", "indent", "wordwrap", "truncate", "batch", "slice", "format")
+#: The steps and call depth of the render running in this thread (None outside a render).
+_BUDGET: contextvars.ContextVar[_Budget | None] = contextvars.ContextVar("goalassign_render_budget", default=None)
+
+
+def _refuse(problem: str) -> None:
+    from jinja2.sandbox import SecurityError
+
+    raise SecurityError(problem)
+
+
+class _Budget:
+    """The loop steps, calls and call depth one render has used (see :data:`MAX_LOOP_STEPS`)."""
+
+    def __init__(self) -> None:
+        self.steps = 0
+        self.calls = 0
+        self.depth = 0
+
+    def step(self) -> None:
+        self.steps += 1
+        if self.steps > MAX_LOOP_STEPS:
+            _refuse(f"more than {MAX_LOOP_STEPS:,} loop steps (a loop too large?)")
+
+    def enter(self) -> None:
+        self.calls += 1
+        self.depth += 1
+        if self.calls > MAX_CALLS:
+            _refuse(f"more than {MAX_CALLS:,} calls (a macro that calls itself?)")
+        if self.depth > MAX_CALL_DEPTH:
+            _refuse(f"calls nested more than {MAX_CALL_DEPTH} deep (a macro that calls itself?)")
+
+
+def _sized(value: Any) -> Any:
+    """``value``, refused when it is a string or a sequence over :data:`MAX_RENDER_CHARS`."""
+    if isinstance(value, str | list | tuple | dict) and len(value) > MAX_RENDER_CHARS:
+        _refuse(f"a {type(value).__name__} of {len(value):,} items, over the {MAX_RENDER_CHARS:,} limit")
+    return value
+
+
+def _small_numbers(values: Any) -> None:
+    """Refuse a whole number above :data:`MAX_RENDER_CHARS` among ``values`` (a width or a count)."""
+    for v in values:
+        if isinstance(v, int) and abs(v) > MAX_RENDER_CHARS:
+            _refuse(f"the number {_short(v)} as a width or a count, over the {MAX_RENDER_CHARS:,} limit")
+
+
+def _small_widths(text: str) -> None:
+    """Refuse a format string (``%`` or ``str.format``) whose widths or precisions are over the limit."""
+    _small_numbers(int(n) for n in re.findall(r"%[-#0 +]*(\d+)", text))
+    with contextlib.suppress(ValueError):
+        for _, _, spec, _ in string.Formatter().parse(text):
+            _small_numbers(int(n) for n in re.findall(r"\d+", spec or ""))
+
+
+def _check_binop(operator: str, left: Any, right: Any) -> None:
+    """Refuse a ``*``, ``+``, ``%`` or ``**`` whose result would be too large, before it is made."""
+    seq_types = (str, list, tuple)
+    if operator == "**" and isinstance(left, int | float) and isinstance(right, int | float) \
+            and abs(right) > MAX_EXPONENT and abs(left) > 1:
+        _refuse(f"an exponent above {MAX_EXPONENT} ({_short(right)})")
+    if operator == "*":
+        seq, times = (left, right) if isinstance(left, seq_types) else (right, left)
+        if isinstance(seq, seq_types) and isinstance(times, int) and len(seq) * times > MAX_RENDER_CHARS:
+            _refuse(f"a repetition of {len(seq):,} x {_short(times)} items, over the {MAX_RENDER_CHARS:,} limit")
+    if operator == "+" and isinstance(left, seq_types) and isinstance(right, seq_types) \
+            and len(left) + len(right) > MAX_RENDER_CHARS:
+        _refuse(f"a concatenation over the {MAX_RENDER_CHARS:,} limit")
+    if operator == "%" and isinstance(left, str):
+        _small_widths(left)
+        _small_numbers(right if isinstance(right, tuple) else (right,))
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _guarded_filter(fn: Any) -> Any:
+    """Filter ``fn`` with its sizing arguments checked before and its result after (:func:`_sized`)."""
+    @functools.wraps(fn)  # keeps Jinja's pass_context/pass_environment marks
+    def guarded(*args: Any, **kwargs: Any) -> Any:
+        _small_numbers([*args[1:], *kwargs.values()])
+        if fn.__name__ == "do_format" and args and isinstance(args[0], str):
+            _small_widths(args[0])
+        return _sized(fn(*args, **kwargs))
+
+    return guarded
+
+
+@lru_cache(maxsize=1)
+def _environment() -> Any:
+    """The one Jinja environment of every template: sandboxed, strict undefined variables, no loader (no
+    include/import/extends), ``trim_blocks``/``lstrip_blocks``; every call, loop item, ``*``, ``+``, ``%``,
+    ``**``, ``~`` and sizing filter counted or checked against the limits above."""
     import jinja2
     from jinja2.sandbox import SandboxedEnvironment
 
-    env = SandboxedEnvironment(
-        trim_blocks=True,
-        lstrip_blocks=True,
-        keep_trailing_newline=True,
-        undefined=jinja2.StrictUndefined,
-        autoescape=False,
-    )
+    class LimitedEnvironment(SandboxedEnvironment):
+        intercepted_binops = frozenset({"*", "+", "%", "**"})
+
+        def call_binop(self, context: Any, operator: str, left: Any, right: Any) -> Any:
+            _check_binop(operator, left, right)
+            return _sized(super().call_binop(context, operator, left, right))
+
+        def call(__self, __context: Any, __obj: Any, *args: Any, **kwargs: Any) -> Any:  # noqa: N805
+            budget = _BUDGET.get()
+            if budget is None:
+                return super().call(__context, __obj, *args, **kwargs)
+            _small_numbers([*args, *kwargs.values()])
+            budget.enter()
+            try:
+                return _sized(super().call(__context, __obj, *args, **kwargs))
+            finally:
+                budget.depth -= 1
+
+        def wrap_str_format(self, value: Any) -> Any:
+            owner = getattr(value, "__self__", None)
+            if isinstance(owner, str) and getattr(value, "__name__", "") in ("format", "format_map"):
+                _small_widths(owner)  # every str.format and format_map a template reaches comes here
+            return super().wrap_str_format(value)
+
+        def limited_text(self, value: Any) -> Any:
+            """``value`` (a ``~`` concatenation), refused over the size limit (every ``~`` goes through here)."""
+            return _sized(value)
+
+        def limited_iter(self, iterable: Any) -> Iterator[Any]:
+            """``iterable``'s items, each a step of the render's budget (every ``{% for %}`` goes through here)."""
+            budget = _BUDGET.get()
+            for item in iterable:
+                if budget is not None:
+                    budget.step()
+                yield item
+
+    env = LimitedEnvironment(trim_blocks=True, lstrip_blocks=True, keep_trailing_newline=True,
+                             undefined=jinja2.StrictUndefined, autoescape=False)
+    for name in _SIZING_FILTERS:
+        env.filters[name] = _guarded_filter(env.filters[name])
+    return env
+
+
+@lru_cache(maxsize=32)
+def _compile(source: str) -> Any:
+    """``source`` compiled in :func:`_environment`, every ``{% for %}`` counted; :class:`InputError` for a
+    syntax error or a tag that reads other files."""
+    import jinja2
+    from jinja2 import nodes
+
+    env = _environment()
     try:
-        return env.from_string(source)
+        tree = env.parse(source)
     except jinja2.TemplateSyntaxError as exc:
         raise InputError(f"template syntax error at line {exc.lineno}: {exc.message}") from None
+    for node in tree.find_all(tuple(getattr(nodes, n) for n in _REFUSED_TAGS)):
+        tag = _REFUSED_TAGS[type(node).__name__]
+        raise InputError(f"line {node.lineno}: {{% {tag} %}} is not allowed: a template stands alone "
+                         "(no other file is read)")
+    for loop in tree.find_all(nodes.For):
+        loop.iter = nodes.Call(nodes.EnvironmentAttribute("limited_iter"), [loop.iter], [], None, None,
+                               lineno=loop.lineno)
+    for parent in list(tree.find_all(nodes.Node)):  # every ~ result checked at once (a doubling in a loop)
+        for field in parent.fields:
+            child = getattr(parent, field, None)
+            if isinstance(child, nodes.Concat):
+                setattr(parent, field, _text_check(child))
+            elif isinstance(child, list):
+                setattr(parent, field, [_text_check(c) if isinstance(c, nodes.Concat) else c for c in child])
+    return env.from_string(tree)
+
+
+def _text_check(node: Any) -> Any:
+    """``node`` (a ``~``) wrapped in the environment's ``limited_text``."""
+    from jinja2 import nodes
+
+    return nodes.Call(nodes.EnvironmentAttribute("limited_text"), [node], [], None, None, lineno=node.lineno)
+
+
+def _compile_named(name: str, source: str) -> Any:
+    """:func:`_compile`, its errors naming the template."""
+    try:
+        return _compile(source)
+    except InputError as exc:
+        raise InputError(exc.problem, name) from None
+
+
+def render_limited(template: Any, variables: dict[str, Any], name: str) -> str:
+    """``template`` (from :func:`_compile`) rendered with ``variables`` within the limits
+    (:data:`MAX_LOOP_STEPS`, :data:`MAX_CALLS`, :data:`MAX_CALL_DEPTH`, :data:`MAX_RENDER_CHARS`). Any exception of the template's code (an undefined
+    variable, a division by zero, a limit) is an :class:`InputError` naming ``name`` and the line."""
+    token = _BUDGET.set(_Budget())
+    pieces: list[str] = []
+    size = 0
+    try:
+        for piece in template.generate(**variables):
+            size += len(piece)
+            if size > MAX_RENDER_CHARS:
+                _refuse(f"more than {MAX_RENDER_CHARS:,} characters of output")
+            pieces.append(piece)
+    except Exception as exc:  # the template's own code: whatever it raises is the template's error
+        where = _template_line(exc)
+        raise InputError(f"cannot render the template{where}: {type(exc).__name__}: {exc}", name) from None
+    finally:
+        _BUDGET.reset(token)
+    return "".join(pieces)
+
+
+def _template_line(exc: BaseException) -> str:
+    """`` at line N``: the template line ``exc`` was raised at (Jinja maps its frames to template lines)."""
+    line = None
+    tb = exc.__traceback__
+    while tb is not None:
+        if tb.tb_frame.f_code.co_filename == "<template>":
+            line = tb.tb_lineno
+        tb = tb.tb_next
+    return f" at line {line}" if line is not None else ""
 
 
 def load_template(spec: str | None) -> PromptTemplate:
-    """A builtin template by name (default ``paper``) or a template file by path."""
-    name = spec or "paper"
+    """A builtin template by name (None: ``paper``; an empty name is refused) or a template file by path.
+
+    A file is compiled (a syntax error, ``{% include %}``, ``{% import %}`` or ``{% extends %}`` is refused)
+    and rendered once on a small sample world (:func:`sample_view`), so an undefined variable, a division by
+    zero or a limit stops here, in one line naming the file, before any episode; one that fails only on
+    some other world stops at that world's first prompt, in the same line.
+    """
+    name = "paper" if spec is None else spec
     if name in BUILTIN_TEMPLATES:
         text = resources.files("goalassign.llm").joinpath("templates", f"{name}.j2").read_text("utf-8")
         return PromptTemplate(name, text)
+    if not name.strip():
+        raise InputError("the template is empty: give " + " or ".join(BUILTIN_TEMPLATES) + " or a template file")
     p = Path(name)
     if not p.is_file():
         raise InputError(
             f"no such template {name!r}: give {' or '.join(BUILTIN_TEMPLATES)} or a template file"
         )
-    text = read_text(p)
-    _compile(text)  # syntax errors surface now, not at the first call
-    return PromptTemplate(str(p), text)
+    template = PromptTemplate(str(p), read_text(p))
+    _trial_render(template.name, template.source)
+    return template
+
+
+@lru_cache(maxsize=32)
+def _trial_render(name: str, source: str) -> None:
+    """Render ``source`` once on :func:`sample_view` (its errors are those of :meth:`PromptTemplate.render`)."""
+    PromptTemplate(name, source).render(prompt_variables(sample_view(), PromptOptions()))
+
+
+def sample_view() -> AgentView:
+    """Agent 1's view of a small world after one step, every variable with a value: a 6x6 grid, 3 agents,
+    3 goals, 2 obstacles (the trial render of a template file)."""
+    import numpy as np
+
+    sc = Scenario.from_cells(6, agents=[[0, 0], [2, 3], [5, 5]], goals=[[1, 4], [0, 5], [4, 1]],
+                             obstacles=[[2, 2], [3, 3]], name="sample")
+    state = EpisodeState(scenario=sc, distances=Distances(sc), t=1, positions=np.array([[0, 1], [2, 4], [5, 4]]),
+                         active=np.ones(3, bool), remaining=[0, 1, 2], targets=np.array([1, 0, 2]),
+                         moves=[["right"], ["right"], ["left"]], choices=[[1], [0], [2]],
+                         trail=[[(0, 0), (0, 1)], [(2, 3), (2, 4)], [(5, 5), (5, 4)]],
+                         answers=[[(0, 1, "B is mine")], [(0, 0, None)], [(0, 2, None)]])
+    return AgentView(0, state)
 
 
 def _pos(r: int, c: int) -> str:
