@@ -181,6 +181,29 @@ def parse_answer(text: str | None, remaining: Sequence[int], n_goals: int, fallb
                        notes=(f"unparsable: {type(exc).__name__}",))
 
 
+def _kept(raw_items: list[Any], rem_set: set[int], n_goals: int, notes: list[str]) -> tuple[list[int], list[str]]:
+    """The goals of ``raw_items`` that are unclaimed, each once, in order, and what was dropped (a note is
+    added to ``notes`` when a label had to be normalised)."""
+    goals: list[int] = []
+    dropped: list[str] = []
+    for item in raw_items:
+        lab = normalise_label(item)
+        if lab is None:
+            dropped.append(str(item)[:40])
+            continue
+        if isinstance(item, str) and item.strip() != lab and "labels normalised" not in notes:
+            notes.append("labels normalised")
+        g = goal_index(lab)
+        if g not in rem_set:
+            dropped.append(f"{lab} (claimed)" if g < n_goals else f"{lab} (unknown)")
+            continue
+        if g in goals:
+            dropped.append(f"{lab} (duplicate)")
+            continue
+        goals.append(g)
+    return goals, dropped
+
+
 def _parse(text: str | None, remaining: Sequence[int], n_goals: int, fallback: Sequence[int], truncated: bool,
            bad_answer: Sequence[int] | None) -> Ranking:
     rem = [int(g) for g in remaining]
@@ -214,24 +237,7 @@ def _parse(text: str | None, remaining: Sequence[int], n_goals: int, fallback: S
     if truncated:
         notes.append("stopped at the token cap (finish_reason: length)")
 
-    goals: list[int] = []
-    dropped: list[str] = []
-    for item in raw_items or []:
-        lab = normalise_label(item)
-        if lab is None:
-            dropped.append(str(item)[:40])
-            continue
-        if isinstance(item, str) and item.strip() != lab and "labels normalised" not in notes:
-            notes.append("labels normalised")
-        g = goal_index(lab)
-        if g not in rem_set:
-            dropped.append(f"{lab} (claimed)" if g < n_goals else f"{lab} (unknown)")
-            continue
-        if g in goals:
-            dropped.append(f"{lab} (duplicate)")
-            continue
-        goals.append(g)
-
+    goals, dropped = _kept(raw_items or [], rem_set, n_goals, notes)
     status: RankStatus
     if not goals:
         status = "fallback"
