@@ -314,7 +314,8 @@ STRATEGY_OPTIONS: dict[str, OptionInfo] = {
                           shown="none with template paper", group="llm"),
     "max_tokens": _opt("Completion token cap, 0 for none (else at least 16).", kind="int", ge=0, le=1_000_000,
                        shown="none with template paper, else 1024 openai, 256 llama-cpp", group="llm"),
-    "timeout": _opt("Seconds per request before it is retried.", kind="float", gt=0, le=MAX_TIMEOUT,
+    "timeout": _opt("Seconds a request may take in all (a deadline: connect, headers and body) before it is "
+                    "retried.", kind="float", gt=0, le=MAX_TIMEOUT,
                     shown=f"{DEFAULT_TIMEOUT:g}", group="llm"),
     "max_retries": _opt("Retries on timeouts, HTTP 429 (honouring Retry-After) and 5xx.", kind="int", ge=0,
                         le=MAX_RETRIES, shown=str(DEFAULT_MAX_RETRIES), group="llm"),
