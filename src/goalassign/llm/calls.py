@@ -9,8 +9,10 @@ message of at most ``message_tokens`` tokens). A log-probability request
 (``Request.logprobs_of``) asks :meth:`~goalassign.llm.backends.Backend.first_token_logprobs`;
 its answer (one token, so always ``length``) is cached with its alternatives
 under ``top_logprobs``. A request that fails after its retries is an error in
-the :class:`Completion`, never a reply; an unreachable endpoint (a fatal
-backend error) is an :class:`~goalassign.errors.InputError` naming the backend.
+the :class:`Completion`, never a reply; a fatal backend error (an unreachable
+endpoint, one that before its first answer timed out on every attempt or broke
+the bounds of :mod:`goalassign.llm.backends`, a bad key) is an
+:class:`~goalassign.errors.InputError` naming the backend.
 """
 
 from __future__ import annotations
