@@ -32,6 +32,8 @@ from goalassign.errors import InputError
 from goalassign.world import Scenario, save_scenario
 
 Action = tuple[Any, ...]
+#: Bytes of one drip (one every 0.1 s: 20 s in all), far beyond the deadlines given here.
+DRIP_MOST = 200
 
 
 class FaultyEndpoint(ScriptedServer):
@@ -45,7 +47,8 @@ class FaultyEndpoint(ScriptedServer):
     def __init__(self, script: list[Action]) -> None:
         self.script = list(script)
         self.requests = 0
-        self.busy = 0  # handlers still sending (a drip the client gave up on is still busy)
+        self.busy = 0  # handlers still sending
+        self.dripped: list[int] = []  # bytes each finished drip sent (DRIP_MOST: the client waited it out)
         super().__init__()
 
     def answer(self, handler: BaseHTTPRequestHandler, body: dict[str, Any], text: str) -> None:
@@ -64,7 +67,9 @@ class FaultyEndpoint(ScriptedServer):
     def _act(self, handler: BaseHTTPRequestHandler, action: Action, body: dict[str, Any]) -> None:
         kind = action[0]
         if kind == "drip":
-            drip(handler, self.stop, gap=0.1, in_headers=action[1])
+            sent = drip(handler, self.stop, gap=0.1, in_headers=action[1], most=DRIP_MOST)
+            with self.lock:
+                self.dripped.append(sent)
         elif kind == "endless":
             endless(handler, self.stop, status=action[1], gzip=action[2])
         elif kind == "retry-after":
@@ -151,8 +156,14 @@ def test_timeout_is_a_total_deadline_per_request(case: str, folder: Path, endpoi
     attempts = int(retries) + 1
     assert f"no complete response within the 0.5 s timeout ({attempts} attempt(s))" in line
     assert srv.url.removesuffix("/v1") in line and out == ""
-    assert srv.requests == attempts and srv.busy >= 1  # the retry was made; a drip was still going on
+    assert srv.requests == attempts  # the retry was made
     assert digest(folder) == before
+    srv.close()  # the drips still going end now
+    for _ in range(100):  # bounded: until every handler has finished
+        if len(srv.dripped) == attempts:
+            break
+        srv.stop.wait(0.1)
+    assert len(srv.dripped) == attempts and max(srv.dripped) < DRIP_MOST  # every drip was cut short
 
 
 # ----------------------------------------------------------------------------- 2. a capped body
