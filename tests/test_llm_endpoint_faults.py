@@ -332,3 +332,25 @@ def test_the_backend_boundary_refuses_them_too(monkeypatch: pytest.MonkeyPatch) 
     with pytest.raises(InputError, match=r"\$OPENAI_BASE_URL 'http://127.0.0.1:99999/v1': the port"):
         OpenAIBackend(None, "m")
     assert resolve_backend(None, "http://user:pw@127.0.0.1:8080/v1?key=1") == "openai"
+
+
+LOGPROB_CASES: dict[str, tuple[Action, str]] = {
+    "gzip-bomb": (("endless", 200, True), "over the 1 MiB cap"),
+    "negative-usage": (("usage", -1, 1), "usage.prompt_tokens is -1"),
+    "drip": (("drip", False), "no complete response within the 0.5 s timeout (1 attempt(s))"),
+}
+
+
+@pytest.mark.parametrize("case", LOGPROB_CASES, ids=list(LOGPROB_CASES))
+def test_log_probability_calls_are_bounded_too(case: str, folder: Path, endpoint: Any,
+                                               capsys: pytest.CaptureFixture[str],
+                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    """``--ranking-method logprobs`` asks through the same bounded client and checks the same usage."""
+    monkeypatch.setenv("GOALASSIGN_MAX_RESPONSE_MB", "1")
+    action, problem = LOGPROB_CASES[case]
+    srv = endpoint([action])
+    before = digest(folder)
+    line = one_error(*simulate(folder, capsys, srv.url, "--ranking-method", "logprobs", "--timeout", "0.5",
+                               "--max-retries", "0")[::2])
+    assert problem in line and srv.requests == 1
+    assert digest(folder) == before
