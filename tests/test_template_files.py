@@ -49,6 +49,8 @@ CASES: dict[str, tuple[str, str]] = {
                        "{% endfor %}", "a concatenation over the 100,000 limit"),
     "endless-output": ("{% for i in range(10000) %}{{ 'y' * 99 }}{% endfor %}", "characters of output"),
     "huge-width-filter": ("{{ 'x'|center(1000000000) }}", "the number 1000000000 as a width"),
+    "growing-filter": ("{% set ns = namespace(s='x') %}{% for i in range(12) %}"
+                       "{% set ns.s = ns.s|replace('x', 'xxxxxxxxxx') %}{% endfor %}", "over the 100,000 limit"),
     "huge-width-method": ("{{ 'x'.ljust(1000000000) }}", "the number 1000000000 as a width"),
     "huge-width-format": ("{{ '{:>1000000000}'.format(1) }}", "the number 1000000000 as a width"),
     "huge-width-percent": ("{{ '%1000000000d' % 1 }}", "the number 1000000000 as a width"),

@@ -232,13 +232,15 @@ def _short(value: Any) -> str:
     return text if len(text) <= 40 else text[:37] + "..."
 
 
-def _guarded_filter(fn: Any) -> Any:
-    """Filter ``fn`` with its sizing arguments checked before and its result after (:func:`_sized`)."""
+def _guarded_filter(fn: Any, sizing: bool) -> Any:
+    """Filter ``fn`` with its result checked (:func:`_sized`), and, when it is ``sizing``, its numbers and
+    format widths before it runs."""
     @functools.wraps(fn)  # keeps Jinja's pass_context/pass_environment marks
     def guarded(*args: Any, **kwargs: Any) -> Any:
-        _small_numbers([*args[1:], *kwargs.values()])
-        if fn.__name__ == "do_format" and args and isinstance(args[0], str):
-            _small_widths(args[0])
+        if sizing:
+            _small_numbers([*args[1:], *kwargs.values()])
+            if fn.__name__ == "do_format" and args and isinstance(args[0], str):
+                _small_widths(args[0])
         return _sized(fn(*args, **kwargs))
 
     return guarded
@@ -290,8 +292,8 @@ def _environment() -> Any:
 
     env = LimitedEnvironment(trim_blocks=True, lstrip_blocks=True, keep_trailing_newline=True,
                              undefined=jinja2.StrictUndefined, autoescape=False)
-    for name in _SIZING_FILTERS:
-        env.filters[name] = _guarded_filter(env.filters[name])
+    for name, fn in list(env.filters.items()):  # every filter's result is checked, the sizing ones' numbers too
+        env.filters[name] = _guarded_filter(fn, name in _SIZING_FILTERS)
     return env
 
 
