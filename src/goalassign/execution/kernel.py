@@ -46,8 +46,8 @@ import numpy as np
 
 if TYPE_CHECKING:
     from ..distance import Distances
-    from .episode import Episode
     from ..policies.base import Policy
+    from .episode import Episode
 
 #: Whether the kernels run at all (False: every strategy takes the Python path; for comparisons).
 #: The environment variable ``GOALASSIGN_SIMKERNEL=0`` turns them off in a new process.
