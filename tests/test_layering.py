@@ -44,9 +44,7 @@ import pytest
 
 #: Cases of :func:`test_module` that fail until issue 17 is done: (check, module) -> what is missing.
 #: Empty at the end.
-PENDING: dict[tuple[str, str], str] = {
-    ("no_long_function", "llm.parse"): "llm.parse._parse is 69 lines",
-}
+PENDING: dict[tuple[str, str], str] = {}
 
 PKG = "goalassign"
 SRC = Path(__file__).resolve().parents[1] / "src" / PKG

@@ -384,9 +384,10 @@ def check_model_file(path: str | Path) -> None:
 def _check_llm_row(ps: PlannedStrategy) -> None:
     """One LLM row's template, options and model file, as its policy would check them at its first episode."""
     from ..llm.backends import capabilities, default_model_path, resolve_backend
-    from ..policies.llm import LLMPolicy
+    from ..policies import make_policy
 
-    LLMPolicy(ps.spec, Runtime(use_cache=False))  # template, decoding, an image for a text-only backend
+    # The policy checks its template, decoding and an image for a text-only backend when it is made.
+    make_policy(ps.spec, Runtime(use_cache=False)).close()
     if capabilities(resolve_backend(ps.spec.backend, ps.spec.base_url)).local:
         check_model_file(ps.spec.model_path or default_model_path())
 
