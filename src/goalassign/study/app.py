@@ -372,15 +372,23 @@ async def start_state(request: Request) -> Response:
     return _json(out)
 
 
-async def post_consent(request: Request) -> Response:
-    """``POST /api/{token}/consent``: ``{"consent": true|false}``, recorded once with its time."""
-    study = _study(request)
+async def _person_post(request: Request) -> tuple[dict[str, Any], Any] | Response:
+    """``(the participant of the path's token, the parsed JSON body)`` of a participant's POST, or the error
+    response: 404 for an unknown token, else :func:`_json_body`'s."""
     p = _person(request)
     if p is None:
         return _error(404, "unknown token")
     body, bad = await _json_body(request)
-    if bad is not None:
-        return bad
+    return bad if bad is not None else (p, body)
+
+
+async def post_consent(request: Request) -> Response:
+    """``POST /api/{token}/consent``: ``{"consent": true|false}``, recorded once with its time."""
+    study = _study(request)
+    got = await _person_post(request)
+    if not isinstance(got, tuple):
+        return got
+    p, body = got
     if not isinstance(body, dict) or set(body) != {"consent"} or not isinstance(body["consent"], bool):
         return _error(400, 'the body must be {"consent": true} or {"consent": false}')
     if study.consent_html is None:
@@ -394,12 +402,10 @@ async def post_consent(request: Request) -> Response:
 async def post_comprehension(request: Request) -> Response:
     """``POST /api/{token}/comprehension``: ``{"answers": [i, ...]}``, one attempt; ``{"passed", "attempts"}``."""
     study = _study(request)
-    p = _person(request)
-    if p is None:
-        return _error(404, "unknown token")
-    body, bad = await _json_body(request)
-    if bad is not None:
-        return bad
+    got = await _person_post(request)
+    if not isinstance(got, tuple):
+        return got
+    p, body = got
     qs = study.cfg.comprehension
     answers = body.get("answers") if isinstance(body, dict) and set(body) == {"answers"} else None
     if not isinstance(answers, list) or len(answers) != len(qs) or any(
