@@ -11,7 +11,8 @@ The step rules are functions of it (:mod:`goalassign.execution.rules`).
 from __future__ import annotations
 
 import weakref
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
@@ -75,15 +76,25 @@ class Grid:
         return out
 
 
+T = TypeVar("T")
+
+
+def per_distances(table: weakref.WeakKeyDictionary[Distances, T], distances: Distances,
+                  build: Callable[[Distances], T]) -> T:
+    """What ``build`` derives from ``distances``, built once and kept in ``table`` while they live (shared by
+    every episode on the same distances: the bench runs several strategies per world)."""
+    out = table.get(distances)
+    if out is None:
+        out = table[distances] = build(distances)
+    return out
+
+
 _GRIDS: weakref.WeakKeyDictionary[Distances, Grid] = weakref.WeakKeyDictionary()
 
 
 def shared_grid(distances: Distances) -> Grid:
     """The :class:`Grid` of ``distances``, built once and shared by every episode on them."""
-    grid = _GRIDS.get(distances)
-    if grid is None:
-        grid = _GRIDS[distances] = Grid(distances)
-    return grid
+    return per_distances(_GRIDS, distances, Grid)
 
 
 class Episode:

@@ -394,10 +394,9 @@ _BOARDS: weakref.WeakKeyDictionary[Distances, _Board] = weakref.WeakKeyDictionar
 
 
 def _board(dist: Distances) -> _Board:
-    board = _BOARDS.get(dist)
-    if board is None:
-        board = _BOARDS[dist] = _Board(dist)
-    return board
+    from .episode import per_distances
+
+    return per_distances(_BOARDS, dist, _Board)
 
 
 def run_reference(ep: Episode, policy: Policy, *, ranking: str, max_steps: int, lost_target: str) -> KernelRun:
