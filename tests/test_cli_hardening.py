@@ -307,15 +307,9 @@ def _unbounded(cmd: click.Command) -> list[str]:
     return bad
 
 
-#: Modules of commands owned elsewhere (cli/maps.py, cli/study.py): their missing bounds are listed for their owners.
-ELSEWHERE = {"goalassign.cli.maps", "goalassign.cli.study"}
-
-
 @pytest.mark.parametrize("name", [n for n, _ in _commands(cli)])
 def test_every_numeric_option_has_a_checked_range(name: str) -> None:
     cmd = dict(_commands(cli))[name]
-    if getattr(cmd.callback, "__module__", "") in ELSEWHERE and _unbounded(cmd):
-        pytest.xfail(f"{name}: unbounded {_unbounded(cmd)} (its module is owned elsewhere)")
     assert _unbounded(cmd) == []
     ctx = click.Context(cmd)
     for p in cmd.params:  # and the help states the range

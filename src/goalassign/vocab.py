@@ -170,6 +170,10 @@ MAX_WORLDS = 1_000_000
 MAX_TRIALS = 10_000
 #: The largest seed of any kind (episodes, worlds, model sampling): a signed 64-bit integer, as SQLite stores it.
 MAX_SEED = 2**63 - 1
+#: The most participants of one study (``study create --participants``, a study file's ``participants``).
+MAX_PARTICIPANTS = 10_000
+#: The most worlds of one study (a participant sees each of them).
+MAX_STUDY_WORLDS = 500
 
 
 #: How a strategy option is typed, validated and offered (:class:`OptionInfo`).

@@ -10,6 +10,7 @@ from typing import Any
 import click
 
 from ..errors import InputError
+from ..vocab import MAX_PARTICIPANTS, MAX_SEED, MAX_STUDY_WORLDS
 
 #: What `study serve` says when it binds an address other machines can reach.
 PUBLIC_WARNING = ("warning: serving beyond this machine: the participant links, the join link and the admin link "
@@ -51,17 +52,20 @@ def _conditions(values: tuple[str, ...]) -> list[dict[str, Any]]:
 @click.option("--worlds", "worlds_dir", type=click.Path(file_okay=False), default=None,
               help="Folder of scenario files (instead of --preset).")
 @click.option("--preset", default=None, help="Generator preset, e.g. paper.")
-@click.option("--count", type=click.IntRange(1), default=None, help="Generated worlds (with --preset). [default: 10]")
-@click.option("--seed", type=click.IntRange(0), default=None,
+@click.option("--count", type=click.IntRange(1, MAX_STUDY_WORLDS), default=None,
+              help="Generated worlds (with --preset). [default: 10]")
+@click.option("--seed", type=click.IntRange(0, MAX_SEED), default=None,
               help="Seed of the generated worlds, the world orders and the condition assignment. [default: 0]")
-@click.option("--participants", type=click.IntRange(1), default=None, help="Participant links. [default: 2]")
+@click.option("--participants", type=click.IntRange(1, MAX_PARTICIPANTS), default=None,
+              help="Participant links. [default: 2]")
 @click.option("--mode", type=click.Choice(["planner", "agent"]), default=None, help="[default: planner]")
 @click.option("--condition", "--conditions", "conditions", multiple=True, metavar="NAME[:OPTS]",
               help="A condition, e.g. dist:distances or blind:no-distances,declared (repeatable). "
                    "[default: one condition showing distances]")
 @click.option("--all-agents", is_flag=True, default=None,
               help="Agent mode: each participant plays every agent of a world in turn.")
-@click.option("--team-size", type=click.IntRange(1), default=None, help="Agent mode: participants per team.")
+@click.option("--team-size", type=click.IntRange(1, MAX_PARTICIPANTS), default=None,
+              help="Agent mode: participants per team.")
 @click.option("--no-practice", is_flag=True, default=False, help="No practice world.")
 @click.option("--title", default=None, help="Title shown to participants.")
 @click.option("--base-url", default=None, help="Address in participants.csv. [default: http://127.0.0.1:8765]")

@@ -36,11 +36,10 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from ..errors import InputError
 from ..experiment.config import Worlds
 from ..fileio import read_data
+from ..vocab import MAX_PARTICIPANTS, MAX_STUDY_WORLDS
 
-#: Largest number of participants of one study.
-MAX_PARTICIPANTS = 10_000
 #: Largest number of worlds of one study (a participant sees each of them).
-MAX_WORLDS = 500
+MAX_WORLDS = MAX_STUDY_WORLDS
 #: Largest number of agents of a study world (the page lists one widget per agent / goal).
 MAX_AGENTS = 26
 #: The join link's parameters per platform: (participant id, study id, session id).
