@@ -273,14 +273,24 @@ map_options = stack_options(
 )
 
 
+def _load_one(path: str) -> Scenario:
+    """One scenario file, or a LoRR problem (only a ``.json`` file can be one: the LoRR reader, and the
+    MovingAI parser it uses, are imported for those alone)."""
+    from ..world import load_scenario
+
+    if Path(path).suffix.lower() == ".json":
+        from ..lorr import is_lorr_problem, load_lorr
+
+        if is_lorr_problem(path):
+            return load_lorr(path)
+    return load_scenario(path)
+
+
 def load_inputs(files: tuple[str, ...], map_file: str | None = None, scen_file: str | None = None,
                 n_agents: int | None = None) -> list[tuple[str, Scenario]]:
     """Scenarios from files (a LoRR problem .json gives its one-shot world, goalassign.lorr) and/or a MovingAI
     map+scen pair, each with its display name."""
-    from ..lorr import is_lorr_problem, load_lorr
-    from ..world import load_scenario
-
-    out: list[tuple[str, Scenario]] = [(f, load_lorr(f) if is_lorr_problem(f) else load_scenario(f)) for f in files]
+    out: list[tuple[str, Scenario]] = [(f, _load_one(f)) for f in files]
     if map_file or scen_file:
         if not (map_file and scen_file and n_agents):
             raise InputError("--map, --scen and --agents go together")

@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
-import ipaddress
-import socket
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
 from ..errors import InputError
 from ..vocab import MAX_PARTICIPANTS, MAX_SEED, MAX_STUDY_WORLDS
+
+if TYPE_CHECKING:
+    import socket
 
 #: What `study serve` says when it binds an address other machines can reach.
 PUBLIC_WARNING = ("warning: serving beyond this machine: the participant links, the join link and the admin link "
@@ -118,6 +119,8 @@ def create(study_file: str | None, worlds_dir: str | None, preset: str | None, c
 
 def _loopback(host: str) -> bool:
     """``host`` names this machine only (127.0.0.0/8, ::1 or localhost)."""
+    import ipaddress
+
     if host.lower() == "localhost":
         return True
     try:
@@ -144,6 +147,8 @@ def _public_url(url: str | None, host: str) -> str | None:
 
 def _address(host: str, port: int) -> tuple[int, Any]:
     """(address family, socket address) of (host, port), or a one-line error for an unknown host."""
+    import socket
+
     try:
         infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
     except (socket.gaierror, UnicodeError, OSError) as exc:
@@ -154,6 +159,7 @@ def _address(host: str, port: int) -> tuple[int, Any]:
 def _listen(host: str, family: int, addr: Any) -> socket.socket:
     """A listening socket on ``addr``, or a one-line error (port in use, not local, no permission)."""
     import errno
+    import socket
 
     sock = socket.socket(family, socket.SOCK_STREAM)
     try:
