@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import csv
 import os
-import shutil
 import sqlite3
 from collections.abc import Iterator
 from pathlib import Path
@@ -21,7 +20,7 @@ import pytest
 import goalassign as ga
 from goalassign.solvers import assignment_cost
 from goalassign.world import Scenario, goal_index
-from studyhelp import links, run_main, serving
+from studyhelp import chrome, chrome_binaries, links, run_main, serving, visible, wait_for
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 #: Set to 1 to refresh the docs' screenshot (docs/study-participant.png); otherwise it goes to the test's folder,
@@ -29,46 +28,12 @@ DOCS = Path(__file__).resolve().parents[1] / "docs"
 UPDATE_DOCS = os.environ.get("GOALASSIGN_UPDATE_DOCS") == "1"
 
 
-def _binaries() -> tuple[str, str] | None:
-    browser = shutil.which("chromium") or shutil.which("chromium-browser")
-    driver = shutil.which("chromedriver")
-    return (browser, driver) if browser and driver else None
-
-
 @pytest.fixture(scope="module")
 def driver(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
-    found = _binaries()
-    if found is None:
+    if chrome_binaries() is None:
         pytest.skip("chromium and chromedriver are not installed (apt-get install chromium chromium-driver)")
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service
-
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = found[0]
-    for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                 "--no-first-run", "--window-size=1280,800", "--hide-scrollbars",
-                 f"--user-data-dir={tmp_path_factory.mktemp('chrome-profile')}"):
-        opts.add_argument(flag)
-    drv = webdriver.Chrome(options=opts, service=Service(executable_path=found[1]))
-    drv.set_page_load_timeout(30)
-    try:
+    with chrome(tmp_path_factory.mktemp("chrome-profile")) as drv:
         yield drv
-    finally:
-        drv.quit()
-
-
-def _wait(drv: Any, cond: Any, timeout: float = 20) -> Any:
-    from selenium.webdriver.support.ui import WebDriverWait
-
-    return WebDriverWait(drv, timeout).until(cond)
-
-
-def _visible(drv: Any, element_id: str) -> Any:
-    from selenium.webdriver.common.by import By
-    from selenium.webdriver.support import expected_conditions as ec
-
-    return _wait(drv, ec.visibility_of_element_located((By.ID, element_id)))
 
 
 def _peek(server: Any, token: str) -> dict[str, Any]:
@@ -91,7 +56,7 @@ def _wait_task(drv: Any, server: Any, token: str, previous: int | None) -> dict[
             "return document.getElementById('grid').complete && document.body.dataset.task")
         return data if shown == str(data["task"]) and data["task"] != previous else False
 
-    return _wait(drv, ready)
+    return wait_for(drv, ready)
 
 
 def _order_on_page(drv: Any) -> list[str]:
@@ -101,7 +66,7 @@ def _order_on_page(drv: Any) -> list[str]:
 
 def _start(drv: Any, url: str) -> None:
     drv.get(url)
-    _visible(drv, "start").click()
+    visible(drv, "start").click()
 
 
 def _answer_by_clicking(drv: Any, letters: list[str]) -> None:
@@ -203,13 +168,13 @@ def test_planner_study_by_click_and_keyboard(driver: Any, tmp_path: Path) -> Non
                     entered[(person["participant"], task["world"])] = answer
                 previous = task["task"]
                 if n == 0 and len(entered) == 1:  # reload mid-study: the page resumes at the next task
-                    _wait(driver, lambda d, t=task, tok=token: _peek(server, tok).get("task") != t["task"])
+                    wait_for(driver, lambda d, t=task, tok=token: _peek(server, tok).get("task") != t["task"])
                     driver.get(url)
-                    assert "Welcome back" in _visible(driver, "intro-resume").text
+                    assert "Welcome back" in visible(driver, "intro-resume").text
                     driver.find_element("id", "start").click()
             # a reload after the end still shows the end (resume)
             driver.get(url)
-            _visible(driver, "done")
+            visible(driver, "done")
 
     stored = _stored(study)
     assert len(entered) == 6 and len(stored) == 6
