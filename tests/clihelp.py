@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import hashlib
+from pathlib import Path
+
 import pytest
 
 from goalassign.cli import main
@@ -14,3 +17,19 @@ def run_main(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, 
     out, err = capsys.readouterr()
     code = info.value.code
     return (code if isinstance(code, int) else 0), out, err
+
+
+def one_line_error(code: int, err: str, *needles: str) -> str:
+    """Exit 2 with exactly one ``error:`` line naming each of ``needles``, no traceback; return that line."""
+    assert code == 2, err[-2000:]
+    assert "Traceback" not in err, err[-2000:]
+    lines = [ln for ln in err.splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1 and len(lines[0]) < 400, err[-2000:]
+    for n in needles:
+        assert n in lines[0], lines[0]
+    return lines[0]
+
+
+def sha(path: Path) -> str:
+    """The sha256 of a file's bytes (a refused store must keep them)."""
+    return hashlib.sha256(path.read_bytes()).hexdigest()

@@ -8,7 +8,6 @@ no ``results.sqlite``, and an existing store keeps every byte (sha256 before and
 
 from __future__ import annotations
 
-import hashlib
 import shutil
 import socket
 import sqlite3
@@ -20,25 +19,11 @@ from typing import Any
 import pytest
 import yaml
 
-from clihelp import run_main
+from clihelp import one_line_error, run_main, sha
 
 PLAIN = "size: 6\nagents: [[0, 0], [5, 5]]\ngoals: [[0, 5], [5, 0]]\n"
 MOVING = PLAIN + "events: [{t: 2, block: [3, 3]}]\n"
 GREEDY = {"name": "greedy", "policy": "greedy"}
-
-
-def one_line_error(code: int, err: str, *needles: str) -> str:
-    assert code == 2, err[-2000:]
-    assert "Traceback" not in err, err[-2000:]
-    lines = [ln for ln in err.splitlines() if ln.startswith("error:")]
-    assert len(lines) == 1 and len(lines[0]) < 400, err[-2000:]
-    for n in needles:
-        assert n in lines[0], lines[0]
-    return lines[0]
-
-
-def sha(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def free_port() -> int:

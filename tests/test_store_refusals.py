@@ -9,14 +9,13 @@ every byte (sha256 before and after); an empty ``-wal`` beside it is SQLite's ow
 
 from __future__ import annotations
 
-import hashlib
 import shutil
 import sqlite3
 from pathlib import Path
 
 import pytest
 
-from clihelp import run_main
+from clihelp import one_line_error, run_main, sha
 from goalassign.experiment.store import APPLICATION_ID, STORE_TABLES, Store, check_store
 
 EXPERIMENT = """
@@ -25,21 +24,6 @@ strategies:
   - {name: optimal, policy: optimal}
   - {name: greedy, policy: greedy}
 """
-
-
-def one_line_error(code: int, err: str, *needles: str) -> str:
-    """Exit 2 with exactly one ``error:`` line, no traceback; return that line."""
-    assert code == 2, err[-2000:]
-    assert "Traceback" not in err, err[-2000:]
-    lines = [ln for ln in err.splitlines() if ln.startswith("error:")]
-    assert len(lines) == 1 and len(lines[0]) < 400, err[-2000:]
-    for n in needles:
-        assert n in lines[0], lines[0]
-    return lines[0]
-
-
-def sha(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def untouched(folder: Path, before: str) -> None:
