@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import time
 from collections.abc import Iterator
 from http.server import BaseHTTPRequestHandler
 from pathlib import Path
@@ -159,10 +160,10 @@ def test_timeout_is_a_total_deadline_per_request(case: str, folder: Path, endpoi
     assert srv.requests == attempts  # the retry was made
     assert digest(folder) == before
     srv.close()  # the drips still going end now
-    for _ in range(100):  # bounded: until every handler has finished
+    for _ in range(100):  # bounded (10 s): until every handler has finished
         if len(srv.dripped) == attempts:
             break
-        srv.stop.wait(0.1)
+        time.sleep(0.1)  # not srv.stop.wait: close() has set it, so it would not wait at all
     assert len(srv.dripped) == attempts and max(srv.dripped) < DRIP_MOST  # every drip was cut short
 
 
