@@ -14,11 +14,28 @@ list order, ``task_pool`` of them revealed at any time. For ``horizon`` steps:
    agent to another task costing ``switch_penalty`` more (1 by default: a tie
    keeps what is held); each held task that changes hands (or goes back to the
    pool) counts as one reassignment.
-2. **Move.** Every agent takes one PIBT step (:mod:`goalassign.pibt`) towards
-   its current errand (a free agent has no target and prefers to stay, but may
-   be pushed); priorities are the steps since the agent last got or finished a
-   task. Ties between equally near cells are broken by seeded noise, so one seed
-   gives one episode.
+2. **Move**, by ``execution``:
+
+   ``pibt`` (the default)
+       Every agent takes one PIBT step (:mod:`goalassign.pibt`) towards its
+       current errand (a free agent has no target and prefers to stay, but may
+       be pushed); priorities are the steps since the agent last got or
+       finished a task. Ties between equally near cells are broken by seeded
+       noise, so one seed gives one episode. No conflict can occur.
+   ``reference``
+       The paper's move-and-collide rules (:func:`reference_step`, the same
+       neighbour choice and tie order as
+       :func:`goalassign.execution.rules.step_reference`): an agent with a task
+       proposes the free neighbour nearest its errand, a lower-numbered
+       agent's proposal wins a contested cell and the loser stays
+       (``collisions``). An agent without a task is off the board, as a
+       finished agent of the paper's rules is: it stays where it is and blocks
+       nobody, so an agent with a task may step onto its cell (counted in
+       ``conflicts``: under these rules they are the rules' own, not a bug).
+       One departure from the paper: an agent finishes only its own errands,
+       never another agent's goal it steps on (a task is its agent's).
+
+   ``mapf`` (or any other name) is refused: it does not run task pools.
 3. **Finish.** An agent on its current errand's cell after the move has done
    that errand; after the last one the task is finished, the agent is free, and
    the next task of the list is revealed (so the pool holds ``task_pool`` open or
@@ -27,7 +44,8 @@ list order, ``task_pool`` of them revealed at any time. For ``horizon`` steps:
 Tasks may share cells, and a cell may be an errand any number of times. A
 step is checked for vertex and swap conflicts and for moves that are not to a
 neighbour (:func:`count_conflicts`); PIBT makes none, and ``conflicts`` in the
-stats says so rather than assuming it.
+stats says so rather than assuming it. :meth:`LifelongRun.log` gives each
+task's reveal step, agent and finish step (:class:`TaskLog`).
 
 Schedulers (:data:`SCHEDULERS`), all over free agents x open tasks, re-solved
 at every step in which both exist (the free set or the pool changed):
@@ -80,6 +98,9 @@ SCHEDULERS: tuple[str, ...] = get_args(Scheduler)
 #: Whether a task may change hands before its agent reaches its first errand.
 Reassign = Literal["never", "until-pickup"]
 REASSIGNS: tuple[str, ...] = get_args(Reassign)
+#: How agents move: collision-free PIBT, or the paper's reference rules (collisions allowed and counted).
+Execution = Literal["pibt", "reference"]
+EXECUTIONS: tuple[str, ...] = get_args(Execution)
 #: Cost of an unreachable pair in the schedulers' matrices (the solvers' UNREACHABLE).
 UNREACHABLE = -1
 
@@ -98,8 +119,12 @@ class LifelongOptions:
     reassign: Reassign = "never"
     #: Added to the cost of a pair that moves a task to another agent or an agent to another task.
     switch_penalty: int = 1
+    #: ``pibt`` (collision-free) or ``reference`` (the paper's move-and-collide rules, :func:`reference_step`).
+    execution: Execution = "pibt"
 
     def __post_init__(self) -> None:
+        if self.execution not in EXECUTIONS:
+            raise ValueError(f"execution {self.execution} does not run task pools: use pibt or reference")
         if self.horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {self.horizon}")
         if self.scheduler not in SCHEDULERS:
@@ -115,6 +140,8 @@ class LifelongStats:
     """What one lifelong episode did (the issue's episode stats, and how it ran)."""
 
     scheduler: str
+    #: ``pibt`` or ``reference`` (:class:`LifelongOptions`): under ``reference`` conflicts are the rules' own.
+    execution: str
     agents: int
     task_pool: int
     horizon: int
@@ -129,8 +156,13 @@ class LifelongStats:
     idle_agent_steps: int
     #: Held tasks taken from their agent before its first errand (``until-pickup``; 0 under ``never``).
     reassignments: int
-    #: Vertex conflicts, swaps and illegal moves found by the per-step check (0 for PIBT).
+    #: Vertex conflicts, swaps and illegal moves found by the per-step check: 0 under PIBT; under
+    #: ``reference`` an agent with a task may step onto the cell of one without (off the board), and each
+    #: such shared cell counts.
     conflicts: int
+    #: ``reference``: moves lost to a lower-numbered agent proposing the same cell (the paper's collisions,
+    #: one per losing agent); 0 under PIBT.
+    collisions: int
     #: Scheduler calls whose exact solver found no complete matching and fell back to lorr-greedy.
     fallbacks: int
     #: Broadcasts and rounds of the decentralized schedulers (auction, cbaa); 0 for the others.
@@ -147,6 +179,19 @@ class LifelongStats:
         return asdict(self)
 
 
+@dataclass(frozen=True, eq=False)
+class TaskLog:
+    """What happened to each task of the list, in list order (-1: not yet / never).
+
+    ``revealed``: the step it was revealed; ``agent``: the agent that holds it now or finished it;
+    ``finished``: the step it was finished (its agent stood on the last errand after that step's move).
+    """
+
+    revealed: np.ndarray
+    agent: np.ndarray
+    finished: np.ndarray
+
+
 def count_conflicts(pos: np.ndarray, nxt: np.ndarray, nbr: np.ndarray) -> int:
     """Vertex conflicts + swaps + moves that are neither a stay nor to a neighbour, of one step.
 
@@ -161,6 +206,40 @@ def count_conflicts(pos: np.ndarray, nxt: np.ndarray, nbr: np.ndarray) -> int:
     j = at[nxt[moved]]
     swaps = int(((j >= 0) & (j != moved) & (nxt[np.maximum(j, 0)] == pos[moved])).sum())
     return int(vertex + swaps // 2 + int((~legal).sum()))
+
+
+def reference_step(pos: np.ndarray, nbr: np.ndarray, dist: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, int]:
+    """One step of the paper's reference rules (``docs/semantics.md``, :func:`goalassign.execution.rules.step_reference`
+    and :func:`~goalassign.execution.rules.collide`) over flat cells: the next cell of every agent and the
+    collisions counted.
+
+    ``target[i]`` is the row of ``dist`` agent ``i`` heads for, -1 for an agent without a task, which is off
+    the board (as a finished agent of the paper's rules): it neither moves nor blocks. An agent with a task
+    proposes the neighbour (``nbr`` order: up, down, left, right) not held at the start of the step by an
+    agent with a task that is nearest its target, even when farther than its own cell, the first in that
+    order on ties, never one from which the target is unreachable; with none it stays. In index order each
+    proposal stands unless a lower-numbered agent proposed that cell (a collision: the agent stays).
+    """
+    nxt = np.array(pos, dtype=np.int64, copy=True)
+    busy = np.flatnonzero(target >= 0)
+    if busy.size == 0:
+        return nxt, 0
+    held = np.zeros(nbr.shape[0], dtype=bool)
+    held[pos[busy]] = True
+    cand = nbr[pos[busy]]  # (b, 4), -1: no neighbour
+    ok = cand >= 0
+    ok[ok] = ~held[cand[ok]]
+    far = np.iinfo(np.int64).max
+    d = np.full(cand.shape, far, dtype=np.int64)
+    rows = np.broadcast_to(target[busy][:, None], cand.shape)
+    d[ok] = dist[rows[ok], cand[ok]]
+    d[d < 0] = far  # an unreachable neighbour is never taken
+    best = np.argmin(d, axis=1)  # the first of the nearest, in up, down, left, right order
+    has = d[np.arange(busy.size), best] < far
+    movers, to = busy[has], cand[has, best[has]]  # movers in index order
+    _, first = np.unique(to, return_index=True)  # the lowest-numbered proposer of each cell wins it
+    nxt[movers[first]] = to[first]
+    return nxt, int(movers.size - first.size)
 
 
 class TaskPool:
@@ -274,9 +353,12 @@ class LifelongRun:
         self.rng = np.random.default_rng(options.seed)
         self.t = 0
         self.finished = self.errands = self.idle = self.conflicts = self.fallbacks = self.reassignments = 0
+        self.collisions = 0
         self.messages = self.message_rounds = 0
         self._changed = True  # the free set or the pool changed since the last until-pickup solve
         self.service: list[int] = []
+        self.done_by = np.full(ts.count, -1, dtype=np.int64)
+        self.done_t = np.full(ts.count, -1, dtype=np.int64)
         self.step_s: list[float] = []
 
     def _inner(self, tasks: np.ndarray) -> None:
@@ -395,20 +477,29 @@ class LifelongRun:
             if self.errand[i] == self.tasks.offsets[j + 1] - self.tasks.offsets[j]:
                 self.finished += 1
                 self.service.append(t - int(self.pool.reveal_t[j]))
+                self.done_by[j], self.done_t[j] = i, t
                 self.task_of[i] = -1
                 self.errand[i] = 0
                 self.elapsed[i] = 0
                 self.pool.finished(t)
                 self._changed = True
 
+    def _move(self, rows: np.ndarray) -> np.ndarray:
+        """Every agent's next cell under the options' execution (PIBT, or the reference rules)."""
+        if self.opts.execution == "reference":
+            nxt, collided = reference_step(self.pos, self.nbr, self.cache.slab, rows)
+            self.collisions += collided
+            return nxt
+        n = self.pos.shape[0]
+        return self.pibt.step(self.pos, self.cache.slab, rows, elapsed_priorities(self.elapsed),
+                              self.rng.random((n, 5)))
+
     def step(self) -> None:
-        """One step: assign, move (PIBT), check, finish."""
+        """One step: assign, move (PIBT or the reference rules), check, finish."""
         t0 = time.perf_counter()
         self._assign()
         rows, cell = self._targets()
-        n = self.pos.shape[0]
-        nxt = self.pibt.step(self.pos, self.cache.slab, rows, elapsed_priorities(self.elapsed),
-                             self.rng.random((n, 5)))
+        nxt = self._move(rows)
         if self.opts.check_conflicts:
             self.conflicts += count_conflicts(self.pos, nxt, self.nbr)
         self.pos = nxt
@@ -418,15 +509,23 @@ class LifelongRun:
         self._finish(cell)
         self.step_s.append(time.perf_counter() - t0)
 
+    def log(self) -> TaskLog:
+        """Each task's reveal step, finishing agent and finish step so far (copies)."""
+        agent = self.done_by.copy()
+        busy = np.flatnonzero(self.task_of >= 0)
+        agent[self.task_of[busy]] = busy
+        return TaskLog(self.pool.reveal_t.copy(), agent, self.done_t.copy())
+
     def stats(self) -> LifelongStats:
         steps = np.asarray(self.step_s) * 1000 if self.step_s else np.zeros(1)
         return LifelongStats(
-            scheduler=self.opts.scheduler, agents=int(self.pos.shape[0]), task_pool=self.tasks.pool,
+            scheduler=self.opts.scheduler, execution=self.opts.execution, agents=int(self.pos.shape[0]), task_pool=self.tasks.pool,
             horizon=self.t, tasks_finished=self.finished, errands_finished=self.errands,
             throughput=self.finished / max(1, self.t),
             service_mean=float(np.mean(self.service)) if self.service else None,
             service_max=max(self.service) if self.service else None,
             idle_agent_steps=self.idle, reassignments=self.reassignments, conflicts=self.conflicts,
+            collisions=self.collisions,
             fallbacks=self.fallbacks, messages=self.messages, message_rounds=self.message_rounds,
             step_ms_mean=float(steps.mean()), step_ms_max=float(steps.max()), wall_s=float(steps.sum() / 1000),
             fields_computed=self.cache.misses, field_cache=self.cache.describe(), notes=self.tasks.notes,

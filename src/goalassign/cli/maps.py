@@ -94,25 +94,31 @@ def _lifelong_scenario(path: str, team: int | None) -> Scenario:
               help="until-pickup: a task may change hands until its agent reaches its first errand.")
 @click.option("--switch-penalty", type=int_range(0, 10**9), default=1, show_default=True,
               help="With until-pickup: added to the cost of a pair that moves a task or an agent.")
+@click.option("--execution", default="pibt", show_default=True, metavar="pibt|reference",
+              help="pibt: collision-free moves; reference: the paper's move-and-collide rules (collisions counted).")
 @click.option("--seed", type=SEED, default=0, show_default=True, help="Seed of PIBT's tie-breaking.")
 @click.option("--field-cache-mb", type=int_range(1, 1 << 20), default=2048, show_default=True,
               help="Memory for BFS fields (least recently used evicted).")
 @click.option("--json", "as_json", is_flag=True, help="Print the episode's stats as JSON.")
 def lifelong(problem: str, horizon: int, scheduler: str, team: int | None, reassign: str, switch_penalty: int,
-             seed: int, field_cache_mb: int, as_json: bool) -> None:
+             execution: str, seed: int, field_cache_mb: int, as_json: bool) -> None:
     """Run a lifelong task-pool PROBLEM (a LoRR problem .json, or a scenario with meta.lifelong) for
     --horizon steps: free agents get open tasks from the scheduler, every agent takes one collision-free
-    PIBT step per step, a finished task reveals the next one. Prints tasks finished, throughput, service
-    times, idle agent-steps, conflicts (0) and step times.
+    PIBT step per step (or, with --execution reference, one step of the paper's rules), a finished task
+    reveals the next one. Prints tasks finished, throughput, service times, idle agent-steps, conflicts
+    (0 under pibt), collisions and step times.
     """
     import json
 
     from ..lifelong import LifelongOptions, run_lifelong
 
+    try:
+        opts = LifelongOptions(horizon=horizon, scheduler=scheduler, seed=seed,  # type: ignore[arg-type]
+                               field_limit_bytes=field_cache_mb * 2**20, reassign=reassign,  # type: ignore[arg-type]
+                               switch_penalty=switch_penalty, execution=execution)  # type: ignore[arg-type]
+    except ValueError as exc:  # execution mapf (or another name): one line, exit 2
+        raise click.UsageError(str(exc)) from None
     sc = _lifelong_scenario(problem, team)
-    opts = LifelongOptions(horizon=horizon, scheduler=scheduler, seed=seed,  # type: ignore[arg-type]
-                           field_limit_bytes=field_cache_mb * 2**20, reassign=reassign,  # type: ignore[arg-type]
-                           switch_penalty=switch_penalty)
     st = run_lifelong(sc, opts)
     if as_json:
         click.echo(json.dumps(st.to_dict()))
@@ -121,7 +127,7 @@ def lifelong(problem: str, horizon: int, scheduler: str, team: int | None, reass
     click.echo(f"{Path(problem).name}: {st.agents} agents, pool {st.task_pool}, {scheduler}, {horizon} steps: "
                f"{st.tasks_finished} tasks ({st.errands_finished} errands), throughput {st.throughput:.3f}/step, "
                f"service {svc}, idle {st.idle_agent_steps} agent-steps, reassignments {st.reassignments}, "
-               f"conflicts {st.conflicts}, "
+               f"execution {st.execution}, conflicts {st.conflicts}, collisions {st.collisions}, "
                f"step {st.step_ms_mean:.1f} ms mean ({st.step_ms_max:.0f} max)")
     click.echo(st.field_cache, err=True)
     if st.notes:
