@@ -32,7 +32,9 @@ def test_fields_equal_full_bfs_and_the_limit_holds() -> None:
         assert cache.bytes <= cache.limit_bytes and len(cache) <= 5
     assert cache.misses + cache.hits == 60 and cache.evictions == cache.misses - len(cache)
     text = cache.describe()
-    assert limit == 2200 and text.startswith("field cache: 5 fields, 2.0 KiB of 2.1 KiB (20x20 int8, 400 B a field)")
+    assert limit == 2200 and text.startswith(
+        "field cache: 5 fields, 2.0 KiB of 2.1 KiB (limit 2,200 bytes; 20x20 int8, 400 B a field)")
+    assert "60 misses (BFS " in text and cache.bfs_s > 0
     assert f"{cache.evictions} evictions" in text
 
 
@@ -73,7 +75,7 @@ def test_warehouse_fields_cover_only_the_map() -> None:
     far = cache.field(sc.agents[1])
     lb = FieldCache.lower_bound(sc.agents[:1], sc.agents[1:2])[0]
     assert 0 < lb <= int(far[tuple(sc.agents[0])])
-    assert "of 256.0 MiB (140x500 int16, 136.7 KiB a field)" in cache.describe()
+    assert "of 256.0 MiB (limit 268,435,456 bytes; 140x500 int16, 136.7 KiB a field)" in cache.describe()
 
 
 def test_lower_bound_is_a_lower_bound() -> None:

@@ -35,6 +35,8 @@ different components gets a finite bound; only a field says -1.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from .distance import UNREACHABLE, distance_fields, field_dtype
@@ -92,6 +94,8 @@ class FieldCache:
         self.hits = 0
         self.misses = 0
         self.evictions = 0
+        #: Seconds spent computing fields (BFS), over all misses.
+        self.bfs_s = 0.0
 
     @property
     def bytes(self) -> int:
@@ -144,7 +148,9 @@ class FieldCache:
             self.evictions += int((old >= 0).sum())
             self._row_of[old[old >= 0]] = -1
             src = np.stack(np.divmod(missing, self.shape[1]), axis=1)
+            t0 = time.perf_counter()
             self.slab[take] = distance_fields(self.box, src, self.dtype).reshape(missing.size, -1)
+            self.bfs_s += time.perf_counter() - t0
             self._key_of[take] = missing
             self._row_of[missing] = take
             self._used[take] = self._clock
@@ -181,10 +187,12 @@ class FieldCache:
         return np.asarray(d[..., 0] + d[..., 1])
 
     def describe(self) -> str:
-        """One line: fields held, bytes held of the limit, field size, hits, misses, evictions."""
+        """One line: fields held, bytes held of the limit (and in bytes), field size, hits, misses (the fields
+        computed, and their BFS seconds), evictions."""
         return (f"field cache: {len(self)} fields, {human_bytes(self.bytes)} of {human_bytes(self.limit_bytes)} "
-                f"({self.shape[0]}x{self.shape[1]} {self.dtype.name}, {human_bytes(self.field_bytes)} a field), "
-                f"{self.hits} hits, {self.misses} misses, {self.evictions} evictions")
+                f"(limit {self.limit_bytes:,} bytes; {self.shape[0]}x{self.shape[1]} {self.dtype.name}, "
+                f"{human_bytes(self.field_bytes)} a field), {self.hits} hits, {self.misses} misses "
+                f"(BFS {self.bfs_s:.2f} s), {self.evictions} evictions")
 
 
 __all__ = ["DEFAULT_LIMIT_BYTES", "UNREACHABLE", "FieldCache", "human_bytes"]

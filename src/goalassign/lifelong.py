@@ -58,7 +58,9 @@ at every step in which both exist (the free set or the pool changed):
     task of least whole cost (ties: the earlier task).
 ``optimal``
     The bottleneck assignment (least largest cost, ties by least sum:
-    :func:`goalassign.solvers.optimal`), as many pairs as the smaller side.
+    :func:`goalassign.solvers.optimal_sparse`, the bottleneck search of
+    :func:`goalassign.solvers.optimal` with a sparse min-sum matching over the
+    pairs at or below the bottleneck), as many pairs as the smaller side.
 ``min-sum``
     The least total cost (:func:`goalassign.solvers.min_sum`).
 ``auction``, ``cbaa``
@@ -273,10 +275,14 @@ class TaskPool:
 
 
 def _serial(cost: np.ndarray) -> np.ndarray:
-    """Each row in order takes its cheapest column not taken yet (ties: the lowest); -1 when none is left."""
+    """Each row in order takes its cheapest column not taken yet (ties: the lowest); -1 when none is left.
+
+    Works in ``cost``'s own integer type (an int32 matrix of 10,000 x 15,000 is 0.6 GB, not 1.2).
+    """
     a, o = cost.shape
-    big = np.iinfo(np.int64).max
-    work = np.where(cost < 0, big, cost).astype(np.int64)
+    kind = cost.dtype if np.issubdtype(cost.dtype, np.signedinteger) else np.dtype(np.int64)
+    big = np.iinfo(kind).max
+    work = np.where(cost < 0, kind.type(big), cost).astype(kind, copy=False)
     out = np.full(a, -1, dtype=np.int64)
     for i in range(a):
         j = int(np.argmin(work[i]))
@@ -289,9 +295,9 @@ def _serial(cost: np.ndarray) -> np.ndarray:
 
 def _solve(cost: np.ndarray, scheduler: str) -> tuple[np.ndarray, bool]:
     """Column of each row under an exact solver (``optimal`` / ``min-sum``), -1 unmatched; False if it fell back."""
-    from .solvers import min_sum, optimal
+    from .solvers import min_sum, optimal_sparse
 
-    solver = optimal if scheduler == "optimal" else min_sum
+    solver = optimal_sparse if scheduler == "optimal" else min_sum
     rows_first = cost.shape[0] <= cost.shape[1]
     m = cost if rows_first else cost.T
     res = solver(m)
@@ -387,21 +393,31 @@ class LifelongRun:
                 self.inner[j] = -1 if v < 0 or self.inner[j] < 0 else self.inner[j] + v
 
     def _costs(self, free: np.ndarray, open_: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(A, O)`` costs of free agents for open tasks: to the first errand, and the whole chain."""
+        """``(A, O)`` costs of free agents for open tasks: to the first errand, and the whole chain.
+
+        One field per distinct first errand, read at the free agents' cells in chunks of half the cache
+        (so a pool with more distinct first errands than the cache holds is read, at the price of
+        recomputing evicted fields later); int32 where the fields are int8/int16, else int64.
+        """
         self._inner(open_)
+        kind = np.int32 if self.cache.dtype.itemsize <= 2 else np.int64
         firsts = self.tasks.offsets[open_]
         _, one, which = np.unique(self.local_cells[firsts], return_index=True, return_inverse=True)
-        rows = self.cache.rows(self.tasks.cells[firsts[one]])  # one field per distinct first errand
-        near = self.cache.slab[rows[:, None], self.pos[free][None, :]].astype(np.int64)  # (cells, A)
+        cells, at = self.tasks.cells[firsts[one]], self.pos[free][None, :]
+        near = np.empty((one.size, free.size), dtype=kind)  # (distinct first errands, A)
+        chunk = max(1, self.cache.capacity // 2)
+        for c0 in range(0, one.size, chunk):
+            rows = self.cache.rows(cells[c0 : c0 + chunk])
+            near[c0 : c0 + chunk] = self.cache.slab[rows[:, None], at]
         first = near[which.ravel()].T
-        inner = self.inner[open_][None, :]
-        whole = np.where((first < 0) | (inner < 0), UNREACHABLE, first + inner)
+        inner = self.inner[open_].astype(kind)[None, :]
+        whole = np.where((first < 0) | (inner < 0), kind(UNREACHABLE), first + inner)
         return first, whole
 
     def _schedule(self, first: np.ndarray, whole: np.ndarray) -> np.ndarray:
         """The scheduler's task column per agent row, its fallbacks and messages counted."""
         if self.opts.scheduler in ("auction", "cbaa"):
-            col, messages, rounds = protocol_schedule(self.opts.scheduler, whole)
+            col, messages, rounds = protocol_schedule(self.opts.scheduler, whole.astype(np.int64))
             self.messages += messages
             self.message_rounds += rounds
             return col

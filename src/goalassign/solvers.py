@@ -14,6 +14,10 @@ the other way round.
   started from the previous probe; scipy's Hopcroft-Karp took 68 s on one
   tight 2000x2000 threshold graph), then a linear sum assignment (scipy's
   algorithm, compiled here: :func:`_lsa`) on the matrix restricted to the bottleneck.
+* :func:`optimal_sparse` — the same bottleneck and least sum for large matrices: the
+  sum step is a sparse min-sum matching (scipy's LAPJVsp) over the entries at or below
+  the bottleneck; ties among least-sum assignments may fall differently (the lifelong
+  schedulers' ``optimal``).
 * :func:`min_sum` — the Hungarian / LSA assignment (smallest total distance).
 * :func:`brute_force` — all permutations, for ``k <= 8``; the tests' oracle.
 
@@ -21,7 +25,7 @@ A matrix with no complete assignment over finite entries gives
 ``Assignment(feasible=False, ...)`` holding a maximum partial matching, never an
 exception.
 
-numba is imported on first use, scipy never. The linear sum assignment is
+numba is imported on first use, scipy only by :func:`optimal_sparse`. The linear sum assignment is
 ``scipy.optimize.linear_sum_assignment``'s algorithm step for step in integers
 (:func:`_lsa_arrays`, compiled on first use): the same assignment,
 ties included, without the 0.3-0.6 s of importing ``scipy.optimize``. A small
@@ -405,6 +409,91 @@ def optimal(D: np.ndarray) -> Assignment:
     goal_of = _lsa(np.where(allowed, m, np.int64(big)))
     mk, total = assignment_cost(m, goal_of)
     assert mk == t, "bottleneck-restricted LSA left the bottleneck"
+    return Assignment(goal_of, mk, total, True, "optimal")
+
+
+def _edges(unsigned: np.ndarray, top: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rows, columns and values of the entries ``<= top`` of an unsigned view, in row-major order."""
+    rows, cols = np.nonzero(unsigned <= top)
+    return rows.astype(np.int64), cols.astype(np.int64), unsigned[rows, cols].astype(np.int64)
+
+
+def _bottleneck_edges(m: np.ndarray) -> tuple[int, tuple[np.ndarray, np.ndarray, np.ndarray]] | None:
+    """:func:`_bottleneck`'s value (the same search: gallop up from the lower bound, then bisect, each probe a
+    warm-started matching) with the entries at or below it; None if no matching covers every row.
+
+    The gallop's probes read the matrix; the first threshold that covers every row bounds the answer, so its
+    entries are taken out once and the bisection's probes filter that edge list instead of the matrix.
+    """
+    unsigned = m.view(np.dtype(f"u{m.itemsize}"))
+    big = int(np.iinfo(unsigned.dtype).max)
+    row_min = unsigned.min(axis=1)
+    if (row_min == big).any():
+        return None
+    lb = int(row_min.max())
+    if m.shape[0] == m.shape[1]:
+        col_min = unsigned.min(axis=0)
+        if (col_min == big).any():
+            return None
+        lb = max(lb, int(col_min.max()))
+    values = _distinct(m[m != UNREACHABLE])
+    lo, hi = int(np.searchsorted(values, lb)), len(values) - 1
+    warm = np.full(m.shape[1], -1, dtype=np.int64)
+    step, probe = 1, lo
+    while True:
+        trial = warm.copy()
+        if _saturates_rows(unsigned <= int(values[probe]), trial):
+            hi = probe
+            break
+        if probe == hi:
+            return None
+        warm, lo = trial, probe + 1
+        probe = min(hi, probe + step)
+        step *= 2
+    rows, cols, vals = _edges(unsigned, int(values[hi]))
+    augment = _augmenter(m.size)
+    while lo < hi:
+        mid = (lo + hi) // 2
+        keep = vals <= int(values[mid])
+        indptr = np.zeros(m.shape[0] + 1, dtype=np.int64)
+        np.cumsum(np.bincount(rows[keep], minlength=m.shape[0]), out=indptr[1:])
+        trial = warm.copy()
+        if augment(indptr, cols[keep], trial, True):
+            hi = mid
+        else:
+            warm, lo = trial, mid + 1
+    t = int(values[lo])
+    keep = vals <= t
+    return t, (rows[keep], cols[keep], vals[keep])
+
+
+def optimal_sparse(D: np.ndarray) -> Assignment:
+    """:func:`optimal`'s problem for large matrices: the same bottleneck value, and the least sum among the
+    assignments that reach it, by a sparse min-sum matching over the entries at or below the bottleneck.
+
+    The bottleneck search is :func:`_bottleneck`'s; the sum step is scipy's
+    ``min_weight_full_bipartite_matching`` (LAPJVsp) on those entries (each plus one, so that a zero
+    distance is an edge), instead of a dense LSA of the whole matrix: on the warehouse's first
+    2,500 x 3,750 matrix 13 % of the entries are at or below the bottleneck. Makespan and sum equal
+    :func:`optimal`'s; where several assignments have that sum, the one returned may differ. Imports
+    scipy (on first use).
+    """
+    m = _check(D, narrow=True)
+    if m.shape[0] == 0:
+        return Assignment(np.zeros(0, dtype=np.int64), 0, 0, True, "optimal")
+    found = _bottleneck_edges(m)
+    if found is None:
+        return _infeasible(m != UNREACHABLE, "optimal")
+    t, (rows, cols, vals) = found
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import min_weight_full_bipartite_matching
+
+    graph = csr_matrix((vals.astype(np.float64) + 1.0, (rows, cols)), shape=m.shape)
+    r, c = min_weight_full_bipartite_matching(graph)
+    goal_of = np.full(m.shape[0], -1, dtype=np.int64)
+    goal_of[r] = c
+    mk, total = assignment_cost(m, goal_of)
+    assert mk == t and (goal_of >= 0).all(), "the sparse matching left the bottleneck"
     return Assignment(goal_of, mk, total, True, "optimal")
 
 
