@@ -62,12 +62,16 @@ TEST_PROBLEMS = [ROOT / "tests" / "data" / "lorr" / d for d in (
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--part", choices=["dynamic", "pibt", "fields", "lorr"], default="dynamic")
+    parser.add_argument("--part", choices=["dynamic", "pibt", "fields", "lorr", "big"], default="dynamic")
     parser.add_argument("--worlds", type=int, default=100, help="dynamic: number of worlds")
     parser.add_argument("--problem", type=Path, action="append", help="lorr: a LoRR problem (repeatable)")
     parser.add_argument("--schedulers", default="lorr-greedy,optimal", help="lorr: comma-separated schedulers")
     parser.add_argument("--horizon", type=int, default=1000, help="lorr: steps per episode")
     parser.add_argument("--team", type=int, default=None, help="lorr: the first K agents instead of teamSize")
+    parser.add_argument("--robots", type=int, default=10_000, help="big: robots")
+    parser.add_argument("--side", type=int, default=1600, help="big: the map's side")
+    parser.add_argument("--steps", type=int, default=200, help="big: steps")
+    parser.add_argument("--cache-gib", type=float, default=4.0, help="big: the field cache's limit, GiB")
     args = parser.parse_args()
     print(f"{cpu_model()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}")
     if args.part == "dynamic":
@@ -76,6 +80,8 @@ def main() -> None:
         pibt_step_time()
     elif args.part == "fields":
         field_cache()
+    elif args.part == "big":
+        big(args.side, args.robots, args.steps, int(args.cache_gib * 2**30))
     else:
         lorr(args.problem or [*TEST_PROBLEMS, WAREHOUSE], args.schedulers.split(","), args.horizon, args.team)
     print(f"load after: {os.getloadavg()[0]:.2f}")
@@ -114,6 +120,75 @@ def lorr(problems: list[Path], schedulers: list[str], horizon: int, team: int | 
                 res = run_strategy(sc, StrategySpec(policy=policy, execution=execution, max_steps=1000))
                 print(f"    one-shot goals ({sc.k}), {policy}, execution {execution}: makespan {res.makespan}, "
                       f"failed {res.failed}, static {res.static_makespan}, optimal {res.optimal_makespan}")
+
+
+def big_problem(side: int, robots: int, seed: int = 0, endpoints: int = 256) -> Any:
+    """A synthetic sortation warehouse (module docstring, ``--part big``): the scenario, with its task list.
+
+    Shelves are 1 x 5 blocks in a lattice of period 3 rows x 8 columns (aisles of two rows between shelf
+    rows, gaps of three columns between shelves), with a 4-cell cross aisle every 160 rows and columns and
+    each shelf kept with probability 0.9 (seeded). ``endpoints`` free cells drawn at random are the stations,
+    half emitters and half service points; a task is an emitter then one of the 8 service points nearest
+    it (Manhattan), as a parcel goes from an emitter to a nearby chute. Robots start on distinct free cells
+    that are not stations; the pool is 1.5 x the team, and the list holds pool + team tasks.
+    """
+    import numpy as np
+
+    from goalassign.tasks import TaskSet, with_tasks
+    from goalassign.world import Scenario
+
+    rng = np.random.default_rng(seed)
+    r, c = np.arange(side), np.arange(side)
+    shelf_row = (r % 3 == 0) & (r >= 3) & (r < side - 3) & (r % 160 >= 4)
+    shelf_col = ((c - 4) % 8 < 5) & (c >= 4) & (c < side - 8) & (c % 160 >= 4)
+    keep = rng.random((side // 3 + 1, side // 8 + 1)) < 0.9
+    blocked = shelf_row[:, None] & shelf_col[None, :] & keep[(r // 3)[:, None], ((c - 4) // 8)[None, :]]
+    free = np.flatnonzero(~blocked.ravel())
+    picked = rng.choice(free, size=endpoints + robots, replace=False)
+    stations = np.stack(np.divmod(picked[:endpoints], side), axis=1)
+    agents = np.stack(np.divmod(picked[endpoints:], side), axis=1)
+    emit, serve = stations[: endpoints // 2], stations[endpoints // 2 :]
+    near = np.argsort(np.abs(emit[:, None, :] - serve[None, :, :]).sum(axis=2), axis=1, kind="stable")[:, :8]
+    pool = robots * 3 // 2
+    count = pool + robots
+    e = rng.integers(0, len(emit), size=count)
+    s = near[e, rng.integers(0, 8, size=count)]
+    tasks = TaskSet.from_tasks(np.stack([emit[e], serve[s]], axis=1).tolist(), pool=pool)
+    sc = Scenario(side, agents, np.zeros((0, 2), dtype=np.int64), blocked, name=f"sortation-{side}-{robots}")
+    return with_tasks(sc, tasks), tasks, int(free.size)
+
+
+def big(side: int, robots: int, steps: int, cache_bytes: int) -> None:
+    """``--part big``: lorr-greedy with PIBT on :func:`big_problem`, conflicts counted every step."""
+    import numpy as np
+
+    from goalassign.lifelong import LifelongOptions, LifelongRun
+
+    t0 = time.perf_counter()
+    sc, tasks, n_free = big_problem(side, robots)
+    build_s = time.perf_counter() - t0
+    print(f"map {side}x{side}: {n_free:,} free cells, {robots:,} robots, {tasks.count:,} tasks of 2 errands "
+          f"({len(np.unique(tasks.cells, axis=0))} distinct errand cells), pool {tasks.pool:,}; built in "
+          f"{build_s:.1f} s, peak {_peak_mb():.0f} MB")
+    t0 = time.perf_counter()
+    run = LifelongRun(sc, LifelongOptions(horizon=steps, scheduler="lorr-greedy", field_limit_bytes=cache_bytes),
+                      tasks)
+    setup_s = time.perf_counter() - t0
+    conflicts = []
+    for _ in range(steps):
+        before = run.conflicts
+        run.step()
+        conflicts.append(run.conflicts - before)
+    st = run.stats()
+    total = setup_s + st.wall_s
+    print(f"set-up {setup_s:.1f} s; {steps} steps in {st.wall_s:.1f} s (first {run.step_s[0]:.1f} s, then "
+          f"{1000 * float(np.mean(run.step_s[1:])):.1f} ms mean, {1000 * max(run.step_s[1:]):.0f} ms max); "
+          f"run {total:.1f} s; peak {_peak_mb():.0f} MB")
+    print(f"conflicts {st.conflicts} (checked on each of {len(conflicts)} steps, largest {max(conflicts)}); "
+          f"tasks finished {st.tasks_finished}, errands {st.errands_finished}, idle agent-steps "
+          f"{st.idle_agent_steps}")
+    print(f"{st.field_cache}; cache limit {run.cache.limit_bytes:,} bytes = {run.cache.capacity} fields of "
+          f"{run.cache.field_bytes:,} bytes")
 
 
 def _warehouse_targets() -> tuple[Any, Any, Any, Any]:

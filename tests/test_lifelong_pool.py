@@ -243,3 +243,21 @@ def test_auction_and_cbaa_on_matrices() -> None:
             if name == "auction":  # Bertsekas' auction with these epsilons is exactly min-sum
                 total = int(whole[np.flatnonzero(col >= 0), got].sum())
                 assert total == min_sum(whole if a <= o else whole.T).sum_of_costs
+
+
+def test_count_conflicts_equals_a_plain_count() -> None:
+    rng = np.random.default_rng(4)
+    nbr = neighbour_table(rng.random((6, 6)) < 0.2)
+    free = np.flatnonzero((nbr >= 0).any(axis=1))
+    for _ in range(300):
+        n = int(rng.integers(1, min(12, free.size)))
+        pos = rng.choice(free, size=n, replace=False)
+        options = [[int(p), *[int(v) for v in nbr[p] if v >= 0]] for p in pos.tolist()]
+        nxt = np.array([o[int(rng.integers(0, len(o)))] for o in options])
+        if rng.random() < 0.2:
+            nxt[int(rng.integers(0, n))] = int(rng.choice(free))  # now and then a jump
+        p, q = pos.tolist(), nxt.tolist()
+        vertex = n - len(set(q))
+        swaps = sum(1 for i in range(n) for j in range(i + 1, n) if q[i] == p[j] and q[j] == p[i])
+        illegal = sum(1 for a, b in zip(p, q, strict=True) if a != b and b not in nbr[a].tolist())
+        assert count_conflicts(pos, nxt, nbr) == vertex + swaps + illegal

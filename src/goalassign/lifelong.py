@@ -197,16 +197,17 @@ class TaskLog:
 def count_conflicts(pos: np.ndarray, nxt: np.ndarray, nbr: np.ndarray) -> int:
     """Vertex conflicts + swaps + moves that are neither a stay nor to a neighbour, of one step.
 
-    ``pos`` and ``nxt`` are flat cells of the graph whose neighbour table is ``nbr``.
+    ``pos`` and ``nxt`` are flat cells of the graph whose neighbour table is ``nbr``. Sorting, not per-cell
+    arrays: O(n log n) for n agents whatever the map's size (a 2.5-million-cell map, 10,000 agents).
     """
     n = pos.shape[0]
-    vertex = n - int(np.count_nonzero(np.bincount(nxt, minlength=nbr.shape[0])))
+    vertex = n - int(np.unique(nxt).size)
     moved = np.flatnonzero(nxt != pos)
     legal = (nbr[pos[moved]] == nxt[moved, None]).any(axis=1)
-    at = np.full(nbr.shape[0], -1, dtype=np.int64)
-    at[pos] = np.arange(n)
-    j = at[nxt[moved]]
-    swaps = int(((j >= 0) & (j != moved) & (nxt[np.maximum(j, 0)] == pos[moved])).sum())
+    order = np.argsort(pos, kind="stable")
+    k = np.searchsorted(pos[order], nxt[moved], side="right") - 1  # the last agent on the cell moved into
+    j = order[np.maximum(k, 0)]
+    swaps = int(((k >= 0) & (pos[j] == nxt[moved]) & (j != moved) & (nxt[j] == pos[moved])).sum())
     return int(vertex + swaps // 2 + int((~legal).sum()))
 
 
