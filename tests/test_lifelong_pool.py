@@ -17,6 +17,7 @@ from goalassign.lifelong import (
     protocol_schedule,
     run_lifelong,
     schedule,
+    serial_grouped,
 )
 from goalassign.lorr import load_lorr
 from goalassign.pibt import neighbour_table
@@ -261,3 +262,18 @@ def test_count_conflicts_equals_a_plain_count() -> None:
         swaps = sum(1 for i in range(n) for j in range(i + 1, n) if q[i] == p[j] and q[j] == p[i])
         illegal = sum(1 for a, b in zip(p, q, strict=True) if a != b and b not in nbr[a].tolist())
         assert count_conflicts(pos, nxt, nbr) == vertex + swaps + illegal
+
+
+def test_serial_by_groups_equals_serial_on_the_matrix() -> None:
+    rng = np.random.default_rng(11)
+    for _ in range(400):
+        g, a, o = int(rng.integers(1, 6)), int(rng.integers(1, 9)), int(rng.integers(1, 12))
+        near = rng.integers(0, 6, size=(g, a))
+        near[rng.random((g, a)) < 0.15] = -1
+        group = rng.integers(0, g, size=o)
+        inner = rng.integers(0, 4, size=o)
+        inner[rng.random(o) < 0.15] = -1
+        first = near[group].T
+        whole = np.where((first < 0) | (inner[None, :] < 0), -1, first + inner[None, :])
+        assert serial_grouped(near, group, inner).tolist() == schedule("lorr-greedy", first, whole)[0].tolist()
+        assert serial_grouped(near, group, 0 * inner).tolist() == schedule("greedy", first, whole)[0].tolist()

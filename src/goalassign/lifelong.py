@@ -294,6 +294,46 @@ def _serial(cost: np.ndarray) -> np.ndarray:
     return out
 
 
+def serial_grouped(near: np.ndarray, group: np.ndarray, inner: np.ndarray) -> np.ndarray:
+    """:func:`_serial` of the ``(A, O)`` matrix ``near[group].T + inner`` without building it.
+
+    ``near``: ``(G, A)`` cost of each agent to each of ``G`` groups (the distinct first errands), -1
+    unreachable; ``group``: ``(O,)`` the group of each column (task); ``inner``: ``(O,)`` each column's
+    added cost, -1 unreachable (a column unreachable when either is). Columns of one group differ only by
+    ``inner``, so each row needs only every group's cheapest column not taken yet (least ``inner``, then the
+    lowest index): O(A x G) instead of O(A x O); ties fall as in :func:`_serial` (the lowest column).
+    """
+    g_count, a_count = near.shape
+    o_count = group.shape[0]
+    none = np.int64(1) << 61  # "no column" / "unreachable": any sum of two real costs is below it
+    cols = np.lexsort((np.arange(o_count), inner, group))  # by group, then inner, then index
+    cols = cols[inner[cols] >= 0]
+    starts = np.searchsorted(group[cols], np.arange(g_count + 1))
+    ptr, ends = starts[:-1].copy(), starts[1:]
+    inner64 = inner.astype(np.int64)
+    has = ptr < ends
+    first_col = cols[np.where(has, ptr, 0)] if cols.size else np.zeros(g_count, dtype=np.int64)
+    best_col = np.where(has, first_col, none)
+    best_inner = np.where(has, inner64[first_col], none)
+    costs = np.where(near < 0, none, near).astype(np.int64).T  # (A, G)
+    out = np.full(a_count, -1, dtype=np.int64)
+    for a in range(a_count):
+        tot = costs[a] + best_inner
+        low = tot.min()
+        if low >= none:
+            continue
+        tied = np.flatnonzero(tot == low)
+        g = int(tied[np.argmin(best_col[tied])]) if tied.size > 1 else int(tied[0])
+        out[a] = best_col[g]
+        ptr[g] += 1
+        if ptr[g] < ends[g]:
+            c = int(cols[ptr[g]])
+            best_col[g], best_inner[g] = c, inner64[c]
+        else:
+            best_col[g] = best_inner[g] = none
+    return out
+
+
 def _solve(cost: np.ndarray, scheduler: str) -> tuple[np.ndarray, bool]:
     """Column of each row under an exact solver (``optimal`` / ``min-sum``), -1 unmatched; False if it fell back."""
     from .solvers import min_sum, optimal_sparse
@@ -393,26 +433,32 @@ class LifelongRun:
             for j, v in zip(part[:, 2].tolist(), d.tolist(), strict=True):
                 self.inner[j] = -1 if v < 0 or self.inner[j] < 0 else self.inner[j] + v
 
-    def _costs(self, free: np.ndarray, open_: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(A, O)`` costs of free agents for open tasks: to the first errand, and the whole chain.
+    def _near(self, free: np.ndarray, open_: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Costs of free agents to the distinct first errands of open tasks, and each task's group and inner.
 
-        One field per distinct first errand, read at the free agents' cells in chunks of half the cache
-        (so a pool with more distinct first errands than the cache holds is read, at the price of
-        recomputing evicted fields later); int32 where the fields are int8/int16, else int64.
+        ``(G, A)`` distances to the ``G`` distinct first errands, the ``(O,)`` group of each open task and its
+        ``(O,)`` inner length (-1 unreachable). One field per distinct first errand, read at the free agents'
+        cells in chunks of half the cache (so a pool with more distinct first errands than the cache holds
+        is read, at the price of recomputing evicted fields later); int32 where the fields are int8/int16,
+        else int64.
         """
         self._inner(open_)
         kind = np.int32 if self.cache.dtype.itemsize <= 2 else np.int64
         firsts = self.tasks.offsets[open_]
         _, one, which = np.unique(self.local_cells[firsts], return_index=True, return_inverse=True)
         cells, at = self.tasks.cells[firsts[one]], self.pos[free][None, :]
-        near = np.empty((one.size, free.size), dtype=kind)  # (distinct first errands, A)
+        near = np.empty((one.size, free.size), dtype=kind)
         chunk = max(1, self.cache.capacity // 2)
         for c0 in range(0, one.size, chunk):
             rows = self.cache.rows(cells[c0 : c0 + chunk])
             near[c0 : c0 + chunk] = self.cache.slab[rows[:, None], at]
-        first = near[which.ravel()].T
-        inner = self.inner[open_].astype(kind)[None, :]
-        whole = np.where((first < 0) | (inner < 0), kind(UNREACHABLE), first + inner)
+        return near, which.ravel().astype(np.int64), self.inner[open_].astype(kind)
+
+    def _costs(self, free: np.ndarray, open_: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(A, O)`` costs of free agents for open tasks: to the first errand, and the whole chain."""
+        near, which, inner = self._near(free, open_)
+        first = near[which].T
+        whole = np.where((first < 0) | (inner[None, :] < 0), near.dtype.type(UNREACHABLE), first + inner[None, :])
         return first, whole
 
     def _schedule(self, first: np.ndarray, whole: np.ndarray) -> np.ndarray:
@@ -464,8 +510,11 @@ class LifelongRun:
         open_ = self.pool.open_tasks()
         if free.size == 0 or open_.size == 0:
             return
-        first, whole = self._costs(free, open_)
-        col = self._schedule(first, whole)
+        if self.opts.scheduler in ("greedy", "lorr-greedy"):  # serial: by groups, no (A, O) matrix
+            near, which, inner = self._near(free, open_)
+            col = serial_grouped(near, which, inner if self.opts.scheduler == "lorr-greedy" else 0 * inner)
+        else:
+            col = self._schedule(*self._costs(free, open_))
         got = col >= 0
         agents, tasks = free[got], open_[col[got]]
         self.task_of[agents] = tasks
