@@ -35,11 +35,11 @@ from goalassign.execution import EpisodeResult, run_episode
 from goalassign.experiment import Store
 from goalassign.llm.callrecord import ModelCall
 from goalassign.policies.llm import LLMPolicy, LLMRequestError
-from goalassign.records import EpisodeRecord
+from goalassign.records import CallRecord, EpisodeRecord
 from goalassign.runtime import Runtime
 from goalassign.spec import StrategySpec
 from goalassign.vocab import CALL_KINDS
-from goalassign.world import Scenario
+from goalassign.world import Scenario, goal_label
 from logprob_server import logprob_completion
 from oracles import greedy_order, read_table
 from storehelp import open_run
@@ -272,6 +272,40 @@ def test_every_kind_of_call_is_recorded_and_stored_as_before(server: AllKinds, t
     assert sorted(got) == sorted(want)
     for name in want:
         assert got[name] == want[name], name
+
+
+def test_an_agent_has_one_number_in_every_record(server: AllKinds, tmp_path: Path) -> None:
+    """Agents are numbered the same way in every in-memory record: a ranking call's ``ModelCall.agent``,
+    its ``CallRecord.agent`` and the ``StepRecord.agents`` entry of the step it ranked for are the same
+    0-based agent; the stored forms (the ``calls`` row, the record's JSON) and the prompt give ``agent + 1``."""
+    spec = StrategySpec(policy="llm", base_url=server.url, model="scripted", template="compact",
+                        ranking="every-step", navigation="llm", max_retries=0, concurrency=1, timeout=10.0)
+    policy = LLMPolicy(spec, Runtime(use_cache=False), backoff=0.01)
+    try:
+        res = run_episode(world(), policy, max_steps=12, seed=5, strategy="LLM kinds", ranking="every-step",
+                          navigation="llm", record_steps=True)
+    finally:
+        policy.close()
+    ranks = [c for c in res.calls if c.kind == "rank"]
+    steps = {s.t: s for s in res.step_records}
+    # One ranking call per agent ranked at each step, and nothing else.
+    assert sorted((c.step, c.agent) for c in ranks) == sorted((s.t, a) for s in steps.values() for a in s.agents)
+    assert len(steps) > 1 and {c.agent for c in ranks} == {0, 1}
+    for c in ranks:
+        step = steps[c.step]
+        j = step.agents.index(c.agent)
+        assert tuple(goal_label(g) for g in step.rankings[j]) == c.ranking and step.status[j] == c.status
+        r, col = step.positions[j]
+        assert f"You are agent {c.agent + 1}, at ({r}, {col})." in c.messages[0]["content"]
+        assert step.to_row()["rankings"][str(c.agent + 1)] == list(c.ranking)
+    moves = [c for c in res.calls if c.kind == "move"]
+    assert moves and all(f"You are agent {c.agent + 1}, at " in c.messages[0]["content"] for c in moves)
+    typed = [CallRecord.from_policy(c, world="kinds", strategy="LLM kinds", trial=0, seq=i)
+             for i, c in enumerate(res.calls)]
+    assert [(c.agent, c.step) for c in typed] == [(c.agent, c.step) for c in res.calls]
+    rows = _store_rows(tmp_path, res)
+    assert [(r["seq"], r["agent"], r["t"]) for r in rows] == [(i, c.agent + 1, c.step) for i, c in enumerate(res.calls)]
+    assert [r["record"]["agent"] for r in rows] == [c.agent + 1 for c in res.calls]
 
 
 if __name__ == "__main__" and "--capture" in sys.argv:

@@ -115,7 +115,9 @@ def run(server: FaultServer, tmp: Path, k: int = 2, runtime: Runtime | None = No
 
 
 def by_agent(res: Any) -> dict[int, ModelCall]:
-    return {c.agent: c for c in res.calls}
+    """The episode's call records by agent number from 1, as the prompts and the server's scripts number
+    them (a record's ``agent`` is 0-based)."""
+    return {c.agent + 1: c for c in res.calls}
 
 
 def test_429_with_retry_after_and_5xx_are_retried(server: FaultServer, tmp_path: Path) -> None:
@@ -267,7 +269,7 @@ def test_concurrency_caps_requests_in_flight(server: FaultServer, tmp_path: Path
     res = run(server, tmp_path, k=3, concurrency=cap)
     assert server.max_in_flight == cap  # cap 2: two requests were in flight at once (no timing needed)
     assert res.stats["calls"] == 3
-    assert [c.agent for c in res.calls] == [1, 2, 3]  # records in agent order
+    assert [c.agent for c in res.calls] == [0, 1, 2]  # records in agent order
 
 
 def test_records_cache_and_no_secret(server: FaultServer, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -355,7 +357,7 @@ def test_every_step_prompts_carry_memory_and_previous_targets(server: FaultServe
     finally:
         policy.close()
     assert not res.failed and res.stats["calls"] == len(res.calls) > 2
-    later = [c for c in res.calls if c.step == 1 and c.agent == 1][0]
+    later = [c for c in res.calls if c.step == 1 and c.agent == 0][0]  # agent 1
     text = later.messages[0]["content"]
     assert "Goals the other agents have committed to: agent 2 -> " in text
     assert "Your last moves (up to five): " in text and " from (0, 0) to " in text  # direction, from, to
@@ -371,7 +373,7 @@ def test_two_round_protocol_shows_provisional_choices(server: FaultServer, tmp_p
         res = run_episode(world(2), policy, ranking="once", protocol="two-round", max_steps=30)
     finally:
         policy.close()
-    assert [(c.agent, c.round) for c in res.calls] == [(1, 1), (2, 1), (1, 2), (2, 2)]
+    assert [(c.agent, c.round) for c in res.calls] == [(0, 1), (1, 1), (0, 2), (1, 2)]
     r2 = res.calls[2].messages[0]["content"]
     assert "(round 2)" in r2 and "provisional first-round choices: agent 2 -> B" in r2
     assert "provisional" not in res.calls[0].messages[0]["content"]

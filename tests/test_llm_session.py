@@ -112,8 +112,8 @@ def test_one_call_is_asked_once_then_answered_by_the_cache(server: CountingServe
         messages = [{"role": "user", "content": "say hello"}]
         params = {"kind": "message", "temperature": 0.0, "seed": 5, "max_tokens": 8}
         assert call.cache_key == cache_key(ident, params, messages)  # no scope: the strategy's own key
-        assert (call.kind, call.agent, call.step, call.response, call.cache_hit) == ("message", 2, 2, "hello", False)
-        assert call.index == 1 and dict(call.parameters) == params
+        assert (call.kind, call.agent, call.step, call.response, call.cache_hit) == ("message", 1, 2, "hello", False)
+        assert call.to_record()["agent"] == 2 and dict(call.parameters) == params  # stored: the number from 1
         again, hit = ask(s)
         assert again is not None and again.text == "hello" and hit.cache_hit and hit.latency_s == 0.0
         assert server.count == 1  # the cache answered

@@ -211,7 +211,7 @@ def test_garbage_and_illegal_moves_become_counted_stays(navigator: Navigator) ->
         [(0, 0), (0, 0), (1, 0), (1, 0), (1, 0), (0, 0), (0, 1), (0, 1), (0, 2)],
         [(2, 0), (2, 0), (2, 0), (2, 0), (2, 1), (2, 2)],
     ]
-    moves = {(c.agent, c.step): c for c in res.calls if c.kind == "move"}
+    moves = {(c.agent + 1, c.step): c for c in res.calls if c.kind == "move"}  # by agent number, as the script
     invalid = sorted(k for k, c in moves.items() if c.status == "invalid_move")
     assert invalid == [(1, 0), (1, 2), (1, 3), (2, 0), (2, 2)]
     assert moves[(1, 3)].move is None and moves[(1, 3)].notes == ("unparsable move",)

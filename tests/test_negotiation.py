@@ -153,5 +153,5 @@ def test_embedded_model_negotiates_and_its_messages_reach_the_ranking_prompt(tmp
     for call in rankings:
         prompt = call.messages[0]["content"]
         for m in messages:
-            assert f"round 1, agent {m.agent}: {m.response}" in prompt
+            assert f"round 1, agent {m.agent + 1}: {m.response}" in prompt
         assert prompt.endswith("your first choice is goal")

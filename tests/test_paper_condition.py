@@ -185,7 +185,7 @@ class Replay:
             for lab in raw:
                 if lab in free and lab not in kept:
                     kept.append(lab)
-            call = self.recorded[(t, i + 1)]
+            call = self.recorded[(t, i)]
             if not kept:  # the reference's random.choice: take the goal the episode recorded
                 assert call.status == "fallback" and len(call.ranking) == 1 and call.ranking[0] in free, call
                 kept = list(call.ranking)

@@ -84,8 +84,8 @@ def test_episode_record_is_plain_and_matches_every_output(tmp_path: Path) -> Non
     assert tuple(StepRecord.from_row(s) for s in ep["steps"]) == rec.steps
 
 
-def test_call_records_read_the_typed_record_and_number_agents_from_one(tmp_path: Path) -> None:
-    head = ModelCall(kind="rank", world="w1", trial=0, strategy="LLM", fingerprint="f", agent=2, step=4, round=1,
+def test_call_records_read_the_typed_record_and_store_agent_numbers_from_one(tmp_path: Path) -> None:
+    head = ModelCall(kind="rank", world="w1", trial=0, strategy="LLM", fingerprint="f", agent=1, step=4, round=1,
                      backend="openai", parameters={"temperature": 0.0}, messages=({"role": "user", "content": "rank"},),
                      template="compact", template_sha="abc")
     reply = Reply(text='{"ranking": ["B", "A"]}', prompt_tokens=100, completion_tokens=20, model="gpt-4.1-2025",
@@ -166,4 +166,4 @@ def test_an_llm_episode_in_its_dict_form_keeps_its_call_records() -> None:
     assert via_dict.calls == direct.calls
     assert [c.record for c in direct.calls] == [c.to_record() for c in res.calls]
     assert [(c.seq, c.agent, c.step, c.status) for c in direct.calls] == \
-        [(i, c.agent - 1, c.step, c.status) for i, c in enumerate(res.calls)]
+        [(i, c.agent, c.step, c.status) for i, c in enumerate(res.calls)]

@@ -203,10 +203,10 @@ class CallRecord:
 
     @classmethod
     def from_policy(cls, call: ModelCall, *, world: str, strategy: str, trial: int, seq: int) -> CallRecord:
-        """From one typed record of :meth:`goalassign.policies.base.Policy.records` (its ``agent`` is a
-        number from 1); ``record`` is its :meth:`~goalassign.llm.callrecord.ModelCall.to_record`."""
+        """From one typed record of :meth:`goalassign.policies.base.Policy.records` (its ``agent`` is
+        0-based, as here); ``record`` is its :meth:`~goalassign.llm.callrecord.ModelCall.to_record`."""
         return cls(
-            world=world, strategy=strategy, trial=trial, seq=seq, step=call.step, agent=call.index,
+            world=world, strategy=strategy, trial=trial, seq=seq, step=call.step, agent=call.agent,
             model=call.model, status=call.status, cached=call.cache_hit, prompt_tokens=call.prompt_tokens,
             completion_tokens=call.completion_tokens, cost_usd=None, latency_s=call.latency_s,
             record=plain(call.to_record()),
@@ -216,8 +216,9 @@ class CallRecord:
     def from_json(cls, record: Mapping[str, Any], *, world: str, strategy: str, trial: int,
                   seq: int) -> CallRecord:
         """From a call's record as plain JSON data (:meth:`ModelCall.to_record`'s keys ``step``, ``agent``
-        (a number from 1), ``model``, ``status``, ``cache_hit``, ``prompt_tokens``, ``completion_tokens``,
-        ``cost_usd``, ``latency_s``; any may be missing), as :meth:`EpisodeRecord.from_dict` gets them."""
+        (the stored number, from 1; made 0-based here), ``model``, ``status``, ``cache_hit``,
+        ``prompt_tokens``, ``completion_tokens``, ``cost_usd``, ``latency_s``; any may be missing), as
+        :meth:`EpisodeRecord.from_dict` gets them."""
         rec = plain(dict(record))
         agent = _int(rec.get("agent"))
         cached = rec.get("cache_hit")

@@ -19,7 +19,7 @@ model asked), :meth:`ModelCall.answered` (what the cached completion gave),
 and of the results store's ``calls.record`` column, with the keys these have
 always had (stores written before the records were typed read the same).
 Keys every record has: ``world``, ``trial``, ``strategy``, ``fingerprint``,
-``agent`` (a number from 1), ``step``, ``round``, ``backend``,
+``agent`` (the agent's number, from 1: the record's ``agent + 1``), ``step``, ``round``, ``backend``,
 ``parameters``, ``messages``, ``response``, ``status``, ``error``,
 ``prompt_tokens``, ``completion_tokens``, ``latency_s``, ``retries``,
 ``cache_hit``. The others, by kind:
@@ -78,8 +78,8 @@ class ModelCall:
     trial: int
     strategy: str
     fingerprint: str
-    #: The agent's number, from 1: the record's public form (:attr:`index` is the 0-based agent the
-    #: code reasons with, as everywhere else).
+    #: The agent, 0-based, as in every in-memory record (:class:`goalassign.records.CallRecord`,
+    #: ``StepRecord.agents``); the stored and shown forms number it from 1 (:meth:`to_record`).
     agent: int
     #: The timestep the call was asked at.
     step: int
@@ -125,11 +125,6 @@ class ModelCall:
     #: Move calls: the parsed move (None: unparsable) and whether it was legal.
     move: str | None = None
     legal: bool | None = None
-
-    @property
-    def index(self) -> int:
-        """The agent, 0-based (the code's convention; :attr:`agent` is its public number)."""
-        return self.agent - 1
 
     # ------------------------------------------------------------------ builders
 
@@ -188,7 +183,7 @@ class ModelCall:
         if kind in ("move", "message"):
             out["kind"] = kind
         out.update(world=self.world, trial=self.trial, strategy=self.strategy, fingerprint=self.fingerprint,
-                   agent=self.agent, step=self.step, round=self.round)
+                   agent=self.agent + 1, step=self.step, round=self.round)
         if self.template is not None:
             out.update(template=self.template, template_sha=self.template_sha)
         out["backend"] = self.backend

@@ -196,7 +196,7 @@ class ModelSession:
         """The head of one call's record (who asked what); ``agent`` 0-based."""
         ctx = self.ctx
         return ModelCall(kind=kind, world=ctx.world_id if ctx else "", trial=ctx.trial if ctx else 0,
-                         strategy=self.strategy, fingerprint=self.fingerprint, agent=agent + 1,
+                         strategy=self.strategy, fingerprint=self.fingerprint, agent=agent,
                          step=step, round=round, backend=self.backend_name, parameters=dict(parameters),
                          messages=tuple(messages), template=None if template is None else template.name,
                          template_sha=None if template is None else template.sha)
@@ -274,5 +274,5 @@ class ModelSession:
             first = failed[0]
             if error_text is not None:
                 raise LLMRequestError(error_text(first, len(failed)))
-            raise LLMRequestError(f"{len(failed)} {what}(s) failed at t={first.step} (agent {first.agent}, "
+            raise LLMRequestError(f"{len(failed)} {what}(s) failed at t={first.step} (agent {first.agent + 1}, "
                                   f"{self.backend_name}): {first.error}")

@@ -270,7 +270,7 @@ class LLMPolicy(Policy):
             message, call = ask_message(self.session, view, self.options, temperature=self.temperature,
                                         round=round, rounds=rounds, cap=message_tokens)
             self.session.settle([call], error_text=lambda c, _n: f"message request failed at t={c.step} "
-                                f"(agent {c.agent}, round {round}): {c.error}")
+                                f"(agent {c.agent + 1}, round {round}): {c.error}")
             out.append(message)
         return out
 
