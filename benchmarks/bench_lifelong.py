@@ -11,9 +11,10 @@ idle agent-steps, conflicts, the mean and largest step time, the run's seconds
 and the process's peak memory so far (run one problem and one scheduler per
 call for a clean peak). Without ``--problem`` it runs the three test problems
 (maze 40, random 400, room 150 robots) and the warehouse (2,500 robots); the
-maze problem also runs its one-shot goals (``goalassign.lorr``) under the paper's
-reference rules (greedy, optimal) and under execution ``pibt`` (optimal), with a
-1,000-step limit. The first step of a run computes the fields of every revealed
+maze problem also runs each scheduler's task pool under execution ``reference``
+(the paper's rules: collisions counted, free robots off the board) and its
+one-shot goals (``goalassign.lorr``) under the paper's reference rules (greedy,
+optimal) and under execution ``pibt`` (optimal), with a 1,000-step limit. The first step of a run computes the fields of every revealed
 task (the warehouse: about 3,800 BFS fields) and, for optimal, solves the
 2,500 x 3,750 bottleneck assignment; it is counted in the mean.
 
@@ -24,6 +25,14 @@ heading for the first errand of its first task: this project's compiled kernel
 
 ``--part fields`` times the field cache on the warehouse map: the 352 distinct
 first errands, then 1,000 later errands, with the bytes held.
+
+``--part big`` builds a seeded sortation warehouse (:func:`big_problem`: 1,600 x
+1,600, 2.1 million free cells, 256 stations), puts 10,000 robots on it (``--robots``,
+``--side``), and runs ``--steps`` (200) lorr-greedy PIBT steps with a field cache of
+``--cache-gib`` (4 GiB), counting conflicts on every step; it prints the seconds
+(set-up, first step, the others), the peak resident memory (``getrusage``), the
+conflicts, the tasks finished, and the field cache's line (limit in bytes, fields
+computed and evicted, BFS seconds).
 
 ``--part dynamic``: greedy, rank every step, reference execution (goalassign.dynamic), on the
 worlds of seed 0:
@@ -98,20 +107,24 @@ def lorr(problems: list[Path], schedulers: list[str], horizon: int, team: int | 
     from goalassign.lifelong import LifelongOptions, run_lifelong
     from goalassign.lorr import load_lorr
 
-    print(f"{'problem':28s} {'robots':>6s} {'pool':>5s} {'scheduler':11s} {'H':>5s} {'tasks':>6s} {'errands':>7s} "
-          f"{'thr/step':>8s} {'svc mean':>8s} {'svc max':>7s} {'idle':>7s} {'confl':>5s} {'ms mean':>7s} "
-          f"{'ms max':>8s} {'run s':>6s} {'peak MB':>7s}")
+    print(f"{'problem':28s} {'robots':>6s} {'pool':>5s} {'scheduler':11s} {'exec':9s} {'H':>5s} {'tasks':>6s} "
+          f"{'errands':>7s} {'thr/step':>8s} {'svc mean':>8s} {'svc max':>7s} {'idle':>7s} {'confl':>5s} "
+          f"{'coll':>6s} {'ms mean':>7s} {'ms max':>8s} {'run s':>6s} {'peak MB':>7s}")
     for path in problems:
         t0 = time.perf_counter()
         sc = load_lorr(path, team)
         load_s = time.perf_counter() - t0
-        for name in schedulers:
-            st = run_lifelong(sc, LifelongOptions(horizon=horizon, scheduler=name))  # type: ignore[arg-type]
+        runs = [(name, "pibt") for name in schedulers]
+        if path.stem.startswith("maze"):
+            runs += [(name, "reference") for name in schedulers]  # the paper's rules on the task pool too
+        for name, execution in runs:
+            st = run_lifelong(sc, LifelongOptions(horizon=horizon, scheduler=name,  # type: ignore[arg-type]
+                                                  execution=execution))  # type: ignore[arg-type]
             svc = "-" if st.service_mean is None else f"{st.service_mean:8.1f}"
-            print(f"{path.stem:28s} {st.agents:6d} {st.task_pool:5d} {name:11s} {st.horizon:5d} {st.tasks_finished:6d} "
-                  f"{st.errands_finished:7d} {st.throughput:8.3f} {svc:>8s} {st.service_max or 0:7d} "
-                  f"{st.idle_agent_steps:7d} {st.conflicts:5d} {st.step_ms_mean:7.2f} {st.step_ms_max:8.1f} "
-                  f"{st.wall_s:6.1f} {_peak_mb():7.0f}")
+            print(f"{path.stem:28s} {st.agents:6d} {st.task_pool:5d} {name:11s} {execution:9s} {st.horizon:5d} "
+                  f"{st.tasks_finished:6d} {st.errands_finished:7d} {st.throughput:8.3f} {svc:>8s} "
+                  f"{st.service_max or 0:7d} {st.idle_agent_steps:7d} {st.conflicts:5d} {st.collisions:6d} "
+                  f"{st.step_ms_mean:7.2f} {st.step_ms_max:8.1f} {st.wall_s:6.1f} {_peak_mb():7.0f}")
             if st.messages:
                 print(f"    {name}: {st.messages} messages in {st.message_rounds} rounds")
         print(f"    loaded in {load_s:.2f} s; {st.field_cache}; {st.notes}")
