@@ -104,7 +104,7 @@ def _peak_mb() -> float:
 def lorr(problems: list[Path], schedulers: list[str], horizon: int, team: int | None) -> None:
     """One row per problem x scheduler (module docstring)."""
     from goalassign import StrategySpec, run_strategy
-    from goalassign.lifelong import LifelongOptions, run_lifelong
+    from goalassign.lifelong import LifelongOptions, LifelongRun
     from goalassign.lorr import load_lorr
 
     print(f"{'problem':28s} {'robots':>6s} {'pool':>5s} {'scheduler':11s} {'exec':9s} {'H':>5s} {'tasks':>6s} "
@@ -118,8 +118,11 @@ def lorr(problems: list[Path], schedulers: list[str], horizon: int, team: int | 
         if path.stem.startswith("maze"):
             runs += [(name, "reference") for name in schedulers]  # the paper's rules on the task pool too
         for name, execution in runs:
-            st = run_lifelong(sc, LifelongOptions(horizon=horizon, scheduler=name,  # type: ignore[arg-type]
+            run = LifelongRun(sc, LifelongOptions(horizon=horizon, scheduler=name,  # type: ignore[arg-type]
                                                   execution=execution))  # type: ignore[arg-type]
+            for _ in range(horizon):
+                run.step()
+            st = run.stats()
             svc = "-" if st.service_mean is None else f"{st.service_mean:8.1f}"
             print(f"{path.stem:28s} {st.agents:6d} {st.task_pool:5d} {name:11s} {execution:9s} {st.horizon:5d} "
                   f"{st.tasks_finished:6d} {st.errands_finished:7d} {st.throughput:8.3f} {svc:>8s} "
@@ -127,7 +130,7 @@ def lorr(problems: list[Path], schedulers: list[str], horizon: int, team: int | 
                   f"{st.step_ms_mean:7.2f} {st.step_ms_max:8.1f} {st.wall_s:6.1f} {_peak_mb():7.0f}")
             if st.messages:
                 print(f"    {name}: {st.messages} messages in {st.message_rounds} rounds")
-        print(f"    loaded in {load_s:.2f} s; {st.field_cache}; {st.notes}")
+        print(f"    loaded in {load_s:.2f} s; {st.field_cache} (BFS {run.cache.bfs_s:.2f} s, last run); {st.notes}")
         if path.stem.startswith("maze"):
             for policy, execution in (("greedy", "reference"), ("optimal", "reference"), ("optimal", "pibt")):
                 res = run_strategy(sc, StrategySpec(policy=policy, execution=execution, max_steps=1000))
@@ -200,7 +203,7 @@ def big(side: int, robots: int, steps: int, cache_bytes: int) -> None:
     print(f"conflicts {st.conflicts} (checked on each of {len(conflicts)} steps, largest {max(conflicts)}); "
           f"tasks finished {st.tasks_finished}, errands {st.errands_finished}, idle agent-steps "
           f"{st.idle_agent_steps}")
-    print(f"{st.field_cache}; cache limit {run.cache.limit_bytes:,} bytes = {run.cache.capacity} fields of "
+    print(f"{st.field_cache}; BFS {run.cache.bfs_s:.2f} s; cache limit {run.cache.limit_bytes:,} bytes = {run.cache.capacity} fields of "
           f"{run.cache.field_bytes:,} bytes")
 
 

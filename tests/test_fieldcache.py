@@ -34,7 +34,7 @@ def test_fields_equal_full_bfs_and_the_limit_holds() -> None:
     text = cache.describe()
     assert limit == 2200 and text.startswith(
         "field cache: 5 fields, 2.0 KiB of 2.1 KiB (limit 2,200 bytes; 20x20 int8, 400 B a field)")
-    assert "60 misses (BFS " in text and cache.bfs_s > 0
+    assert "60 misses, 55 evictions" in text and cache.bfs_s > 0
     assert f"{cache.evictions} evictions" in text
 
 

@@ -188,11 +188,11 @@ class FieldCache:
 
     def describe(self) -> str:
         """One line: fields held, bytes held of the limit (and in bytes), field size, hits, misses (the fields
-        computed, and their BFS seconds), evictions."""
+        computed), evictions. No times (the same episode gives the same line); :attr:`bfs_s` has them."""
         return (f"field cache: {len(self)} fields, {human_bytes(self.bytes)} of {human_bytes(self.limit_bytes)} "
                 f"(limit {self.limit_bytes:,} bytes; {self.shape[0]}x{self.shape[1]} {self.dtype.name}, "
-                f"{human_bytes(self.field_bytes)} a field), {self.hits} hits, {self.misses} misses "
-                f"(BFS {self.bfs_s:.2f} s), {self.evictions} evictions")
+                f"{human_bytes(self.field_bytes)} a field), {self.hits} hits, {self.misses} misses, "
+                f"{self.evictions} evictions")
 
 
 __all__ = ["DEFAULT_LIMIT_BYTES", "UNREACHABLE", "FieldCache", "human_bytes"]
