@@ -7,8 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from clihelp import one_line_error, run_main
 from goalassign.distance import distance_fields
-from goalassign.fieldcache import FieldCache
+from goalassign.fieldcache import CacheTooSmall, FieldCache
 from goalassign.generate import generate_one, get_preset
 from goalassign.lorr import load_lorr
 
@@ -59,7 +60,7 @@ def test_rows_stay_put_and_too_many_at_once_is_refused() -> None:
     assert int(cache.slab[rows[1], 7 * 8 + 7]) == 0 and int(cache.slab[rows[0], 7 * 8 + 7]) == 14
     again = cache.rows(np.array([[7, 7], [3, 3], [4, 4]]))  # (0, 0) is the oldest: its row is reused
     assert again[0] == rows[1] and (0, 0) not in cache and set(again.tolist()) == {0, 1, 2}
-    with pytest.raises(ValueError, match="4 distinct fields asked for at once; the cache holds 3"):
+    with pytest.raises(CacheTooSmall, match="4 distinct fields asked for at once; the cache holds 3"):
         cache.rows(np.array([[0, 0], [1, 1], [2, 2], [3, 3]]))
     out = cache.fields(np.array([[5, 5], [6, 6]]))
     assert all(f.base is None for f in out)  # copies: a later call cannot change them
@@ -99,3 +100,9 @@ def test_bad_cells_and_limits() -> None:
         cache.field((4, 0))
     with pytest.raises(ValueError, match="limit_bytes"):
         FieldCache(blocked, limit_bytes=0)
+
+
+def test_a_cache_too_small_for_one_step_is_one_cli_line(capsys: pytest.CaptureFixture[str]) -> None:
+    problem = Path(__file__).parent / "data" / "lorr" / "random.domain" / "random-example_400.json"
+    code, _, err = run_main(["lifelong", str(problem), "--field-cache-mb", "1", "--horizon", "5"], capsys)
+    one_line_error(code, err, "distinct fields asked for at once", "--field-cache-mb 1")

@@ -45,6 +45,10 @@ from .distance import UNREACHABLE, distance_fields, field_dtype
 DEFAULT_LIMIT_BYTES = 256 * 2**20
 
 
+class CacheTooSmall(ValueError):
+    """More distinct fields were asked for at once than the cache's limit holds (one line, naming the limit)."""
+
+
 def human_bytes(n: int) -> str:
     """``n`` bytes in B, KiB, MiB or GiB (one decimal above bytes)."""
     for unit, scale in (("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
@@ -129,12 +133,13 @@ class FieldCache:
         """The :attr:`slab` row of each of ``(m, 2)`` cells' fields, the missing ones computed in one threaded
         BFS call; every returned row stays valid until the next call.
 
-        Raises ValueError when the cells have more distinct fields than :attr:`capacity`.
+        Raises :class:`CacheTooSmall` (a ValueError) when the cells have more distinct fields than
+        :attr:`capacity`.
         """
         keys = self._keys(cells)
         wanted = np.unique(keys)
         if wanted.size > self.capacity:
-            raise ValueError(f"{wanted.size} distinct fields asked for at once; the cache holds "
+            raise CacheTooSmall(f"{wanted.size} distinct fields asked for at once; the cache holds "
                              f"{self.capacity} ({human_bytes(self.limit_bytes)}): raise its limit")
         self._clock += 1
         have = self._row_of[wanted]
@@ -195,4 +200,4 @@ class FieldCache:
                 f"{self.evictions} evictions")
 
 
-__all__ = ["DEFAULT_LIMIT_BYTES", "UNREACHABLE", "FieldCache", "human_bytes"]
+__all__ = ["DEFAULT_LIMIT_BYTES", "UNREACHABLE", "CacheTooSmall", "FieldCache", "human_bytes"]

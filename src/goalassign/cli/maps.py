@@ -110,6 +110,7 @@ def lifelong(problem: str, horizon: int, scheduler: str, team: int | None, reass
     """
     import json
 
+    from ..fieldcache import CacheTooSmall
     from ..lifelong import LifelongOptions, run_lifelong
 
     try:
@@ -119,7 +120,10 @@ def lifelong(problem: str, horizon: int, scheduler: str, team: int | None, reass
     except ValueError as exc:  # execution mapf (or another name): one line, exit 2
         raise click.UsageError(str(exc)) from None
     sc = _lifelong_scenario(problem, team)
-    st = run_lifelong(sc, opts)
+    try:
+        st = run_lifelong(sc, opts)
+    except CacheTooSmall as exc:  # the robots' current errands need more fields than --field-cache-mb holds
+        raise click.UsageError(f"{exc} (--field-cache-mb {field_cache_mb})") from None
     if as_json:
         click.echo(json.dumps(st.to_dict()))
         return
