@@ -65,7 +65,8 @@ def main() -> None:
                 calls += int(res.stats["calls"])
                 llm_seconds += float(res.stats["llm_seconds"])
                 for c in res.calls:
-                    firsts[c["ranking"][0]] = firsts.get(c["ranking"][0], 0) + 1
+                    if c.ranking:
+                        firsts[c.ranking[0]] = firsts.get(c.ranking[0], 0) + 1
         print(f"{i + 1}/{len(worlds)} worlds, {time.perf_counter() - t0:.0f} s", flush=True)
     diff = np.array(makespans["llm-logprobs"]) - np.array(makespans["random"])
     out = {
