@@ -24,6 +24,7 @@ import re
 import sqlite3
 import sys
 from collections.abc import Iterator
+from dataclasses import replace
 from http.server import BaseHTTPRequestHandler
 from pathlib import Path
 from typing import Any
@@ -35,7 +36,7 @@ from goalassign.execution import EpisodeResult, run_episode
 from goalassign.experiment import Store
 from goalassign.llm.callrecord import ModelCall
 from goalassign.policies.llm import LLMPolicy, LLMRequestError
-from goalassign.records import CallRecord, EpisodeRecord
+from goalassign.records import CallRecord
 from goalassign.runtime import Runtime
 from goalassign.spec import StrategySpec
 from goalassign.vocab import CALL_KINDS
@@ -237,7 +238,7 @@ def _store_rows(tmp: Path, res: EpisodeResult) -> list[dict[str, Any]]:
     with Store(folder) as store:
         store.register_worlds([(sc.name, sc.to_dict())])
         run = open_run(store, [])  # no strategy registered: the episodes carry their names
-        assert store.add_episode(EpisodeRecord.from_result(res, trial=0, seed=5), run_id=run)
+        assert store.add_episode(replace(res, trial=0, seed=5), run_id=run)
         store.end_run(run, "finished")
     con = sqlite3.connect(folder / "results.sqlite")
     con.row_factory = sqlite3.Row
@@ -287,7 +288,7 @@ def test_an_agent_has_one_number_in_every_record(server: AllKinds, tmp_path: Pat
     finally:
         policy.close()
     ranks = [c for c in res.calls if c.kind == "rank"]
-    steps = {s.t: s for s in res.step_records}
+    steps = {s.t: s for s in res.steps}
     # One ranking call per agent ranked at each step, and nothing else.
     assert sorted((c.step, c.agent) for c in ranks) == sorted((s.t, a) for s in steps.values() for a in s.agents)
     assert len(steps) > 1 and {c.agent for c in ranks} == {0, 1}

@@ -50,7 +50,7 @@ def test_generate_then_solve_and_simulate(tmp_path: Path, capsys: pytest.Capture
     assert {"file", "strategy", "makespan", "failed", "collisions", "finished_on", "arrivals", "paths"} <= set(rec)
     res = run_strategy(load_scenario(files[0]), "greedy")
     assert rec["strategy"] == "greedy" and rec["makespan"] == res.makespan and rec["failed"] is False
-    assert list(rec["arrivals"]) == [str(i + 1) for i in range(res.k)]
+    assert list(rec["arrivals"]) == [str(i + 1) for i in range(res.agents)]
     assert all(isinstance(v, str) for v in rec["finished_on"].values())
 
     code, out, _ = run_main(["solve", str(files[0])], capsys)

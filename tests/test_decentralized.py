@@ -182,7 +182,7 @@ def test_negotiate_counts_declarations_apart_from_the_protocols_messages(policy:
         talk = StrategySpec(policy=policy, execution="reference", ranking="every-step",  # type: ignore[arg-type]
                             protocol="negotiate", rounds=2)
         got = run_strategy(sc, talk, seed=2)
-        asked = sum(len(s.agents) for s in want.step_records)  # agents ranking over the episode
+        asked = sum(len(s.agents) for s in want.steps)  # agents ranking over the episode
         assert got.stats["messages"] == 2 * asked
         assert got.stats["auction_messages"] == want.stats["auction_messages"] > 0
         assert got.stats["auction_rounds"] == want.stats["auction_rounds"] > 0

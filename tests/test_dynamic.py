@@ -62,7 +62,7 @@ def test_add_goal_a_freed_agent_serves_the_new_goal(ranking: str) -> None:
     assert dyn(res) == {"events": 1, "goals_total": 2, "goals_served": 2, "service_mean": 2.5, "service_max": 3,
                         "throughput_100": 50.0}
     # Every step ranks every step; once ranks at t=0, at the event (t=1) and when the agent is freed (t=2).
-    assert [s.t for s in res.step_records] == ([0, 1, 2, 3] if ranking == "every-step" else [0, 1, 2])
+    assert [s.t for s in res.steps] == ([0, 1, 2, 3] if ranking == "every-step" else [0, 1, 2])
     assert res.to_json()["finished_on"] == {"1": "B"} and res.static_makespan is None
 
 
@@ -72,7 +72,7 @@ def test_a_free_agent_stands_until_the_next_goal_appears() -> None:
     res = run({**CORRIDOR, "events": [{"t": 5, "add_goal": [0, 4]}]})
     assert res.paths == [[(0, 0), (0, 1), (0, 2), (0, 2), (0, 2), (0, 2), (0, 3), (0, 4)]]
     assert res.makespan == 7 and dyn(res)["service_mean"] == 2.0 and dyn(res)["service_max"] == 2
-    assert [s.t for s in res.step_records] == [0, 1, 5, 6]  # nothing to rank at t = 2..4
+    assert [s.t for s in res.steps] == [0, 1, 5, 6]  # nothing to rank at t = 2..4
 
 
 def test_a_goal_added_under_an_agent_is_served_at_once() -> None:

@@ -56,7 +56,7 @@ def test_pibt_runs_paper_worlds_without_conflicts(policy: str, ranking: str) -> 
 def test_pibt_is_deterministic_and_refuses_a_changing_world() -> None:
     sc, _ = generate_one(get_preset("paper"), 0, 5)
     spec = StrategySpec(policy="optimal", execution="pibt")
-    assert run_strategy(sc, spec).to_dict() == run_strategy(sc, spec).to_dict()
+    assert run_strategy(sc, spec) == run_strategy(sc, spec)
     dyn, _ = generate_one(get_preset("lifelong"), 0, 5)
     with pytest.raises(InputError, match="runs under execution 'reference' only, not 'pibt'"):
         run_strategy(dyn, spec)

@@ -193,7 +193,7 @@ def test_trials_and_limits(tmp_path: Path) -> None:
     assert s.written == 36
     with Store(out, create=False) as store:
         eps = store.episodes(strategy="random-sim")
-    seeds = {(e["world"], e["trial"]): e["seed"] for e in eps}
+    seeds = {(e.world, e.trial): e.seed for e in eps}
     assert len(set(seeds.values())) == 12  # every (world, trial) has its own policy seed
 
 

@@ -362,7 +362,7 @@ def test_every_step_prompts_carry_memory_and_previous_targets(server: FaultServe
     assert "Goals the other agents have committed to: agent 2 -> " in text
     assert "Your last moves (up to five): " in text and " from (0, 0) to " in text  # direction, from, to
     assert "Your earlier goal choices: step 0: goal " in text and "(letter order)" in text
-    assert res.steps[0]["reasoning"] == {"1": "scripted", "2": "scripted"}  # reasoning reaches the steps
+    assert res.steps[0].to_row()["reasoning"] == {"1": "scripted", "2": "scripted"}  # reasoning reaches the steps
 
 
 def test_two_round_protocol_shows_provisional_choices(server: FaultServer, tmp_path: Path) -> None:

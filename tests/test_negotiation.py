@@ -111,7 +111,7 @@ def test_classical_declare_then_rank_counts_messages_and_keeps_the_assignment() 
             want = ga.run_strategy(w, ga.StrategySpec(policy=policy, execution="reference"), seed=3,  # type: ignore[arg-type]
                                    record_steps=True)
             assert outcome(got) == outcome(want), (w.name, policy)
-            active = sum(len(s.agents) for s in want.step_records)  # agents asked over the episode
+            active = sum(len(s.agents) for s in want.steps)  # agents asked over the episode
             assert got.stats["messages"] - want.stats.get("messages", 0) == rounds * active
             assert got.stats["message_tokens"] == rounds * active
 

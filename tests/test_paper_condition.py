@@ -354,8 +354,8 @@ def test_the_report_gives_per_trial_and_pooled_means(tmp_path: Path) -> None:
     episodes = store.episodes()
     rows = {r.name: r for r in compute_table(store, n_boot=200)}
     for name, row in rows.items():
-        mine = [e for e in episodes if e["strategy"] == name]
-        per_trial = [sum(scored_value(e, row.column) for e in mine if e["trial"] == t) / 4 for t in (0, 1)]
+        mine = [e for e in episodes if e.strategy == name]
+        per_trial = [sum(scored_value(e, row.column) for e in mine if e.trial == t) / 4 for t in (0, 1)]
         assert row.trial_means == pytest.approx(per_trial) and row.mean == pytest.approx(sum(per_trial) / 2)
     assert rows["Random"].trial_means[0] != rows["Random"].trial_means[1]  # each trial has its own seed
     write_report(tmp_path / "out", n_boot=200)

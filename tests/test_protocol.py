@@ -91,7 +91,7 @@ def test_two_round_protocol_shows_provisional_choices() -> None:
     pol = _Recorder()
     res = run_episode(sc, pol, execution="static", ranking="once", protocol="two-round", record_steps=True)
     assert pol.calls == [(0, 0, False), (0, 1, False), (0, 0, True), (0, 1, True)]
-    step = res.steps[0]
+    step = res.steps[0].to_row()
     assert step["round1"] == {"1": ["A", "B"], "2": ["A", "B"]}
     assert step["provisional"] == {"1": "A", "2": "B"}
     assert step["rankings"] == {"1": ["A", "B"], "2": ["B", "A"]}

@@ -6,6 +6,7 @@ import csv
 import json
 import pickle
 import sqlite3
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +18,14 @@ from goalassign.experiment.runner import run_cpu_task
 from goalassign.llm.backends import Reply
 from goalassign.llm.callrecord import ModelCall
 from goalassign.llm.calls import Completion
-from goalassign.records import CallRecord, EpisodeDone, EpisodeFailed, EpisodeRecord, StepRecord
+from goalassign.records import (
+    CallRecord,
+    EpisodeDone,
+    EpisodeFailed,
+    EpisodeRecord,
+    StepRecord,
+    plain,
+)
 from goalassign.state import Ranking
 from goalassign.world import Scenario
 from storehelp import open_run
@@ -29,7 +37,7 @@ def _two_round() -> Scenario:
 
 def test_step_records_are_zero_based_and_labelled_only_by_to_row() -> None:
     res = run_strategy(_two_round(), StrategySpec(policy="greedy", protocol="two-round"), record_steps=True)
-    first = res.step_records[0]
+    first = res.steps[0]
     assert first.t == 0 and first.agents == (0, 1)
     assert first.positions == ((0, 0), (0, 4))
     assert first.targets == (0, 1) and first.provisional == (0, 1)
@@ -39,8 +47,7 @@ def test_step_records_are_zero_based_and_labelled_only_by_to_row() -> None:
     assert row["targets"] == {"1": "A", "2": "B"} and row["provisional"] == {"1": "A", "2": "B"}
     assert list(row) == ["t", "positions", "rankings", "targets", "status", "provisional", "round1"]
     # The labelled form reads back to the same record, every step.
-    assert [StepRecord.from_row(s.to_row()) for s in res.step_records] == res.step_records
-    assert res.steps == [s.to_row() for s in res.step_records]
+    assert [StepRecord.from_row(s.to_row()) for s in res.steps] == res.steps
 
 
 def test_step_row_with_reasoning_and_no_target() -> None:
@@ -58,20 +65,20 @@ def test_episode_record_is_plain_and_matches_every_output(tmp_path: Path) -> Non
     sc = generate("paper", 1, seed=2).scenarios[0]
     spec = StrategySpec(policy="greedy")
     res = run_strategy(sc, spec, record_steps=True)
-    rec = EpisodeRecord.from_result(res, trial=1, seed=7, wall_s=0.5)
+    rec = replace(res, trial=1, seed=7, wall_s=0.5)
     assert pickle.loads(pickle.dumps(rec)) == rec  # crosses process and Ray boundaries as is
     assert not any(isinstance(v, np.generic) for v in rec.to_row().values())
     assert rec.to_json(paths=True, steps=True) == res.to_json(paths=True, steps=True)
     assert rec.to_row()["status_ok"] == res.stats["status_ok"] and rec.to_row()["trial"] == 1
     # bench's episodes.csv is exactly the records' rows
     rows = run_bench([spec], scenarios=[sc], workers=1)
-    assert rows == [EpisodeRecord.from_result(run_strategy(sc, spec), trial=0).to_row()]  # greedy: no seed used
+    assert rows == [run_strategy(sc, spec).to_row()]  # greedy: no seed used
     write_outputs(tmp_path / "b", rows, [])
     with (tmp_path / "b" / "episodes.csv").open() as fh:
         header = next(csv.reader(fh))
     assert header[:12] == ["world", "strategy", "trial", "agents", "execution", "ranking", "makespan",
                            "static_makespan", "optimal_makespan", "failed", "collisions", "sum_of_costs"]
-    # The store keeps what the record holds, and its steps read back to the same step records.
+    # The store gives back the record it was given (plus when and by which run it was written).
     with Store(tmp_path / "s") as store:
         store.register_worlds([(sc.name, sc.to_dict())])
         run = open_run(store, [])  # no strategy registered: the episodes carry their names
@@ -79,9 +86,13 @@ def test_episode_record_is_plain_and_matches_every_output(tmp_path: Path) -> Non
         assert not store.add_episode(rec, run_id=run)  # already there
         store.end_run(run, "finished")
         (ep,) = store.episodes(heavy=True)
-    assert (ep["trial"], ep["seed"], ep["wall_s"], ep["makespan"]) == (1, 7, 0.5, res.makespan)
-    assert ep["initial_targets"] == res.initial_targets and ep["arrivals"] == res.arrivals
-    assert tuple(StepRecord.from_row(s) for s in ep["steps"]) == rec.steps
+        (light,) = store.episodes()
+    assert isinstance(ep, EpisodeRecord) and ep.run_id == run and ep.finished_at is not None
+    assert replace(ep, run_id=None, finished_at=None) == rec
+    assert (ep.trial, ep.seed, ep.wall_s, ep.makespan) == (1, 7, 0.5, res.makespan)
+    assert ep.stats.statuses == rec.stats.statuses and ep.stats.policy == rec.stats.policy
+    assert ep.to_json(paths=True, steps=True) == rec.to_json(paths=True, steps=True)
+    assert light.paths == [] and light.steps == [] and light.to_row() == rec.to_row()
 
 
 def test_call_records_read_the_typed_record_and_store_agent_numbers_from_one(tmp_path: Path) -> None:
@@ -108,8 +119,7 @@ def test_call_records_read_the_typed_record_and_store_agent_numbers_from_one(tmp
     assert json.loads(old.to_row()["record"])["completion_tokens"] == 20
     # Through the store: the calls row, and its cost from the price table (no cost_usd in the record).
     sc = Scenario.from_cells(4, [[0, 0]], [[3, 3]])
-    base = EpisodeRecord.from_result(run_strategy(sc, "greedy"), trial=0, seed=0)
-    ep = EpisodeRecord(**{**base.__dict__, "calls": (call,)})
+    ep = replace(run_strategy(sc, "greedy"), calls=[typed])
     with Store(tmp_path / "s") as store:
         store.register_worlds([(sc.name, sc.to_dict())])
         run = open_run(store, [])  # no strategy registered: the episodes carry their names
@@ -142,7 +152,7 @@ def test_replay_reads_the_stored_steps(tmp_path: Path) -> None:
     with Store(tmp_path / "s") as store:
         store.register_worlds([(sc.name, sc.to_dict())])
         run = open_run(store, [])  # no strategy registered: the episodes carry their names
-        store.add_episode(EpisodeRecord.from_result(res, trial=0, seed=0), run_id=run)
+        store.add_episode(res, run_id=run)
         store.end_run(run, "finished")
         (ep,) = store.episodes(heavy=True)
     fr = frames(sc, ep)
@@ -152,8 +162,8 @@ def test_replay_reads_the_stored_steps(tmp_path: Path) -> None:
     assert fr[0]["status"] == {0: "ok", 1: "ok"} and fr[0]["reasoning"] == {}
 
 
-def test_an_llm_episode_in_its_dict_form_keeps_its_call_records() -> None:
-    """EpisodeResult.to_dict (calls in their stored form) reads back to the same stored records."""
+def test_an_llm_episode_numbers_its_call_rows_in_call_order() -> None:
+    """The record keeps the typed model calls; its ``calls`` table rows are made from them."""
     from goalassign.runtime import Runtime
 
     sc = Scenario.from_cells(5, [[0, 0], [4, 4]], [[2, 1], [3, 3]])
@@ -161,9 +171,8 @@ def test_an_llm_episode_in_its_dict_form_keeps_its_call_records() -> None:
                         navigation="llm")
     res = run_strategy(sc, spec, runtime=Runtime(dry_run=True), record_steps=True)
     assert {c.kind for c in res.calls} == {"rank", "message", "move"} and all(c.dry_run for c in res.calls)
-    direct = EpisodeRecord.from_result(res, trial=0, seed=0)
-    via_dict = EpisodeRecord.from_dict(res.to_dict(), trial=0, seed=0)
-    assert via_dict.calls == direct.calls
-    assert [c.record for c in direct.calls] == [c.to_record() for c in res.calls]
-    assert [(c.seq, c.agent, c.step, c.status) for c in direct.calls] == \
+    rows = res.call_records()
+    assert [c.record for c in rows] == [plain(c.to_record()) for c in res.calls]
+    assert [(c.seq, c.agent, c.step, c.status) for c in rows] == \
         [(i, c.agent, c.step, c.status) for i, c in enumerate(res.calls)]
+

@@ -184,18 +184,18 @@ def test_replay(run_dir: Path, tmp_path: Path, suffix: str) -> None:
     from goalassign.replay import write_replay
 
     with Store(run_dir, create=False) as store:
-        ep = min((e for e in store.episodes(strategy="Greedy")), key=lambda e: e["makespan"])
-    out = write_replay(run_dir, world=ep["world"], strategy="Greedy", out=tmp_path / f"r{suffix}")
+        ep = min((e for e in store.episodes(strategy="Greedy")), key=lambda e: e.makespan)
+    out = write_replay(run_dir, world=ep.world, strategy="Greedy", out=tmp_path / f"r{suffix}")
     data = out.read_bytes()
     if suffix == ".gif":
         from PIL import Image
 
         assert data[:6] in (b"GIF89a", b"GIF87a")
         with Image.open(out) as im:
-            assert im.n_frames == ep["makespan"] + 1
+            assert im.n_frames == ep.makespan + 1
     else:
         text = data.decode()
-        assert "<svg" in text and "ranking" in text and ep["world"] in text
+        assert "<svg" in text and "ranking" in text and ep.world in text
 
 
 def test_replay_errors(run_dir: Path, tmp_path: Path) -> None:

@@ -125,9 +125,9 @@ def test_setting_column_and_paper_numbers(beyond: tuple[Path, dict[str, Any]]) -
         for name in ("Greedy, negotiate 1 round", "Greedy, negotiate 2 rounds"):
             eps = store.episodes(strategy=name)
             assert float(table[name]["messages"]) == pytest.approx(
-                np.mean([e["stats"]["messages"] for e in eps]), abs=1e-4)
+                np.mean([e.stats["messages"] for e in eps]), abs=1e-4)
             assert float(table[name]["message_tokens"]) == pytest.approx(
-                np.mean([e["stats"]["message_tokens"] for e in eps]), abs=1e-4)
+                np.mean([e.stats["message_tokens"] for e in eps]), abs=1e-4)
     # Declare-then-rank keeps the assignment: same makespans, and two rounds say twice as much.
     one, two = table["Greedy, negotiate 1 round"], table["Greedy, negotiate 2 rounds"]
     assert one["mean"] == two["mean"] == table["Greedy"]["mean"]
@@ -307,14 +307,14 @@ def test_task_stream_rows(tmp_path: Path) -> None:
     with Store(out, create=False) as store:
         for name in ("Greedy, stream", "Random, stream"):
             eps = store.episodes(strategy=name)
-            assert all(e["stats"]["events"] == 20 for e in eps)
-            per_world = np.array([e["stats"]["service_mean"] for e in sorted(eps, key=lambda e: e["world"])])
+            assert all(e.stats["events"] == 20 for e in eps)
+            per_world = np.array([e.stats["service_mean"] for e in sorted(eps, key=lambda e: e.world)])
             ci = bootstrap_ci(per_world, n_boot=1000)
             row = table[name]
             assert float(row["service_mean"]) == pytest.approx(ci.mean, abs=1e-4)
             assert float(row["service_mean_low"]) == pytest.approx(ci.low, abs=1e-4)
-            assert int(row["service_max"]) == max(e["stats"]["service_max"] for e in eps)
-            assert float(row["goals_served"]) == pytest.approx(np.mean([e["stats"]["goals_served"] for e in eps]),
+            assert int(row["service_max"]) == max(e.stats["service_max"] for e in eps)
+            assert float(row["goals_served"]) == pytest.approx(np.mean([e.stats["goals_served"] for e in eps]),
                                                                abs=1e-4)
             assert row["paper"] == ""
     assert (out / FIG_SERVICE).read_bytes()[:8] == PNG
@@ -348,8 +348,8 @@ def test_replay_shows_messages_at_their_step(beyond: tuple[Path, dict[str, Any]]
     out, _ = beyond
     name = "Greedy, negotiate 2 rounds"
     with Store(out, create=False) as store:
-        ep = min(store.episodes(strategy=name, heavy=True), key=lambda e: (e["makespan"], e["world"]))
-    steps = [StepRecord.from_row(s) for s in ep["steps"]]
+        ep = min(store.episodes(strategy=name, heavy=True), key=lambda e: (e.makespan, e.world))
+    steps = ep.steps
     assert steps and all(len(s.messages) == 2 * len(s.agents) for s in steps)  # every agent, both rounds
     # A declaration is the agent's first choice at that step (greedy ranks the same in every round).
     for s in steps:
@@ -357,21 +357,21 @@ def test_replay_shows_messages_at_their_step(beyond: tuple[Path, dict[str, Any]]
         for (_, a, text), agent in zip(s.messages, [*s.agents, *s.agents], strict=True):
             assert a == agent and text == first.get(a, "no goal")
         assert [r for r, _, _ in s.messages] == [1] * len(s.agents) + [2] * len(s.agents)
-    sc, loaded = load_episode(out, world=ep["world"], strategy=name)
+    sc, loaded = load_episode(out, world=ep.world, strategy=name)
     frs = frames(sc, loaded)
     by_t = {s.t: s for s in steps}
     for fr in frs:
         if fr["t"] in by_t:
             assert fr["messages"] == list(by_t[fr["t"]].messages)
-    page = write_replay(out, world=ep["world"], strategy=name, out=tmp_path / "r.html").read_text()
+    page = write_replay(out, world=ep.world, strategy=name, out=tmp_path / "r.html").read_text()
     step0 = steps[0]
     r, a, text = step0.messages[-1]
     assert f"messages before the ranking at t={step0.t}:" in page
     assert f"round {r}, agent {a + 1}: {text}" in page
-    gif = write_replay(out, world=ep["world"], strategy=name, out=tmp_path / "r.gif")
+    gif = write_replay(out, world=ep.world, strategy=name, out=tmp_path / "r.gif")
     assert gif.read_bytes()[:6] in (b"GIF89a", b"GIF87a")
     # A row without negotiation shows no messages.
-    plain = write_replay(out, world=ep["world"], strategy="Greedy", out=tmp_path / "g.html").read_text()
+    plain = write_replay(out, world=ep.world, strategy="Greedy", out=tmp_path / "g.html").read_text()
     assert "messages before the ranking" not in plain
 
 

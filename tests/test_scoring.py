@@ -70,7 +70,7 @@ def test_bench_and_report_score_every_strategy_the_same_way(store_dir: Path) -> 
         table = {r.name: r for r in compute_table(store, n_boot=200)}
         episodes = store.episodes()
     assert set(table) == {s.display_name for s in SPECS}
-    summaries = {s.name: s for s in summarise(episodes, SPECS)}
+    summaries = {s.name: s for s in summarise([e.to_row() for e in episodes], SPECS)}
     for spec in SPECS:
         name = spec.display_name
         rep, ben = table[name], summaries[name]

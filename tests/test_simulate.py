@@ -41,7 +41,7 @@ def test_occupied_cell_blocks_and_vacated_cell_cannot_be_followed() -> None:
     # t=0: 1 -> A, 2 -> B. Step 1: 1's best cell (0,1) is occupied at the start of the step (2 is
     # leaving it), so 1 goes up, although that is farther from A. t=1 re-rank: 1 -> B, 2 -> A.
     assert r.paths == [[(0, 0), (1, 0), (2, 0), (2, 1)], [(0, 1), (1, 1), (0, 1), (0, 2)]]
-    assert r.steps[1]["targets"] == {"1": "B", "2": "A"}
+    assert r.steps[1].to_row()["targets"] == {"1": "B", "2": "A"}
     assert (r.makespan, r.failed, r.collisions) == (3, False, 0)
     assert r.arrivals == [3, 3] and r.finished_on == [B, A]
     assert r.initial_targets == [A, B] and r.static_makespan == 2 and r.optimal_makespan == 2

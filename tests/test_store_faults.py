@@ -148,7 +148,7 @@ def test_store_has_application_id_and_readers_do_not_write(good_store: Path, tmp
         assert store.count() == 120
     export_store(copy, tmp_path / "exported")
     _, ep = load_episode(copy, world="w00000", strategy="greedy")
-    assert ep["strategy"] == "greedy"
+    assert ep.record.strategy == ep.title == "greedy"
     after = digest(copy)
     assert after["results.sqlite"] == before["results.sqlite"]
     wal = copy / "results.sqlite-wal"

@@ -24,7 +24,6 @@ from .errors import InputError
 from .experiment.executors import Done, Executor, InlineExecutor, Lost, ProcessExecutor, drive
 from .fileio import atomic_path, write_atomic
 from .generate import GeneratorSpec, generate_one
-from .records import EpisodeRecord
 from .runtime import Runtime
 from .scoring import PAPER, paper_column, paper_key, scored_value, scoring
 from .spec import StrategySpec
@@ -52,7 +51,7 @@ def run_world(scenario: Scenario, specs: Sequence[StrategySpec], seed: int, tria
     for spec in specs:
         res = run_strategy(scenario, _bench_execution(spec), seed=seed, trial=trial, distances=dist,
                            runtime=runtime)
-        rows.append(EpisodeRecord.from_result(res, trial=trial, seed=seed).to_row())
+        rows.append(res.to_row())
     return rows
 
 

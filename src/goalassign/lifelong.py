@@ -56,6 +56,10 @@ at every step in which both exist (the free set or the pool changed):
 ``lorr-greedy``
     The LoRR start kit's default: each free agent in index order takes the open
     task of least whole cost (ties: the earlier task).
+
+    Both serial rules run by groups of tasks with one first errand
+    (:func:`serial_grouped`: agents x distinct first errands, never the agents x
+    tasks matrix), with the same choices as the matrix rule.
 ``optimal``
     The bottleneck assignment (least largest cost, ties by least sum:
     :func:`goalassign.solvers.optimal_sparse`, the bottleneck search of
@@ -75,7 +79,11 @@ at every step in which both exist (the free set or the pool changed):
 Distances come from a :class:`~goalassign.fieldcache.FieldCache` (fields of
 errand cells on demand, bounded in bytes): each task's inner length (errand 1
 to the last) is computed once, when it is revealed, from the fields of its
-first errand and of every other later one (:meth:`LifelongRun._inner`).
+first errand and of every other later one (:meth:`LifelongRun._inner`); the
+agents' costs read the fields of the open tasks' distinct first errands in
+chunks of half the cache (:meth:`LifelongRun._near`). One step needs the fields
+of all the agents' current errands at once; a cache too small for them raises
+:class:`~goalassign.fieldcache.CacheTooSmall`.
 
 Not modelled (``docs/beyond.md``): rotations and their ticks, footprints and
 delays.

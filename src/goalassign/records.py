@@ -32,14 +32,11 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass, field, fields
+from typing import Any
 
 from .llm.callrecord import ModelCall
 from .world import goal_index, goal_label
-
-if TYPE_CHECKING:
-    from .execution import EpisodeResult
 
 Cell = tuple[int, int]
 
@@ -261,96 +258,237 @@ CALL_COLUMNS: tuple[str, ...] = (
 )
 
 
-# ----------------------------------------------------------------------------- episodes
+# ----------------------------------------------------------------------------- episode stats
+
+
+class _Part:
+    """A typed part of :class:`EpisodeStats`: its dataclass fields are its flat keys (``_prefix`` before each
+    name), ``None`` fields in :data:`_OPTIONAL` left out of the flat form."""
+
+    _prefix = ""
+    _OPTIONAL: tuple[str, ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        return {self._prefix + f.name: getattr(self, f.name) for f in fields(self)  # type: ignore[arg-type]
+                if not (f.name in self._OPTIONAL and getattr(self, f.name) is None)}
+
+    @classmethod
+    def keys(cls) -> tuple[str, ...]:
+        return tuple(cls._prefix + f.name for f in fields(cls))  # type: ignore[arg-type]
+
+    @classmethod
+    def from_flat(cls, flat: Mapping[str, Any]) -> Any:
+        """The part in ``flat`` (None unless every required key is there)."""
+        required = [f for f in fields(cls) if f.name not in cls._OPTIONAL]  # type: ignore[arg-type]
+        if not all(cls._prefix + f.name in flat for f in required):
+            return None
+        return cls(**{f.name: flat.get(cls._prefix + f.name) for f in fields(cls)})  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)
+class UsageStats(_Part):
+    """An LLM policy's model use (:class:`goalassign.llm.session.ModelSession`'s counters): answers asked
+    (``calls``) and read from the cache, failed requests, retries, requests whose parameters the endpoint made
+    us change, tokens, seconds waited, and the cost where the model's price is known."""
+
+    calls: int
+    cache_hits: int
+    errors: int
+    retries: int
+    adapted: int
+    prompt_tokens: int
+    completion_tokens: int
+    llm_seconds: float | None = None
+    cost_usd: float | None = None
+    _OPTIONAL = ("llm_seconds", "cost_usd")
+
+
+@dataclass(frozen=True)
+class NavigationStats(_Part):
+    """Navigation ``llm`` (the policy's move calls): move calls asked, and answers that were illegal or
+    unparsable (each became a stay)."""
+
+    nav_calls: int
+    invalid_moves: int
+
+
+@dataclass(frozen=True)
+class NegotiationStats(_Part):
+    """Protocol ``negotiate`` (:mod:`goalassign.execution.negotiation`): messages broadcast (one per agent and
+    round) and their tokens."""
+
+    messages: int
+    message_tokens: int
+
+
+@dataclass(frozen=True)
+class DynamicStats(_Part):
+    """A changing world's stats (:mod:`goalassign.execution.changes`): events applied, goals in all, goals
+    served, service times (steps from a goal's appearance to its service; None when none was served) and goals
+    served per 100 steps."""
+
+    events: int
+    goals_total: int
+    goals_served: int
+    service_mean: float | None
+    service_max: int | None
+    throughput_100: float
+
+
+@dataclass(frozen=True)
+class MapfStats(_Part):
+    """Execution ``mapf``'s stats: the search nodes its planner expanded (flat key ``mapf_expanded``)."""
+
+    expanded: int
+    _prefix = "mapf_"
+
+
+#: The typed parts after ``statuses``, in their flat order (``policy``'s own counters come after ``negotiation``).
+_PARTS: tuple[tuple[str, type[_Part]], ...] = (
+    ("usage", UsageStats), ("navigation", NavigationStats), ("negotiation", NegotiationStats),
+    ("mapf", MapfStats), ("dynamic", DynamicStats),
+)
+
+
+@dataclass(frozen=True, eq=False)
+class EpisodeStats(Mapping[str, Any]):
+    """An episode's stats, in typed parts, each written by the layer that owns it.
+
+    ``statuses``: how many rankings ended in each :data:`~goalassign.vocab.RankStatus` (execution);
+    ``usage`` and ``navigation``: an LLM policy's model use and move calls (the policy); ``negotiation``:
+    protocol negotiate's messages (execution); ``policy``: any other counters of the policy's own (the
+    decentralized protocols' auction messages and rounds: :meth:`goalassign.policies.base.Policy.stats`);
+    ``mapf`` and ``dynamic``: the execution model's and the changing world's. A part is None where it does
+    not apply. As a mapping it is the flat, stored form (``status_<status>``, then usage, navigation,
+    negotiation, the policy's counters, ``mapf_expanded`` and the dynamic stats), which the CLI's JSON,
+    bench's CSV and the store write.
+    """
+
+    statuses: Mapping[str, int] = field(default_factory=dict)
+    usage: UsageStats | None = None
+    navigation: NavigationStats | None = None
+    negotiation: NegotiationStats | None = None
+    policy: Mapping[str, Any] = field(default_factory=dict)
+    mapf: MapfStats | None = None
+    dynamic: DynamicStats | None = None
+    _flat: dict[str, Any] = field(init=False, repr=False, compare=False, default_factory=dict)
+
+    def __post_init__(self) -> None:
+        flat: dict[str, Any] = {f"status_{k}": int(v) for k, v in self.statuses.items()}
+        for name, _ in _PARTS:
+            if name == "mapf":
+                flat.update(self.policy)
+            part = getattr(self, name)
+            if part is not None:
+                flat.update(part.to_dict())
+        object.__setattr__(self, "_flat", flat)
+
+    def __getitem__(self, key: str) -> Any:
+        return self._flat[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._flat)
+
+    def __len__(self) -> int:
+        return len(self._flat)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The flat form, as plain data."""
+        return _plain_dict(self._flat)
+
+    @classmethod
+    def from_flat(cls, flat: Mapping[str, Any]) -> EpisodeStats:
+        """Read the flat stored form back into its parts (an ``EpisodeStats`` as is): ``status_*`` keys are
+        the statuses, each part's keys (all its required ones present) that part, every other key the
+        policy's counters. ``EpisodeStats.from_flat(s.to_dict()) == s``."""
+        if isinstance(flat, EpisodeStats):
+            return flat
+        statuses = {k[len("status_"):]: int(v) for k, v in flat.items() if k.startswith("status_")}
+        parts: dict[str, Any] = {}
+        taken: set[str] = set()
+        for name, kind in _PARTS:
+            part = kind.from_flat(flat)
+            if part is not None:
+                parts[name] = part
+                taken.update(part.to_dict())
+        policy = {k: v for k, v in flat.items() if not k.startswith("status_") and k not in taken}
+        return cls(statuses=statuses, policy=policy, **parts)
+
+
+# ----------------------------------------------------------------------------- episodes
+
+
+@dataclass(frozen=True, kw_only=True)
 class EpisodeRecord:
-    """One episode: a strategy on a world in one trial. Agents and goals are 0-based;
-    ``initial_targets`` uses -1 for none, ``arrivals`` / ``finished_on`` None for an
-    agent that never finished."""
+    """One episode: a strategy on a world in one trial, from simulation to the store and back.
+
+    :func:`goalassign.execution.run_episode` returns it (``trial`` and ``seed`` as the
+    caller ran it), the runner adds ``wall_s``, :meth:`goalassign.experiment.Store.add_episode`
+    writes it and :meth:`~goalassign.experiment.Store.episodes` reads it back (with
+    ``run_id`` and ``finished_at``; ``paths`` and ``steps`` only with ``heavy``;
+    ``calls`` stay in the store's ``calls`` table). Agents and goals are 0-based
+    everywhere: ``initial_targets`` uses -1 for none, ``arrivals`` / ``finished_on``
+    None for an agent that never finished; :meth:`to_json` gives the public form
+    (agent numbers from "1", goal letters). The record is frozen; its lists are
+    the episode's own, not to be edited.
+    """
 
     world: str
     strategy: str
-    trial: int
-    seed: int | None
     agents: int
     execution: str
     ranking: str
     makespan: int
     failed: bool
     collisions: int
+    arrivals: list[int | None]
+    finished_on: list[int | None]
+    initial_targets: list[int]
     static_makespan: int | None
     optimal_makespan: int | None
-    sum_of_costs: int | None
-    initial_targets: tuple[int, ...]
-    arrivals: tuple[int | None, ...]
-    finished_on: tuple[int | None, ...]
-    paths: tuple[tuple[Cell, ...], ...]
-    steps: tuple[StepRecord, ...] = ()
-    calls: tuple[CallRecord, ...] = ()
-    #: The policy's counters (calls, tokens, answer statuses, messages, ...), plain JSON data.
-    stats: Mapping[str, Any] = field(default_factory=dict)
+    paths: list[list[Cell]] = field(default_factory=list)
+    sum_of_costs: int | None = None
+    #: One record per ranking step (with ``record_steps``).
+    steps: list[StepRecord] = field(default_factory=list)
+    #: Typed stats; as a mapping, their flat stored form.
+    stats: EpisodeStats = field(default_factory=lambda: EpisodeStats())
+    #: The LLM policy's model calls, one typed record each (empty for classical policies, and when read
+    #: back from a store: its ``calls`` table holds them as :class:`CallRecord` rows).
+    calls: list[ModelCall] = field(default_factory=list)
     error: str | None = None
+    trial: int = 0
+    seed: int | None = None
     wall_s: float | None = None
+    #: Set when read from a store: the run that wrote it, and when (UTC, ISO 8601).
+    run_id: int | None = None
+    finished_at: str | None = None
+
+    def call_records(self) -> tuple[CallRecord, ...]:
+        """The episode's calls as rows of the store's ``calls`` table, numbered in call order."""
+        return tuple(CallRecord.from_policy(c, world=self.world, strategy=self.strategy, trial=self.trial, seq=seq)
+                     for seq, c in enumerate(self.calls))
 
     @classmethod
-    def from_result(cls, result: EpisodeResult, *, trial: int = 0, seed: int | None = None,
-                    wall_s: float | None = None) -> EpisodeRecord:
-        """The record of a simulated episode."""
-        return cls._build(
-            world=result.world, strategy=result.strategy, trial=trial, seed=seed, k=result.k,
-            execution=result.execution, ranking=result.ranking, makespan=result.makespan, failed=result.failed,
-            collisions=result.collisions, static_makespan=result.static_makespan,
-            optimal_makespan=result.optimal_makespan, sum_of_costs=result.sum_of_costs,
-            initial_targets=result.initial_targets, arrivals=result.arrivals, finished_on=result.finished_on,
-            paths=result.paths, steps=tuple(result.step_records), calls=result.calls, stats=result.stats,
-            error=result.error, wall_s=wall_s,
-        )
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any], *, trial: int = 0, seed: int | None = None,
-                  wall_s: float | None = None) -> EpisodeRecord:
-        """From :meth:`goalassign.execution.EpisodeResult.to_dict`'s form (steps in their labelled form)."""
-        k = int(data["k"])
-        return cls._build(
-            world=data["world"], strategy=data["strategy"], trial=trial, seed=seed, k=k,
-            execution=data["execution"], ranking=data["ranking"], makespan=data["makespan"],
-            failed=data["failed"], collisions=data["collisions"], static_makespan=data.get("static_makespan"),
-            optimal_makespan=data.get("optimal_makespan"), sum_of_costs=data.get("sum_of_costs"),
-            initial_targets=data.get("initial_targets") or [-1] * k,
-            arrivals=data.get("arrivals") or [None] * k, finished_on=data.get("finished_on") or [None] * k,
-            paths=data.get("paths") or [],
-            steps=tuple(StepRecord.from_row(s) for s in data.get("steps") or [] if "t" in s),
-            calls=data.get("calls") or [], stats=data.get("stats") or {}, error=data.get("error"), wall_s=wall_s,
-        )
-
-    @classmethod
-    def _build(cls, *, world: str, strategy: str, trial: int, seed: int | None, k: int, execution: str,
-               ranking: str, makespan: Any, failed: Any, collisions: Any, static_makespan: Any,
-               optimal_makespan: Any, sum_of_costs: Any, initial_targets: Sequence[Any],
-               arrivals: Sequence[Any], finished_on: Sequence[Any], paths: Sequence[Sequence[Sequence[Any]]],
-               steps: tuple[StepRecord, ...], calls: Sequence[ModelCall | Mapping[str, Any]],
-               stats: Mapping[str, Any],
-               error: Any, wall_s: float | None) -> EpisodeRecord:
-        world, strategy = str(world), str(strategy)
+    def from_row(cls, row: Mapping[str, Any]) -> EpisodeRecord:
+        """From a store's ``episodes`` row, its JSON columns decoded (``paths`` / ``steps`` may be absent)."""
+        agents = int(row["agents"])
         return cls(
-            world=world, strategy=strategy, trial=int(trial), seed=_int(seed), agents=int(k),
-            execution=str(execution), ranking=str(ranking), makespan=int(makespan), failed=bool(failed),
-            collisions=int(collisions), static_makespan=_int(static_makespan),
-            optimal_makespan=_int(optimal_makespan), sum_of_costs=_int(sum_of_costs),
-            initial_targets=tuple(int(g) for g in initial_targets),
-            arrivals=tuple(_int(a) for a in arrivals), finished_on=tuple(_int(g) for g in finished_on),
-            paths=tuple(_cells(p) for p in paths),
-            steps=steps,
-            calls=tuple(_call_record(rec, world=world, strategy=strategy, trial=int(trial), seq=seq)
-                        for seq, rec in enumerate(calls)),
-            stats=_plain_dict(stats), error=None if error is None else str(error),
-            wall_s=None if wall_s is None else float(wall_s),
+            world=str(row["world"]), strategy=str(row["strategy"]), agents=agents, execution=str(row["execution"]),
+            ranking=str(row["ranking"]), makespan=int(row["makespan"]), failed=bool(row["failed"]),
+            collisions=int(row["collisions"] or 0),
+            arrivals=[_int(a) for a in row.get("arrivals") or [None] * agents],
+            finished_on=[_int(g) for g in row.get("finished_on") or [None] * agents],
+            initial_targets=[int(g) for g in row.get("initial_targets") or [-1] * agents],
+            static_makespan=_int(row.get("static_makespan")), optimal_makespan=_int(row.get("optimal_makespan")),
+            paths=[list(_cells(p)) for p in row.get("paths") or ()], sum_of_costs=_int(row.get("sum_of_costs")),
+            steps=[StepRecord.from_row(s) for s in row.get("steps") or ()],
+            stats=EpisodeStats.from_flat(row.get("stats") or {}), error=row.get("error"),
+            trial=int(row.get("trial") or 0), seed=_int(row.get("seed")), wall_s=_float(row.get("wall_s")),
+            run_id=_int(row.get("run_id")), finished_at=row.get("finished_at"),
         )
 
     def to_row(self) -> dict[str, Any]:
-        """The flat row: scalar columns, then the policy's scalar counters (bench's ``episodes.csv``;
+        """The flat row: scalar columns, then the stats' scalar counters (bench's ``episodes.csv``;
         the store's scalar columns are read from it)."""
         row: dict[str, Any] = {
             "world": self.world,
@@ -390,7 +528,7 @@ class EpisodeRecord:
             "finished_on": {str(i + 1): _label(g) for i, g in enumerate(self.finished_on)},
             "arrivals": {str(i + 1): a for i, a in enumerate(self.arrivals)},
         }
-        out.update(self.stats)
+        out.update(self.stats.to_dict())
         if self.error:
             out["error"] = self.error
         if paths:
@@ -398,78 +536,6 @@ class EpisodeRecord:
         if steps:
             out["steps"] = [s.to_row() for s in self.steps]
         return out
-
-
-# ----------------------------------------------------------------------------- episode stats
-
-
-@dataclass(frozen=True)
-class DynamicStats:
-    """A changing world's stats (:mod:`goalassign.execution.changes`): events applied, goals in all, goals
-    served, service times (steps from a goal's appearance to its service; None when none was served) and goals
-    served per 100 steps."""
-
-    events: int
-    goals_total: int
-    goals_served: int
-    service_mean: float | None
-    service_max: int | None
-    throughput_100: float
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"events": self.events, "goals_total": self.goals_total, "goals_served": self.goals_served,
-                "service_mean": self.service_mean, "service_max": self.service_max,
-                "throughput_100": self.throughput_100}
-
-
-@dataclass(frozen=True)
-class MapfStats:
-    """Execution ``mapf``'s stats: the search nodes its planner expanded."""
-
-    expanded: int
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"mapf_expanded": self.expanded}
-
-
-@dataclass(frozen=True, eq=False)
-class EpisodeStats(Mapping[str, Any]):
-    """An episode's stats, in typed parts, each written by the layer that owns it.
-
-    ``statuses``: how many rankings ended in each :data:`~goalassign.vocab.RankStatus` (execution);
-    ``policy``: the policy's own counters (LLM calls, tokens and cost, messages, move calls, auction
-    messages: :meth:`goalassign.policies.base.Policy.stats`); ``mapf`` and ``dynamic``: the execution model's
-    and the changing world's, or None where they do not apply. As a mapping it is the flat, stored form
-    (``status_<status>``, then the policy's counters, then ``mapf_expanded``, then the dynamic stats), which
-    the CLI's JSON, bench's CSV and the store write.
-    """
-
-    statuses: Mapping[str, int] = field(default_factory=dict)
-    policy: Mapping[str, Any] = field(default_factory=dict)
-    mapf: MapfStats | None = None
-    dynamic: DynamicStats | None = None
-    _flat: dict[str, Any] = field(init=False, repr=False, compare=False, default_factory=dict)
-
-    def __post_init__(self) -> None:
-        flat: dict[str, Any] = {f"status_{k}": int(v) for k, v in self.statuses.items()}
-        flat.update(self.policy)
-        for part in (self.mapf, self.dynamic):
-            if part is not None:
-                flat.update(part.to_dict())
-        object.__setattr__(self, "_flat", flat)
-
-    def __getitem__(self, key: str) -> Any:
-        return self._flat[key]
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(self._flat)
-
-    def __len__(self) -> int:
-        return len(self._flat)
-
-    def to_dict(self) -> dict[str, Any]:
-        """The flat form, as plain data."""
-        return dict(self._flat)
 
 
 # ----------------------------------------------------------------------------- worker outcomes

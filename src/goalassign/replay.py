@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import html
 import json
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -24,15 +25,33 @@ import numpy as np
 
 from .errors import InputError
 from .fileio import atomic_path, write_atomic
-from .records import StepRecord
+from .records import EpisodeRecord
 from .world import Scenario, goal_label
 
 TRAIL_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22",
                  "#7f7f7f", "#d62728")
 
 
-def load_episode(outdir: str | Path, *, world: str, strategy: str, trial: int = 0) -> tuple[Scenario, dict[str, Any]]:
-    """The scenario and the stored episode (with paths and steps)."""
+@dataclass(frozen=True)
+class Replay:
+    """A stored episode as a replay shows it: its record (with paths and steps), its row's displayed name
+    (which says when another model stood in), and the LLM calls' messages and moves per step."""
+
+    record: EpisodeRecord
+    title: str
+    #: Protocol negotiate: {t: [(round, agent 0-based, text)]} from the message calls.
+    message_calls: dict[int, list[tuple[int, int, str]]] = field(default_factory=dict)
+    #: Navigation llm: {t: {agent 0-based: (answer or None, legal)}} from the move calls.
+    move_calls: dict[int, dict[int, tuple[str | None, bool]]] = field(default_factory=dict)
+
+    @classmethod
+    def of(cls, record: EpisodeRecord) -> Replay:
+        """A record's replay without call events, titled by its strategy."""
+        return cls(record, record.strategy)
+
+
+def load_episode(outdir: str | Path, *, world: str, strategy: str, trial: int = 0) -> tuple[Scenario, Replay]:
+    """The scenario and the stored episode (with paths, steps and its LLM calls' events)."""
     from .experiment.store import Store
 
     with Store(outdir, create=False, readonly=True) as store:
@@ -40,7 +59,7 @@ def load_episode(outdir: str | Path, *, world: str, strategy: str, trial: int = 
         if data is None:
             known = [w["world"] for w in store.worlds()[:5]]
             raise InputError(f"no world {world!r} in the store (e.g. {', '.join(known)})", outdir)
-        eps = [e for e in store.episodes(world=world, strategy=strategy, heavy=True) if e["trial"] == trial]
+        eps = [e for e in store.episodes(world=world, strategy=strategy, heavy=True) if e.trial == trial]
         if not eps:
             names = sorted({s["name"] for s in store.strategies()})
             hint = [n for n in names if n.lower() == strategy.lower() and n != strategy]
@@ -50,16 +69,17 @@ def load_episode(outdir: str | Path, *, world: str, strategy: str, trial: int = 
         row = next((s for s in store.strategies() if s["name"] == strategy), None)
         calls = [c for c in store.calls() if c["world"] == world and c["strategy"] == strategy
                  and c["trial"] == trial]
-    ep = dict(eps[0])
-    ep.update(_call_events(calls))
+    title = strategy
     if row is not None and row.get("fallback"):  # the title says when another model stood in
         from .report import row_label
 
-        ep["strategy"] = row_label(strategy, stand_in=row.get("model_used"), worlds=0, all_worlds=0)
-    return Scenario.from_dict(data, name=world), ep
+        title = row_label(strategy, stand_in=row.get("model_used"), worlds=0, all_worlds=0)
+    messages, moves = _call_events(calls)
+    return Scenario.from_dict(data, name=world), Replay(eps[0], title, messages, moves)
 
 
-def _call_events(calls: list[dict[str, Any]]) -> dict[str, Any]:
+def _call_events(calls: list[dict[str, Any]]) -> tuple[dict[int, list[tuple[int, int, str]]],
+                                                       dict[int, dict[int, tuple[str | None, bool]]]]:
     """From an episode's LLM call rows: ``message_calls`` {t: [(round, agent 0-based, text)]} of protocol
     negotiate and ``move_calls`` {t: {agent 0-based: (answer or None, legal)}} of navigation llm."""
     messages: dict[int, list[tuple[int, int, str]]] = {}
@@ -79,26 +99,30 @@ def _call_events(calls: list[dict[str, Any]]) -> dict[str, Any]:
             move = rec.get("move")
             moves.setdefault(int(t), {})[int(agent) - 1] = (None if move is None else str(move),
                                                             bool(rec.get("legal")))
-    return {"message_calls": {t: sorted(m) for t, m in messages.items()}, "move_calls": moves}
+    return {t: sorted(m) for t, m in messages.items()}, moves
 
 
-def frames(sc: Scenario, ep: dict[str, Any]) -> list[dict[str, Any]]:
+def _replay(ep: Replay | EpisodeRecord) -> Replay:
+    return ep if isinstance(ep, Replay) else Replay.of(ep)
+
+
+def frames(sc: Scenario, ep: Replay | EpisodeRecord) -> list[dict[str, Any]]:
     """Per timestep: positions, active agents, remaining goals, targets, rankings, reasoning."""
+    rp = _replay(ep)
+    rec = rp.record
     k = sc.k
-    paths = [[tuple(c) for c in p] for p in (ep.get("paths") or [])] or [[tuple(a)] for a in sc.agents.tolist()]
-    arrivals = ep.get("arrivals") or [None] * k
-    finished_on = ep.get("finished_on") or [None] * k
-    steps = [StepRecord.from_row(s) for s in (ep.get("steps") or []) if "t" in s]
-    initial = ep.get("initial_targets") or [-1] * k
-    message_calls: dict[int, list[tuple[int, int, str]]] = ep.get("message_calls") or {}
-    move_calls: dict[int, dict[int, tuple[str | None, bool]]] = ep.get("move_calls") or {}
+    paths = [[tuple(c) for c in p] for p in rec.paths] or [[tuple(a)] for a in sc.agents.tolist()]
+    arrivals = rec.arrivals or [None] * k
+    finished_on = rec.finished_on or [None] * k
+    steps = rec.steps
+    initial = rec.initial_targets or [-1] * k
+    message_calls, move_calls = rp.message_calls, rp.move_calls
     horizon = max(len(p) for p in paths) - 1
     out = []
     for t in range(horizon + 1):
         pos = [list(p[min(t, len(p) - 1)]) for p in paths]
         active = [a is None or t < a for a in arrivals]
-        claimed = {finished_on[i] for i in range(k) if arrivals[i] is not None and arrivals[i] <= t
-                   and finished_on[i] is not None}
+        claimed = {g for a, g in zip(arrivals, finished_on, strict=True) if a is not None and a <= t}
         remaining = [g for g in range(k) if g not in claimed]
         entry = max((s for s in steps if s.t <= t), key=lambda s: s.t, default=None)
         if entry is not None:  # 0-based in the record; goal letters only for the display
@@ -118,19 +142,20 @@ def frames(sc: Scenario, ep: dict[str, Any]) -> list[dict[str, Any]]:
     return out
 
 
-def _header(sc: Scenario, ep: dict[str, Any]) -> str:
-    fail = " FAILED" if ep.get("failed") else ""
-    return (f"{ep['world']} / {ep['strategy']} (trial {ep['trial']}): {sc.k} agents, makespan {ep['makespan']}"
-            f"{fail}, optimal {ep.get('optimal_makespan')}, {ep.get('execution')}, rank {ep.get('ranking')}")
+def _header(sc: Scenario, rp: Replay) -> str:
+    rec = rp.record
+    fail = " FAILED" if rec.failed else ""
+    return (f"{rec.world} / {rp.title} (trial {rec.trial}): {sc.k} agents, makespan {rec.makespan}"
+            f"{fail}, optimal {rec.optimal_makespan}, {rec.execution}, rank {rec.ranking}")
 
 
-def _agent_lines(sc: Scenario, ep: dict[str, Any], fr: dict[str, Any], width: int = 60) -> list[str]:
+def _agent_lines(sc: Scenario, rp: Replay, fr: dict[str, Any], width: int = 60) -> list[str]:
     lines = []
-    arrivals = ep.get("arrivals") or [None] * sc.k
+    arrivals = rp.record.arrivals or [None] * sc.k
     for i in range(sc.k):
         a = arrivals[i]
         if not fr["active"][i]:
-            g = (ep.get("finished_on") or [None] * sc.k)[i]
+            g = (rp.record.finished_on or [None] * sc.k)[i]
             lines.append(f"agent {i + 1}: arrived at t={a} on {goal_label(g) if g is not None else '?'}")
             continue
         tgt = fr["targets"].get(i, -1)
@@ -191,18 +216,19 @@ def _draw_grid(ax: Any, sc: Scenario, fr: dict[str, Any]) -> None:
             ax.text(c + 0.5, r + 0.5, str(i + 1), color="white", ha="center", va="center", fontsize=7, zorder=6)
 
 
-def write_gif(sc: Scenario, ep: dict[str, Any], out: Path, fps: float = 2.0) -> None:
+def write_gif(sc: Scenario, ep: Replay | EpisodeRecord, out: Path, fps: float = 2.0) -> None:
     import matplotlib
 
     matplotlib.use("Agg", force=False)
     from matplotlib.animation import FuncAnimation, PillowWriter
     from matplotlib.figure import Figure
 
-    frs = frames(sc, ep)
+    rp = _replay(ep)
+    frs = frames(sc, rp)
     fig = Figure(figsize=(11, 5.6), dpi=80)
     ax = fig.add_axes((0.01, 0.02, 0.5, 0.86))
     side = fig.add_axes((0.53, 0.02, 0.46, 0.86))
-    paths = ep.get("paths") or []
+    paths = rp.record.paths
 
     def draw(j: int) -> list[Any]:
         fr = frs[j]
@@ -219,8 +245,8 @@ def write_gif(sc: Scenario, ep: dict[str, Any], out: Path, fps: float = 2.0) -> 
             if fr["active"][i] and tgt is not None and tgt >= 0:
                 r, c = sc.goals[tgt]
                 ax.add_patch(_ring(c + 0.5, r + 0.5, colour))
-        fig.suptitle(_header(sc, ep) + f"    t = {fr['t']}", fontsize=10)
-        lines = _agent_lines(sc, ep, fr, width=70)
+        fig.suptitle(_header(sc, rp) + f"    t = {fr['t']}", fontsize=10)
+        lines = _agent_lines(sc, rp, fr, width=70)
         side.text(0, 1, "\n".join(lines[:40]), va="top", ha="left", family="monospace", fontsize=8,
                   transform=side.transAxes)
         return []
@@ -314,12 +340,14 @@ def svg_grid(sc: Scenario, cell: int) -> str:
             f'{borders}</svg>')
 
 
-def html_payload(sc: Scenario, ep: dict[str, Any], frs: list[dict[str, Any]], cell: int) -> dict[str, Any]:
+def html_payload(sc: Scenario, ep: Replay | EpisodeRecord, frs: list[dict[str, Any]], cell: int) -> dict[str, Any]:
     """The data the page's script animates: grid geometry, paths, goals and per step the side text,
     active agents, remaining goals, positions and targets (agent keys as strings)."""
+    rp = _replay(ep)
     return {
-        "n": sc.size, "cell": cell, "k": sc.k, "paths": ep.get("paths") or [], "goals": sc.goals.tolist(),
-        "frames": [{"t": f["t"], "lines": _agent_lines(sc, ep, f, width=400), "active": f["active"],
+        "n": sc.size, "cell": cell, "k": sc.k, "paths": [[list(c) for c in p] for p in rp.record.paths],
+        "goals": sc.goals.tolist(),
+        "frames": [{"t": f["t"], "lines": _agent_lines(sc, rp, f, width=400), "active": f["active"],
                     "remaining": f["remaining"], "positions": f["positions"],
                     "targets": {str(i): g for i, g in f["targets"].items()}} for f in frs],
     }
@@ -374,11 +402,12 @@ show(0);
 """
 
 
-def write_html(sc: Scenario, ep: dict[str, Any], out: Path, fps: float = 2.0) -> None:
+def write_html(sc: Scenario, ep: Replay | EpisodeRecord, out: Path, fps: float = 2.0) -> None:
     """Write the episode as a self-contained HTML page (an SVG grid animated by a short script) to ``out``."""
+    rp = _replay(ep)
     cell = html_cell(sc.size)
-    frs = frames(sc, ep)
-    page = html_page(_header(sc, ep), svg_grid(sc, cell), html_payload(sc, ep, frs, cell), len(frs), fps)
+    frs = frames(sc, rp)
+    page = html_page(_header(sc, rp), svg_grid(sc, cell), html_payload(sc, rp, frs, cell), len(frs), fps)
     write_atomic(out, page)
 
 

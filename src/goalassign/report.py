@@ -51,6 +51,7 @@ from typing import Any
 import numpy as np
 
 from .fileio import write_atomic
+from .records import EpisodeRecord
 
 # The figure and setting names are also importable from here, as they were before their modules split off
 # (goalassign.study.report and the tests import them from goalassign.report).
@@ -153,16 +154,16 @@ def _scored_on(srow: dict[str, Any]) -> tuple[StrategySpec, Scoring]:
     return spec, scoring(spec, configured)
 
 
-def _total(episodes: list[dict[str, Any]], field: str) -> float | None:
-    """The sum of ``field`` over the episodes that have it (None if none has)."""
-    vals = [ep[field] for ep in episodes if ep.get(field) is not None]
+def _total(episodes: list[EpisodeRecord], field: str) -> float | None:
+    """The sum of the stats counter ``field`` over the episodes that have it (None if none has)."""
+    vals = [ep.stats[field] for ep in episodes if ep.stats.get(field) is not None]
     return float(sum(vals)) if vals else None
 
 
-def _model_usage(episodes: list[dict[str, Any]]) -> dict[str, float | None]:
+def _model_usage(episodes: list[EpisodeRecord]) -> dict[str, float | None]:
     """A row's LLM ``calls`` (answers, fresh or from the cache: a cached re-run reports the same numbers),
     ``tokens`` (prompt plus completion) and ``cost_usd``, None where no episode has them."""
-    stats = [ep.get("stats") or {} for ep in episodes]
+    stats = [ep.stats for ep in episodes]
     answers = [float(st["calls"] or 0) + float(st.get("cache_hits") or 0)
                for st in stats if st.get("calls") is not None]
     pt, ct = _total(episodes, "prompt_tokens"), _total(episodes, "completion_tokens")
@@ -171,7 +172,7 @@ def _model_usage(episodes: list[dict[str, Any]]) -> dict[str, float | None]:
             "cost_usd": _total(episodes, "cost_usd")}
 
 
-def strategy_row(srow: dict[str, Any], mine: list[dict[str, Any]], n_boot: int) -> ReportRow:
+def strategy_row(srow: dict[str, Any], mine: list[EpisodeRecord], n_boot: int) -> ReportRow:
     """The table row of one stored strategy ``srow`` from its episodes ``mine`` (before
     :func:`_label_rows` sets its displayed name)."""
     name = srow["name"]
@@ -180,18 +181,18 @@ def strategy_row(srow: dict[str, Any], mine: list[dict[str, Any]], n_boot: int) 
     per_world: dict[str, list[tuple[float, float]]] = {}
     agents: dict[str, int] = {}
     for ep in mine:
-        opt = ep["optimal_makespan"]
-        per_world.setdefault(ep["world"], []).append(
+        opt = ep.optimal_makespan
+        per_world.setdefault(ep.world, []).append(
             (scored_value(ep, column), float(opt) if opt is not None else math.nan))
-        agents[ep["world"]] = int(ep["agents"])
+        agents[ep.world] = ep.agents
     ps = paired_stats(per_world, agents, n_boot)
     by_trial: dict[int, list[float]] = {}
     for ep in mine:
-        by_trial.setdefault(int(ep["trial"]), []).append(scored_value(ep, column))
-    failed_worlds = {ep["world"] for ep in mine if ep["failed"]}
-    n_opt = sum(1 for ep in mine if ep["optimal_makespan"] is not None
-                and scored_value(ep, column) == float(ep["optimal_makespan"]))
-    setting = setting_of(spec, [ep.get("stats") or {} for ep in mine])
+        by_trial.setdefault(ep.trial, []).append(scored_value(ep, column))
+    failed_worlds = {ep.world for ep in mine if ep.failed}
+    n_opt = sum(1 for ep in mine if ep.optimal_makespan is not None
+                and scored_value(ep, column) == float(ep.optimal_makespan))
+    setting = setting_of(spec, [ep.stats for ep in mine])
     if not setting.paper:
         key = None  # settings beyond the paper's never stand beside a paper number
     usage = _model_usage(mine)
@@ -201,8 +202,8 @@ def strategy_row(srow: dict[str, Any], mine: list[dict[str, Any]], n_boot: int) 
         gap=ps.gap_ci.mean, gap_low=ps.gap_ci.low, gap_high=ps.gap_ci.high,
         optimal_pct=100.0 * n_opt / len(mine) if mine and ps.ok.any() else math.nan,
         optimal_same_worlds=float(np.nanmean(ps.opts)) if ps.ok.any() else math.nan,
-        failures=sum(1 for ep in mine if ep["failed"]),
-        collisions=sum(int(ep["collisions"] or 0) for ep in mine),
+        failures=sum(1 for ep in mine if ep.failed),
+        collisions=sum(ep.collisions for ep in mine),
         calls=usage["calls"], tokens=usage["tokens"], cost_usd=usage["cost_usd"],
         paper=PAPER[key][1] if key else None, paper_row=key,
         model=srow.get("model_used") or "-",
@@ -230,16 +231,16 @@ def _label_rows(rows: list[ReportRow]) -> list[ReportRow]:
 
 def compute_table(store: Any, n_boot: int = 10_000) -> list[ReportRow]:
     """One :class:`ReportRow` per strategy (store order) with the numbers of the report's table."""
-    by_strategy: dict[str, list[dict[str, Any]]] = {}
+    by_strategy: dict[str, list[EpisodeRecord]] = {}
     for ep in store.episodes():
-        by_strategy.setdefault(ep["strategy"], []).append(ep)
+        by_strategy.setdefault(ep.strategy, []).append(ep)
     return _label_rows([strategy_row(srow, by_strategy.get(srow["name"], []), n_boot)
                         for srow in store.strategies()])
 
 
-def _setting_stats(episodes: list[dict[str, Any]], n_boot: int) -> dict[str, Any]:
+def _setting_stats(episodes: list[EpisodeRecord], n_boot: int) -> dict[str, Any]:
     """The setting-specific numbers of a row (:data:`SETTING_FIELDS`), None where no episode has them."""
-    stats = [ep.get("stats") or {} for ep in episodes]
+    stats = [ep.stats for ep in episodes]
 
     def mean(field: str) -> float | None:
         vals = [float(st[field]) for st in stats if st.get(field) is not None]
@@ -253,7 +254,7 @@ def _setting_stats(episodes: list[dict[str, Any]], n_boot: int) -> dict[str, Any
     for ep, st in zip(episodes, stats, strict=True):
         v = st.get("service_mean")
         if v is not None and not (isinstance(v, float) and math.isnan(v)):
-            per_world.setdefault(ep["world"], []).append(float(v))
+            per_world.setdefault(ep.world, []).append(float(v))
     if per_world:
         ci = bootstrap_ci(np.array([np.mean(v) for _, v in sorted(per_world.items())]), n_boot=n_boot)
         out.update(service_mean=ci.mean, service_mean_low=ci.low, service_mean_high=ci.high,

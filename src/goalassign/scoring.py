@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any
 from .vocab import Column, policy_defaults
 
 if TYPE_CHECKING:
+    from .records import EpisodeRecord
     from .spec import StrategySpec
 
 #: The paper's Table I: strategy key -> (column it was scored on, mean makespan over 100 worlds).
@@ -60,7 +61,7 @@ class Scoring:
     def static(self) -> bool:
         return self.column == "static"
 
-    def value(self, row: Mapping[str, Any]) -> float:
+    def value(self, row: Mapping[str, Any] | EpisodeRecord) -> float:
         """An episode row's makespan on this column (static falls back to the executed makespan
         where the t=0 assignment has none: a goal unassigned or unreachable)."""
         return scored_value(row, self.column)
@@ -108,11 +109,16 @@ def paper_column(spec: StrategySpec) -> Column:
     return scoring(spec).column
 
 
-def scored_value(row: Mapping[str, Any], column: str) -> float:
-    """An episode's makespan on ``column`` ('static': the t=0 assignment's max distance)."""
-    if column == "static" and row.get("static_makespan") is not None:
-        return float(row["static_makespan"])
-    return float(row["makespan"])
+def scored_value(row: Mapping[str, Any] | EpisodeRecord, column: str) -> float:
+    """An episode's makespan on ``column`` ('static': the t=0 assignment's max distance), from its record
+    or its flat row (:meth:`goalassign.records.EpisodeRecord.to_row`)."""
+    if isinstance(row, Mapping):
+        static, makespan = row.get("static_makespan"), row["makespan"]
+    else:
+        static, makespan = row.static_makespan, row.makespan
+    if column == "static" and static is not None:
+        return float(static)
+    return float(makespan)
 
 
 def _static_execution(spec: StrategySpec) -> bool:

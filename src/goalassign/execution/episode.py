@@ -139,6 +139,9 @@ class Episode:
         self.beliefs: Beliefs | None = beliefs
         #: (rounds, message_tokens) of protocol ``negotiate`` (:mod:`goalassign.execution.negotiation`).
         self.negotiation = (int(opts.rounds), int(opts.message_tokens))
+        #: Messages broadcast so far and their tokens (the episode's :class:`~goalassign.records.NegotiationStats`).
+        self.messages = 0
+        self.message_tokens = 0
 
     def field(self, goal: int) -> Any:
         """BFS distance field of ``goal`` in the world as it is now (:meth:`Grid.field`)."""

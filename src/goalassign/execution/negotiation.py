@@ -56,6 +56,6 @@ def negotiate(ep: Episode, agents: list[int], rounds: int, message_tokens: int) 
         views = [AgentView(i, st if bel is None else bel.state_for(i, st), policy.information) for i in agents]
         said = policy.declare(views, r, rounds, message_tokens)
         exchange.extend(said)
-        policy.count("messages", len(agents))
-        policy.count("message_tokens", sum(m.tokens for m in said))
+        ep.messages += len(agents)
+        ep.message_tokens += sum(m.tokens for m in said)
     return exchange

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from ..fileio import atomic_path
+from ..records import EpisodeRecord
 from .store import Store
 
 #: Episode columns exported first (then every scalar counter of the episodes' stats).
@@ -23,6 +24,16 @@ CALL_FIELDS = (
 )
 
 
+#: Episode columns that are the stats' counters (the store keeps them as columns too).
+_USAGE_FIELDS = ("calls", "prompt_tokens", "completion_tokens", "cost_usd")
+
+
+def _field(ep: EpisodeRecord, name: str) -> Any:
+    """One exported episode column of ``ep`` (lists as JSON text)."""
+    v = ep.stats.get(name) if name in _USAGE_FIELDS else getattr(ep, name)
+    return json.dumps(v) if isinstance(v, list | dict) else v
+
+
 def episode_records(store: Store) -> list[dict[str, Any]]:
     """One flat dict per episode (lists as JSON text, stats counters as columns)."""
     models = {s["name"]: s["model_used"] for s in store.strategies()}
@@ -30,18 +41,15 @@ def episode_records(store: Store) -> list[dict[str, Any]]:
     extra: list[str] = []
     eps = store.episodes()
     for ep in eps:
-        for key, value in (ep.get("stats") or {}).items():
+        for key, value in ep.stats.items():
             if (isinstance(value, int | float | str | bool) or value is None) and key not in EPISODE_FIELDS \
                     and key not in extra:
                 extra.append(key)
     for ep in eps:
-        row: dict[str, Any] = {}
-        for f in EPISODE_FIELDS:
-            v = models.get(ep["strategy"]) if f == "model_used" else ep.get(f)
-            row[f] = json.dumps(v) if isinstance(v, list | dict) else v
-        stats = ep.get("stats") or {}
+        row: dict[str, Any] = {f: models.get(ep.strategy) if f == "model_used" else _field(ep, f)
+                               for f in EPISODE_FIELDS}
         for key in extra:
-            v = stats.get(key)
+            v = ep.stats.get(key)
             row[key] = v if isinstance(v, int | float | str | bool) or v is None else None
         rows.append(row)
     return rows

@@ -33,7 +33,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -188,8 +188,7 @@ def run_cpu_task(job: CpuJob) -> list[TaskOutcome]:
         t0 = time.perf_counter()
         try:
             res = run_strategy(sc, specs[name], seed=seed, trial=trial, distances=dist, record_steps=record_steps)
-            out.append(EpisodeDone(EpisodeRecord.from_result(res, trial=trial, seed=seed,
-                                                             wall_s=time.perf_counter() - t0)))
+            out.append(EpisodeDone(replace(res, wall_s=time.perf_counter() - t0)))
         except Exception as exc:  # reported by the driver; the episode stays pending
             out.append(EpisodeFailed(name, trial, seed, sc.name, f"{type(exc).__name__}: {exc}",
                                      wall_s=time.perf_counter() - t0))
@@ -211,7 +210,7 @@ def run_llm_task(job: LlmJob) -> list[TaskOutcome]:
     t0 = time.perf_counter()
     try:
         res = run_strategy(sc, spec, seed=seed, trial=trial, record_steps=record_steps, runtime=runtime)
-        return [EpisodeDone(EpisodeRecord.from_result(res, trial=trial, seed=seed, wall_s=time.perf_counter() - t0))]
+        return [EpisodeDone(replace(res, wall_s=time.perf_counter() - t0))]
     except InputError as exc:
         return [EpisodeFailed(spec.display_name, trial, seed, wid, str(exc), fatal=True,
                               wall_s=time.perf_counter() - t0)]

@@ -735,12 +735,12 @@ class Store:
             "error": None if rec.error is None else mask_text(rec.error), "wall_s": rec.wall_s, "run_id": run_id,
             "finished_at": _now(), "initial_targets": rec.initial_targets, "arrivals": rec.arrivals,
             "finished_on": rec.finished_on, "paths": rec.paths, "steps": [s.to_row() for s in rec.steps],
-            "stats": rec.stats,
+            "stats": rec.stats.to_dict(),
         }
         values = [mask_text(json.dumps(row[c], default=str)) if c in JSON_COLUMNS else row[c]
                   for c in EPISODE_COLUMNS]
         calls = []
-        for call in rec.calls:
+        for call in rec.call_records():
             if call.cost_usd is None:
                 call = dataclasses.replace(call, cost_usd=self._call_cost(
                     dict(call.record), call.prompt_tokens, call.completion_tokens))
@@ -758,8 +758,11 @@ class Store:
         return True
 
     def episodes(self, *, strategy: str | None = None, world: str | None = None,
-                 heavy: bool = False) -> list[dict[str, Any]]:
-        """Episode rows; ``heavy`` adds paths and steps (decoded)."""
+                 heavy: bool = False) -> list[EpisodeRecord]:
+        """The stored episodes, in (world, strategy, trial) order, each the
+        :class:`~goalassign.records.EpisodeRecord` that was added (with its ``run_id`` and
+        ``finished_at``; its calls are in :meth:`calls`). Without ``heavy`` their ``paths`` and
+        ``steps`` are left empty (not read)."""
         cols = [c for c in EPISODE_COLUMNS if heavy or c not in ("paths", "steps")]
         sql = f"SELECT {', '.join(cols)} FROM episodes"
         where, args = [], []
@@ -778,8 +781,11 @@ class Store:
             for c in JSON_COLUMNS:
                 if c in d and d[c] is not None:
                     d[c] = self._json(d[c])
-            d["failed"] = bool(d["failed"])
-            out.append(d)
+            try:
+                out.append(EpisodeRecord.from_row(d))
+            except (TypeError, ValueError, KeyError) as exc:
+                raise StoreError(f"the results store is damaged (an episode row does not read: {exc})",
+                                 self.path) from None
         return out
 
     def calls(self) -> list[dict[str, Any]]:
