@@ -53,8 +53,9 @@ def episode_result(ep: Episode, out: Outcome, opts: EpisodeOptions, *, initial: 
 
     ``dynamic``: a changing world's stats (:meth:`goalassign.execution.loop.World.stats`)."""
     negotiation = NegotiationStats(ep.messages, ep.message_tokens) if ep.protocol == "negotiate" else None
-    stats = EpisodeStats(statuses=dict(ep.statuses), negotiation=negotiation, policy=ep.policy.stats(),
-                         mapf=out.mapf, dynamic=dynamic)
+    pol = ep.policy
+    stats = EpisodeStats(statuses=dict(ep.statuses), usage=pol.usage(), navigation=pol.navigation(),
+                         negotiation=negotiation, policy=pol.stats(), mapf=out.mapf, dynamic=dynamic)
     return EpisodeRecord(
         world=ep.sc.name,
         strategy=opts.strategy or ep.policy.name,

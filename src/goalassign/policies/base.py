@@ -40,6 +40,7 @@ from ..world import goal_label
 
 if TYPE_CHECKING:
     from ..llm.callrecord import ModelCall
+    from ..records import NavigationStats, UsageStats
 
 __all__ = ["RANK_STATUSES", "AgentView", "EpisodeContext", "EpisodeState", "Information", "Message", "MoveQuery",
            "Neighbour", "Policy", "RankStatus", "Ranking", "bfs_move"]
@@ -105,8 +106,17 @@ class Policy:
         self.counters[key] = self.counters.get(key, 0) + n
 
     def stats(self) -> dict[str, Any]:
-        """Per-episode counters (LLM calls, tokens, messages, ...), merged into the result."""
+        """The policy's own per-episode counters (the decentralized protocols' auction messages and rounds),
+        the ``policy`` part of the episode's :class:`~goalassign.records.EpisodeStats`."""
         return dict(self.counters)
+
+    def usage(self) -> UsageStats | None:
+        """A model policy's use of its model this episode (None: the policy asks no model)."""
+        return None
+
+    def navigation(self) -> NavigationStats | None:
+        """A model policy's move calls this episode (None: it chooses no moves)."""
+        return None
 
     def records(self) -> list[ModelCall]:
         """Per-call records of this episode, one typed :class:`~goalassign.llm.callrecord.ModelCall` per

@@ -66,7 +66,8 @@ from ..llm.messages import ask_message, exchange_section
 from ..llm.moves import MoveDecoding, ask_move, resolve_move_decoding
 from ..llm.pricing import cost_usd, load_prices, price_of
 from ..llm.prompt import PromptOptions, answer_schema, build_prompt, load_template, user_message
-from ..llm.session import LLMRequestError, ModelSession, slug
+from ..llm.session import COUNTERS, LLMRequestError, ModelSession, slug
+from ..records import NavigationStats, UsageStats
 from ..runtime import Runtime
 from ..world import goal_label
 from .base import AgentView, EpisodeContext, Message, MoveQuery, Policy, Ranking
@@ -114,6 +115,7 @@ class LLMPolicy(Policy):
         if spec.navigation == "llm":
             self.move_decoding = resolve_move_decoding(spec, local=caps.local)
         self.temperature = self.decoding.temperature
+        self._moves = [0, 0]
         self.max_tokens = self.decoding.max_tokens
         self.structured = self.decoding.structured
         self.concurrency = spec.concurrency or (1 if caps.local else 4)
@@ -152,9 +154,7 @@ class LLMPolicy(Policy):
         self.session.scope = self._scope if self.spec.share_cache else \
             "/".join(p for p in (self._scope, self.fingerprint, f"t{ctx.trial}") if p)
         self.session.start(ctx, f"{slug(self.spec.display_name)}-{self.fingerprint}")
-        self.counters = self.session.counters  # one dict: the session's call counters and the policy's own
-        if self.spec.navigation == "llm":  # counted by choose_moves
-            self.counters.update(nav_calls=0, invalid_moves=0)
+        self._moves = [0, 0]  # move calls asked, illegal or unparsable answers (choose_moves)
 
     def close(self) -> None:
         self.session.close()
@@ -162,14 +162,16 @@ class LLMPolicy(Policy):
     def records(self) -> list[ModelCall]:
         return list(self.session.records)
 
-    def stats(self) -> dict[str, Any]:
-        out: dict[str, Any] = dict(self.counters)
-        out["llm_seconds"] = round(self.session.seconds, 3)
+    def usage(self) -> UsageStats:
+        """The session's call counters, the seconds waited and the cost where the model's price is known."""
+        c = self.session.counters
         price = price_of(self.spec.model or DEFAULT_MODEL, self.backend_name, self.spec.base_url, self._prices)
-        cost = cost_usd(out.get("prompt_tokens", 0), out.get("completion_tokens", 0), price)
-        if cost is not None:
-            out["cost_usd"] = round(cost, 6)
-        return out
+        cost = cost_usd(c["prompt_tokens"], c["completion_tokens"], price)
+        return UsageStats(**{k: int(c[k]) for k in COUNTERS}, llm_seconds=round(self.session.seconds, 3),
+                          cost_usd=None if cost is None else round(cost, 6))
+
+    def navigation(self) -> NavigationStats | None:
+        return NavigationStats(*self._moves) if self.spec.navigation == "llm" else None
 
     # ------------------------------------------------------------------- ranking
 
@@ -288,9 +290,9 @@ class LLMPolicy(Policy):
         for q, (move, call) in zip(queries, results, strict=True):  # agent order: records are deterministic
             legal = q.legal(move)
             calls.append(call.moved(move, legal))
-            self.count("nav_calls")
+            self._moves[0] += 1
             if call.error is None and not legal:
-                self.count("invalid_moves")
+                self._moves[1] += 1
             out.append(move if legal and move is not None else "stay")
         self.session.settle(calls, what="move request")
         return out
