@@ -345,11 +345,14 @@ def _distinct(values: np.ndarray) -> np.ndarray:
     return np.unique(values)
 
 
-def _bottleneck(m: np.ndarray, finite: np.ndarray) -> int | None:
-    """Smallest threshold t such that the pairs with finite distance <= t cover every row; None if none.
+def _gallop(m: np.ndarray, finite: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, int, np.ndarray] | None:
+    """The bottleneck search's first half: the sorted distinct finite values, and the indices ``lo <= hi`` of
+    the values that bracket the answer, galloping up from a lower bound; None if no threshold covers every row.
 
-    Read as unsigned, UNREACHABLE (-1) is the largest value of ``m``'s type: minima and thresholds
-    over finite entries need no masked copy of ``m``.
+    Read as unsigned, UNREACHABLE (-1) is the largest value of ``m``'s type: minima and thresholds over finite
+    entries need no masked copy of ``m``. Returns ``(unsigned view, values, lo, hi, warm)``: ``values[hi]``
+    covers every row, nothing below ``values[lo]`` does, and ``warm`` is the matching of the largest infeasible
+    threshold probed (still a matching at any larger threshold, so each later probe starts from it).
     """
     unsigned = m.view(np.dtype(f"u{m.itemsize}"))
     big = int(np.iinfo(unsigned.dtype).max)
@@ -366,24 +369,30 @@ def _bottleneck(m: np.ndarray, finite: np.ndarray) -> int | None:
     values = _distinct(m[finite])
     lo = int(np.searchsorted(values, lb))
     hi = len(values) - 1
-    # Gallop up from the lower bound (the answer is usually at or near it), then bisect. The
-    # last gallop probe is the largest value, so an infeasible matrix is found on the way.
-    # ``warm`` is the matching of the largest infeasible threshold probed so far: still a matching
-    # at any larger threshold, so each probe starts from it.
+    # Gallop up from the lower bound (the answer is usually at or near it). The last gallop probe is the
+    # largest value, so an infeasible matrix is found on the way.
     warm = np.full(m.shape[1], -1, dtype=np.int64)
     step = 1
     probe = lo
     while True:
         trial = warm.copy()
         if _saturates_rows(unsigned <= int(values[probe]), trial):
-            hi = probe
-            break
+            return unsigned, values, lo, probe, warm
         if probe == hi:
             return None
         warm = trial
         lo = probe + 1
         probe = min(hi, probe + step)
         step *= 2
+
+
+def _bottleneck(m: np.ndarray, finite: np.ndarray) -> int | None:
+    """Smallest threshold t such that the pairs with finite distance <= t cover every row; None if none
+    (:func:`_gallop`, then bisect, each probe a warm-started matching)."""
+    found = _gallop(m, finite)
+    if found is None:
+        return None
+    unsigned, values, lo, hi, warm = found
     while lo < hi:
         mid = (lo + hi) // 2
         trial = warm.copy()
@@ -419,37 +428,16 @@ def _edges(unsigned: np.ndarray, top: int) -> tuple[np.ndarray, np.ndarray, np.n
 
 
 def _bottleneck_edges(m: np.ndarray) -> tuple[int, tuple[np.ndarray, np.ndarray, np.ndarray]] | None:
-    """:func:`_bottleneck`'s value (the same search: gallop up from the lower bound, then bisect, each probe a
-    warm-started matching) with the entries at or below it; None if no matching covers every row.
+    """:func:`_bottleneck`'s value (the same search: :func:`_gallop`, then bisect, each probe a warm-started
+    matching) with the entries at or below it; None if no matching covers every row.
 
     The gallop's probes read the matrix; the first threshold that covers every row bounds the answer, so its
     entries are taken out once and the bisection's probes filter that edge list instead of the matrix.
     """
-    unsigned = m.view(np.dtype(f"u{m.itemsize}"))
-    big = int(np.iinfo(unsigned.dtype).max)
-    row_min = unsigned.min(axis=1)
-    if (row_min == big).any():
+    found = _gallop(m, m != UNREACHABLE)
+    if found is None:
         return None
-    lb = int(row_min.max())
-    if m.shape[0] == m.shape[1]:
-        col_min = unsigned.min(axis=0)
-        if (col_min == big).any():
-            return None
-        lb = max(lb, int(col_min.max()))
-    values = _distinct(m[m != UNREACHABLE])
-    lo, hi = int(np.searchsorted(values, lb)), len(values) - 1
-    warm = np.full(m.shape[1], -1, dtype=np.int64)
-    step, probe = 1, lo
-    while True:
-        trial = warm.copy()
-        if _saturates_rows(unsigned <= int(values[probe]), trial):
-            hi = probe
-            break
-        if probe == hi:
-            return None
-        warm, lo = trial, probe + 1
-        probe = min(hi, probe + step)
-        step *= 2
+    unsigned, values, lo, hi, warm = found
     rows, cols, vals = _edges(unsigned, int(values[hi]))
     augment = _augmenter(m.size)
     while lo < hi:
