@@ -74,3 +74,25 @@ def test_solvers_and_a_small_solve_load_neither_numba_nor_scipy(tmp_path: Path) 
     for solver in ("optimal", "min-sum"):  # a large world: numba, but still no scipy.optimize (the LSA is ours)
         mods = _modules(run.format(path=str(big), solver=solver))
         assert "numba" in mods and "scipy.optimize" not in mods, solver
+
+
+def test_version_of_a_source_tree_never_installed(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Without the package's metadata (a source tree on PYTHONPATH), --version prints the source tree's
+    version instead of a traceback."""
+    from importlib import metadata
+
+    from click.testing import CliRunner
+
+    from goalassign import version as version_module
+    from goalassign.cli import cli
+
+    def missing(name: str) -> str:
+        raise metadata.PackageNotFoundError(name)
+
+    monkeypatch.setattr(metadata, "version", missing)
+    version_module.version.cache_clear()
+    try:
+        result = CliRunner().invoke(cli, ["--version"])
+    finally:
+        version_module.version.cache_clear()
+    assert result.exit_code == 0 and result.output == f"goalassign, version {version_module.FALLBACK}\n"

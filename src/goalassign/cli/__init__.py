@@ -14,8 +14,20 @@ import click
 from ..errors import InputError, RequestFailed, escape, one_line
 
 
+def _show_version(ctx: click.Context, _param: click.Parameter, value: bool) -> None:
+    """``--version``: the installed version, or the source tree's (``goalassign.version``) when the package
+    was never installed; the metadata is read only here."""
+    if not value or ctx.resilient_parsing:
+        return
+    from ..version import version
+
+    click.echo(f"goalassign, version {version()}")
+    ctx.exit()
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
-@click.version_option(package_name="goalassign", prog_name="goalassign")  # metadata read only for --version
+@click.option("--version", is_flag=True, expose_value=False, is_eager=True, callback=_show_version,
+              help="Show the version and exit.")
 def cli() -> None:
     """Decentralized multi-agent goal assignment on grids.
 
