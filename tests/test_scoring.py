@@ -144,3 +144,20 @@ def test_bench_static_execution_labels_its_column(tmp_path: Path, capsys: pytest
     assert (summary["greedy"]["column"], summary["greedy"]["paper"]) == ("static", None)
     assert (summary["optimal"]["column"], summary["optimal"]["paper"]) == ("static", 13.93)
     assert summary["greedy"]["mean_makespan"] == summary["greedy"]["static"]["mean"]
+
+
+def test_bench_llm_summary_counts_every_answer_status() -> None:
+    """bench's LLM line names every ranking status, partial and truncated included, summed over episodes."""
+    from goalassign.bench import llm_usage_lines
+    from goalassign.vocab import RANK_STATUSES
+    from storehelp import episode_record
+
+    spec = StrategySpec(name="LLM", policy="llm")
+    counts = [{"ok": 3, "partial": 1}, {"ok": 2, "fallback": 1, "truncated": 2}]
+    rows = [episode_record(f"w{i}", "LLM", k=2, makespan=3, optimal=3,
+                           stats={"calls": 4, "prompt_tokens": 40, "completion_tokens": 8,
+                                  **{f"status_{st}": c.get(st, 0) for st in RANK_STATUSES}}).to_row()
+            for i, c in enumerate(counts)]
+    (line,) = llm_usage_lines(summarise(rows, [spec], paper_worlds=False))
+    assert line.endswith("answers 5 ok / 0 repaired / 1 partial / 1 fallback / 2 truncated"), line
+    assert "8 model calls" in line and "80 prompt + 16 completion tokens" in line

@@ -28,6 +28,7 @@ from .runtime import Runtime
 from .scoring import PAPER, paper_column, paper_key, scored_value, scoring
 from .spec import StrategySpec
 from .stats import t_ci
+from .vocab import RANK_STATUSES
 from .world import Scenario
 
 __all__ = ["PAPER", "StrategySummary", "format_table", "paper_column", "paper_key", "run_bench",
@@ -216,8 +217,7 @@ def summarise(
             per_k.setdefault(int(r["agents"]), []).append(s)
         extra: dict[str, float] = {}
         for field in ("calls", "prompt_tokens", "completion_tokens", "messages", "auction_messages", "auction_rounds",
-                      "status_ok", "status_repaired", "status_fallback",
-                      "cache_hits", "retries", "errors", "cost_usd"):
+                      *(f"status_{st}" for st in RANK_STATUSES), "cache_hits", "retries", "errors", "cost_usd"):
             vals = [float(r[field]) for r in mine if r.get(field) is not None]
             if vals:
                 extra[field] = sum(vals)
@@ -280,8 +280,7 @@ def llm_usage_lines(summaries: Sequence[StrategySummary]) -> list[str]:
             f"{s.name}: {int(x.get('calls', 0))} model calls, {int(x.get('cache_hits', 0))} cache hits, "
             f"{int(x.get('retries', 0))} retries; {int(x['prompt_tokens'])} prompt + "
             f"{int(x.get('completion_tokens', 0))} completion tokens{cost}; answers "
-            f"{int(x.get('status_ok', 0))} ok / {int(x.get('status_repaired', 0))} repaired / "
-            f"{int(x.get('status_fallback', 0))} fallback"
+            + " / ".join(f"{int(x.get(f'status_{st}', 0))} {st}" for st in RANK_STATUSES)
         )
     return out
 
