@@ -390,7 +390,8 @@ def _base(name: str) -> dict[str, Any]:
     if vocab.STRATEGY_OPTIONS[name].group == "llm":
         return {"policy": "llm"}
     return {"policy": "greedy", **({"protocol": "negotiate"} if name in ("rounds", "message_tokens") else {}),
-            **({"stream_goals": 5} if name == "stream_rate" else {})}
+            **({"stream_goals": 5} if name == "stream_rate" else {}),
+            **({"horizon": 5, "reassign": "until-pickup"} if name == "switch_penalty" else {})}
 
 
 NUMERIC = [n for n in _spec_options() if vocab.STRATEGY_OPTIONS[n].kind in ("int", "float")]

@@ -343,10 +343,38 @@ class MapfStats(_Part):
     _prefix = "mapf_"
 
 
+@dataclass(frozen=True)
+class TaskPoolStats(_Part):
+    """A lifelong task-pool episode's stats (:class:`goalassign.lifelong.LifelongStats`; flat keys
+    ``pool_<field>``): tasks and errands finished, throughput (tasks finished per step), service times (steps
+    from a task's reveal to its finish, None when none finished), agent-steps without a task, reassignments
+    (``until-pickup``), the per-step check's conflicts, exact-solver fallbacks, the decentralized schedulers'
+    messages and rounds, the wall-clock milliseconds per step (measured on the machine that ran it), the BFS
+    fields computed, the pool's size and the horizon."""
+
+    tasks_finished: int
+    errands_finished: int
+    throughput: float
+    service_mean: float | None
+    service_max: int | None
+    idle_agent_steps: int
+    reassignments: int
+    conflicts: int
+    fallbacks: int
+    messages: int
+    message_rounds: int
+    step_ms_mean: float
+    step_ms_max: float
+    fields_computed: int
+    size: int
+    horizon: int
+    _prefix = "pool_"
+
+
 #: The typed parts after ``statuses``, in their flat order (``policy``'s own counters come after ``negotiation``).
 _PARTS: tuple[tuple[str, type[_Part]], ...] = (
     ("usage", UsageStats), ("navigation", NavigationStats), ("negotiation", NegotiationStats),
-    ("mapf", MapfStats), ("dynamic", DynamicStats),
+    ("mapf", MapfStats), ("dynamic", DynamicStats), ("pool", TaskPoolStats),
 )
 
 
@@ -371,6 +399,8 @@ class EpisodeStats(Mapping[str, Any]):
     policy: Mapping[str, Any] = field(default_factory=dict)
     mapf: MapfStats | None = None
     dynamic: DynamicStats | None = None
+    #: A lifelong task pool's stats (``horizon``).
+    pool: TaskPoolStats | None = None
     _flat: dict[str, Any] = field(init=False, repr=False, compare=False, default_factory=dict)
 
     def __post_init__(self) -> None:

@@ -44,7 +44,7 @@ import io
 import json
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -58,19 +58,23 @@ from .records import EpisodeRecord
 from .report_figures import (
     FIG_BY_AGENTS,
     FIG_DISTRIBUTION,
+    FIG_LIFELONG,
     FIG_ROUNDS,
     FIG_SERVICE,
     FIG_VIEW_RADIUS,
     fig_gap_by_agents,
     fig_gap_distribution,
+    fig_lifelong_throughput,
     fig_negotiation_rounds,
     fig_service_time,
     fig_view_radius,
     has_round_rows,
     has_service_rows,
+    has_team_sizes,
     has_view_rows,
 )
 from .report_settings import (
+    LifelongRow,
     ReportRow,
     Setting,
     as_row,
@@ -229,13 +233,85 @@ def _label_rows(rows: list[ReportRow]) -> list[ReportRow]:
             for r in rows]
 
 
-def compute_table(store: Any, n_boot: int = 10_000) -> list[ReportRow]:
-    """One :class:`ReportRow` per strategy (store order) with the numbers of the report's table."""
+def _by_strategy(store: Any) -> dict[str, list[EpisodeRecord]]:
     by_strategy: dict[str, list[EpisodeRecord]] = {}
     for ep in store.episodes():
         by_strategy.setdefault(ep.strategy, []).append(ep)
+    return by_strategy
+
+
+def is_task_pool(srow: Mapping[str, Any], mine: Sequence[EpisodeRecord]) -> bool:
+    """Whether a stored strategy runs lifelong task pools (its options have a horizon, or its episodes carry
+    the task-pool stats): its rows are in the "Lifelong task pools" table, never the makespan table (a
+    makespan of "the horizon" is not a result)."""
+    return (srow.get("options") or {}).get("horizon") is not None or any(ep.stats.pool is not None for ep in mine)
+
+
+def compute_table(store: Any, n_boot: int = 10_000) -> list[ReportRow]:
+    """One :class:`ReportRow` per strategy (store order) with the numbers of the report's table; the
+    task-pool strategies (:func:`is_task_pool`) are :func:`compute_lifelong`'s."""
+    by_strategy = _by_strategy(store)
     return _label_rows([strategy_row(srow, by_strategy.get(srow["name"], []), n_boot)
-                        for srow in store.strategies()])
+                        for srow in store.strategies() if not is_task_pool(srow, by_strategy.get(srow["name"], []))])
+
+
+def _problem(store: Any, wid: str) -> str:
+    """The problem a task-pool world was made from: its LoRR problem file's stem, else the world id."""
+    meta = (store.world(wid) or {}).get("meta") or {}
+    return Path(str(meta["lorr"])).stem if meta.get("lorr") else wid
+
+
+def lifelong_row(strategy: str, world: str, problem: str, mine: Sequence[EpisodeRecord]) -> LifelongRow:
+    """The :class:`~goalassign.report_settings.LifelongRow` of one strategy's episodes on one world (each
+    with the task-pool stats), its trials averaged."""
+    pools = [ep.stats.pool for ep in mine if ep.stats.pool is not None]
+
+    def mean(values: Sequence[float]) -> float:
+        return float(np.mean(values))
+
+    services = [p.service_mean for p in pools if p.service_mean is not None]
+    maxes = [p.service_max for p in pools if p.service_max is not None]
+    return LifelongRow(
+        strategy=strategy, world=world, problem=problem, execution="/".join(sorted({ep.execution for ep in mine})),
+        robots=mine[0].agents, pool=pools[0].size, horizon=pools[0].horizon, episodes=len(pools),
+        tasks_finished=mean([p.tasks_finished for p in pools]), throughput=mean([p.throughput for p in pools]),
+        service_mean=mean(services) if services else None, service_max=max(maxes) if maxes else None,
+        idle_agent_steps=mean([p.idle_agent_steps for p in pools]),
+        reassignments=mean([p.reassignments for p in pools]), conflicts=mean([p.conflicts for p in pools]),
+        collisions=mean([ep.collisions for ep in mine]), step_ms_mean=mean([p.step_ms_mean for p in pools]),
+        step_ms_max=max(p.step_ms_max for p in pools),
+    )
+
+
+def compute_lifelong(store: Any) -> list[LifelongRow]:
+    """One :class:`~goalassign.report_settings.LifelongRow` per task-pool strategy and world (strategies in
+    store order, worlds in theirs), from the episodes that carry the task-pool stats."""
+    by_strategy = _by_strategy(store)
+    order = {w["world"]: i for i, w in enumerate(store.worlds())}
+    problems: dict[str, str] = {}
+    rows = []
+    for srow in store.strategies():
+        mine = [ep for ep in by_strategy.get(srow["name"], []) if ep.stats.pool is not None]
+        by_world: dict[str, list[EpisodeRecord]] = {}
+        for ep in mine:
+            by_world.setdefault(ep.world, []).append(ep)
+        for wid in sorted(by_world, key=lambda w: (order.get(w, len(order)), w)):
+            if wid not in problems:
+                problems[wid] = _problem(store, wid)
+            rows.append(lifelong_row(srow["name"], wid, problems[wid], by_world[wid]))
+    return rows
+
+
+def _pool_notes(store: Any, rows: Sequence[LifelongRow]) -> list[str]:
+    """One line per task-pool problem of the rules its file states that are not modelled (its task list's
+    notes: rotation ticks, footprints, delays)."""
+    out: dict[str, str] = {}
+    for r in rows:
+        if r.problem not in out:
+            meta = (store.world(r.world) or {}).get("meta") or {}
+            notes = (meta.get("lifelong") or {}).get("notes")
+            out[r.problem] = f"{r.problem}: {notes}" if notes else ""
+    return [n for n in out.values() if n]
 
 
 def _setting_stats(episodes: list[EpisodeRecord], n_boot: int) -> dict[str, Any]:
@@ -400,6 +476,74 @@ COLUMNS: tuple[Column, ...] = (
 
 
 
+@dataclass(frozen=True)
+class LifelongColumn:
+    """One column of the "Lifelong task pools" table: ``header`` over each row's ``cell`` (report.md,
+    report.html, the plain-text table) and the row's ``csv`` fields in lifelong.csv."""
+
+    header: str
+    csv: tuple[str, ...]
+    cell: Callable[[LifelongRow], str]
+    words: bool = False
+
+
+def _pool_field(name: str, fmt: Callable[[Any], str] = str) -> Callable[[LifelongRow], str]:
+    return lambda r: fmt(getattr(r, name))
+
+
+def _opt_int(x: int | None) -> str:
+    return "-" if x is None else str(x)
+
+
+#: The "Lifelong task pools" table's columns, in order (lifelong.csv's too). A new column is one entry here.
+LIFELONG_COLUMNS: tuple[LifelongColumn, ...] = (
+    LifelongColumn("Strategy", ("strategy",), _pool_field("strategy"), words=True),
+    LifelongColumn("World", ("world", "problem"), _pool_field("world"), words=True),
+    LifelongColumn("Execution", ("execution",), _pool_field("execution")),
+    LifelongColumn("Robots", ("robots",), _pool_field("robots", lambda x: f"{x:,}")),
+    LifelongColumn("Pool", ("pool",), _pool_field("pool", lambda x: f"{x:,}")),
+    LifelongColumn("Horizon", ("horizon",), _pool_field("horizon", lambda x: f"{x:,}")),
+    LifelongColumn("Tasks finished", ("tasks_finished",), _pool_field("tasks_finished", lambda x: f"{x:,.1f}")),
+    LifelongColumn("Throughput (tasks / step)", ("throughput",), _pool_field("throughput", lambda x: _num(x, 3))),
+    LifelongColumn("Service mean", ("service_mean",), _pool_field("service_mean", lambda x: _num(x, 1))),
+    LifelongColumn("Service max", ("service_max",), _pool_field("service_max", _opt_int)),
+    LifelongColumn("Idle agent-steps", ("idle_agent_steps",), _pool_field("idle_agent_steps", _int)),
+    LifelongColumn("Reassignments", ("reassignments",), _pool_field("reassignments", _int)),
+    LifelongColumn("Conflicts", ("conflicts", "collisions"), _pool_field("conflicts", _int)),
+    LifelongColumn("Step ms mean (wall-clock)", ("step_ms_mean",), _pool_field("step_ms_mean", lambda x: _num(x, 1))),
+    LifelongColumn("Step ms max (wall-clock)", ("step_ms_max",), _pool_field("step_ms_max", lambda x: _num(x, 1))),
+    LifelongColumn("Trials", ("episodes",), _pool_field("episodes")),
+)
+#: What the lifelong table says above it.
+LIFELONG_LEGEND = ("One row per strategy and task-pool world (a LoRR problem at one team size), trials averaged: "
+                   "tasks finished within the horizon, throughput (tasks finished / horizon), service time (steps "
+                   "from a task's reveal to its finish), agent-steps without a task, reassignments before pickup, "
+                   "conflicts found by the per-step check (vertex, swap, illegal move: 0 under pibt). Step times "
+                   "are wall-clock milliseconds on the machine that ran the episodes, not a portable measure.")
+
+
+def lifelong_csv(rows: Sequence[LifelongRow]) -> str:
+    """lifelong.csv: every :data:`LIFELONG_COLUMNS` field of each row (floats to 4 decimals)."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    names = [f for c in LIFELONG_COLUMNS for f in c.csv]
+    w.writerow(names)
+    for r in rows:
+        w.writerow([_csv_value(getattr(r, f)) for f in names])
+    return buf.getvalue()
+
+
+def lifelong_text(rows: Sequence[LifelongRow]) -> str:
+    """The lifelong table as plain aligned text (after the makespan table in ``goalassign run``'s output)."""
+    heads = [c.header for c in LIFELONG_COLUMNS]
+    body = [[c.cell(r) for c in LIFELONG_COLUMNS] for r in rows]
+    widths = [max(len(x[i]) for x in [heads, *body]) for i in range(len(heads))]
+    lines = ["  ".join(h.ljust(w) for h, w in zip(heads, widths, strict=True)).rstrip(),
+             "  ".join("-" * w for w in widths)]
+    lines += ["  ".join(x.ljust(w) for x, w in zip(row, widths, strict=True)).rstrip() for row in body]
+    return "== Lifelong task pools ==\n" + "\n".join(lines)
+
+
 def _base(c: Column) -> bool:
     return c.header is not None and c.applies is _everywhere
 
@@ -542,7 +686,7 @@ GROUPING = ("Rows are grouped by setting (information, protocol, world, navigati
 #: report.md's image alt text per figure file.
 MD_ALTS = {FIG_BY_AGENTS: "gap by agents", FIG_DISTRIBUTION: "gap distribution",
            FIG_VIEW_RADIUS: "makespan against view radius", FIG_ROUNDS: "makespan against rounds",
-           FIG_SERVICE: "service time"}
+           FIG_SERVICE: "service time", FIG_LIFELONG: "throughput against team size"}
 
 
 @dataclass(frozen=True)
@@ -560,6 +704,15 @@ class ReportInputs:
     #: Worlds in the store and the largest grid size among them.
     n_worlds: int
     size: int
+    #: The "Lifelong task pools" table's rows (:func:`compute_lifelong`) and each problem's line of the rules
+    #: not modelled.
+    lifelong: list[LifelongRow] = field(default_factory=list)
+    pool_notes: list[str] = field(default_factory=list)
+
+    @property
+    def makespan_table(self) -> bool:
+        """Whether the report has its makespan table (not when every strategy ran task pools)."""
+        return bool(self.rows) or not self.lifelong
 
 
 @dataclass(frozen=True)
@@ -584,6 +737,8 @@ def read_inputs(out: Path, *, n_boot: int,
 
     with Store(out, create=False, readonly=True) as store:
         rows = compute_table(store, n_boot=n_boot) + as_rows(extra_rows or [])
+        lifelong = compute_lifelong(store)
+        pool_notes = _pool_notes(store, lifelong)
         meta = _meta_lines(store)
         notes = _notes(rows, store)
         runs = store.runs()
@@ -595,7 +750,8 @@ def read_inputs(out: Path, *, n_boot: int,
         title = exp.get("title") or title
         description = exp.get("description") or ""
     return ReportInputs(rows=rows, meta=meta, notes=notes, title=title, description=description,
-                        n_worlds=len(worlds), size=max((int(w["size"] or 0) for w in worlds), default=0))
+                        n_worlds=len(worlds), size=max((int(w["size"] or 0) for w in worlds), default=0),
+                        lifelong=lifelong, pool_notes=pool_notes)
 
 
 def layout(rows: list[ReportRow]) -> ReportLayout:
@@ -614,12 +770,20 @@ def layout(rows: list[ReportRow]) -> ReportLayout:
                         sectioned=sectioned, gap_rows=gap_rows, gap_note=gap_note)
 
 
-def render_figures(lay: ReportLayout, size: int) -> tuple[dict[str, bytes], dict[str, str]]:
-    """The report's PNG figures by file name, and their captions: the two gap figures always, the view
-    radius, negotiation rounds and service time figures when there are rows to draw."""
-    figs = {FIG_BY_AGENTS: fig_gap_by_agents(lay.gap_rows), FIG_DISTRIBUTION: fig_gap_distribution(lay.gap_rows)}
-    alts = {FIG_BY_AGENTS: "Mean steps above Optimal by number of agents" + lay.gap_note,
-            FIG_DISTRIBUTION: "Distribution of the gap to Optimal" + lay.gap_note}
+def render_figures(lay: ReportLayout, size: int,
+                   lifelong: Sequence[LifelongRow] = ()) -> tuple[dict[str, bytes], dict[str, str]]:
+    """The report's PNG figures by file name, and their captions: the two gap figures (unless every strategy
+    ran task pools), the view radius, negotiation rounds and service time figures when there are rows to
+    draw, and throughput against team size when a task-pool problem ran at two or more team sizes."""
+    figs: dict[str, bytes] = {}
+    alts: dict[str, str] = {}
+    if lay.shown or not lifelong:
+        figs = {FIG_BY_AGENTS: fig_gap_by_agents(lay.gap_rows), FIG_DISTRIBUTION: fig_gap_distribution(lay.gap_rows)}
+        alts = {FIG_BY_AGENTS: "Mean steps above Optimal by number of agents" + lay.gap_note,
+                FIG_DISTRIBUTION: "Distribution of the gap to Optimal" + lay.gap_note}
+    if has_team_sizes(lifelong):
+        figs[FIG_LIFELONG] = fig_lifelong_throughput(lifelong)
+        alts[FIG_LIFELONG] = "Lifelong task pools: throughput against team size"
     shown = lay.shown
     if has_view_rows(shown):
         figs[FIG_VIEW_RADIUS] = fig_view_radius(shown, size)
@@ -649,10 +813,11 @@ def markdown_report(inp: ReportInputs, lay: ReportLayout, captions: Mapping[str,
     md = [f"# {inp.title}", ""]
     if inp.description:
         md += [inp.description.strip(), ""]
-    md += [f"{inp.n_worlds} worlds. " + LEGEND, ""]
+    if inp.makespan_table:
+        md += [f"{inp.n_worlds} worlds. " + LEGEND, ""]
     if lay.sectioned:
         md += [GROUPING, ""]
-    for setting, group in lay.sections:
+    for setting, group in lay.sections if inp.makespan_table else ():
         if lay.sectioned:
             md += [f"## Setting: {setting.label()}", ""]
             if not setting.paper:
@@ -663,6 +828,14 @@ def markdown_report(inp: ReportInputs, lay: ReportLayout, captions: Mapping[str,
         for r in group:
             md.append("| " + " | ".join(c.replace("|", "/") for c in section_cells(r, setting)) + " |")
         md.append("")
+    if inp.lifelong:
+        md += ["## Lifelong task pools", "", LIFELONG_LEGEND, ""]
+        md.append("| " + " | ".join(c.header for c in LIFELONG_COLUMNS) + " |")
+        md.append("|" + "|".join("---" for _ in LIFELONG_COLUMNS) + "|")
+        for lr in inp.lifelong:
+            md.append("| " + " | ".join(c.cell(lr).replace("|", "/") for c in LIFELONG_COLUMNS) + " |")
+        md.append("")
+        md += [f"- {n}" for n in inp.pool_notes] + ([""] if inp.pool_notes else [])
     if inp.notes:
         md += ["## Notes", ""] + [f"- {n}" for n in inp.notes] + [""]
     for name, alt in captions.items():
@@ -721,11 +894,29 @@ def _html_toc(lay: ReportLayout, figs: Mapping[str, bytes], captions: Mapping[st
     return f'<p class="legend">{e(GROUPING)}</p>{toc}'
 
 
+def _html_lifelong(inp: ReportInputs) -> str:
+    """report.html's "Lifelong task pools" section ("" without task-pool rows)."""
+    if not inp.lifelong:
+        return ""
+    e = html.escape
+    kind = [' class="words"' if c.words else "" for c in LIFELONG_COLUMNS]
+    heads = "".join(f"<th{k}>{e(c.header)}</th>" for k, c in zip(kind, LIFELONG_COLUMNS, strict=True))
+    trs = "".join(f'<tr data-strategy="{e(r.strategy)}" data-world="{e(r.world)}">'
+                  + "".join(f"<td{k}>{e(c.cell(r))}</td>" for k, c in zip(kind, LIFELONG_COLUMNS, strict=True))
+                  + "</tr>" for r in inp.lifelong)
+    notes = "".join(f"<li>{e(n)}</li>" for n in inp.pool_notes)
+    return (f'<section id="lifelong"><h2>Lifelong task pools</h2><p class="legend">{e(LIFELONG_LEGEND)}</p>'
+            f'<div class="scroll"><table id="lifelong-table"><thead><tr>{heads}</tr></thead>\n<tbody>{trs}</tbody>'
+            f'</table></div>{"<ul>" + notes + "</ul>" if notes else ""}</section>')
+
+
 def html_report(inp: ReportInputs, lay: ReportLayout, figs: Mapping[str, bytes],
                 captions: Mapping[str, str]) -> str:
     """report.html, self-contained: the same content as report.md with the figures embedded."""
     e = html.escape
-    tables = "".join(_html_table(n, setting, group, lay.sectioned) for n, (setting, group) in enumerate(lay.sections))
+    tables = "".join(_html_table(n, setting, group, lay.sectioned) for n, (setting, group) in enumerate(lay.sections)
+                     if inp.makespan_table) + _html_lifelong(inp)
+    legend = f'<p class="legend">{inp.n_worlds} worlds. {e(LEGEND)}</p>' if inp.makespan_table else ""
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{e(inp.title)}</title>
 <style>
@@ -738,7 +929,7 @@ tr:nth-child(even) td{{background:#fafafa}} figure{{margin:1.5em 0}} img{{max-wi
 </style></head><body>
 <h1>{e(inp.title)}</h1>
 {f"<p>{e(inp.description)}</p>" if inp.description else ""}
-<p class="legend">{inp.n_worlds} worlds. {e(LEGEND)}</p>
+{legend}
 {_html_toc(lay, figs, captions)}{tables}
 {"<h2>Notes</h2><ul>" + "".join(f"<li>{e(n)}</li>" for n in inp.notes) + "</ul>" if inp.notes else ""}
 <h2>Figures</h2>{_html_figures(figs, captions)}
@@ -758,13 +949,23 @@ def write_report(outdir: str | Path, *, n_boot: int = 10_000,
     out = Path(outdir)
     inp = read_inputs(out, n_boot=n_boot, extra_rows=extra_rows)
     lay = layout(inp.rows)
-    figs, captions = render_figures(lay, inp.size)
+    figs, captions = render_figures(lay, inp.size, inp.lifelong)
     fig_paths = [write_atomic(out / name, data) for name, data in figs.items()]
     write_atomic(out / "table.csv", table_csv(lay.shown).encode())
     write_atomic(out / "report.md", markdown_report(inp, lay, captions).encode())
     write_atomic(out / "report.html", html_report(inp, lay, figs, captions).encode())
-    return {"md": out / "report.md", "html": out / "report.html", "csv": out / "table.csv",
-            "text": text_table(lay.shown), "figures": fig_paths, "rows": inp.rows}
+    paths: dict[str, Any] = {"md": out / "report.md", "html": out / "report.html", "csv": out / "table.csv",
+                             "text": text_table(lay.shown), "figures": fig_paths, "rows": inp.rows}
+    if inp.lifelong:
+        paths["lifelong_csv"] = write_atomic(out / LIFELONG_CSV, lifelong_csv(inp.lifelong).encode())
+        text = lifelong_text(inp.lifelong)
+        paths["text"] = text if not inp.rows else paths["text"] + "\n\n" + text
+        paths["lifelong"] = inp.lifelong
+    return paths
+
+
+#: The lifelong table's CSV, beside table.csv (only when the store has task-pool rows).
+LIFELONG_CSV = "lifelong.csv"
 
 
 def _fig_id(name: str) -> str:

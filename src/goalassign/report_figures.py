@@ -2,6 +2,8 @@
 
 * :func:`fig_gap_by_agents`: mean steps above Optimal by number of agents (the paper's figure);
 * :func:`fig_gap_distribution`: the distribution of the per-world gap to Optimal per strategy;
+* :func:`fig_lifelong_throughput`: throughput against team size, one panel per task-pool problem run at
+  two or more team sizes (:func:`has_team_sizes`), one line per strategy;
 * :func:`fig_view_radius`, :func:`fig_negotiation_rounds`, :func:`fig_service_time`: makespan against
   view radius, makespan and messages against negotiation rounds, and the mean service time of the
   dynamic-world rows; each has a ``has_*_rows`` test of whether the rows give it something to draw.
@@ -20,7 +22,7 @@ import textwrap
 from collections.abc import Iterable, Mapping
 from typing import Any
 
-from .report_settings import ReportRow, as_rows, group_by_setting, served_text
+from .report_settings import LifelongRow, ReportRow, as_rows, group_by_setting, served_text
 
 #: What the figure functions take: typed rows, or mappings with their field names.
 Rows = Iterable[ReportRow | Mapping[str, Any]]
@@ -30,6 +32,7 @@ FIG_DISTRIBUTION = "fig-gap-distribution.png"
 FIG_VIEW_RADIUS = "fig-view-radius.png"
 FIG_ROUNDS = "fig-negotiation-rounds.png"
 FIG_SERVICE = "fig-service-time.png"
+FIG_LIFELONG = "fig-lifelong-throughput.png"
 
 
 
@@ -328,6 +331,49 @@ def fig_service_time(rows: Rows) -> bytes:
     ax.set_xlabel("mean service time per goal (steps from appearance to arrival), 95% CI over worlds")
     ax.set_title("Service time in the dynamic settings")
     ax.grid(axis="x", alpha=0.3)
+    return _png(fig)
+
+
+def team_lines(rows: Iterable[LifelongRow]) -> dict[str, dict[str, list[tuple[int, float]]]]:
+    """What :func:`fig_lifelong_throughput` draws: per problem run at two or more team sizes (in row order),
+    per strategy, its (robots, throughput) points sorted by robots."""
+    by_problem: dict[str, dict[str, list[tuple[int, float]]]] = {}
+    for r in rows:
+        by_problem.setdefault(r.problem, {}).setdefault(r.strategy, []).append((r.robots, r.throughput))
+    return {p: {s: sorted(pts) for s, pts in lines.items()} for p, lines in by_problem.items()
+            if len({x for pts in lines.values() for x, _ in pts}) >= 2}
+
+
+def has_team_sizes(rows: Iterable[LifelongRow]) -> bool:
+    """Whether :func:`fig_lifelong_throughput` has something to draw (a problem at two or more team sizes)."""
+    return bool(team_lines(rows))
+
+
+def fig_lifelong_throughput(rows: Iterable[LifelongRow]) -> bytes:
+    """Throughput (tasks finished per step) against team size, one panel per task-pool problem run at two or
+    more team sizes, one line per strategy (its execution in the legend when it is not pibt)."""
+    rows = list(rows)
+    panels = team_lines(rows)
+    names = list(dict.fromkeys(r.strategy for r in rows))
+    colours = dict(zip(names, _colours(max(1, len(names))), strict=False))
+    fig = _new_figure(5.2 * max(1, len(panels)), 4.4)
+    for j, (problem, lines) in enumerate(panels.items()):
+        ax = fig.add_subplot(1, max(1, len(panels)), j + 1)
+        xs_all: set[int] = set()
+        for name, pts in lines.items():
+            xs = [x for x, _ in pts]
+            xs_all.update(xs)
+            ax.plot(xs, [y for _, y in pts], marker="o", color=colours[name], label=name)
+        ax.set_xscale("log")
+        ticks = sorted(xs_all)
+        ax.set_xticks(ticks, [f"{x:,}" for x in ticks])
+        ax.minorticks_off()
+        ax.set_xlabel("robots (team size)")
+        ax.set_ylabel("throughput (tasks finished / step)")
+        horizons = sorted({r.horizon for r in rows if r.problem == problem})
+        ax.set_title(f"{problem} (horizon {', '.join(f'{h:,}' for h in horizons)})")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, frameon=False)
     return _png(fig)
 
 

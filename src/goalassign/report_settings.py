@@ -236,3 +236,31 @@ def served_text(r: ReportRow) -> str:
         return "-"
     total = r.goals_total
     return f"{r.goals_served:.1f}" + ("" if total is None else f" of {total:.1f}")
+
+
+@dataclass(frozen=True)
+class LifelongRow:
+    """One row of the report's "Lifelong task pools" table: one strategy on one task-pool world (a LoRR
+    problem at one team size), its trials averaged (``service_max`` and ``step_ms_max`` the largest of any
+    trial). Step times are wall-clock milliseconds on the machine that ran the episodes."""
+
+    strategy: str
+    world: str
+    #: The problem the world was made from (a LoRR problem file's stem; the world id otherwise), which the
+    #: throughput-against-team-size figure draws one panel per.
+    problem: str
+    execution: str
+    robots: int
+    pool: int
+    horizon: int
+    episodes: int
+    tasks_finished: float
+    throughput: float
+    service_mean: float | None
+    service_max: int | None
+    idle_agent_steps: float
+    reassignments: float
+    conflicts: float
+    collisions: float
+    step_ms_mean: float
+    step_ms_max: float

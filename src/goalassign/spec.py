@@ -15,12 +15,18 @@ from typing import Annotated, Any
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from .vocab import (
+    DEFAULT_LIFELONG_EXECUTION,
     DEFAULT_LOST_TARGET,
     DEFAULT_MAX_RETRIES,
+    DEFAULT_MAX_STEPS,
     DEFAULT_MESSAGE_TOKENS,
+    DEFAULT_REASSIGN,
     DEFAULT_ROUNDS,
     DEFAULT_STREAM_RATE,
+    DEFAULT_SWITCH_PENALTY,
     DEFAULT_TIMEOUT,
+    LIFELONG_EXECUTIONS,
+    LIFELONG_POLICIES,
     POLICY_NAMES,
     STRATEGY_OPTIONS,
     Answers,
@@ -36,6 +42,7 @@ from .vocab import (
     ProtocolMode,
     RankingMethod,
     RankingMode,
+    Reassign,
     Structured,
     TemperatureWord,
     policy_defaults,
@@ -94,6 +101,9 @@ class StrategySpec(BaseModel):
     navigation: Navigation | None = _field("navigation")
     stream_goals: int | None = _field("stream_goals")
     stream_rate: float | None = _field("stream_rate")
+    horizon: int | None = _field("horizon")
+    reassign: Reassign | None = _field("reassign")
+    switch_penalty: int | None = _field("switch_penalty")
     # --- LLM options (policy 'llm' only) ---
     backend: Backend | None = _field("backend")
     base_url: str | None = _field("base_url")
@@ -160,7 +170,32 @@ class StrategySpec(BaseModel):
                 f"policy {self.policy!r} solves the whole team's problem and needs information 'full' "
                 "(auction, cbaa and bottleneck are the restricted-information methods)"
             )
+        self._task_pool_checks()
         return self
+
+    def _task_pool_checks(self) -> None:
+        """``horizon`` (a lifelong task pool) and its options: what runs one, and what does not apply there."""
+        if self.horizon is None:
+            used = [f for f in ("reassign", "switch_penalty") if getattr(self, f) is not None]
+            if used:
+                raise ValueError(f"option(s) {', '.join(used)} apply only with horizon (a task-pool episode)")
+            return
+        if self.policy not in LIFELONG_POLICIES:
+            raise ValueError(f"policy {self.policy!r} does not schedule task pools (horizon); use one of "
+                             f"{', '.join(LIFELONG_POLICIES)}")
+        if self.execution is not None and self.execution not in LIFELONG_EXECUTIONS:
+            raise ValueError(f"execution {self.execution!r} does not run task pools (horizon); use "
+                             f"{' or '.join(LIFELONG_EXECUTIONS)}")
+        if self.switch_penalty is not None and self.reassign != "until-pickup":
+            raise ValueError("switch_penalty applies only with reassign 'until-pickup'")
+        unused = ["ranking"] if self.ranking not in (None, "every-step") else []
+        unused += [f for f in ("rounds", "message_tokens", "lost_target", "view_radius", "stream_goals")
+                  if getattr(self, f) is not None]
+        unused += [f for f, v in (("protocol", self.protocol != "one-round"), ("information", self.information != "full"),
+                                  ("max_steps", self.max_steps != DEFAULT_MAX_STEPS)) if v]
+        if unused:
+            raise ValueError(f"option(s) {', '.join(unused)} do not apply with horizon (a task pool assigns free "
+                             "agents at every step, with full information, for horizon steps)")
 
     @property
     def display_name(self) -> str:
@@ -168,11 +203,15 @@ class StrategySpec(BaseModel):
 
     def resolved_ranking(self) -> RankingMode:
         """The ranking, or the policy's default (:data:`goalassign.vocab.POLICY_DEFAULTS`)."""
+        if self.horizon is not None:  # a task pool assigns free agents at every step
+            return "every-step"
         return self.ranking or policy_defaults(self.policy).ranking
 
     def resolved_execution(self) -> Execution:
         """The execution, or the policy's default (:data:`goalassign.vocab.POLICY_DEFAULTS`); with a task
-        stream (a dynamic world) the default is 'reference'."""
+        stream (a dynamic world) the default is 'reference'; in a task pool (horizon) 'pibt'."""
+        if self.execution is None and self.horizon is not None:
+            return DEFAULT_LIFELONG_EXECUTION
         if self.execution is None and self.stream_goals is not None:
             return "reference"
         return self.execution or policy_defaults(self.policy).execution
@@ -198,6 +237,10 @@ class StrategySpec(BaseModel):
             del data["share_cache"]  # the default
         if self.stream_goals is not None:
             data["stream_rate"] = self.resolved_stream_rate()
+        if self.horizon is not None:
+            data["reassign"] = self.resolved_reassign()
+            if data["reassign"] == "until-pickup":
+                data["switch_penalty"] = self.resolved_switch_penalty()
         data["ranking"] = self.resolved_ranking()
         data["execution"] = self.resolved_execution()
         if data["ranking"] == "once" and data["execution"] == "reference":
@@ -214,6 +257,15 @@ class StrategySpec(BaseModel):
     def resolved_stream_rate(self) -> float:
         """The task stream's arrival rate, default resolved (:data:`goalassign.vocab.DEFAULT_STREAM_RATE`)."""
         return self.stream_rate if self.stream_rate is not None else DEFAULT_STREAM_RATE
+
+    def resolved_reassign(self) -> Reassign:
+        """A task pool's reassignment rule, default resolved (:data:`~goalassign.vocab.DEFAULT_REASSIGN`: 'never')."""
+        return self.reassign or DEFAULT_REASSIGN
+
+    def resolved_switch_penalty(self) -> int:
+        """The switching penalty of reassign 'until-pickup', default resolved
+        (:data:`~goalassign.vocab.DEFAULT_SWITCH_PENALTY`: 1)."""
+        return self.switch_penalty if self.switch_penalty is not None else DEFAULT_SWITCH_PENALTY
 
     def resolved_lost_target(self) -> LostTarget:
         """What an agent whose target was claimed does, default resolved

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from typing import Any, Literal, get_args
 
 #: Ranking policies (:mod:`goalassign.policies`).
-PolicyName = Literal["optimal", "min-sum", "greedy", "random", "llm", "auction", "cbaa", "bottleneck"]
+PolicyName = Literal["optimal", "min-sum", "greedy", "random", "llm", "auction", "cbaa", "bottleneck", "lorr-greedy"]
 #: Rank at t=0 only, or re-rank every timestep.
 RankingMode = Literal["once", "every-step"]
 #: How targets become a makespan (:mod:`goalassign.execution.models`).
@@ -77,6 +77,9 @@ RankingMethod = Literal["generate", "logprobs"]
 #: Who picks each move of the reference execution: the BFS rule (the paper's) or the agent's language
 #: model, under the same blocking, collision and finishing rules (:mod:`goalassign.execution.navigation`).
 Navigation = Literal["bfs", "llm"]
+#: Lifelong task pools (``horizon``): whether a held task may change hands before its agent reaches its
+#: first errand (:mod:`goalassign.lifelong`).
+Reassign = Literal["never", "until-pickup"]
 #: What one model call asked for (:class:`goalassign.llm.callrecord.ModelCall`): a ranking, a ranking
 #: read from log-probabilities, a move (navigation ``llm``) or a negotiation message.
 CallKind = Literal["rank", "logprobs", "move", "message"]
@@ -100,6 +103,18 @@ EXECUTORS: tuple[str, ...] = get_args(ExecutorName)
 RANKING_METHODS: tuple[str, ...] = get_args(RankingMethod)
 NAVIGATIONS: tuple[str, ...] = get_args(Navigation)
 CALL_KINDS: tuple[str, ...] = get_args(CallKind)
+REASSIGNS: tuple[str, ...] = get_args(Reassign)
+
+#: Lifelong task pools (a strategy with ``horizon``, :mod:`goalassign.lifelong`): the policies that
+#: schedule them (each the scheduler of that name), the executions that move their agents, the default
+#: execution, the default of ``reassign`` and of ``switch_penalty`` (a tie keeps what is held), and the
+#: longest horizon.
+LIFELONG_POLICIES: tuple[str, ...] = ("greedy", "lorr-greedy", "optimal", "min-sum", "auction", "cbaa")
+LIFELONG_EXECUTIONS: tuple[str, ...] = ("pibt", "reference")
+DEFAULT_LIFELONG_EXECUTION: Execution = "pibt"
+DEFAULT_REASSIGN: Reassign = "never"
+DEFAULT_SWITCH_PENALTY = 1
+MAX_HORIZON = 1_000_000
 
 #: Task streams of dynamic worlds (:mod:`goalassign.events`): the arrival rate (goals per step) when
 #: none is given, the largest rate, and the most goals one stream may add.
@@ -130,6 +145,9 @@ POLICY_DEFAULTS: dict[str, PolicyDefaults] = {
     "auction": PolicyDefaults("once", "static", True),
     "cbaa": PolicyDefaults("once", "static", True),
     "bottleneck": PolicyDefaults("once", "static", True),
+    # Outside a task pool lorr-greedy's rule (each agent in index order takes the free goal of least cost)
+    # is the paper's greedy, and it runs as greedy (goalassign.execution.run_strategy).
+    "lorr-greedy": PolicyDefaults("every-step", "reference", False),
 }
 
 
@@ -236,7 +254,9 @@ STRATEGY_OPTIONS: dict[str, OptionInfo] = {
                  shown="the policy name", cli=""),
     "policy": _choice(PolicyName, "Ranking policy: optimal / min-sum (each agent solves the shared problem), "
                       "greedy (BFS distance), random (seeded permutation), llm (a language model), auction / cbaa / "
-                      "bottleneck (decentralized algorithms, restricted information).", cli="", required=True),
+                      "bottleneck (decentralized algorithms, restricted information), lorr-greedy (the LoRR start "
+                      "kit's scheduler: with horizon, each free agent in turn takes the open task of least whole "
+                      "cost; on a one-shot world it is greedy).", cli="", required=True),
     "ranking": _choice(RankingMode, "Rank at t=0 only, or re-rank every timestep.",
                        shown="per policy; greedy and llm every-step"),
     "execution": _choice(Execution, "How targets become a makespan: reference, the paper's step simulation; static, "
@@ -274,6 +294,16 @@ STRATEGY_OPTIONS: dict[str, OptionInfo] = {
                            "first stands still for the rest of the run (the reference code) or walks on toward the "
                            "claimed cell and may finish on another goal (goalassign before 0.2).",
                            shown=DEFAULT_LOST_TARGET),
+    "horizon": _opt("Lifelong task pool (a world with a task list, e.g. a LoRR problem): run this many steps; "
+                    "free agents get open tasks from the policy (greedy, lorr-greedy, optimal, min-sum, auction, "
+                    "cbaa), a finished task reveals the next, the score is the tasks finished. Runs under execution "
+                    "pibt (the default) or reference.", kind="int", ge=1, le=MAX_HORIZON,
+                    shown="none (a one-shot episode)"),
+    "reassign": _choice(Reassign, "With horizon: never, or until-pickup (a held task may change hands until its "
+                        "agent reaches the first errand; each change counted).", shown=DEFAULT_REASSIGN),
+    "switch_penalty": _opt("With reassign until-pickup: added to the cost of a pair that moves a task to another "
+                           "agent or an agent to another task.", kind="int", ge=0, le=10**9,
+                           shown=str(DEFAULT_SWITCH_PENALTY)),
     # --- LLM options (policy llm only)
     "backend": _choice(Backend, "openai: any OpenAI-compatible endpoint (base_url); llama-cpp: an embedded GGUF "
                        "model.", shown="llama-cpp with SmolLM2-135M, or openai when base_url is given", group="llm"),

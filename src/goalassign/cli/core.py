@@ -235,6 +235,9 @@ def check_inputs(inputs: list[tuple[str, Scenario]], spec: StrategySpec) -> None
     events under an execution model that keeps the world fixed."""
     from ..execution.models import REGISTRY
 
+    if spec.horizon is not None:
+        check_task_pools(inputs)
+        return
     execution = spec.resolved_execution()
     if REGISTRY[execution].changing_worlds:
         return
@@ -242,6 +245,35 @@ def check_inputs(inputs: list[tuple[str, Scenario]], spec: StrategySpec) -> None
         if sc.events:
             raise InputError(f"the world changes during the episode (events): it runs under execution 'reference' "
                              f"only, not {execution!r}", name)
+
+
+def check_task_pools(inputs: list[tuple[str, Scenario]]) -> None:
+    """Refuse, naming the file, an input without a task list (``meta.lifelong``) for a ``--horizon`` strategy."""
+    from ..tasks import task_set
+
+    for name, sc in inputs:
+        if task_set(sc, name) is None:
+            raise InputError("the world has no task list (meta.lifelong): --horizon runs task-pool problems only "
+                             "(a LoRR problem .json, or a scenario converted from one)", name)
+
+
+def pool_notes(inputs: list[tuple[str, Scenario]]) -> None:
+    """Each task-pool input's line of the LoRR rules it does not model, on stderr (as ``goalassign lifelong``)."""
+    for name, sc in inputs:
+        notes = (sc.meta.get("lifelong") or {}).get("notes")
+        if notes:
+            click.echo(f"{name}: {notes}", err=True)
+
+
+def pool_line(name: str, res: Any) -> str:
+    """One task-pool episode as the text line of simulate and bench."""
+    p = res.stats.pool
+    svc = "-" if p.service_mean is None else f"{p.service_mean:.1f} (max {p.service_max})"
+    return (f"{name}: {res.strategy} ({res.execution}, {res.agents} agents, pool {p.size}, {p.horizon} steps) "
+            f"tasks {p.tasks_finished} ({p.errands_finished} errands), throughput {p.throughput:.3f}/step, "
+            f"service {svc}, idle {p.idle_agent_steps} agent-steps, reassignments {p.reassignments}, "
+            f"conflicts {p.conflicts}, collisions {res.collisions}, step {p.step_ms_mean:.1f} ms mean "
+            f"({p.step_ms_max:.0f} max, wall-clock)")
 
 
 @click.command()
@@ -282,6 +314,8 @@ def simulate(files: tuple[str, ...], map_file: str | None, scen_file: str | None
             from ..fileio import check_output
 
             runtime = replace(runtime, records_dir=check_output("goalassign-dry-run", folder=True, what="--records"))
+    if spec.horizon is not None and (paths or record_steps):
+        raise click.UsageError("--paths and --steps do not apply with --horizon (a task pool records its stats)")
     paths = paths or spec.resolved_execution() == "mapf"
     from ..distance import Distances
     from ..execution.kernel import prefers_cell_major
@@ -289,10 +323,13 @@ def simulate(files: tuple[str, ...], map_file: str | None, scen_file: str | None
     cell_major = prefers_cell_major(spec, record_steps)
     inputs = load_inputs(files, map_file, scen_file, n_agents)
     check_inputs(inputs, spec)  # every input before the first result: no output, then another file's error
+    if spec.horizon is not None:
+        pool_notes(inputs)
     for name, sc in inputs:
         try:
             # Greedy ranked every step reads every cell's distances: compute them cell-major (same numbers).
-            dist = Distances(sc, layout="cell") if cell_major and not sc.events else None
+            dist = (Distances(sc, layout="cell") if cell_major and not sc.events and spec.horizon is None
+                    else None)
             res = run_strategy(sc, spec, seed=seed, record_steps=record_steps, runtime=runtime, distances=dist)
         except InputError as exc:  # say which input it was
             raise exc if exc.source is not None else InputError(exc.problem, name) from None
@@ -305,6 +342,8 @@ def simulate(files: tuple[str, ...], map_file: str | None, scen_file: str | None
         rec["strategy"] = spec.display_name
         if as_json:
             click.echo(json.dumps(rec))
+        elif res.stats.pool is not None:
+            click.echo(pool_line(name, res))
         else:
             status = "FAILED" if res.failed else "ok"
             line = (f"{name}: {spec.display_name} ({res.execution}, rank {res.ranking}) makespan {res.makespan} "
@@ -376,6 +415,12 @@ def bench(preset: str, size: int | None, agents_range: str | None, obstacles: st
     else:
         n = worlds
     gen = _generator(preset, size, agents_range, obstacles, density, keep_unreachable)
+    pooled = specs[0].horizon is not None  # --horizon is every strategy's option
+    if pooled:
+        if scenarios is None:
+            raise InputError("--horizon runs task-pool problems: give --dir with LoRR problem .json files (or "
+                             "scenarios converted from them); generated worlds have no task list")
+        check_task_pools([(sc.name, sc) for sc in scenarios])
     with tqdm(total=n, desc="bench", unit="world", disable=not sys.stderr.isatty()) as bar:
         try:
             rows = run_bench(specs, generator=gen, worlds=worlds, seed=seed, scenarios=scenarios,
@@ -383,6 +428,9 @@ def bench(preset: str, size: int | None, agents_range: str | None, obstacles: st
                              runtime=runtime)
         except GenerationError as exc:
             raise InputError(str(exc)) from None
+    if pooled:
+        _bench_pools(rows, scenarios or [], out, as_json, f"{n} worlds from {scen_dir}")
+        return
     # The paper's numbers belong beside rows only on the paper's own world distribution.
     paper_worlds = scenarios is None and gen == get_preset("paper")
     summaries = summarise(rows, specs, paper_worlds=paper_worlds)
@@ -398,6 +446,36 @@ def bench(preset: str, size: int | None, agents_range: str | None, obstacles: st
         click.echo(f"{src}\n{format_table(summaries)}")
         if out:
             click.echo(f"wrote {out}/episodes.csv and {out}/summary.json")
+
+
+def _bench_pools(rows: list[dict[str, Any]], scenarios: list[Scenario], out: str | None, as_json: bool,
+                 src: str) -> None:
+    """bench --horizon: one line per strategy and world (a task pool's numbers are not a makespan), the
+    rows in ``episodes.csv`` and ``summary.json`` under ``out``."""
+    from ..fileio import write_atomic
+
+    keys = ("agents", "pool_size", "pool_horizon", "pool_tasks_finished", "pool_throughput", "pool_service_mean",
+            "pool_service_max", "pool_idle_agent_steps", "pool_reassignments", "pool_conflicts", "collisions",
+            "pool_step_ms_mean", "pool_step_ms_max")
+    summary = [{"world": r["world"], "strategy": r["strategy"], **{k: r.get(k) for k in keys}} for r in rows]
+    if out:
+        from ..bench import write_outputs
+
+        write_outputs(Path(out), rows, [])
+        write_atomic(Path(out) / "summary.json", json.dumps({"task_pools": summary}, indent=2) + "\n")
+    if as_json:
+        click.echo(json.dumps({"worlds": len(scenarios), "task_pools": summary}))
+        return
+    click.echo(src)
+    for r in summary:
+        svc = "-" if r["pool_service_mean"] is None else f"{r['pool_service_mean']:.1f}"
+        click.echo(f"{r['world']}: {r['strategy']}: {r['agents']} agents, pool {r['pool_size']}, "
+                   f"{r['pool_horizon']} steps: tasks {r['pool_tasks_finished']}, throughput "
+                   f"{r['pool_throughput']:.3f}/step, service {svc} (max {r['pool_service_max']}), conflicts "
+                   f"{r['pool_conflicts']}, step {r['pool_step_ms_mean']:.1f} ms mean (wall-clock)")
+    pool_notes([(sc.name, sc) for sc in scenarios])
+    if out:
+        click.echo(f"wrote {out}/episodes.csv and {out}/summary.json")
 
 
 COMMANDS = [generate, solve, simulate, bench]

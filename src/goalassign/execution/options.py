@@ -18,7 +18,9 @@ from ..vocab import (
     DEFAULT_MAPF_SOLVER,
     DEFAULT_MAX_STEPS,
     DEFAULT_MESSAGE_TOKENS,
+    DEFAULT_REASSIGN,
     DEFAULT_ROUNDS,
+    DEFAULT_SWITCH_PENALTY,
     EXECUTIONS,
     LOST_TARGETS,
     NAVIGATIONS,
@@ -30,6 +32,7 @@ from ..vocab import (
     Navigation,
     ProtocolMode,
     RankingMode,
+    Reassign,
     check,
 )
 
@@ -72,6 +75,11 @@ class EpisodeOptions:
     #: A seeded task stream (:func:`goalassign.events.poisson_stream`): goals and goals per step.
     stream_goals: int | None = None
     stream_rate: float | None = None
+    #: A lifelong task pool (:mod:`goalassign.lifelong`): its steps (None: a one-shot episode), whether a
+    #: held task may change hands before pickup, and the cost of such a switch.
+    horizon: int | None = None
+    reassign: Reassign = DEFAULT_REASSIGN
+    switch_penalty: int = DEFAULT_SWITCH_PENALTY
 
     def __post_init__(self) -> None:
         check(self.execution, EXECUTIONS, "execution")
@@ -107,6 +115,9 @@ class EpisodeOptions:
             navigation=spec.navigation or "bfs",
             stream_goals=spec.stream_goals,
             stream_rate=spec.stream_rate,
+            horizon=spec.horizon,
+            reassign=spec.resolved_reassign(),
+            switch_penalty=spec.resolved_switch_penalty(),
         )
 
     def with_(self, **changes: Any) -> EpisodeOptions:

@@ -11,6 +11,14 @@ Ranking is ``once`` (rank and resolve at t = 0 only; targets then stay fixed) or
 reference code's rule, the default) it has no target from then on and stands still, so the run fails at the
 step limit; with ``"walk"`` it keeps walking toward the claimed cell and may finish on another unclaimed goal
 it steps on.
+
+A strategy with ``horizon`` is a lifelong task-pool episode instead (:func:`run_task_pool`): the world's task
+list (``meta.lifelong``, :mod:`goalassign.tasks`), the policy as its scheduler, :func:`goalassign.lifelong.run_lifelong`
+for ``horizon`` steps, and the same :class:`~goalassign.records.EpisodeRecord`, with its numbers in the stats'
+:class:`~goalassign.records.TaskPoolStats` part.
+
+Policy ``lorr-greedy`` outside a task pool runs as ``greedy``: its rule, each agent in index order taking the
+free goal of least cost, is the paper's greedy rule when every task is one goal.
 """
 
 from __future__ import annotations
@@ -37,7 +45,7 @@ if TYPE_CHECKING:
     from ..spec import StrategySpec
     from ..world import Scenario
 
-__all__ = ["run_dynamic", "run_episode", "run_strategy"]
+__all__ = ["run_dynamic", "run_episode", "run_strategy", "run_task_pool"]
 
 
 def run_episode(scenario: Scenario, policy: Policy, options: EpisodeOptions | None = None, *,
@@ -129,9 +137,65 @@ def run_strategy(scenario: Scenario, spec: StrategySpec | str, *, seed: int = 0,
 
     if isinstance(spec, str):
         spec = StrategySpec(policy=spec)  # type: ignore[arg-type,unused-ignore]
+    if spec.horizon is not None:
+        opts = EpisodeOptions.from_spec(spec, seed=seed, trial=trial)
+        return run_task_pool(scenario, spec.policy, opts)
+    if spec.policy == "lorr-greedy":  # one goal per task: the paper's greedy (module docstring)
+        spec = spec.model_copy(update={"policy": "greedy", "name": spec.display_name})
     policy = make_policy(spec, runtime)
     try:
         opts = EpisodeOptions.from_spec(spec, seed=seed, trial=trial, record_steps=record_steps)
         return run_episode(scenario, policy, opts, distances=distances)
     finally:
         policy.close()
+
+
+def run_task_pool(scenario: Scenario, scheduler: str, opts: EpisodeOptions) -> EpisodeResult:
+    """One lifelong task-pool episode of ``opts.horizon`` steps (:func:`goalassign.lifelong.run_lifelong`),
+    ``scheduler`` assigning open tasks to free agents, as an :class:`~goalassign.records.EpisodeRecord`.
+
+    The record: ``makespan`` is the steps run (the horizon: not a result), ``failed`` False, ``collisions``
+    the reference rules' collisions (0 under pibt), no arrivals, goals or static and optimal makespans (a task
+    pool has none), and the numbers in ``stats.pool`` (:class:`~goalassign.records.TaskPoolStats`). An
+    :class:`~goalassign.errors.InputError` naming the world: no task list, an execution that does not run
+    task pools, a field cache too small for one step.
+    """
+    from ..fieldcache import CacheTooSmall
+    from ..lifelong import LifelongOptions, run_lifelong
+    from ..records import EpisodeStats, TaskPoolStats
+    from ..tasks import task_set
+
+    if opts.horizon is None:
+        raise ValueError("run_task_pool needs options with a horizon")
+    where = scenario.name or "(unnamed)"
+    if scenario.events:
+        raise InputError(f"world {where} has events: a task pool (horizon) runs a fixed map, its tasks from the "
+                         "task list")
+    tasks = task_set(scenario, where)
+    if tasks is None:
+        raise InputError(f"world {where} has no task list (meta.lifelong): horizon runs task-pool problems only "
+                         "(a LoRR problem .json, or a scenario converted from one)")
+    try:
+        lo = LifelongOptions(horizon=opts.horizon, scheduler=scheduler, seed=opts.seed,  # type: ignore[arg-type]
+                             reassign=opts.reassign, switch_penalty=opts.switch_penalty,
+                             execution=opts.execution)  # type: ignore[arg-type]
+        st = run_lifelong(scenario, lo, tasks)
+    except CacheTooSmall as exc:
+        raise InputError(f"world {where}: {exc}") from None
+    except ValueError as exc:  # an execution or scheduler the task pool does not run
+        raise InputError(f"world {where}: {exc}") from None
+    pool = TaskPoolStats(
+        tasks_finished=st.tasks_finished, errands_finished=st.errands_finished, throughput=st.throughput,
+        service_mean=st.service_mean, service_max=st.service_max, idle_agent_steps=st.idle_agent_steps,
+        reassignments=st.reassignments, conflicts=st.conflicts, fallbacks=st.fallbacks, messages=st.messages,
+        message_rounds=st.message_rounds, step_ms_mean=st.step_ms_mean, step_ms_max=st.step_ms_max,
+        fields_computed=st.fields_computed, size=st.task_pool, horizon=st.horizon,
+    )
+    k = scenario.k
+    return EpisodeResult(
+        world=scenario.name, strategy=opts.strategy or scheduler, agents=st.agents, execution=st.execution,
+        ranking="every-step" if opts.reassign == "never" else opts.reassign, makespan=st.horizon, failed=False,
+        collisions=st.collisions, arrivals=[None] * k, finished_on=[None] * k, initial_targets=[-1] * k,
+        static_makespan=None, optimal_makespan=None, stats=EpisodeStats(pool=pool), trial=opts.trial,
+        seed=opts.seed,
+    )

@@ -25,7 +25,7 @@ import hashlib
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -35,6 +35,8 @@ from ..generate import PRESETS, GeneratorSpec
 from ..llm.backends import DEFAULT_API_KEY_ENV, capabilities, public_url, resolve_backend
 from ..spec import LLM_FIELDS, StrategySpec
 from ..vocab import MAX_SEED, MAX_TRIALS, MAX_WORLDS, Execution, FallbackAction, RecordSteps
+from ..world import Scenario, load_scenario
+from ..worldlimits import MAX_AGENTS
 
 #: Model the embedded llama-cpp backend runs when a strategy names none.
 EMBEDDED_MODEL = "SmolLM2-135M-Instruct (llama-cpp)"
@@ -47,8 +49,37 @@ def _not_empty(v: Any) -> Any:
     return v
 
 
+#: The most team sizes one problem of ``worlds.problems`` runs at.
+MAX_TEAMS = 64
+
+
+class Problem(BaseModel):
+    """One task-pool problem of ``worlds.problems``: a file, run at its own team size or at several."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    file: Path = Field(description="A LoRR problem .json (mapFile, agentFile, taskFile) or a scenario file with "
+                       "a task list (meta.lifelong); relative paths are relative to the experiment file.")
+    teams: list[Annotated[int, Field(ge=1, le=MAX_AGENTS, strict=True)]] | None = Field(
+        None, min_length=1, max_length=MAX_TEAMS,
+        description="LoRR problems only: run at these team sizes (the first N agents of the agents file, the pool "
+        "numTasksReveal x N), each its own world <stem>-t<N>. Default: the file's teamSize, world <stem>.")
+
+    @field_validator("file", mode="before")
+    @classmethod
+    def _file_given(cls, v: Any) -> Any:
+        return _not_empty(v)
+
+    @field_validator("teams")
+    @classmethod
+    def _distinct(cls, v: list[int] | None) -> list[int] | None:
+        if v is not None and len(set(v)) != len(v):
+            raise ValueError(f"a team size is given twice in {v}")
+        return v
+
+
 class Worlds(BaseModel):
-    """The worlds every strategy runs on: generated from a preset, or read from a folder."""
+    """The worlds every strategy runs on: generated from a preset, read from a folder, or task-pool problems."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -65,6 +96,10 @@ class Worlds(BaseModel):
     dir: Path | None = Field(
         None, description="Folder of scenario files (.yaml/.yml/.json), used instead of a preset; "
         "relative paths are relative to the experiment file."
+    )
+    problems: list[Problem] | None = Field(
+        None, min_length=1, description="Task-pool problems (LoRR problem .json files, or scenarios with a task "
+        "list), each at its own team size or at its 'teams'; used instead of a preset or a folder."
     )
     subset: list[str] | None = Field(
         None, description="Only these world ids (generated worlds are named w00000, w00001, ...; "
@@ -86,9 +121,9 @@ class Worlds(BaseModel):
 
     @model_validator(mode="after")
     def _one_source(self) -> Worlds:
-        if (self.preset is None) == (self.dir is None):
-            raise ValueError("give exactly one of 'preset' or 'dir'")
-        if self.dir is not None and self.overrides:
+        if sum(x is not None for x in (self.preset, self.dir, self.problems)) != 1:
+            raise ValueError("give exactly one of 'preset', 'dir' or 'problems'")
+        if self.preset is None and self.overrides:
             raise ValueError("'overrides' applies only to 'preset'")
         if self.preset is not None:
             self.generator()  # validate overrides now
@@ -274,7 +309,49 @@ def parse_experiment(data: Any, source: str | Path | None = None) -> Experiment:
     if source is not None and exp.worlds.dir is not None and not exp.worlds.dir.is_absolute():
         worlds = exp.worlds.model_copy(update={"dir": Path(source).parent / exp.worlds.dir})
         exp = exp.model_copy(update={"worlds": worlds})
+    if source is not None and exp.worlds.problems is not None:
+        base = Path(source).parent
+        problems = [p if p.file.is_absolute() else p.model_copy(update={"file": base / p.file})
+                    for p in exp.worlds.problems]
+        exp = exp.model_copy(update={"worlds": exp.worlds.model_copy(update={"problems": problems})})
     return exp
+
+
+def load_world_file(path: Path, team: int | None = None) -> Scenario:
+    """One world file of ``worlds.dir`` or ``worlds.problems``: a scenario, or a LoRR problem .json (its
+    scenario with the task list, at ``team`` agents when given; a team for a scenario file is refused)."""
+    if path.suffix.lower() == ".json":
+        from ..lorr import is_lorr_problem, load_lorr
+
+        if is_lorr_problem(path):
+            return load_lorr(path, team)
+    if team is not None:
+        raise InputError("worlds.problems: 'teams' applies to a LoRR problem .json (a scenario has its own agents)",
+                         path)
+    return load_scenario(path)
+
+
+def problem_worlds(problems: list[Problem]) -> list[tuple[str, Scenario]]:
+    """The worlds of ``worlds.problems``, in order, each with its id (``<stem>``, or ``<stem>-t<N>`` per team
+    size); every one must have a task list, and no two the same id."""
+    from ..tasks import task_set
+
+    out: list[tuple[str, Scenario]] = []
+    seen: set[str] = set()
+    for p in problems:
+        if not p.file.is_file():
+            raise InputError("worlds.problems: no such file", p.file)
+        teams: list[int | None] = list(p.teams) if p.teams else [None]
+        for team in teams:
+            wid = p.file.stem if team is None else f"{p.file.stem}-t{team}"
+            if wid in seen:
+                raise InputError(f"worlds.problems: world {wid!r} is given twice", p.file)
+            seen.add(wid)
+            sc = load_world_file(p.file, team)
+            if task_set(sc, p.file) is None:
+                raise InputError("worlds.problems: the scenario has no task list (meta.lifelong)", p.file)
+            out.append((wid, sc))
+    return out
 
 
 def load_experiment(path: str | Path) -> Experiment:

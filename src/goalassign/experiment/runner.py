@@ -46,7 +46,7 @@ from ..redact import mask_text
 from ..runtime import CallCounter, Runtime
 from ..spec import StrategySpec
 from ..vocab import ExecutorName
-from ..world import Scenario, load_scenario
+from ..world import Scenario
 from .config import (
     Experiment,
     Plan,
@@ -54,6 +54,8 @@ from .config import (
     Worlds,
     experiment_hash,
     load_experiment,
+    load_world_file,
+    problem_worlds,
     resolve_plan,
 )
 from .executors import (
@@ -137,6 +139,10 @@ def world_refs(w: Worlds) -> list[WorldRef]:
                 raise InputError(f"worlds: {exc}") from None
             refs.append(WorldRef(sc.name, i, sc.to_dict()))
         return refs
+    if w.problems is not None:
+        for i, (wid, sc) in enumerate(problem_worlds(w.problems)):
+            refs.append(WorldRef(wid, i, {**sc.to_dict(), "name": wid}))
+        return _chosen(refs, w, "worlds.problems")
     assert w.dir is not None
     if not w.dir.is_dir():
         raise InputError("worlds.dir: no such folder", w.dir)
@@ -150,15 +156,20 @@ def world_refs(w: Worlds) -> list[WorldRef]:
                              "(a world's id is its file name without the suffix); keep one", w.dir)
         stems[p.stem] = p
     for i, p in enumerate(files):
-        sc = load_scenario(p)
+        sc = load_world_file(p)  # a scenario, or a LoRR problem .json with its task list
         d = sc.to_dict()
         d["name"] = p.stem
         refs.append(WorldRef(p.stem, i, d))
+    return _chosen(refs, w, str(w.dir))
+
+
+def _chosen(refs: list[WorldRef], w: Worlds, where: str) -> list[WorldRef]:
+    """``refs`` after ``worlds.subset`` and ``worlds.first``."""
     if w.subset is not None:
         known = {r.wid for r in refs}
         missing = [s for s in w.subset if s not in known]
         if missing:
-            raise InputError(f"worlds.subset: no scenario {missing[0]!r} in {w.dir}")
+            raise InputError(f"worlds.subset: no scenario {missing[0]!r} in {where}")
         wanted = set(w.subset)
         refs = [r for r in refs if r.wid in wanted]
     if w.first is not None:
@@ -182,7 +193,8 @@ def run_cpu_task(job: CpuJob) -> list[TaskOutcome]:
     data, _index, todo, spec_json, record_steps = job
     sc = Scenario.from_dict(data, name=data.get("name", ""))
     specs = {s.display_name: s for s in (StrategySpec.model_validate_json(j) for j in spec_json)}
-    dist = Distances(sc)
+    # A task pool (horizon) reads its own bounded field cache, never the per-goal fields.
+    dist = Distances(sc) if any(s.horizon is None for s in specs.values()) else None
     out: list[TaskOutcome] = []
     for name, trial, seed in todo:
         t0 = time.perf_counter()
@@ -350,6 +362,12 @@ def _check_events(plan: Plan, worlds: Sequence[WorldRef], source: str | None) ->
 
     able = " or ".join(repr(name) for name, model in REGISTRY.items() if model.changing_worlds)
     for ps in active_strategies(plan):
+        if ps.spec.horizon is not None:  # a task pool needs a task list (goalassign.execution.run_task_pool)
+            for pos, w in enumerate(worlds):
+                if runs_on(ps, pos, w.wid) and not (w.data.get("meta") or {}).get("lifelong"):
+                    raise InputError(f"strategy {ps.name!r} runs a task pool (horizon), but world {w.wid!r} has "
+                                     "no task list (meta.lifelong); give LoRR problems (worlds.problems) or leave "
+                                     "the world out", source)
         execution = ps.spec.resolved_execution()
         if REGISTRY[execution].changing_worlds:
             continue

@@ -57,7 +57,7 @@ from typing import Any
 from ..db import connect
 from ..errors import InputError
 from ..fileio import clip, write_error
-from ..records import CALL_COLUMNS, EpisodeRecord
+from ..records import CALL_COLUMNS, EpisodeRecord, TaskPoolStats
 from ..redact import mask_data, mask_text
 
 STORE_NAME = "results.sqlite"
@@ -301,7 +301,8 @@ def _json(kind: str, *, empty: bool = False) -> tuple[str, str]:
 #: Counters of an episode's stats that the report adds up and averages: numbers (or null) when present.
 NUMERIC_STATS = ("calls", "cache_hits", "prompt_tokens", "completion_tokens", "cost_usd", "messages",
                  "message_tokens", "invalid_moves", "nav_calls", "events", "goals_served", "goals_total",
-                 "throughput_100", "service_mean", "service_max")
+                 "throughput_100", "service_mean", "service_max",
+                 *TaskPoolStats.keys())  # a lifelong task pool's (every one a number)
 _STATS = ("{c} IS NOT NULL AND " + _json_shape(
     "json_type({j}) != 'object' OR EXISTS (SELECT 1 FROM json_each({j}) WHERE key IN ("
     + ", ".join(f"'{k}'" for k in NUMERIC_STATS) + ") AND type NOT IN ('integer', 'real', 'null'))"),

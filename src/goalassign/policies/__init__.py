@@ -24,6 +24,7 @@ REGISTRY: dict[str, str] = {
     "auction": "goalassign.policies.decentralized:AuctionPolicy",
     "cbaa": "goalassign.policies.decentralized:CBAAPolicy",
     "bottleneck": "goalassign.policies.decentralized:BottleneckPolicy",
+    "lorr-greedy": "goalassign.policies.lorr:LorrGreedy",
 }
 
 
