@@ -36,7 +36,7 @@ __all__ = ["PAPER", "StrategySummary", "format_table", "paper_column", "paper_ke
 
 
 def _bench_execution(spec: StrategySpec) -> StrategySpec:
-    if spec.execution is None:
+    if spec.execution is None and spec.horizon is None:  # a task pool's default is its own (pibt)
         return spec.model_copy(update={"execution": "reference"})
     return spec
 
@@ -47,7 +47,8 @@ def run_world(scenario: Scenario, specs: Sequence[StrategySpec], seed: int, tria
     ``runtime``: LLM cache/records."""
     from .execution import run_strategy
 
-    dist = Distances(scenario)
+    # A task pool (horizon) reads its own bounded field cache, never the per-goal fields.
+    dist = Distances(scenario) if any(s.horizon is None for s in specs) else None
     rows = []
     for spec in specs:
         res = run_strategy(scenario, _bench_execution(spec), seed=seed, trial=trial, distances=dist,
