@@ -336,3 +336,24 @@ def test_consent_markdown_is_escaped() -> None:
     assert '<a href="https://a.example/p" rel="noopener noreferrer">ok</a>' in out and "javascript:alert" in out
     assert 'href="javascript' not in out and "<em>em</em>" in out and "<strong>b</strong>" in out
     assert "<ol><li>one</li><li>two</li></ol>" in out
+
+
+def test_an_mturk_preview_gets_a_preview_page_and_no_slot(tmp_path: Path) -> None:
+    """Mechanical Turk previews a task with assignmentId=ASSIGNMENT_ID_NOT_AVAILABLE and no workerId: a 200
+    preview page (no slot dealt); the accepted assignment then joins as usual."""
+    from starlette.testclient import TestClient
+
+    from goalassign.study.app import build_app
+
+    out = online(tmp_path, platform="mturk", completion={"code": "C0DE123"})
+    link = (out / "join.txt").read_text().strip().rsplit("/", 1)[1]
+    with TestClient(build_app(out), follow_redirects=False) as c:
+        r = c.get(f"/join/{link}", params={"assignmentId": "ASSIGNMENT_ID_NOT_AVAILABLE", "hitId": "H1"})
+        assert r.status_code == 200 and "preview" in r.text.lower() and "location" not in r.headers
+        assert r.headers["x-content-type-options"] == "nosniff"
+        assert c.get(f"/join/{link}", params={"hitId": "H1", "assignmentId": "A1"}).status_code == 400  # no workerId
+        r = c.get(f"/join/{link}", params={"workerId": "W1", "hitId": "H1", "assignmentId": "A1"})
+        assert r.status_code == 303
+        # the preview took no place: the accepted worker got the first slot a join deals
+        again = c.get(f"/join/{link}", params={"workerId": "W1", "hitId": "H1", "assignmentId": "A1"})
+        assert again.headers["location"] == r.headers["location"]

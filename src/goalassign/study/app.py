@@ -3,7 +3,9 @@
 Pages
     ``GET /join/{link}?PROLIFIC_PID=...``  the single study link: assigns a free slot (balanced over
                                 conditions; the same platform id always the same slot) and redirects
-                                (303) to its ``/p/{token}``; 410 when the study is full
+                                (303) to its ``/p/{token}``; 410 when the study is full; an MTurk
+                                preview (``assignmentId=ASSIGNMENT_ID_NOT_AVAILABLE``) gets a preview
+                                page and no slot
     ``GET /p/{token}``          the participant's page (static HTML + JS from ``static/``)
     ``GET /admin/{admin}``      progress per participant and world
 JSON API (what the page itself uses)
@@ -304,6 +306,10 @@ def _platform_params(study: StudyApp, request: Request) -> tuple[str | None, dic
     return got[names.pid], got
 
 
+#: The ``assignmentId`` Mechanical Turk sends while a worker previews a task (no ``workerId`` yet).
+MTURK_PREVIEW = "ASSIGNMENT_ID_NOT_AVAILABLE"
+
+
 async def join(request: Request) -> Response:
     """``GET /join/{link}``: a free slot for this visitor (the same platform id: the same slot), 303 to its page."""
     from starlette.responses import RedirectResponse
@@ -312,6 +318,10 @@ async def join(request: Request) -> Response:
     if not study.join_token or not secrets.compare_digest(str(request.path_params["link"]).encode(),
                                                           study.join_token.encode()):
         return _unknown_link()
+    if study.cfg.platform == "mturk" and request.query_params.get("assignmentId") == MTURK_PREVIEW:
+        return _page(200, "Study preview", "This is a preview of the study: you will choose goals for agents "
+                     "on small grids. Accept the task on Mechanical Turk to take part; no place is kept for a "
+                     "preview.")
     got = _platform_params(study, request)
     if not isinstance(got, tuple):
         return got
