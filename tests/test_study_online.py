@@ -162,8 +162,16 @@ def test_withdraw_then_export(client: Any, tmp_path: Path) -> None:
     _finish(client, first)
     _finish(client, second)
     ids = {p["token"]: p["participant"] for p in links(client.study)}
+    con = sqlite3.connect(client.study / "study.sqlite")
+    design = con.execute("SELECT condition, team, world_order, position FROM participants WHERE id=?",
+                         (ids[first],)).fetchone()
+    plan = con.execute("SELECT position, world, agent, practice, attention FROM tasks WHERE participant=? "
+                       "ORDER BY position", (ids[first],)).fetchall()
+    con.close()
     code, out, err = run_main("study", "withdraw", str(client.study), ids[first], "--reason", "asked by email")
     assert code == 0, err
+    new = f"{ids[first]}-r1"
+    assert out.strip().endswith(f"its slot is dealt again as {new}")
     code, _, err = run_main("study", "withdraw", str(client.study), "P999")
     assert code == 2 and err.count("\n") == 1 and "no participant 'P999'" in err
     code, _, err = run_main("study", "withdraw", str(client.study), ids[first])
@@ -184,6 +192,21 @@ def test_withdraw_then_export(client: Any, tmp_path: Path) -> None:
         con.close()
     assert tomb[0][:2] == (ids[first], "asked by email") and tomb[0][2] > 0
     assert left == 0 and pids == (None, None, None)
+    # the withdrawn slot's design is dealt again: the same condition, worlds and tasks, unanswered, unclaimed
+    con = sqlite3.connect(client.study / "study.sqlite")
+    try:
+        again = con.execute("SELECT condition, team, world_order, position FROM participants WHERE id=?",
+                            (new,)).fetchone()
+        tasks = con.execute("SELECT position, world, agent, practice, attention FROM tasks WHERE participant=? "
+                            "AND answer IS NULL ORDER BY position", (new,)).fetchall()
+        token = con.execute("SELECT token FROM participants WHERE id=? AND claimed_at IS NULL", (new,)).fetchone()[0]
+    finally:
+        con.close()
+    assert again == design and tasks == plan and token
+    dealt = {_join(client, pid) for pid in ("W3", "W4", "W5")}  # 4 slots, 1 withdrawn and dealt again
+    assert token in dealt and first not in dealt
+    withdrawn_again = run_main("study", "withdraw", str(client.study), new, "--no-replace")
+    assert withdrawn_again[0] == 0 and "dealt again" not in withdrawn_again[1]
     # scores: the attention world is flagged and never scored
     kinds = {r["world"]: r["kind"] for r in answers}
     assert kinds["attention-1"] == "attention" and list(kinds.values()).count("scored") == 2

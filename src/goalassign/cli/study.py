@@ -218,15 +218,18 @@ def serve(study_dir: str, host: str, port: int, public_url: str | None) -> None:
 @click.argument("study_dir", type=click.Path(file_okay=False))
 @click.argument("participant")
 @click.option("--reason", default="withdrawn on request", show_default=True, help="Kept in the tombstone.")
-def withdraw(study_dir: str, participant: str, reason: str) -> None:
+@click.option("--replace/--no-replace", default=True, show_default=True,
+              help="Deal the slot's design (condition, worlds, tasks) again as a new slot the join link gives out.")
+def withdraw(study_dir: str, participant: str, reason: str, replace: bool) -> None:
     """Delete a participant's answers, platform ids and link; keep a tombstone (id, time, reason)."""
     from ..study.store import StudyStore
 
     if len(reason) > 500 or not reason.isprintable():
         raise InputError("--reason: at most 500 printable characters")
     with StudyStore(study_dir) as store:
-        store.withdraw(participant, reason)
-    click.echo(f"{study_dir}: withdrew {participant} (answers and platform ids deleted; tombstone kept)")
+        new = store.withdraw(participant, reason, replace=replace)
+    again = f"; its slot is dealt again as {new}" if new else ""
+    click.echo(f"{study_dir}: withdrew {participant} (answers and platform ids deleted; tombstone kept){again}")
 
 
 @study.command()

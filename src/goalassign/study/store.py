@@ -408,18 +408,40 @@ class StudyStore:
             db.execute("UPDATE participants SET comprehension=? WHERE id=?", (json.dumps(attempts), pid))
             return len(attempts)
 
-    def withdraw(self, pid: str, reason: str) -> None:
-        """Delete a participant's answers, platform ids and link; keep a tombstone (id, time, reason)."""
+    def withdraw(self, pid: str, reason: str, *, replace: bool = True) -> str | None:
+        """Delete a participant's answers, platform ids and link; keep a tombstone (id, time, reason).
+
+        ``replace`` (a slot of the study's own links, not an imported participant): the slot's design (its
+        condition, team, world order and tasks) is dealt again as a new, unclaimed slot ``<id>-r<n>`` with a
+        fresh token, so that the join link can give it to someone new and the conditions stay balanced.
+        Returns the new slot's id, or None.
+        """
         with self.transaction() as db:
-            known = db.execute("SELECT id FROM participants WHERE id=? AND id NOT IN "
+            known = db.execute("SELECT * FROM participants WHERE id=? AND id NOT IN "
                                "(SELECT participant FROM withdrawals)", (pid,)).fetchone()
             if known is None:
                 raise InputError(f"no participant {pid!r} in this study (or already withdrawn)", self.folder)
+            new_id = self._replacement(db, known) if replace and known["source"] == "link" else None
             db.execute("DELETE FROM tasks WHERE participant=?", (pid,))
             db.execute("UPDATE participants SET token=NULL, platform_pid=NULL, platform=NULL, consent=NULL, "
                        "consent_at=NULL, comprehension=NULL, claimed_at=COALESCE(claimed_at, ?) WHERE id=?",
                        (self.clock(), pid))
             db.execute("INSERT INTO withdrawals VALUES (?, ?, ?)", (pid, self.clock(), reason))
+            return new_id
+
+    @staticmethod
+    def _replacement(db: sqlite3.Connection, slot: sqlite3.Row) -> str:
+        """A new unclaimed slot with ``slot``'s design and unanswered copies of its tasks; its id."""
+        root = str(slot["id"]).split("-r")[0]
+        taken = {r[0] for r in db.execute("SELECT id FROM participants WHERE id LIKE ?", (f"{root}-r%",))}
+        new_id = next(f"{root}-r{n}" for n in range(1, len(taken) + 2) if f"{root}-r{n}" not in taken)
+        db.execute("INSERT INTO participants (id, token, condition, team, world_order, source, position) "
+                   "VALUES (?, ?, ?, ?, ?, 'link', ?)",
+                   (new_id, new_token(), slot["condition"], slot["team"], slot["world_order"], slot["position"]))
+        db.execute("INSERT INTO tasks (participant, position, world, agent, team, practice, attention) "
+                   "SELECT ?, position, world, agent, team, practice, attention FROM tasks WHERE participant=? "
+                   "ORDER BY position", (new_id, slot["id"]))
+        return new_id
 
     # ---------------------------------------------------------------- tasks
     def tasks(self, *, participant: str | None = None, scored_only: bool = False,
