@@ -304,3 +304,14 @@ def test_teams_of_a_scenario_file_are_refused(tmp_path: Path) -> None:
                             "strategies": [{"name": "g", "policy": "greedy", "horizon": 5}]})
     with pytest.raises(InputError, match="no task list"):
         world_refs(exp.worlds)
+
+
+def test_a_folder_of_problem_files_is_worlds() -> None:
+    """``worlds.dir`` reads a LoRR problem .json as its world with the task list (the store keeps it)."""
+    from goalassign.experiment.runner import world_refs
+
+    exp = parse_experiment({"worlds": {"dir": str(MAZE.parent)},
+                            "strategies": [{"name": "g", "policy": "greedy", "horizon": 5}]})
+    (ref,) = world_refs(exp.worlds)
+    assert ref.wid == MAZE.stem and ref.agents == 40
+    assert ref.data["meta"]["lifelong"] == load_lorr(MAZE).meta["lifelong"]

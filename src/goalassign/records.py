@@ -386,9 +386,10 @@ class EpisodeStats(Mapping[str, Any]):
     ``usage`` and ``navigation``: an LLM policy's model use and move calls (the policy); ``negotiation``:
     protocol negotiate's messages (execution); ``policy``: any other counters of the policy's own (the
     decentralized protocols' auction messages and rounds: :meth:`goalassign.policies.base.Policy.stats`);
-    ``mapf`` and ``dynamic``: the execution model's and the changing world's. A part is None where it does
-    not apply. As a mapping it is the flat, stored form (``status_<status>``, then usage, navigation,
-    negotiation, the policy's counters, ``mapf_expanded`` and the dynamic stats), which the CLI's JSON,
+    ``mapf`` and ``dynamic``: the execution model's and the changing world's; ``pool``: a lifelong task
+    pool's (``horizon``, :class:`TaskPoolStats`). A part is None where it does not apply. As a mapping it is
+    the flat, stored form (``status_<status>``, then usage, navigation, negotiation, the policy's counters,
+    ``mapf_expanded``, the dynamic stats and the ``pool_*`` keys), which the CLI's JSON,
     bench's CSV and the store write.
     """
 
