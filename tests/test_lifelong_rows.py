@@ -46,7 +46,7 @@ def _untimed(p: TaskPoolStats | None) -> dict[str, Any]:
 
 def test_vocabulary_matches_the_lifelong_module() -> None:
     """The policies that schedule task pools are lifelong's schedulers, and the defaults are its defaults
-    (one place each: vocab; lifelong keeps its own copy, checked here)."""
+    (one place each: vocab, which lifelong and its CLI read)."""
     assert set(vocab.LIFELONG_POLICIES) == set(SCHEDULERS)
     assert vocab.REASSIGNS == REASSIGNS
     d = LifelongOptions()

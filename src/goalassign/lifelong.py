@@ -92,25 +92,36 @@ delays.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
-from typing import Literal, get_args
+from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
 from .fieldcache import FieldCache
 from .pibt import Pibt, elapsed_priorities, neighbour_table
+from .records import TaskPoolStats
 from .tasks import TaskSet, task_set
+from .vocab import (
+    DEFAULT_FIELD_CACHE_BYTES,
+    DEFAULT_HORIZON,
+    DEFAULT_LIFELONG_EXECUTION,
+    DEFAULT_LIFELONG_SCHEDULER,
+    DEFAULT_REASSIGN,
+    DEFAULT_SWITCH_PENALTY,
+    LIFELONG_EXECUTIONS,
+    LIFELONG_POLICIES,
+    REASSIGNS,
+    LifelongExecution,
+    LifelongPolicy,
+    Reassign,
+)
 from .world import Scenario, ScenarioError
 
-#: Who gets which task.
-Scheduler = Literal["greedy", "lorr-greedy", "optimal", "min-sum", "auction", "cbaa"]
-SCHEDULERS: tuple[str, ...] = get_args(Scheduler)
-#: Whether a task may change hands before its agent reaches its first errand.
-Reassign = Literal["never", "until-pickup"]
-REASSIGNS: tuple[str, ...] = get_args(Reassign)
+#: Who gets which task (:data:`goalassign.vocab.LifelongPolicy`).
+Scheduler = LifelongPolicy
+SCHEDULERS: tuple[str, ...] = LIFELONG_POLICIES
 #: How agents move: collision-free PIBT, or the paper's reference rules (collisions allowed and counted).
-Execution = Literal["pibt", "reference"]
-EXECUTIONS: tuple[str, ...] = get_args(Execution)
+Execution = LifelongExecution
+EXECUTIONS: tuple[str, ...] = LIFELONG_EXECUTIONS
 #: Cost of an unreachable pair in the schedulers' matrices (the solvers' UNREACHABLE).
 UNREACHABLE = -1
 
@@ -119,18 +130,18 @@ UNREACHABLE = -1
 class LifelongOptions:
     """How a lifelong episode runs: ``horizon`` steps, a scheduler, the field cache's limit, the tie seed."""
 
-    horizon: int = 1000
-    scheduler: Scheduler = "lorr-greedy"
-    field_limit_bytes: int = 2 << 30
+    horizon: int = DEFAULT_HORIZON
+    scheduler: Scheduler = DEFAULT_LIFELONG_SCHEDULER
+    field_limit_bytes: int = DEFAULT_FIELD_CACHE_BYTES
     seed: int = 0
     #: Check every step for conflicts (cheap: a few vectorised passes).
     check_conflicts: bool = True
     #: ``until-pickup``: tasks whose agent has not reached errand 1 are re-assigned with the others.
-    reassign: Reassign = "never"
+    reassign: Reassign = DEFAULT_REASSIGN
     #: Added to the cost of a pair that moves a task to another agent or an agent to another task.
-    switch_penalty: int = 1
+    switch_penalty: int = DEFAULT_SWITCH_PENALTY
     #: ``pibt`` (collision-free) or ``reference`` (the paper's move-and-collide rules, :func:`reference_step`).
-    execution: Execution = "pibt"
+    execution: Execution = DEFAULT_LIFELONG_EXECUTION
 
     def __post_init__(self) -> None:
         if self.execution not in EXECUTIONS:
@@ -146,47 +157,42 @@ class LifelongOptions:
 
 
 @dataclass(frozen=True)
-class LifelongStats:
-    """What one lifelong episode did (the issue's episode stats, and how it ran)."""
+class LifelongStats(TaskPoolStats):
+    """What one lifelong episode did: the stored part (:class:`~goalassign.records.TaskPoolStats`: tasks and
+    errands finished, throughput, service times, idle agent-steps, reassignments, conflicts, fallbacks,
+    messages, step times, fields, the pool's ``size`` and the horizon) and how it ran.
+
+    ``conflicts`` are the vertex conflicts, swaps and illegal moves of the per-step check: 0 under PIBT; under
+    ``reference`` an agent with a task may step onto the cell of one without (off the board), and each such
+    shared cell counts. ``fallbacks``: scheduler calls whose exact solver found no complete matching and fell
+    back to lorr-greedy.
+    """
 
     scheduler: str
     #: ``pibt`` or ``reference`` (:class:`LifelongOptions`): under ``reference`` conflicts are the rules' own.
     execution: str
     agents: int
-    task_pool: int
-    horizon: int
-    tasks_finished: int
-    errands_finished: int
-    #: Tasks finished per step: ``tasks_finished / horizon``.
-    throughput: float
-    #: Steps from a task's reveal to its finish, over the finished tasks (None when none finished).
-    service_mean: float | None
-    service_max: int | None
-    #: Agent-steps spent without a task.
-    idle_agent_steps: int
-    #: Held tasks taken from their agent before its first errand (``until-pickup``; 0 under ``never``).
-    reassignments: int
-    #: Vertex conflicts, swaps and illegal moves found by the per-step check: 0 under PIBT; under
-    #: ``reference`` an agent with a task may step onto the cell of one without (off the board), and each
-    #: such shared cell counts.
-    conflicts: int
     #: ``reference``: moves lost to a lower-numbered agent proposing the same cell (the paper's collisions,
     #: one per losing agent); 0 under PIBT.
     collisions: int
-    #: Scheduler calls whose exact solver found no complete matching and fell back to lorr-greedy.
-    fallbacks: int
-    #: Broadcasts and rounds of the decentralized schedulers (auction, cbaa); 0 for the others.
-    messages: int
-    message_rounds: int
-    step_ms_mean: float
-    step_ms_max: float
     wall_s: float
-    fields_computed: int
     field_cache: str
     notes: str
 
+    @property
+    def task_pool(self) -> int:
+        """The pool's size (revealed tasks at any time while the list lasts)."""
+        return self.size
+
+    def part(self) -> TaskPoolStats:
+        """The stored part of an episode's :class:`~goalassign.records.EpisodeStats`."""
+        return TaskPoolStats(**{f.name: getattr(self, f.name) for f in fields(TaskPoolStats)})
+
     def to_dict(self) -> dict[str, object]:
-        return asdict(self)
+        """Every field (the pool's size as ``task_pool``), for ``goalassign lifelong --json``."""
+        out = asdict(self)
+        out["task_pool"] = out.pop("size")
+        return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -593,7 +599,7 @@ class LifelongRun:
     def stats(self) -> LifelongStats:
         steps = np.asarray(self.step_s) * 1000 if self.step_s else np.zeros(1)
         return LifelongStats(
-            scheduler=self.opts.scheduler, execution=self.opts.execution, agents=int(self.pos.shape[0]), task_pool=self.tasks.pool,
+            scheduler=self.opts.scheduler, execution=self.opts.execution, agents=int(self.pos.shape[0]), size=self.tasks.pool,
             horizon=self.t, tasks_finished=self.finished, errands_finished=self.errands,
             throughput=self.finished / max(1, self.t),
             service_mean=float(np.mean(self.service)) if self.service else None,

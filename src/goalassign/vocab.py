@@ -109,11 +109,18 @@ REASSIGNS: tuple[str, ...] = get_args(Reassign)
 #: schedule them (each the scheduler of that name), the executions that move their agents, the default
 #: execution, the default of ``reassign`` and of ``switch_penalty`` (a tie keeps what is held), and the
 #: longest horizon.
-LIFELONG_POLICIES: tuple[str, ...] = ("greedy", "lorr-greedy", "optimal", "min-sum", "auction", "cbaa")
-LIFELONG_EXECUTIONS: tuple[str, ...] = ("pibt", "reference")
-DEFAULT_LIFELONG_EXECUTION: Execution = "pibt"
+LifelongPolicy = Literal["greedy", "lorr-greedy", "optimal", "min-sum", "auction", "cbaa"]
+LifelongExecution = Literal["pibt", "reference"]
+LIFELONG_POLICIES: tuple[str, ...] = get_args(LifelongPolicy)
+LIFELONG_EXECUTIONS: tuple[str, ...] = get_args(LifelongExecution)
+DEFAULT_LIFELONG_EXECUTION: LifelongExecution = "pibt"
 DEFAULT_REASSIGN: Reassign = "never"
 DEFAULT_SWITCH_PENALTY = 1
+#: ``goalassign lifelong`` (and :class:`goalassign.lifelong.LifelongOptions`) when not told: the horizon, the
+#: scheduler (the LoRR start kit's), and the field cache's limit in bytes.
+DEFAULT_HORIZON = 1000
+DEFAULT_LIFELONG_SCHEDULER: LifelongPolicy = "lorr-greedy"
+DEFAULT_FIELD_CACHE_BYTES = 2 << 30
 MAX_HORIZON = 1_000_000
 
 #: Task streams of dynamic worlds (:mod:`goalassign.events`): the arrival rate (goals per step) when

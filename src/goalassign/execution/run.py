@@ -162,7 +162,7 @@ def run_task_pool(scenario: Scenario, scheduler: str, opts: EpisodeOptions) -> E
     """
     from ..fieldcache import CacheTooSmall
     from ..lifelong import LifelongOptions, run_lifelong
-    from ..records import EpisodeStats, TaskPoolStats
+    from ..records import EpisodeStats
     from ..tasks import task_set
 
     if opts.horizon is None:
@@ -184,18 +184,11 @@ def run_task_pool(scenario: Scenario, scheduler: str, opts: EpisodeOptions) -> E
         raise InputError(f"world {where}: {exc}") from None
     except ValueError as exc:  # an execution or scheduler the task pool does not run
         raise InputError(f"world {where}: {exc}") from None
-    pool = TaskPoolStats(
-        tasks_finished=st.tasks_finished, errands_finished=st.errands_finished, throughput=st.throughput,
-        service_mean=st.service_mean, service_max=st.service_max, idle_agent_steps=st.idle_agent_steps,
-        reassignments=st.reassignments, conflicts=st.conflicts, fallbacks=st.fallbacks, messages=st.messages,
-        message_rounds=st.message_rounds, step_ms_mean=st.step_ms_mean, step_ms_max=st.step_ms_max,
-        fields_computed=st.fields_computed, size=st.task_pool, horizon=st.horizon,
-    )
     k = scenario.k
     return EpisodeResult(
         world=scenario.name, strategy=opts.strategy or scheduler, agents=st.agents, execution=st.execution,
         ranking="every-step" if opts.reassign == "never" else opts.reassign, makespan=st.horizon, failed=False,
         collisions=st.collisions, arrivals=[None] * k, finished_on=[None] * k, initial_targets=[-1] * k,
-        static_makespan=None, optimal_makespan=None, stats=EpisodeStats(pool=pool), trial=opts.trial,
+        static_makespan=None, optimal_makespan=None, stats=EpisodeStats(pool=st.part()), trial=opts.trial,
         seed=opts.seed,
     )
