@@ -522,15 +522,19 @@ LIFELONG_LEGEND = ("One row per strategy and task-pool world (a LoRR problem at 
                    "are wall-clock milliseconds on the machine that ran the episodes, not a portable measure.")
 
 
-def lifelong_csv(rows: Sequence[LifelongRow]) -> str:
-    """lifelong.csv: every :data:`LIFELONG_COLUMNS` field of each row (floats to 4 decimals)."""
+def _columns_csv(names: Sequence[str], rows: Sequence[Any]) -> str:
+    """A CSV of the ``names`` attributes of each row (floats to 4 decimals, :func:`_csv_value`)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    names = [f for c in LIFELONG_COLUMNS for f in c.csv]
     w.writerow(names)
     for r in rows:
         w.writerow([_csv_value(getattr(r, f)) for f in names])
     return buf.getvalue()
+
+
+def lifelong_csv(rows: Sequence[LifelongRow]) -> str:
+    """lifelong.csv: every :data:`LIFELONG_COLUMNS` field of each row (floats to 4 decimals)."""
+    return _columns_csv([f for c in LIFELONG_COLUMNS for f in c.csv], rows)
 
 
 def lifelong_text(rows: Sequence[LifelongRow]) -> str:
@@ -799,13 +803,7 @@ def render_figures(lay: ReportLayout, size: int,
 
 def table_csv(rows: list[ReportRow]) -> str:
     """table.csv: every :class:`Column`'s ``csv`` fields of each row, unrounded but to 4 decimals."""
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    names = [f for c in COLUMNS for f in c.csv]
-    w.writerow(names)
-    for r in rows:
-        w.writerow([_csv_value(getattr(r, f)) for f in names])
-    return buf.getvalue()
+    return _columns_csv([f for c in COLUMNS for f in c.csv], rows)
 
 
 def markdown_report(inp: ReportInputs, lay: ReportLayout, captions: Mapping[str, str]) -> str:
