@@ -274,6 +274,10 @@ out: {tmp_path / "out"}
     assert fig in paths["figures"] and fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "Lifelong task pools" in Path(paths["html"]).read_text()
     assert "not modelled" in pools  # each problem's line of the LoRR rules not modelled
+    capsys.readouterr()
+    code, printed, err = run_main(["report", str(out), "--boot", "200"], capsys)
+    assert code == 0, err
+    assert str(out / "lifelong.csv") in printed.splitlines() and str(fig) in printed.splitlines()
 
 
 @pytest.mark.parametrize(("worlds", "needle"), [

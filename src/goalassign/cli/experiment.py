@@ -92,7 +92,8 @@ def _outdir(path: str) -> Path:
 @click.option("--study", "study_dir", type=click.Path(file_okay=False), default=None,
               help="A human study (goalassign study create) on the same worlds: add its Human rows.")
 def report(outdir: str, boot: int, study_dir: str | None) -> None:
-    """Write report.md, report.html (self-contained), table.csv and PNG figures into OUTDIR.
+    """Write report.md, report.html (self-contained), table.csv (lifelong.csv for task-pool rows) and PNG
+    figures into OUTDIR.
 
     The table has, per strategy, the mean makespan on the column the paper
     used with a 95% bootstrap CI, the paired gap to Optimal, the share of worlds
@@ -118,8 +119,9 @@ def report(outdir: str, boot: int, study_dir: str | None) -> None:
             extra = rows_for_store(study_dir, store, n_boot=boot)
         paths = write_report(store, n_boot=boot, extra_rows=extra)
     # --- end human studies
-    for key in ("md", "html", "csv"):
-        click.echo(str(paths[key]))
+    for key in ("md", "html", "csv", "lifelong_csv"):
+        if key in paths:
+            click.echo(str(paths[key]))
     for fig in paths.get("figures", []):
         click.echo(str(fig))
 
