@@ -39,6 +39,9 @@ from goalassign.world import goal_index, goal_label
 from oracles import read_table
 
 N_WORLDS = 100
+#: Ranking every step asks about 15 times the calls of ranking once (some 200 s for all 100 worlds on the 2-core
+#: machine, per reader): the every-step cases replay the first 30 worlds, the rank-once cases all of them.
+N_EVERY_STEP = 30
 MAX_STEPS = 100
 _WHO = re.compile(r"You are agent (\d+)")
 _WHERE = re.compile(r"- Your position: \((\d+), (\d+)\)\.")
@@ -271,7 +274,7 @@ def test_the_episode_is_the_reference_codes(server: ScriptServer, worlds: Any, a
     totals = {"fallback": 0, "partial": 0, "failed": 0, "calls": 0}
     policy = make_policy(spec, Runtime(use_cache=False))  # one policy (one client) for every world, as a run has
     try:
-        for w, d in worlds:
+        for w, d in worlds[:N_EVERY_STEP] if ranking == "every-step" else worlds:
             check_world(policy, spec, w, d, server.salt, totals)
     finally:
         policy.close()
