@@ -33,3 +33,13 @@ def one_line_error(code: int, err: str, *needles: str) -> str:
 def sha(path: Path) -> str:
     """The sha256 of a file's bytes (a refused store must keep them)."""
     return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def tree_digest(folder: Path) -> str:
+    """sha256 over every file's path and bytes under ``folder`` (a command that must write nothing leaves it)."""
+    h = hashlib.sha256()
+    for p in sorted(folder.rglob("*")):
+        h.update(str(p.relative_to(folder)).encode())
+        if p.is_file():
+            h.update(p.read_bytes())
+    return h.hexdigest()

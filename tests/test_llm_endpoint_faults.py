@@ -17,7 +17,6 @@ The servers bind 127.0.0.1, are started by each test and stop with it (their loo
 
 from __future__ import annotations
 
-import hashlib
 import json
 import time
 from collections.abc import Iterator
@@ -27,7 +26,7 @@ from typing import Any
 
 import pytest
 
-from clihelp import run_main
+from clihelp import run_main, tree_digest
 from fakeopenai import ScriptedServer, completion, drip, endless, letters_of, send
 from goalassign.errors import InputError
 from goalassign.world import Scenario, save_scenario
@@ -96,14 +95,6 @@ def folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     return tmp_path
 
 
-def digest(folder: Path) -> str:
-    """sha256 over every file's path and bytes under ``folder``."""
-    h = hashlib.sha256()
-    for p in sorted(folder.rglob("*")):
-        h.update(str(p.relative_to(folder)).encode())
-        if p.is_file():
-            h.update(p.read_bytes())
-    return h.hexdigest()
 
 
 def simulate(folder: Path, capsys: pytest.CaptureFixture[str], url: str, *extra: str) -> tuple[int, str, str]:
@@ -151,14 +142,14 @@ def test_timeout_is_a_total_deadline_per_request(case: str, folder: Path, endpoi
     is given up while its server is still dripping (a drip lasts 20 s): no wait for the end."""
     script, retries = DEADLINE_CASES[case]
     srv = endpoint(script)
-    before = digest(folder)
+    before = tree_digest(folder)
     code, out, err = simulate(folder, capsys, srv.url, "--timeout", "0.5", "--max-retries", retries)
     line = one_error(code, err)
     attempts = int(retries) + 1
     assert f"no complete response within the 0.5 s timeout ({attempts} attempt(s))" in line
     assert srv.url.removesuffix("/v1") in line and out == ""
     assert srv.requests == attempts  # the retry was made
-    assert digest(folder) == before
+    assert tree_digest(folder) == before
     srv.close()  # the drips still going end now
     for _ in range(100):  # bounded (10 s): until every handler has finished
         if len(srv.dripped) == attempts:
@@ -187,12 +178,12 @@ def test_response_size_is_capped(case: str, folder: Path, endpoint: Any, capsys:
     if cap_mb is not None:
         monkeypatch.setenv("GOALASSIGN_MAX_RESPONSE_MB", cap_mb)
     srv = endpoint([("endless", status, gzip)])
-    before = digest(folder)
+    before = tree_digest(folder)
     code, out, err = simulate(folder, capsys, srv.url, "--timeout", "30", "--max-retries", "2")
     line = one_error(code, err)
     assert f"over the {cap_mb or 16} MiB cap" in line and "does not answer as the API does" in line
     assert srv.requests == 1 and out == ""
-    assert digest(folder) == before
+    assert tree_digest(folder) == before
 
 
 # ----------------------------------------------------------------------------- 3. Retry-After beyond the cap
@@ -262,11 +253,11 @@ USAGE_CASES: dict[str, Action] = {
 def test_usage_that_is_not_a_token_count(case: str, folder: Path, endpoint: Any,
                                          capsys: pytest.CaptureFixture[str]) -> None:
     srv = endpoint([USAGE_CASES[case]])
-    before = digest(folder)
+    before = tree_digest(folder)
     line = one_error(*simulate(folder, capsys, srv.url)[::2])
     assert "not a token count" in line or "not an object of token counts" in line
     assert "does not answer as the API does" in line
-    assert digest(folder) == before
+    assert tree_digest(folder) == before
 
 
 def test_bad_usage_after_the_endpoint_answered_is_a_failed_request(tmp_path: Path, endpoint: Any,
@@ -311,11 +302,11 @@ URL_CASES = {
 def test_a_base_url_that_is_no_address(case: str, folder: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """Refused in one line before any work (nothing asked, nothing written), never the embedded model."""
     url, problem = URL_CASES[case]
-    before = digest(folder)
+    before = tree_digest(folder)
     code, out, err = simulate(folder, capsys, url)
     line = one_error(code, err)
     assert problem in line and "\n" not in line and out == ""
-    assert digest(folder) == before
+    assert tree_digest(folder) == before
 
 
 def test_the_backend_boundary_refuses_them_too(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -350,8 +341,8 @@ def test_log_probability_calls_are_bounded_too(case: str, folder: Path, endpoint
     monkeypatch.setenv("GOALASSIGN_MAX_RESPONSE_MB", "1")
     action, problem = LOGPROB_CASES[case]
     srv = endpoint([action])
-    before = digest(folder)
+    before = tree_digest(folder)
     line = one_error(*simulate(folder, capsys, srv.url, "--ranking-method", "logprobs", "--timeout", "0.5",
                                "--max-retries", "0")[::2])
     assert problem in line and srv.requests == 1
-    assert digest(folder) == before
+    assert tree_digest(folder) == before

@@ -9,12 +9,11 @@ test_llm_prompt.py). The limits are made small here so that each case takes a mo
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 
 import pytest
 
-from clihelp import run_main
+from clihelp import run_main, tree_digest
 from goalassign.errors import InputError
 from goalassign.llm import prompt
 from goalassign.llm.prompt import PromptOptions, build_prompt, load_template, sample_view
@@ -73,13 +72,6 @@ def folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     return tmp_path
 
 
-def digest(folder: Path) -> str:
-    h = hashlib.sha256()
-    for p in sorted(folder.rglob("*")):
-        h.update(str(p.relative_to(folder)).encode())
-        if p.is_file():
-            h.update(p.read_bytes())
-    return h.hexdigest()
 
 
 def simulate(template: str, capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
@@ -95,13 +87,13 @@ def test_a_faulty_template_file_is_one_line(case: str, folder: Path, capsys: pyt
     text, problem = CASES[case]
     f = folder / f"{case}.j2"
     f.write_text(text, encoding="utf-8")
-    before = digest(folder)
+    before = tree_digest(folder)
     code, out, err = simulate(f.name, capsys)
     assert "Traceback" not in err, err
     lines = err.strip().splitlines()
     assert code == 2 and len(lines) == 1 and out == "", (code, err)
     assert lines[0].startswith(f"error: {f.name}: ") and problem in lines[0], lines[0]
-    assert digest(folder) == before
+    assert tree_digest(folder) == before
 
 
 def test_a_template_that_fails_on_some_world_only(folder: Path, capsys: pytest.CaptureFixture[str]) -> None:
