@@ -32,11 +32,12 @@ whatever the page already checked. Every response, 404s included, carries
 from __future__ import annotations
 
 import contextlib
+import functools
 import html
 import json
 import secrets
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable
 from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -382,23 +383,27 @@ async def start_state(request: Request) -> Response:
     return _json(out)
 
 
-async def _person_post(request: Request) -> tuple[dict[str, Any], Any] | Response:
-    """``(the participant of the path's token, the parsed JSON body)`` of a participant's POST, or the error
-    response: 404 for an unknown token, else :func:`_json_body`'s."""
-    p = _person(request)
-    if p is None:
-        return _error(404, "unknown token")
-    body, bad = await _json_body(request)
-    return bad if bad is not None else (p, body)
+PersonPost = Callable[["StudyApp", dict[str, Any], Any], Awaitable["Response"]]
 
 
-async def post_consent(request: Request) -> Response:
+def _person_post(handler: PersonPost) -> Callable[[Request], Awaitable[Response]]:
+    """A participant's POST endpoint: ``handler(study, participant, parsed JSON body)`` runs once the path's
+    token is known (else 404) and the body is JSON (else :func:`_json_body`'s error)."""
+
+    @functools.wraps(handler)
+    async def endpoint(request: Request) -> Response:
+        p = _person(request)
+        if p is None:
+            return _error(404, "unknown token")
+        body, bad = await _json_body(request)
+        return bad if bad is not None else await handler(_study(request), p, body)
+
+    return endpoint
+
+
+@_person_post
+async def post_consent(study: StudyApp, p: dict[str, Any], body: Any) -> Response:
     """``POST /api/{token}/consent``: ``{"consent": true|false}``, recorded once with its time."""
-    study = _study(request)
-    got = await _person_post(request)
-    if not isinstance(got, tuple):
-        return got
-    p, body = got
     if not isinstance(body, dict) or set(body) != {"consent"} or not isinstance(body["consent"], bool):
         return _error(400, 'the body must be {"consent": true} or {"consent": false}')
     if study.consent_html is None:
@@ -409,13 +414,9 @@ async def post_consent(request: Request) -> Response:
     return _json({"consent": stood, **(_exit_info(study, True) if not stood else {})})
 
 
-async def post_comprehension(request: Request) -> Response:
+@_person_post
+async def post_comprehension(study: StudyApp, p: dict[str, Any], body: Any) -> Response:
     """``POST /api/{token}/comprehension``: ``{"answers": [i, ...]}``, one attempt; ``{"passed", "attempts"}``."""
-    study = _study(request)
-    got = await _person_post(request)
-    if not isinstance(got, tuple):
-        return got
-    p, body = got
     qs = study.cfg.comprehension
     answers = body.get("answers") if isinstance(body, dict) and set(body) == {"answers"} else None
     if not isinstance(answers, list) or len(answers) != len(qs) or any(
