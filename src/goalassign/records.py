@@ -214,8 +214,8 @@ class CallRecord:
                   seq: int) -> CallRecord:
         """From a call's record as plain JSON data (:meth:`ModelCall.to_record`'s keys ``step``, ``agent``
         (the stored number, from 1; made 0-based here), ``model``, ``status``, ``cache_hit``,
-        ``prompt_tokens``, ``completion_tokens``, ``cost_usd``, ``latency_s``; any may be missing), as
-        :meth:`EpisodeRecord.from_dict` gets them."""
+        ``prompt_tokens``, ``completion_tokens``, ``cost_usd``, ``latency_s``; any may be missing): a record
+        read back from a store's ``calls`` table or a JSONL records file."""
         rec = plain(dict(record))
         agent = _int(rec.get("agent"))
         cached = rec.get("cache_hit")
@@ -240,15 +240,6 @@ class CallRecord:
             "cost_usd": self.cost_usd, "latency_s": self.latency_s,
             "record": json.dumps(self.record, default=str),
         }
-
-
-def _call_record(call: ModelCall | Mapping[str, Any], *, world: str, strategy: str, trial: int,
-                 seq: int) -> CallRecord:
-    """A simulated episode's typed call record, or one in its stored form (plain JSON data, as
-    :meth:`goalassign.execution.EpisodeResult.to_dict` and the store give it)."""
-    if isinstance(call, ModelCall):
-        return CallRecord.from_policy(call, world=world, strategy=strategy, trial=trial, seq=seq)
-    return CallRecord.from_json(call, world=world, strategy=strategy, trial=trial, seq=seq)
 
 
 #: The ``calls`` table's columns, in :meth:`CallRecord.to_row` order.
