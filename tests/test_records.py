@@ -110,7 +110,7 @@ def test_call_records_read_the_typed_record_and_store_agent_numbers_from_one(tmp
     assert (row["agent"], row["t"], row["cached"], row["seq"]) == (2, 4, 1, 3)
     assert json.loads(row["record"]) == typed.to_record() == call.record
     assert call.record["ranking"] == ["B", "A"] and call.record["response_model"] == "gpt-4.1-2025"
-    # A record as plain JSON data (EpisodeResult.to_dict's, an older caller's) reads by key, as before.
+    # A record as plain JSON data (a stored call record, or a JSONL records file's line) reads by key, as before.
     plain = {"agent": 2, "step": 4, "model": "gpt-4.1", "status": "ok", "cache_hit": True, "prompt_tokens": 100,
              "completion_tokens": np.int64(20), "latency_s": 0.25, "backend": "openai",
              "messages": [{"role": "user", "content": "rank"}]}
