@@ -1,4 +1,4 @@
-"""Execution: one episode, from the targets resolved at t = 0 to an :class:`EpisodeResult`.
+"""Execution: one episode, from the targets resolved at t = 0 to its :class:`EpisodeResult` (the one episode record type, :class:`goalassign.records.EpisodeRecord`).
 
 | module | what it owns |
 |---|---|

@@ -5,7 +5,7 @@ Tables
                     experiment file and its hash, Python, platform, start/end, status.
     ``worlds``      world id -> number of agents, size, content hash and the scenario JSON.
     ``strategies``  name -> fingerprint, options JSON, the model actually used, notes.
-    ``episodes``    one row per (world, strategy, trial): EpisodeResult fields as columns,
+    ``episodes``    one row per (world, strategy, trial): EpisodeRecord fields as columns,
                     arrivals / finished_on / paths / steps / stats as JSON.
     ``calls``       one row per LLM call of an episode.
 
