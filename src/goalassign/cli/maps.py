@@ -8,17 +8,8 @@ from typing import TYPE_CHECKING
 
 import click
 
+from .. import vocab
 from ..errors import InputError
-from ..vocab import (
-    DEFAULT_FIELD_CACHE_BYTES,
-    DEFAULT_HORIZON,
-    DEFAULT_LIFELONG_EXECUTION,
-    DEFAULT_LIFELONG_SCHEDULER,
-    DEFAULT_REASSIGN,
-    DEFAULT_SWITCH_PENALTY,
-    LIFELONG_POLICIES,
-    REASSIGNS,
-)
 from ..worldlimits import MAX_AGENTS
 from .options import SEED, int_range
 
@@ -94,20 +85,20 @@ def _lifelong_scenario(path: str, team: int | None) -> Scenario:
 
 @click.command()
 @click.argument("problem", metavar="PROBLEM", type=click.Path(dir_okay=False))
-@click.option("--horizon", type=click.IntRange(1, 1_000_000), default=DEFAULT_HORIZON, show_default=True,
+@click.option("--horizon", type=click.IntRange(1, 1_000_000), default=vocab.DEFAULT_HORIZON, show_default=True,
               help="Steps of the episode (the score is the tasks finished within them).")
-@click.option("--scheduler", type=click.Choice(LIFELONG_POLICIES),
-              default=DEFAULT_LIFELONG_SCHEDULER, show_default=True, help="Who gets which open task (goalassign.lifelong).")
+@click.option("--scheduler", type=click.Choice(vocab.LIFELONG_POLICIES),
+              default=vocab.DEFAULT_LIFELONG_SCHEDULER, show_default=True, help="Who gets which open task (goalassign.lifelong).")
 @click.option("--agents", "team", type=int_range(1, MAX_AGENTS), default=None,
               help="With a LoRR problem: the first K agents instead of teamSize.")
-@click.option("--reassign", type=click.Choice(REASSIGNS), default=DEFAULT_REASSIGN, show_default=True,
+@click.option("--reassign", type=click.Choice(vocab.REASSIGNS), default=vocab.DEFAULT_REASSIGN, show_default=True,
               help="until-pickup: a task may change hands until its agent reaches its first errand.")
-@click.option("--switch-penalty", type=int_range(0, 10**9), default=DEFAULT_SWITCH_PENALTY, show_default=True,
+@click.option("--switch-penalty", type=int_range(0, 10**9), default=vocab.DEFAULT_SWITCH_PENALTY, show_default=True,
               help="With until-pickup: added to the cost of a pair that moves a task or an agent.")
-@click.option("--execution", default=DEFAULT_LIFELONG_EXECUTION, show_default=True, metavar="pibt|reference",
+@click.option("--execution", default=vocab.DEFAULT_LIFELONG_EXECUTION, show_default=True, metavar="pibt|reference",
               help="pibt: collision-free moves; reference: the paper's move-and-collide rules (collisions counted).")
 @click.option("--seed", type=SEED, default=0, show_default=True, help="Seed of PIBT's tie-breaking.")
-@click.option("--field-cache-mb", type=int_range(1, 1 << 20), default=DEFAULT_FIELD_CACHE_BYTES >> 20, show_default=True,
+@click.option("--field-cache-mb", type=int_range(1, 1 << 20), default=vocab.DEFAULT_FIELD_CACHE_BYTES >> 20, show_default=True,
               help="Memory for BFS fields (least recently used evicted).")
 @click.option("--json", "as_json", is_flag=True, help="Print the episode's stats as JSON.")
 def lifelong(problem: str, horizon: int, scheduler: str, team: int | None, reassign: str, switch_penalty: int,
