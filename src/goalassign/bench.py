@@ -19,7 +19,6 @@ from typing import Any
 
 import numpy as np
 
-from .distance import Distances
 from .errors import InputError
 from .experiment.executors import Done, Executor, InlineExecutor, Lost, ProcessExecutor, drive
 from .fileio import atomic_path, write_atomic
@@ -45,10 +44,9 @@ def run_world(scenario: Scenario, specs: Sequence[StrategySpec], seed: int, tria
               runtime: Runtime | None = None) -> list[dict[str, Any]]:
     """All strategies on one world (distances computed once), one :meth:`EpisodeRecord.to_row` each;
     ``runtime``: LLM cache/records."""
-    from .execution import run_strategy
+    from .execution.run import run_strategy, shared_distances
 
-    # A task pool (horizon) reads its own bounded field cache, never the per-goal fields.
-    dist = Distances(scenario) if any(s.horizon is None for s in specs) else None
+    dist = shared_distances(scenario, specs)
     rows = []
     for spec in specs:
         res = run_strategy(scenario, _bench_execution(spec), seed=seed, trial=trial, distances=dist,

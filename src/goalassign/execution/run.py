@@ -23,6 +23,7 @@ free goal of least cost, is the paper's greedy rule when every task is one goal.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
@@ -148,6 +149,12 @@ def run_strategy(scenario: Scenario, spec: StrategySpec | str, *, seed: int = 0,
         return run_episode(scenario, policy, opts, distances=distances)
     finally:
         policy.close()
+
+
+def shared_distances(scenario: Scenario, specs: Iterable[StrategySpec]) -> Distances | None:
+    """The per-goal distance fields that ``specs`` on ``scenario`` can share, computed once; None when every
+    spec is a task pool (``horizon``), which reads its own bounded field cache instead."""
+    return Distances(scenario) if any(s.horizon is None for s in specs) else None
 
 
 def run_task_pool(scenario: Scenario, scheduler: str, opts: EpisodeOptions) -> EpisodeResult:

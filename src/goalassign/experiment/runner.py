@@ -187,14 +187,12 @@ def run_cpu_task(job: CpuJob) -> list[TaskOutcome]:
 
     Returns one :data:`~goalassign.records.TaskOutcome` per episode (done, or failed with its error).
     """
-    from ..distance import Distances
-    from ..execution import run_strategy
+    from ..execution.run import run_strategy, shared_distances
 
     data, _index, todo, spec_json, record_steps = job
     sc = Scenario.from_dict(data, name=data.get("name", ""))
     specs = {s.display_name: s for s in (StrategySpec.model_validate_json(j) for j in spec_json)}
-    # A task pool (horizon) reads its own bounded field cache, never the per-goal fields.
-    dist = Distances(sc) if any(s.horizon is None for s in specs.values()) else None
+    dist = shared_distances(sc, specs.values())
     out: list[TaskOutcome] = []
     for name, trial, seed in todo:
         t0 = time.perf_counter()
